@@ -1,0 +1,227 @@
+//! Semantic images (class-index rasters) as the encoder sees them, and the
+//! heading rotation that turns a vehicle-frame BEV into a north-up one (SPEC §3).
+
+pub mod png;
+
+use crate::semantics::NUM_CLASSES;
+
+/// A square-or-rectangular image of class indices, row-major, row 0 first.
+/// For encoder input it is north-up: row 0 = north edge, column 0 = west edge.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SemanticImage {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<u8>,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum ImageError {
+    #[error("image is {width}×{height} px but must be {expected}×{expected} px")]
+    WrongSize { width: usize, height: usize, expected: usize },
+    #[error("pixel ({x}, {y}) holds class {value}; classes are 0..={max}")]
+    ClassOutOfRange { x: usize, y: usize, value: u8, max: u8 },
+    #[error("image data holds {got} bytes, expected {expected}")]
+    DataLength { got: usize, expected: usize },
+}
+
+impl SemanticImage {
+    pub fn new(width: usize, height: usize, data: Vec<u8>) -> Result<Self, ImageError> {
+        if data.len() != width * height {
+            return Err(ImageError::DataLength { got: data.len(), expected: width * height });
+        }
+        Ok(Self { width, height, data })
+    }
+
+    pub fn empty(width: usize, height: usize) -> Self {
+        Self { width, height, data: vec![0; width * height] }
+    }
+
+    #[inline]
+    pub fn get(&self, x: usize, y: usize) -> u8 {
+        self.data[y * self.width + x]
+    }
+
+    #[inline]
+    pub fn set(&mut self, x: usize, y: usize, v: u8) {
+        self.data[y * self.width + x] = v;
+    }
+
+    /// Refuses class values outside `0..NUM_CLASSES`, naming the first bad pixel.
+    pub fn validate_classes(&self) -> Result<(), ImageError> {
+        if let Some(i) = self.data.iter().position(|&v| v as usize >= NUM_CLASSES) {
+            return Err(ImageError::ClassOutOfRange {
+                x: i % self.width,
+                y: i / self.width,
+                value: self.data[i],
+                max: (NUM_CLASSES - 1) as u8,
+            });
+        }
+        Ok(())
+    }
+
+    pub fn require_square(&self, px: usize) -> Result<(), ImageError> {
+        if self.width != px || self.height != px {
+            return Err(ImageError::WrongSize { width: self.width, height: self.height, expected: px });
+        }
+        Ok(())
+    }
+
+    /// Share of each class among all pixels.
+    pub fn class_shares(&self) -> [f64; NUM_CLASSES] {
+        let mut counts = [0usize; NUM_CLASSES];
+        for &v in &self.data {
+            if (v as usize) < NUM_CLASSES {
+                counts[v as usize] += 1;
+            }
+        }
+        let n = self.data.len().max(1) as f64;
+        counts.map(|c| c as f64 / n)
+    }
+
+    /// Nearest-neighbour resample to `px × px` (same footprint).
+    pub fn resample(&self, px: usize) -> SemanticImage {
+        if self.width == px && self.height == px {
+            return self.clone();
+        }
+        let mut out = SemanticImage::empty(px, px);
+        for r in 0..px {
+            let sy = (((r as f64 + 0.5) * self.height as f64 / px as f64) as usize).min(self.height - 1);
+            for c in 0..px {
+                let sx = (((c as f64 + 0.5) * self.width as f64 / px as f64) as usize).min(self.width - 1);
+                out.data[r * px + c] = self.data[sy * self.width + sx];
+            }
+        }
+        out
+    }
+
+    /// Turns a heading-up BEV (row 0 = ahead, column 0 = the vehicle's left, centred on the
+    /// vehicle) into a north-up image, given the vehicle yaw in ENU (0 = east, CCW positive).
+    /// Nearest neighbour; cells that fall outside the source become unknown (0).
+    pub fn heading_up_to_north_up(&self, yaw: f64) -> SemanticImage {
+        self.rotate_view(yaw, true)
+    }
+
+    /// The inverse of [`Self::heading_up_to_north_up`]: what a vehicle with this yaw would
+    /// see of a north-up image (used by tests and the simulator).
+    pub fn north_up_to_heading_up(&self, yaw: f64) -> SemanticImage {
+        self.rotate_view(yaw, false)
+    }
+
+    fn rotate_view(&self, yaw: f64, to_north_up: bool) -> SemanticImage {
+        let (w, h) = (self.width, self.height);
+        let mut out = SemanticImage::empty(w, h);
+        let (s, c) = yaw.sin_cos();
+        let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+        for r in 0..h {
+            for col in 0..w {
+                // Output cell centre in "right, up" image units about the centre.
+                let u = col as f64 + 0.5 - cx;
+                let v = cy - (r as f64 + 0.5);
+                // Heading-up axes: up = forward (x), right = -left (-y).
+                // ENU (east=u, north=v) -> body: x = E cos + N sin, y = -E sin + N cos.
+                let (su, sv) = if to_north_up {
+                    let x = u * c + v * s;
+                    let y = -u * s + v * c;
+                    (-y, x)
+                } else {
+                    // output is heading-up: (u, v) = (-y, x); body -> ENU
+                    let (x, y) = (v, -u);
+                    (x * c - y * s, x * s + y * c)
+                };
+                let sc = (su + cx).floor();
+                let sr = (cy - sv).floor();
+                if sc >= 0.0 && sr >= 0.0 && (sc as usize) < w && (sr as usize) < h {
+                    out.data[r * w + col] = self.data[sr as usize * w + sc as usize];
+                }
+            }
+        }
+        out
+    }
+
+    /// One-hot encoding `[NUM_CLASSES, H, W]` appended to `out` (encoder input, SPEC §4).
+    pub fn one_hot_into(&self, out: &mut Vec<f32>) {
+        let plane = self.width * self.height;
+        let start = out.len();
+        out.resize(start + NUM_CLASSES * plane, 0.0);
+        for (i, &v) in self.data.iter().enumerate() {
+            let k = (v as usize).min(NUM_CLASSES - 1);
+            out[start + k * plane + i] = 1.0;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pattern(px: usize) -> SemanticImage {
+        let mut img = SemanticImage::empty(px, px);
+        for r in 0..px {
+            for c in 0..px {
+                img.set(c, r, ((r / 4 + c / 3) % 5) as u8);
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn facing_north_is_identity() {
+        let img = pattern(32);
+        assert_eq!(img.heading_up_to_north_up(std::f64::consts::FRAC_PI_2), img);
+    }
+
+    #[test]
+    fn facing_east_rotates_clockwise_view() {
+        // Vehicle faces east: what is ahead (top row of the heading-up image) lies east
+        // (right column of the north-up image).
+        let mut img = SemanticImage::empty(8, 8);
+        for c in 0..8 {
+            img.set(c, 0, 4);
+        }
+        let n = img.heading_up_to_north_up(0.0);
+        for r in 0..8 {
+            assert_eq!(n.get(7, r), 4, "row {r}");
+            assert_eq!(n.get(0, r), 0);
+        }
+    }
+
+    #[test]
+    fn rotation_round_trips_inside_inscribed_circle() {
+        let img = pattern(64);
+        for yaw in [0.3f64, 1.0, 2.5, -2.0] {
+            let back = img.north_up_to_heading_up(yaw).heading_up_to_north_up(yaw);
+            let mut same = 0;
+            let mut total = 0;
+            for r in 0..64 {
+                for c in 0..64 {
+                    let (dx, dy) = (c as f64 + 0.5 - 32.0, r as f64 + 0.5 - 32.0);
+                    if dx * dx + dy * dy < 28.0 * 28.0 {
+                        total += 1;
+                        same += (back.get(c, r) == img.get(c, r)) as usize;
+                    }
+                }
+            }
+            assert!(same as f64 / total as f64 > 0.9, "yaw {yaw}: {same}/{total}");
+        }
+    }
+
+    #[test]
+    fn one_hot_sets_exactly_one_channel() {
+        let img = pattern(8);
+        let mut v = Vec::new();
+        img.one_hot_into(&mut v);
+        assert_eq!(v.len(), 5 * 64);
+        for i in 0..64 {
+            let s: f32 = (0..5).map(|k| v[k * 64 + i]).sum();
+            assert_eq!(s, 1.0);
+            assert_eq!(v[img.data[i] as usize * 64 + i], 1.0);
+        }
+    }
+
+    #[test]
+    fn validate_names_the_bad_pixel() {
+        let mut img = SemanticImage::empty(4, 4);
+        img.set(2, 3, 9);
+        assert_eq!(img.validate_classes(), Err(ImageError::ClassOutOfRange { x: 2, y: 3, value: 9, max: 4 }));
+    }
+}

@@ -1,0 +1,244 @@
+//! The `l2rsi` command line: serve, maps, migrations, OpenAPI, simulator.
+
+use crate::app::import::{import_raster, ImportOptions};
+use crate::app::Service;
+use crate::config::{Config, LogFormat};
+use crate::storage::RasterMeta;
+use anyhow::{bail, Context};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+#[derive(Debug, Parser)]
+#[command(name = "l2rsi", version, about = "LiDAR place recognition against remote-sensing semantic maps")]
+pub struct Cli {
+    /// Configuration file (defaults: ./config.toml if present, else built-in defaults).
+    #[arg(long, global = true, env = "L2RSI_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Database URL (overrides database.url).
+    #[arg(long, global = true)]
+    pub database_url: Option<String>,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the HTTP service.
+    Serve {
+        /// Address to listen on (overrides server.bind); port 0 picks a free port.
+        #[arg(long)]
+        bind: Option<String>,
+        /// Write the bound address to this file once listening (for scripts and tests).
+        #[arg(long)]
+        addr_file: Option<PathBuf>,
+    },
+    /// Manage maps.
+    Map {
+        #[command(subcommand)]
+        command: MapCommand,
+    },
+    /// Apply database migrations and exit.
+    Migrate,
+    /// Print the OpenAPI 3.1 document (YAML).
+    Openapi,
+    /// World and drive simulation from OpenStreetMap.
+    Sim {
+        #[command(subcommand)]
+        command: crate::sim::cli::SimCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum MapCommand {
+    /// Import a semantic raster: a uint8 GeoTIFF, or a PNG with an ESRI world file and --epsg.
+    Import {
+        /// The raster (.tif/.tiff or .png).
+        file: PathBuf,
+        /// Map name (unique).
+        #[arg(long)]
+        name: String,
+        /// EPSG code of a PNG's CRS (UTM: 326zz / 327zz).
+        #[arg(long)]
+        epsg: Option<u32>,
+        /// World file of a PNG (default: the PNG's path with extension .pgw).
+        #[arg(long)]
+        world_file: Option<PathBuf>,
+        /// Replace an existing map of the same name (atomically).
+        #[arg(long)]
+        replace: bool,
+    },
+    /// List the imported maps.
+    List,
+    /// Delete a map and its submaps.
+    Delete { name: String },
+}
+
+pub fn load_config(cli: &Cli) -> anyhow::Result<Config> {
+    let (path, explicit) = match &cli.config {
+        Some(p) => (p.clone(), true),
+        None => (PathBuf::from("config.toml"), false),
+    };
+    let mut config = Config::load(&path, explicit).map_err(|e| anyhow::anyhow!("configuration: {e}"))?;
+    if let Some(url) = &cli.database_url {
+        config.database.url = url.clone();
+    }
+    Ok(config)
+}
+
+pub fn init_tracing(config: &Config) {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("L2RSI_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&config.log.level));
+    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let _ = match config.log.format {
+        LogFormat::Json => builder.json().try_init(),
+        LogFormat::Text => builder.try_init(),
+    };
+}
+
+pub async fn run(cli: Cli) -> anyhow::Result<()> {
+    let mut config = load_config(&cli)?;
+    init_tracing(&config);
+    match cli.command {
+        Command::Serve { bind, addr_file } => {
+            if let Some(b) = bind {
+                config.server.bind = b;
+            }
+            let service = Service::open(config.clone()).await?;
+            let maps = service.warm_up().await?;
+            let listener = tokio::net::TcpListener::bind(&config.server.bind)
+                .await
+                .with_context(|| format!("cannot listen on {}", config.server.bind))?;
+            let addr = listener.local_addr()?;
+            tracing::info!(%addr, maps, model = %service.encoder.info().name, db = service.store.backend(), "listening");
+            if let Some(f) = addr_file {
+                std::fs::write(&f, addr.to_string()).with_context(|| format!("writing {}", f.display()))?;
+            }
+            crate::http::serve(listener, service).await?;
+        }
+        Command::Migrate => {
+            let store = crate::storage::connect(&config.database.url, 1).await?;
+            store.migrate().await?;
+            println!("migrations applied ({})", store.backend());
+        }
+        Command::Openapi => print!("{}", crate::http::openapi::yaml()),
+        Command::Map { command } => map_command(config, command).await?,
+        Command::Sim { command } => {
+            tokio::task::spawn_blocking(move || crate::sim::cli::run(command)).await??;
+        }
+    }
+    Ok(())
+}
+
+fn read_raster(
+    file: &Path,
+    epsg: Option<u32>,
+    world_file: Option<&Path>,
+) -> anyhow::Result<crate::raster::SemanticRaster> {
+    let ext = file.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    Ok(match ext.as_str() {
+        "tif" | "tiff" => {
+            if epsg.is_some() {
+                bail!("--epsg applies to PNG input; a GeoTIFF carries its CRS");
+            }
+            crate::raster::geotiff::read(file)?
+        }
+        "png" => {
+            let Some(epsg) = epsg else { bail!("a PNG raster needs --epsg (e.g. 32632 for UTM 32N)") };
+            crate::raster::png::read(file, world_file, epsg)?
+        }
+        _ => bail!(
+            "unsupported raster {}: use a .tif/.tiff GeoTIFF or a .png with a world file",
+            file.display()
+        ),
+    })
+}
+
+async fn map_command(config: Config, command: MapCommand) -> anyhow::Result<()> {
+    match command {
+        MapCommand::Import { file, name, epsg, world_file, replace } => {
+            let started = std::time::Instant::now();
+            let raster = read_raster(&file, epsg, world_file.as_deref())?;
+            let source_sha256 = crate::encoder::sha256_file(&file)?;
+            let meta = RasterMeta {
+                source: file.display().to_string(),
+                source_sha256,
+                width: raster.width as u64,
+                height: raster.height as u64,
+                pixel_m: raster.transform.pixel_w,
+            };
+            eprintln!(
+                "raster {}×{} px at {} m/px, EPSG:{}",
+                raster.width,
+                raster.height,
+                raster.transform.pixel_w,
+                raster.crs.epsg()
+            );
+            let service = Service::open(config.clone()).await?;
+            let bar = ProgressBar::new(0);
+            bar.set_style(
+                ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} submaps {per_sec} ETA {eta}")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar())
+                    .progress_chars("=> "),
+            );
+            bar.set_message("embedding");
+            let pb = bar.clone();
+            let progress: crate::app::import::Progress = Arc::new(move |done, total| {
+                pb.set_length(total as u64);
+                pb.set_position(done as u64);
+            });
+            let opts = ImportOptions { name, replace, params: config.submap_params() };
+            let record = import_raster(
+                &service.store,
+                &service.encoder,
+                &config.index,
+                Arc::new(raster),
+                meta,
+                &opts,
+                progress,
+            )
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            bar.finish_and_clear();
+            println!(
+                "imported map {:?}: {} submaps, EPSG:{}, model {} — {:.1} s",
+                record.name,
+                record.submap_count,
+                record.epsg,
+                record.model_name,
+                started.elapsed().as_secs_f64()
+            );
+        }
+        MapCommand::List => {
+            let store = crate::storage::connect(&config.database.url, 1).await?;
+            store.migrate().await?;
+            let maps = store.list_maps().await?;
+            if maps.is_empty() {
+                println!("no maps");
+            }
+            for m in maps {
+                println!(
+                    "{}\t{} submaps\tEPSG:{}\t[{:.0}, {:.0}] – [{:.0}, {:.0}]\tmodel {}",
+                    m.name,
+                    m.submap_count,
+                    m.epsg,
+                    m.bounds.min_e,
+                    m.bounds.min_n,
+                    m.bounds.max_e,
+                    m.bounds.max_n,
+                    m.model_name
+                );
+            }
+        }
+        MapCommand::Delete { name } => {
+            let store = crate::storage::connect(&config.database.url, 1).await?;
+            store.migrate().await?;
+            if !store.delete_map(&name).await? {
+                bail!("no map named {name:?}");
+            }
+            println!("deleted map {name:?}");
+        }
+    }
+    Ok(())
+}

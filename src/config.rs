@@ -1,0 +1,212 @@
+//! Settings: `config.toml` defaults, overridden by `L2RSI_<SECTION>__<KEY>` environment
+//! variables, then by CLI flags (applied by the caller).
+
+use figment::providers::{Env, Format, Serialized, Toml};
+use figment::Figment;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub server: ServerConfig,
+    pub database: DatabaseConfig,
+    pub onnxruntime: OrtConfig,
+    pub encoder: EncoderConfig,
+    pub index: IndexConfig,
+    pub submaps: SubmapConfig,
+    pub localize: LocalizeConfig,
+    pub log: LogConfig,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServerConfig {
+    pub bind: String,
+    pub max_body_bytes: usize,
+    pub max_image_px: usize,
+    pub shutdown_grace_s: u64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct DatabaseConfig {
+    pub url: String,
+    pub max_connections: u32,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct OrtConfig {
+    pub dylib_path: PathBuf,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct EncoderConfig {
+    pub model: PathBuf,
+    pub threads: usize,
+    pub batch_size: usize,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum SearchKind {
+    Hnsw,
+    Exact,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct IndexConfig {
+    pub cache_dir: PathBuf,
+    pub search: SearchKind,
+    pub m: usize,
+    pub ef_construction: usize,
+    pub ef_search: usize,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct SubmapConfig {
+    pub submap_m: f64,
+    pub stride_m: f64,
+    pub road_core_m: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct LocalizeConfig {
+    pub default_top_n: usize,
+    pub max_top_n: usize,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    Text,
+    Json,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct LogConfig {
+    pub format: LogFormat,
+    pub level: String,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            bind: "127.0.0.1:8080".into(),
+            max_body_bytes: 64 << 20,
+            max_image_px: 2048,
+            shutdown_grace_s: 10,
+        }
+    }
+}
+impl Default for DatabaseConfig {
+    fn default() -> Self {
+        Self { url: "sqlite://var/l2rsi.db".into(), max_connections: 8 }
+    }
+}
+impl Default for OrtConfig {
+    fn default() -> Self {
+        Self { dylib_path: ".deps/python/onnxruntime/capi/libonnxruntime.so.1.31.1".into() }
+    }
+}
+impl Default for EncoderConfig {
+    fn default() -> Self {
+        Self { model: "models/baseline-pyramid-pool-v1.onnx".into(), threads: 2, batch_size: 32 }
+    }
+}
+impl Default for IndexConfig {
+    fn default() -> Self {
+        Self {
+            cache_dir: "var/index".into(),
+            search: SearchKind::Hnsw,
+            m: 16,
+            ef_construction: 200,
+            ef_search: 128,
+        }
+    }
+}
+impl Default for SubmapConfig {
+    fn default() -> Self {
+        Self { submap_m: 60.0, stride_m: 20.0, road_core_m: 30.0 }
+    }
+}
+impl Default for LocalizeConfig {
+    fn default() -> Self {
+        Self { default_top_n: 10, max_top_n: 200 }
+    }
+}
+impl Default for LogConfig {
+    fn default() -> Self {
+        Self { format: LogFormat::Text, level: "info".into() }
+    }
+}
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            server: Default::default(),
+            database: Default::default(),
+            onnxruntime: Default::default(),
+            encoder: Default::default(),
+            index: Default::default(),
+            submaps: Default::default(),
+            localize: Default::default(),
+            log: Default::default(),
+        }
+    }
+}
+
+impl Config {
+    /// Defaults ← `file` (if it exists, or required when `explicit`) ← `L2RSI_…` environment.
+    pub fn load(file: &Path, explicit: bool) -> Result<Self, figment::Error> {
+        if explicit && !file.is_file() {
+            return Err(figment::Error::from(format!("config file {} not found", file.display())));
+        }
+        Figment::from(Serialized::defaults(Config::default()))
+            .merge(Toml::file(file))
+            // Only SECTION__KEY variables are settings; other L2RSI_* variables (test knobs) are not.
+            .merge(Env::prefixed("L2RSI_").filter(|k| k.as_str().contains("__")).split("__"))
+            .extract()
+    }
+
+    pub fn submap_params(&self) -> crate::submap::SubmapParams {
+        crate::submap::SubmapParams {
+            submap_m: self.submaps.submap_m,
+            stride_m: self.submaps.stride_m,
+            road_core_m: self.submaps.road_core_m,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_config_toml_equals_defaults() {
+        // config.toml documents every setting with its default: the two must not drift.
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config.toml");
+        let from_file: Config = Figment::from(Serialized::defaults(Config::default()))
+            .merge(Toml::file(&path))
+            .extract()
+            .unwrap();
+        assert_eq!(from_file, Config::default());
+        let text = std::fs::read_to_string(&path).unwrap();
+        let raw: toml::Value = toml::from_str(&text).unwrap();
+        let defaults = toml::Value::try_from(Config::default()).unwrap();
+        assert_eq!(raw, defaults, "config.toml must list every setting");
+    }
+
+    #[test]
+    fn unknown_keys_are_refused() {
+        let r: Result<Config, _> = Figment::from(Serialized::defaults(Config::default()))
+            .merge(Toml::string("[server]\nbnd = 1"))
+            .extract();
+        assert!(r.is_err());
+    }
+}

@@ -1,0 +1,64 @@
+//! The HTTP API (axum). Handlers are thin: they parse and validate the request, call the
+//! application layer, and shape the answer. Every error leaves as
+//! `{"error": {"code": "...", "message": "..."}}` with the matching status.
+
+pub mod error;
+pub mod maps;
+pub mod openapi;
+
+use crate::app::Service;
+use axum::extract::DefaultBodyLimit;
+use axum::routing::{get, post};
+use axum::Router;
+use std::sync::Arc;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::trace::TraceLayer;
+
+pub use error::ApiError;
+
+pub type AppState = Arc<Service>;
+
+/// The whole router, with body limits, request ids and tracing.
+pub fn router(service: Arc<Service>) -> Router {
+    let max_body = service.config.server.max_body_bytes;
+    let header = axum::http::HeaderName::from_static("x-request-id");
+    Router::new()
+        .route("/livez", get(maps::livez))
+        .route("/readyz", get(maps::readyz))
+        .route("/openapi.json", get(openapi::serve_json))
+        .route("/v1/maps", get(maps::list_maps))
+        .route("/v1/maps/{map}", get(maps::get_map))
+        .route("/v1/maps/{map}/localize", post(maps::localize))
+        .fallback(error::not_found_fallback)
+        .method_not_allowed_fallback(error::method_not_allowed)
+        .layer(DefaultBodyLimit::max(max_body))
+        .layer(TraceLayer::new_for_http().make_span_with(|req: &axum::http::Request<_>| {
+            let id = req.headers().get("x-request-id").and_then(|v| v.to_str().ok()).unwrap_or("-");
+            tracing::info_span!("request", method = %req.method(), uri = %req.uri(), request_id = %id)
+        }))
+        .layer(PropagateRequestIdLayer::new(header.clone()))
+        .layer(SetRequestIdLayer::new(header, MakeRequestUuid))
+        .with_state(service)
+}
+
+/// Serves until ctrl-c / SIGTERM, then drains for the configured grace period.
+pub async fn serve(listener: tokio::net::TcpListener, service: Arc<Service>) -> std::io::Result<()> {
+    let app = router(service);
+    axum::serve(listener, app).with_graceful_shutdown(shutdown_signal()).await
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        if let Ok(mut s) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            s.recv().await;
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! { _ = ctrl_c => {}, _ = term => {} }
+    tracing::info!("shutting down");
+}

@@ -1,0 +1,316 @@
+//! Query BEV from labelled points (SPEC §3).
+//!
+//! Points in `base_link` (x forward, y left, z up) are rotated into ENU with the heading yaw
+//! ψ (0 = east, counter-clockwise positive): `E = x cosψ − y sinψ`, `N = x sinψ + y cosψ`.
+//! The `d × d` square centred on the origin is split into `input_px²` cells of side
+//! `d / input_px`; cell `(col, row)` covers `E ∈ [−d/2 + col·c, −d/2 + (col+1)·c)` and
+//! `N ∈ (d/2 − (row+1)·c, d/2 − row·c]`, so the output is north-up (row 0 = north edge,
+//! column 0 = west edge) and a 90° change of heading maps cells exactly onto cells. Each cell
+//! takes the class of its top-most (largest z) point among points of mapped classes; ties keep
+//! the first point.
+
+use super::LidarError;
+use crate::bev::SemanticImage;
+use crate::semantics::{LabelMap, NUM_CLASSES, UNKNOWN};
+use serde::{Deserialize, Serialize};
+
+/// A dense raw-label → class table (0 = ignored), indexed by the low 16 bits of a label.
+#[derive(Clone)]
+pub struct LabelLut {
+    table: Box<[u8; 1 << 16]>,
+}
+
+impl LabelLut {
+    pub fn new(map: &LabelMap) -> Self {
+        let mut table = Box::new([UNKNOWN; 1 << 16]);
+        for (&raw, &class) in &map.map {
+            // LabelMap refuses classes outside 1..=4 on construction; clamp anyway so a
+            // hand-built map cannot put an out-of-range index into an image.
+            table[raw as usize] = if (class as usize) < NUM_CLASSES { class } else { UNKNOWN };
+        }
+        Self { table }
+    }
+
+    #[inline]
+    pub fn class_of(&self, raw_label: u32) -> u8 {
+        self.table[(raw_label & 0xFFFF) as usize]
+    }
+}
+
+impl Default for LabelLut {
+    fn default() -> Self {
+        Self::new(&LabelMap::default())
+    }
+}
+
+impl From<&LabelMap> for LabelLut {
+    fn from(map: &LabelMap) -> Self {
+        Self::new(map)
+    }
+}
+
+impl std::fmt::Debug for LabelLut {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mapped = self.table.iter().filter(|&&c| c != UNKNOWN).count();
+        f.debug_struct("LabelLut").field("mapped_labels", &mapped).finish()
+    }
+}
+
+/// BEV geometry and filters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BevParams {
+    /// Side `d` of the square, metres (SPEC default 60).
+    pub submap_m: f64,
+    /// Output side in pixels (the encoder's `l2rsi.input_px`, e.g. 128).
+    pub input_px: usize,
+    /// Points with z below this (metres, base_link) are dropped. Default −10 m: far below any
+    /// ground a vehicle-mounted sensor sees within 30 m, so it only removes multipath ghosts
+    /// reflected "under" the road.
+    pub min_z: f32,
+    /// Points with z above this are dropped. Default +30 m: keeps walls, roofs of buildings up
+    /// to about ten storeys and tree canopies (all visible from above, as in the map), while
+    /// removing spurious returns high above the scene (birds, rain, dust, sensor noise), which
+    /// would otherwise win the top-most test in their cell.
+    pub max_z: f32,
+}
+
+impl Default for BevParams {
+    fn default() -> Self {
+        Self { submap_m: 60.0, input_px: 128, min_z: -10.0, max_z: 30.0 }
+    }
+}
+
+impl BevParams {
+    /// Largest accepted `input_px` (keeps the per-call buffers small).
+    pub const MAX_PX: usize = 4096;
+
+    pub fn with_px(input_px: usize) -> Self {
+        Self { input_px, ..Self::default() }
+    }
+
+    pub fn validate(&self) -> Result<(), LidarError> {
+        if !(self.submap_m.is_finite() && self.submap_m > 0.0) {
+            return Err(LidarError::InvalidParams(format!(
+                "submap_m must be a positive length, got {}",
+                self.submap_m
+            )));
+        }
+        if self.input_px == 0 || self.input_px > Self::MAX_PX {
+            return Err(LidarError::InvalidParams(format!(
+                "input_px must be in 1..={}, got {}",
+                Self::MAX_PX,
+                self.input_px
+            )));
+        }
+        if self.min_z.is_nan() || self.max_z.is_nan() || self.min_z > self.max_z {
+            return Err(LidarError::InvalidParams(format!(
+                "z range [{}, {}] is empty (min_z must not exceed max_z)",
+                self.min_z, self.max_z
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Where the points went. Each point is counted once, in the first bucket that applies, in the
+/// order `non_finite`, `ignored_class`, `z_filtered`, `out_of_square`, `kept`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BevStats {
+    pub points_in: usize,
+    /// Points that landed in a cell (whether or not they were the top-most there).
+    pub kept: usize,
+    pub ignored_class: usize,
+    pub out_of_square: usize,
+    pub z_filtered: usize,
+    pub non_finite: usize,
+    /// Cells that received a class.
+    pub occupied_cells: usize,
+}
+
+/// Projects a labelled cloud into a north-up semantic BEV (SPEC §3). `yaw_enu` is the heading
+/// of base_link's x axis in ENU radians (0 = east, CCW positive).
+pub fn bev_from_points(
+    cloud: &super::PointCloud,
+    yaw_enu: f64,
+    lut: &LabelLut,
+    params: &BevParams,
+) -> Result<(SemanticImage, BevStats), LidarError> {
+    params.validate()?;
+    if !yaw_enu.is_finite() {
+        return Err(LidarError::InvalidParams(format!("heading must be finite, got {yaw_enu}")));
+    }
+    let px = params.input_px;
+    let half = params.submap_m / 2.0;
+    let inv_cell = px as f64 / params.submap_m;
+    let (s, c) = yaw_enu.sin_cos();
+    let mut top = vec![f32::NEG_INFINITY; px * px];
+    let mut img = SemanticImage::empty(px, px);
+    let mut st = BevStats { points_in: cloud.len(), ..BevStats::default() };
+    let pxf = px as f64;
+    for (p, &label) in cloud.xyz.iter().zip(&cloud.labels) {
+        let [x, y, z] = *p;
+        if !(x.is_finite() && y.is_finite() && z.is_finite()) {
+            st.non_finite += 1;
+            continue;
+        }
+        let class = lut.class_of(label);
+        if class == UNKNOWN {
+            st.ignored_class += 1;
+            continue;
+        }
+        if z < params.min_z || z > params.max_z {
+            st.z_filtered += 1;
+            continue;
+        }
+        let (x, y) = (x as f64, y as f64);
+        let e = x * c - y * s;
+        let n = x * s + y * c;
+        // Continuous cell coordinates; the half-open ranges follow the module doc.
+        let u = (e + half) * inv_cell;
+        let v = (half - n) * inv_cell;
+        if !(u >= 0.0 && u < pxf && v >= 0.0 && v < pxf) {
+            st.out_of_square += 1;
+            continue;
+        }
+        let i = (v as usize) * px + (u as usize);
+        st.kept += 1;
+        if let (Some(t), Some(cell)) = (top.get_mut(i), img.data.get_mut(i)) {
+            if z > *t {
+                *t = z;
+                *cell = class;
+            }
+        }
+    }
+    st.occupied_cells = img.data.iter().filter(|&&v| v != UNKNOWN).count();
+    Ok((img, st))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lidar::PointCloud;
+    use crate::semantics::{BUILDING, ROAD, SIDEWALK, VEGETATION};
+    use std::f64::consts::{FRAC_PI_2, PI};
+
+    fn params(px: usize) -> BevParams {
+        BevParams { submap_m: 60.0, input_px: px, ..BevParams::default() }
+    }
+
+    fn cloud(points: &[([f32; 3], u32)]) -> PointCloud {
+        PointCloud { xyz: points.iter().map(|p| p.0).collect(), labels: points.iter().map(|p| p.1).collect() }
+    }
+
+    #[test]
+    fn facing_east_puts_forward_points_east() {
+        // 6 px of 10 m. A building 25 m ahead, a road 25 m to the left, a sidewalk behind.
+        let c = cloud(&[([25.0, 0.5, 0.0], 50), ([0.5, 25.0, -1.7], 40), ([-25.0, 0.5, -1.7], 48)]);
+        let (img, st) = bev_from_points(&c, 0.0, &LabelLut::default(), &params(6)).unwrap();
+        // Facing east: ahead = east (col 5), left = north (row 0), behind = west (col 0).
+        // (25, 0.5) → E 25, N 0.5 → col 5, row 2.
+        assert_eq!(img.get(5, 2), BUILDING);
+        assert_eq!(img.get(3, 0), ROAD);
+        assert_eq!(img.get(0, 2), SIDEWALK);
+        assert_eq!((st.kept, st.occupied_cells), (3, 3));
+        // Facing north: ahead = north, left = west.
+        let (img, _) = bev_from_points(&c, FRAC_PI_2, &LabelLut::default(), &params(6)).unwrap();
+        // (25, 0.5) → E −0.5, N 25 → col 2, row 0; (0.5, 25) → E −25 → col 0; behind → south.
+        assert_eq!(img.get(2, 0), BUILDING);
+        assert_eq!(img.get(0, 2), ROAD);
+        assert_eq!(img.get(2, 5), SIDEWALK);
+    }
+
+    #[test]
+    fn top_most_point_wins_and_ignored_classes_do_not_count() {
+        let c = cloud(&[
+            ([1.1, 1.3, -1.8], 40), // road
+            ([1.2, 1.1, 3.0], 70),  // tree above it: wins
+            ([1.1, 1.2, 5.0], 10),  // car (ignored) even higher: dropped before the test
+            ([1.3, 1.3, 45.0], 50), // far above max_z: filtered
+            ([1.0, 1.0, f32::NAN], 50),
+            ([40.0, 0.0, 0.0], 50),  // outside the square
+            ([-1.0, -1.0, 0.0], 48), // another cell
+        ]);
+        let (img, st) = bev_from_points(&c, 0.0, &LabelLut::default(), &params(60)).unwrap();
+        assert_eq!(img.get(31, 28), VEGETATION); // E 1.2, N 1.1 → col 31, row 28
+        assert_eq!(img.get(29, 31), SIDEWALK);
+        assert_eq!(
+            st,
+            BevStats {
+                points_in: 7,
+                kept: 3,
+                ignored_class: 1,
+                out_of_square: 1,
+                z_filtered: 1,
+                non_finite: 1,
+                occupied_cells: 2
+            }
+        );
+    }
+
+    #[test]
+    fn square_edges_are_half_open() {
+        // d = 60, 60 px of 1 m, facing east (E = x, N = y).
+        let c = cloud(&[
+            ([-30.0, 30.0, 0.0], 50), // west and north edge: inside, cell (0, 0)
+            ([30.0, 0.0, 0.0], 50),   // east edge: outside
+            ([0.0, -30.0, 0.0], 50),  // south edge: outside
+            ([0.0, 0.0, 0.0], 40),    // origin: cell (30, 30)
+        ]);
+        let (img, st) = bev_from_points(&c, 0.0, &LabelLut::default(), &params(60)).unwrap();
+        assert_eq!(img.get(0, 0), BUILDING);
+        assert_eq!(img.get(30, 30), ROAD);
+        assert_eq!((st.kept, st.out_of_square), (2, 2));
+    }
+
+    #[test]
+    fn ninety_degrees_rotates_the_image() {
+        let mut pts = Vec::new();
+        for i in 0..2000u32 {
+            let a = i as f32 * 0.7;
+            let r = (i % 97) as f32 * 0.4;
+            pts.push(([r * a.cos(), r * a.sin(), (i % 13) as f32 * 0.3], [40, 48, 50, 70][(i % 4) as usize]));
+        }
+        let c = cloud(&pts);
+        let lut = LabelLut::default();
+        let (a, _) = bev_from_points(&c, 0.3, &lut, &params(64)).unwrap();
+        let (b, _) = bev_from_points(&c, 0.3 + FRAC_PI_2, &lut, &params(64)).unwrap();
+        // +90°: (E, N) → (−N, E), i.e. cell (col, row) → (row, px − 1 − col).
+        let mut same = 0;
+        for r in 0..64 {
+            for col in 0..64 {
+                same += (a.get(col, r) == b.get(r, 63 - col)) as usize;
+            }
+        }
+        assert!(same >= 4096 - 10, "{same}");
+        let (c180, _) = bev_from_points(&c, 0.3 + PI, &lut, &params(64)).unwrap();
+        assert_ne!(c180, a);
+    }
+
+    #[test]
+    fn params_are_validated() {
+        let c = PointCloud::default();
+        let lut = LabelLut::default();
+        for p in [
+            BevParams { input_px: 0, ..BevParams::default() },
+            BevParams { submap_m: -1.0, ..BevParams::default() },
+            BevParams { submap_m: f64::NAN, ..BevParams::default() },
+            BevParams { min_z: 5.0, max_z: 1.0, ..BevParams::default() },
+            BevParams { input_px: 100_000, ..BevParams::default() },
+        ] {
+            assert_eq!(bev_from_points(&c, 0.0, &lut, &p).unwrap_err().code(), "invalid_params", "{p:?}");
+        }
+        assert!(bev_from_points(&c, f64::NAN, &lut, &BevParams::default()).is_err());
+        let (img, st) = bev_from_points(&c, 1.0, &lut, &BevParams::default()).unwrap();
+        assert_eq!((img.width, img.height, st.points_in), (128, 128, 0));
+    }
+
+    #[test]
+    fn custom_label_map() {
+        let map = LabelMap::from_pairs([(7, ROAD)]).unwrap();
+        let lut = LabelLut::from(&map);
+        assert_eq!(lut.class_of(7 | (9 << 16)), ROAD);
+        assert_eq!(lut.class_of(40), UNKNOWN);
+        let bad = LabelMap { map: [(3u16, 9u8)].into_iter().collect() };
+        assert_eq!(LabelLut::new(&bad).class_of(3), UNKNOWN);
+    }
+}

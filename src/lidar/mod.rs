@@ -1,0 +1,277 @@
+//! Labelled point-cloud submaps → north-up semantic BEV (SPEC §1–§3). Pure library: parsing,
+//! BEV projection and rendering; no HTTP, no SQL.
+//!
+//! Formats: PCD (`ascii`, `binary`, `binary_compressed`), SemanticKITTI (`.bin` + `.label`) and
+//! PLY (`ascii`, `binary_little_endian`). Every parser returns a [`ParsedCloud`] or a typed
+//! [`LidarError`] whose message names the problem; none panics on any input and none allocates
+//! from a header count before checking it against [`ParseOptions::max_points`] and the size of
+//! the payload actually present.
+//!
+//! Non-finite coordinates (NaN, ±inf, and F8 values beyond the f32 range) are **skipped and
+//! counted** ([`ParsedCloud::skipped_non_finite`]) rather than refused: organised PCL clouds mark
+//! missing returns with NaN, so refusing them would refuse most real organised scans.
+
+pub mod bev;
+pub mod kitti;
+pub mod lzf;
+pub mod pcd;
+pub mod ply;
+pub mod render;
+mod scalar;
+
+pub use bev::{bev_from_points, BevParams, BevStats, LabelLut};
+pub use kitti::{parse_kitti, write_kitti};
+pub use pcd::{parse_pcd, write_pcd, PcdEncoding};
+pub use ply::{parse_ply, write_ply, PlyEncoding};
+pub use render::{encode_index_png, render_color_png, PALETTE};
+
+use std::fmt;
+use std::str::FromStr;
+
+/// Default cap on the number of points in one upload.
+pub const DEFAULT_MAX_POINTS: usize = 2_000_000;
+/// Default cap on the decompressed size of a `binary_compressed` PCD payload (2 M points of
+/// up to 128 bytes each).
+pub const DEFAULT_MAX_DECOMPRESSED_BYTES: usize = 256 << 20;
+
+/// A labelled point cloud in `base_link` of its reference scan (x forward, y left, z up),
+/// metres. `labels[i]` is the raw label of `xyz[i]` (SemanticKITTI: class id in the low 16 bits).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PointCloud {
+    pub xyz: Vec<[f32; 3]>,
+    pub labels: Vec<u32>,
+}
+
+impl PointCloud {
+    pub fn with_capacity(n: usize) -> Self {
+        Self { xyz: Vec::with_capacity(n), labels: Vec::with_capacity(n) }
+    }
+
+    pub fn len(&self) -> usize {
+        self.xyz.len().min(self.labels.len())
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn push(&mut self, p: [f32; 3], label: u32) {
+        self.xyz.push(p);
+        self.labels.push(label);
+    }
+}
+
+/// What a parser returns: the finite points and how many non-finite ones it dropped.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ParsedCloud {
+    pub cloud: PointCloud,
+    /// Points dropped because x, y or z was NaN or infinite.
+    pub skipped_non_finite: usize,
+}
+
+/// Parser settings shared by all formats.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ParseOptions {
+    /// Name of the label field (PCD) or vertex property (PLY). Default `label`.
+    pub label_field: String,
+    /// Refuse inputs that declare (or hold) more points than this. Default 2,000,000.
+    pub max_points: usize,
+    /// Refuse `binary_compressed` PCD payloads that would decompress to more bytes than this.
+    pub max_decompressed_bytes: usize,
+}
+
+impl Default for ParseOptions {
+    fn default() -> Self {
+        Self {
+            label_field: "label".to_owned(),
+            max_points: DEFAULT_MAX_POINTS,
+            max_decompressed_bytes: DEFAULT_MAX_DECOMPRESSED_BYTES,
+        }
+    }
+}
+
+/// Upload formats, by the names an API accepts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum CloudFormat {
+    /// PCL `.pcd`, any of its three encodings (named in its own header).
+    Pcd,
+    /// SemanticKITTI `.bin` (float32 x y z remission) plus a separate `.label` (uint32).
+    Kitti,
+    /// `.ply`, ascii or binary_little_endian (named in its own header).
+    Ply,
+}
+
+impl CloudFormat {
+    pub const NAMES: [&'static str; 3] = ["pcd", "kitti", "ply"];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            CloudFormat::Pcd => "pcd",
+            CloudFormat::Kitti => "kitti",
+            CloudFormat::Ply => "ply",
+        }
+    }
+}
+
+impl fmt::Display for CloudFormat {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for CloudFormat {
+    type Err = LidarError;
+
+    /// Accepts `pcd`, `kitti` / `semantickitti` / `bin`, `ply` (case-insensitive).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "pcd" => Ok(CloudFormat::Pcd),
+            "kitti" | "semantickitti" | "semantic_kitti" | "bin" => Ok(CloudFormat::Kitti),
+            "ply" => Ok(CloudFormat::Ply),
+            _ => Err(LidarError::UnknownFormat(s.chars().take(64).collect())),
+        }
+    }
+}
+
+/// Everything that can be wrong with an uploaded cloud or a BEV request. Every variant is the
+/// client's fault (HTTP 400/422) except [`LidarError::Render`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum LidarError {
+    #[error("unknown point-cloud format `{0}` (expected pcd, kitti or ply)")]
+    UnknownFormat(String),
+    #[error("unknown or unsupported encoding: {0}")]
+    UnknownEncoding(String),
+    #[error("malformed header: {0}")]
+    BadHeader(String),
+    #[error("header/payload mismatch: {0}")]
+    HeaderMismatch(String),
+    #[error("missing {what} `{name}` (present: {present})")]
+    MissingField { what: &'static str, name: String, present: String },
+    #[error("truncated payload: {what}: need {needed} {unit}, got {got}")]
+    Truncated { what: String, needed: u64, got: u64, unit: &'static str },
+    #[error("the cloud declares or holds {points} points, more than the limit of {limit}")]
+    TooManyPoints { points: u64, limit: usize },
+    #[error("the compressed payload would decompress to {bytes} bytes, more than the limit of {limit}")]
+    TooLarge { bytes: u64, limit: usize },
+    #[error("label file holds {bytes} bytes but the scan has {points} points (expected {expected} bytes of uint32 labels)")]
+    LabelLength { bytes: u64, points: u64, expected: u64 },
+    #[error("malformed number `{token}` for {what}")]
+    MalformedNumber { what: String, token: String },
+    #[error("corrupt LZF data: {0}")]
+    Decompression(String),
+    #[error("format {0} needs a separate label file")]
+    MissingLabelFile(CloudFormat),
+    #[error("format {0} carries its labels inline; a separate label file is not accepted")]
+    UnexpectedLabelFile(CloudFormat),
+    #[error("invalid BEV parameters: {0}")]
+    InvalidParams(String),
+    #[error("cannot render image: {0}")]
+    Render(String),
+}
+
+impl LidarError {
+    /// A short stable code for API responses.
+    pub fn code(&self) -> &'static str {
+        match self {
+            LidarError::UnknownFormat(_) => "unknown_format",
+            LidarError::UnknownEncoding(_) => "unknown_encoding",
+            LidarError::BadHeader(_) => "bad_header",
+            LidarError::HeaderMismatch(_) => "header_mismatch",
+            LidarError::MissingField { .. } => "missing_field",
+            LidarError::Truncated { .. } => "truncated",
+            LidarError::TooManyPoints { .. } => "too_many_points",
+            LidarError::TooLarge { .. } => "too_large",
+            LidarError::LabelLength { .. } => "label_length",
+            LidarError::MalformedNumber { .. } => "malformed_number",
+            LidarError::Decompression(_) => "corrupt_compression",
+            LidarError::MissingLabelFile(_) => "missing_label_file",
+            LidarError::UnexpectedLabelFile(_) => "unexpected_label_file",
+            LidarError::InvalidParams(_) => "invalid_params",
+            LidarError::Render(_) => "render_failed",
+        }
+    }
+
+    /// Whether the error is the caller's fault (bad input) rather than ours.
+    pub fn is_client_error(&self) -> bool {
+        !matches!(self, LidarError::Render(_))
+    }
+}
+
+/// Parses an upload of the given format. `labels` is the `.label` file for KITTI and must be
+/// `None` for PCD and PLY, which carry labels inline.
+pub fn parse_cloud(
+    format: CloudFormat,
+    data: &[u8],
+    labels: Option<&[u8]>,
+    opts: &ParseOptions,
+) -> Result<ParsedCloud, LidarError> {
+    match (format, labels) {
+        (CloudFormat::Kitti, Some(l)) => parse_kitti(data, l, opts),
+        (CloudFormat::Kitti, None) => Err(LidarError::MissingLabelFile(format)),
+        (_, Some(_)) => Err(LidarError::UnexpectedLabelFile(format)),
+        (CloudFormat::Pcd, None) => parse_pcd(data, opts),
+        (CloudFormat::Ply, None) => parse_ply(data, opts),
+    }
+}
+
+/// Accumulates parsed points, dropping non-finite ones and counting them.
+pub(crate) struct CloudBuilder {
+    out: ParsedCloud,
+}
+
+impl CloudBuilder {
+    /// `declared` comes from a header: it is only trusted up to what the payload can hold.
+    pub(crate) fn new(declared: usize, payload_len: usize, min_bytes_per_point: usize) -> Self {
+        let cap = declared.min(payload_len / min_bytes_per_point.max(1));
+        Self { out: ParsedCloud { cloud: PointCloud::with_capacity(cap), skipped_non_finite: 0 } }
+    }
+
+    #[inline]
+    pub(crate) fn push(&mut self, x: f32, y: f32, z: f32, label: u32) {
+        if x.is_finite() && y.is_finite() && z.is_finite() {
+            self.out.cloud.xyz.push([x, y, z]);
+            self.out.cloud.labels.push(label);
+        } else {
+            self.out.skipped_non_finite += 1;
+        }
+    }
+
+    pub(crate) fn finish(self) -> ParsedCloud {
+        self.out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn format_names_parse() {
+        assert_eq!("PCD".parse::<CloudFormat>().unwrap(), CloudFormat::Pcd);
+        assert_eq!("semantickitti".parse::<CloudFormat>().unwrap(), CloudFormat::Kitti);
+        assert_eq!(" ply ".parse::<CloudFormat>().unwrap(), CloudFormat::Ply);
+        let e = "las".parse::<CloudFormat>().unwrap_err();
+        assert_eq!(e.code(), "unknown_format");
+        assert!(e.to_string().contains("las"));
+    }
+
+    #[test]
+    fn dispatch_checks_label_files() {
+        let opts = ParseOptions::default();
+        assert_eq!(
+            parse_cloud(CloudFormat::Kitti, &[], None, &opts),
+            Err(LidarError::MissingLabelFile(CloudFormat::Kitti))
+        );
+        assert_eq!(
+            parse_cloud(CloudFormat::Pcd, &[], Some(&[]), &opts),
+            Err(LidarError::UnexpectedLabelFile(CloudFormat::Pcd))
+        );
+        let c = PointCloud { xyz: vec![[1.0, 2.0, 3.0]], labels: vec![40] };
+        let (bin, lab) = write_kitti(&c);
+        assert_eq!(parse_cloud(CloudFormat::Kitti, &bin, Some(&lab), &opts).unwrap().cloud, c);
+        let pcd = write_pcd(&c, PcdEncoding::Binary);
+        assert_eq!(parse_cloud(CloudFormat::Pcd, &pcd, None, &opts).unwrap().cloud, c);
+        let ply = write_ply(&c, PlyEncoding::Ascii);
+        assert_eq!(parse_cloud(CloudFormat::Ply, &ply, None, &opts).unwrap().cloud, c);
+    }
+}

@@ -1,0 +1,261 @@
+//! Spatial index over a map's submap centres, built once per map and cached by the caller.
+//!
+//! SPEC §3 puts every map submap centre on a grid of multiples of `grid_m` (20 m), so the index
+//! is a compressed-row grid: the submaps sorted by (row, column), one offset per grid row of the
+//! bounding box. A rectangle query is one binary search per row and a contiguous walk, and the
+//! scoring code (see `stpe`) can share per-column and per-row integrals between all submaps of a
+//! column or row. Positions in the sorted order also index the per-thread scoring scratch, so
+//! neighbouring submaps of a row are neighbours in memory.
+
+use super::RefineError;
+
+/// How far (m) a centre may sit from its grid node and still count as on the grid.
+const ON_GRID_TOL_M: f64 = 1e-3;
+/// Upper bound on grid rows in a map's bounding box: 2^22 rows of 20 m is 84,000 km, so only
+/// garbage coordinates hit it, and it keeps the row table below 16 MiB.
+const MAX_ROWS: i64 = 1 << 22;
+/// Grid indices must stay well inside `i32` so that `ix ± reach` never overflows.
+const MAX_CELL_INDEX: f64 = (1u64 << 30) as f64;
+
+/// Grid index over the submap centres of one map (not serialised; rebuild it from the centres).
+#[derive(Debug, Clone)]
+pub struct MapIndex {
+    grid_m: f64,
+    /// Centre of each submap, by submap id (the index into the map's submap array).
+    centres: Vec<[f64; 2]>,
+    /// Grid row of the first row-table entry.
+    row0: i64,
+    /// `row_start[i]..row_start[i + 1]` are the positions of grid row `row0 + i`.
+    row_start: Vec<u32>,
+    /// Grid column of each position (sorted within a row).
+    cols: Vec<i32>,
+    /// Submap id of each position.
+    ids: Vec<u32>,
+    /// Position of each submap id.
+    pos_of: Vec<u32>,
+    col_min: i64,
+    col_max: i64,
+}
+
+impl MapIndex {
+    /// Builds the index. `centres[id]` is the (easting, northing) of submap `id` in the map CRS;
+    /// every centre must lie on a multiple of `grid_m` on both axes (SPEC §3). Several submaps on
+    /// one grid node are allowed.
+    pub fn new(centres: &[[f64; 2]], grid_m: f64) -> Result<Self, RefineError> {
+        if !(grid_m.is_finite() && grid_m > 0.0) {
+            return Err(RefineError::InvalidMap(format!("grid step must be a positive number, got {grid_m}")));
+        }
+        if centres.len() >= u32::MAX as usize {
+            return Err(RefineError::InvalidMap(format!("{} submaps is more than u32 ids allow", centres.len())));
+        }
+        let mut cells: Vec<(i64, i64, u32)> = Vec::with_capacity(centres.len());
+        for (id, c) in centres.iter().enumerate() {
+            let mut cell = [0i64; 2];
+            for axis in 0..2 {
+                let v = c[axis];
+                let i = (v / grid_m).round();
+                if !v.is_finite() || i.abs() > MAX_CELL_INDEX || (v - i * grid_m).abs() > ON_GRID_TOL_M {
+                    return Err(RefineError::InvalidMap(format!(
+                        "submap {id} centre ({}, {}) is not on the {grid_m} m grid",
+                        c[0], c[1]
+                    )));
+                }
+                cell[axis] = i as i64;
+            }
+            cells.push((cell[1], cell[0], id as u32));
+        }
+        cells.sort_unstable();
+        let (row0, rows) = match (cells.first(), cells.last()) {
+            (Some(a), Some(b)) => (a.0, b.0 - a.0 + 1),
+            _ => (0, 0),
+        };
+        if rows > MAX_ROWS {
+            return Err(RefineError::InvalidMap(format!(
+                "submap centres span {rows} grid rows (more than {MAX_ROWS}); are the coordinates metric?"
+            )));
+        }
+        let mut row_start = vec![0u32; rows as usize + 1];
+        for &(iy, _, _) in &cells {
+            row_start[(iy - row0) as usize + 1] += 1;
+        }
+        for i in 1..row_start.len() {
+            row_start[i] += row_start[i - 1];
+        }
+        let mut cols = Vec::with_capacity(cells.len());
+        let mut ids = Vec::with_capacity(cells.len());
+        let mut pos_of = vec![0u32; cells.len()];
+        let (mut col_min, mut col_max) = (i64::MAX, i64::MIN);
+        for (p, &(_, ix, id)) in cells.iter().enumerate() {
+            cols.push(ix as i32);
+            ids.push(id);
+            pos_of[id as usize] = p as u32;
+            col_min = col_min.min(ix);
+            col_max = col_max.max(ix);
+        }
+        Ok(Self { grid_m, centres: centres.to_vec(), row0, row_start, cols, ids, pos_of, col_min, col_max })
+    }
+
+    /// Number of submaps.
+    pub fn len(&self) -> usize {
+        self.centres.len()
+    }
+
+    /// True when the map has no submaps.
+    pub fn is_empty(&self) -> bool {
+        self.centres.is_empty()
+    }
+
+    /// Grid step in metres.
+    pub fn grid_m(&self) -> f64 {
+        self.grid_m
+    }
+
+    /// Centre of submap `id`, if it exists.
+    pub fn centre(&self, id: u32) -> Option<[f64; 2]> {
+        self.centres.get(id as usize).copied()
+    }
+
+    /// All centres by submap id.
+    pub fn centres(&self) -> &[[f64; 2]] {
+        &self.centres
+    }
+
+    /// The submap on the grid node nearest to `(e, n)`, if there is one (the lowest id if several).
+    pub fn at_node(&self, e: f64, n: f64) -> Option<u32> {
+        let (ix, iy) = ((e / self.grid_m).round(), (n / self.grid_m).round());
+        if !(ix.abs() <= MAX_CELL_INDEX && iy.abs() <= MAX_CELL_INDEX) {
+            return None;
+        }
+        let (base, cols) = self.row(iy as i64);
+        let k = cols.partition_point(|&c| i64::from(c) < ix as i64);
+        (cols.get(k).copied().map(i64::from) == Some(ix as i64)).then(|| self.ids[base + k])
+    }
+
+    /// Ids of the submaps whose centre is within `radius` (Euclidean, inclusive) of `(e, n)`, ascending.
+    pub fn within(&self, e: f64, n: f64, radius: f64) -> Vec<u32> {
+        let mut out = Vec::new();
+        if !(e.is_finite() && n.is_finite() && radius.is_finite() && radius >= 0.0) {
+            return out;
+        }
+        let Some((iy0, iy1)) = self.row_span(n - radius, n + radius) else { return out };
+        let Some((ix0, ix1)) = self.col_span(e - radius, e + radius) else { return out };
+        for iy in iy0..=iy1 {
+            let (base, cols) = self.row(iy);
+            let start = cols.partition_point(|&c| i64::from(c) < ix0);
+            for (k, &c) in cols[start..].iter().enumerate() {
+                if i64::from(c) > ix1 {
+                    break;
+                }
+                let id = self.ids[base + start + k];
+                let q = self.centres[id as usize];
+                if (q[0] - e).powi(2) + (q[1] - n).powi(2) <= radius * radius {
+                    out.push(id);
+                }
+            }
+        }
+        out.sort_unstable();
+        out
+    }
+
+    /// Grid rows whose node lies in `[lo, hi]`, clamped to the map; `None` when empty.
+    pub(crate) fn row_span(&self, lo: f64, hi: f64) -> Option<(i64, i64)> {
+        if self.row_start.len() < 2 {
+            return None;
+        }
+        let last = self.row0 + self.row_start.len() as i64 - 2;
+        span(lo, hi, self.grid_m, self.row0, last)
+    }
+
+    /// Grid columns whose node lies in `[lo, hi]`, clamped to the map; `None` when empty.
+    pub(crate) fn col_span(&self, lo: f64, hi: f64) -> Option<(i64, i64)> {
+        if self.ids.is_empty() {
+            return None;
+        }
+        span(lo, hi, self.grid_m, self.col_min, self.col_max)
+    }
+
+    /// The positions of grid row `iy`: `(first position, columns)`.
+    #[inline]
+    pub(crate) fn row(&self, iy: i64) -> (usize, &[i32]) {
+        let i = iy - self.row0;
+        if i < 0 || i + 1 >= self.row_start.len() as i64 {
+            return (0, &[]);
+        }
+        let (a, b) = (self.row_start[i as usize] as usize, self.row_start[i as usize + 1] as usize);
+        (a, &self.cols[a..b])
+    }
+
+    /// Position (in the sorted order) of submap `id`; `id` must be valid.
+    #[inline]
+    pub(crate) fn pos_of(&self, id: u32) -> usize {
+        self.pos_of[id as usize] as usize
+    }
+
+    /// Submap id at position `p`.
+    #[inline]
+    pub(crate) fn id_at(&self, p: usize) -> u32 {
+        self.ids[p]
+    }
+}
+
+/// Integer grid indices `i` with `i·g ∈ [lo, hi]`, clamped to `[min, max]`.
+fn span(lo: f64, hi: f64, g: f64, min: i64, max: i64) -> Option<(i64, i64)> {
+    if !(lo.is_finite() && hi.is_finite()) {
+        return None;
+    }
+    // `as` saturates, and the clamp below brings far-off values back to the map.
+    let a = ((lo / g).ceil() as i64).max(min);
+    let b = ((hi / g).floor() as i64).min(max);
+    (a <= b).then_some((a, b))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cross() -> MapIndex {
+        // A plus sign of 5 submaps around (100, 200), ids in scrambled order, plus a duplicate node.
+        MapIndex::new(&[[120.0, 200.0], [100.0, 200.0], [100.0, 220.0], [80.0, 200.0], [100.0, 180.0], [100.0, 200.0]], 20.0)
+            .unwrap()
+    }
+
+    #[test]
+    fn within_finds_exactly_the_disc() {
+        let m = cross();
+        assert_eq!(m.len(), 6);
+        assert_eq!(m.within(100.0, 200.0, 0.0), vec![1, 5]);
+        assert_eq!(m.within(100.0, 200.0, 20.0), vec![0, 1, 2, 3, 4, 5]);
+        assert_eq!(m.within(100.0, 200.0, 19.999), vec![1, 5]);
+        assert_eq!(m.within(110.0, 210.0, 15.0), vec![0, 1, 2, 5]);
+        assert!(m.within(1e6, 1e6, 100.0).is_empty());
+    }
+
+    #[test]
+    fn at_node_and_rows() {
+        let m = cross();
+        assert_eq!(m.at_node(121.0, 199.0), Some(0));
+        assert_eq!(m.at_node(100.0, 200.0), Some(1));
+        assert_eq!(m.at_node(140.0, 200.0), None);
+        let (_, row) = m.row(10);
+        assert_eq!(row, &[4, 5, 5, 6]);
+        assert_eq!(m.row(9).1.len(), 1);
+        assert!(m.row(12).1.is_empty());
+        assert_eq!(m.row_span(150.0, 1e9), Some((9, 11)));
+        assert_eq!(m.col_span(-1e300, 85.0), Some((4, 4)));
+        assert_eq!(m.col_span(101.0, 119.0), None);
+    }
+
+    #[test]
+    fn refuses_bad_maps() {
+        assert!(MapIndex::new(&[[10.0, 0.0]], 20.0).is_err());
+        assert!(MapIndex::new(&[[f64::NAN, 0.0]], 20.0).is_err());
+        assert!(MapIndex::new(&[[0.0, 0.0]], 0.0).is_err());
+        assert!(MapIndex::new(&[[0.0, 0.0], [0.0, 1e9]], 20.0).is_err());
+        let empty = MapIndex::new(&[], 20.0).unwrap();
+        assert!(empty.is_empty());
+        assert!(empty.within(0.0, 0.0, 100.0).is_empty());
+        assert_eq!(empty.row_span(0.0, 100.0), None);
+        // UTM-sized coordinates on the grid are fine.
+        assert!(MapIndex::new(&[[500_020.0, 5_400_000.0]], 20.0).is_ok());
+    }
+}

@@ -1,0 +1,3 @@
+//! Simulator: an OpenStreetMap world and its satellite-view semantic raster.
+
+pub mod cli;
