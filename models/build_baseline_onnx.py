@@ -1,10 +1,13 @@
 #!/usr/bin/env python3
-"""Builds the non-learned baseline encoder `baseline-pyramid-pool-v1.onnx` (SPEC §4 contract).
+"""Builds the non-learned baseline encoder `baseline-pyramid-pool-v2.onnx` (SPEC §4 contract).
 
 Descriptor: per-class average pooling of the one-hot input on 1x1, 2x2, 4x4 and 8x8 grids,
 each level weighted by 1/g so that every level carries a similar share of the norm, concatenated,
 centred (the descriptor's own mean is subtracted, so the dot product of two descriptors is their
 Pearson correlation) and L2-normalised.
+
+Only the disc inscribed in the square is pooled: a heading-up BEV rotated north-up by an arbitrary
+heading holds data only there, so masking the corners on both views keeps them comparable.
 
 Channel 0 (unknown/empty) is left out: on the LiDAR side it means "no point seen", on the map side
 "none of the four classes", so it is not evidence shared by both views.
@@ -31,7 +34,11 @@ def build() -> onnx.ModelProto:
     inits.append(numpy_helper.from_array(np.array([1], dtype=np.int64), "starts"))
     inits.append(numpy_helper.from_array(np.array([5], dtype=np.int64), "ends"))
     inits.append(numpy_helper.from_array(np.array([1], dtype=np.int64), "axes"))
-    nodes.append(helper.make_node("Slice", ["input", "starts", "ends", "axes"], ["classes"]))
+    nodes.append(helper.make_node("Slice", ["input", "starts", "ends", "axes"], ["unmasked"]))
+    centre = (np.arange(INPUT_PX, dtype=np.float64) + 0.5) - INPUT_PX / 2
+    disc = (centre[None, :] ** 2 + centre[:, None] ** 2) <= (INPUT_PX / 2) ** 2
+    inits.append(numpy_helper.from_array(disc.astype(np.float32)[None, None], "disc"))
+    nodes.append(helper.make_node("Mul", ["unmasked", "disc"], ["classes"]))
     level_outputs = []
     for g in GRIDS:
         k = INPUT_PX // g
@@ -59,7 +66,7 @@ def build() -> onnx.ModelProto:
     model = helper.make_model(
         graph,
         producer_name="l2rsi",
-        producer_version="baseline-v1",
+        producer_version="baseline-v2",
         opset_imports=[helper.make_opsetid("", 17)],
     )
     model.ir_version = 8
@@ -71,7 +78,7 @@ def build() -> onnx.ModelProto:
             "l2rsi.submap_m": str(SUBMAP_M),
             "l2rsi.descriptor_dim": str(dim),
             "l2rsi.input_encoding": "onehot",
-            "l2rsi.name": "baseline-pyramid-pool-v1",
+            "l2rsi.name": "baseline-pyramid-pool-v2",
         },
     )
     onnx.checker.check_model(model)
@@ -79,6 +86,6 @@ def build() -> onnx.ModelProto:
 
 
 if __name__ == "__main__":
-    out = sys.argv[1] if len(sys.argv) > 1 else "models/baseline-pyramid-pool-v1.onnx"
+    out = sys.argv[1] if len(sys.argv) > 1 else "models/baseline-pyramid-pool-v2.onnx"
     onnx.save(build(), out)
     print(f"wrote {out}")

@@ -117,7 +117,7 @@ impl Default for OrtConfig {
 }
 impl Default for EncoderConfig {
     fn default() -> Self {
-        Self { model: "models/baseline-pyramid-pool-v1.onnx".into(), threads: 2, batch_size: 32 }
+        Self { model: "models/baseline-pyramid-pool-v2.onnx".into(), threads: 2, batch_size: 32 }
     }
 }
 impl Default for IndexConfig {

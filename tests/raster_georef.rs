@@ -160,12 +160,15 @@ fn geotiff_refuses_bad_georeference() {
     let dir = tempfile::tempdir().unwrap();
     let p = |n: &str| dir.path().join(n);
 
-    write_tiff(&p("rot.tif"), &Tags {
-        #[rustfmt::skip]
+    write_tiff(
+        &p("rot.tif"),
+        &Tags {
+            #[rustfmt::skip]
         matrix: Some(vec![0.5, 0.1, 0.0, E0, 0.1, -0.5, 0.0, N0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]),
-        keys: Some(geokeys(1, 32632)),
-        ..Default::default()
-    });
+            keys: Some(geokeys(1, 32632)),
+            ..Default::default()
+        },
+    );
     expect_georef(geotiff::read(p("rot.tif")), "rotated");
 
     write_tiff(&p("nogeo.tif"), &Tags { keys: Some(geokeys(1, 32632)), ..Default::default() });
@@ -217,8 +220,12 @@ fn geotiff_refuses_wrong_pixel_formats_and_corrupt_files() {
 
     // Truncated after the header of a valid file.
     let good = dir.path().join("good.tif");
-    geotiff::write_with(&sample_raster(), &good, geotiff::WriteOptions { deflate: false, pixel_is_point: false })
-        .unwrap();
+    geotiff::write_with(
+        &sample_raster(),
+        &good,
+        geotiff::WriteOptions { deflate: false, pixel_is_point: false },
+    )
+    .unwrap();
     let bytes = std::fs::read(&good).unwrap();
     let path = dir.path().join("trunc.tif");
     std::fs::write(&path, &bytes[..20]).unwrap();
@@ -231,7 +238,15 @@ fn geotiff_refuses_wrong_pixel_formats_and_corrupt_files() {
 }
 
 /// Writes a PNG with the png crate directly (any colour type / depth).
-fn write_png(path: &Path, w: u32, h: u32, color: png::ColorType, depth: png::BitDepth, pal: Option<Vec<u8>>, data: &[u8]) {
+fn write_png(
+    path: &Path,
+    w: u32,
+    h: u32,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    pal: Option<Vec<u8>>,
+    data: &[u8],
+) {
     let mut enc = png::Encoder::new(BufWriter::new(File::create(path).unwrap()), w, h);
     enc.set_color(color);
     enc.set_depth(depth);
@@ -264,7 +279,10 @@ fn png_world_file_round_trip_maps_pixel_centres() {
     let wf = dir.path().join("other.wld");
     std::fs::write(&wf, "1.0\n0.0\n0.0\n-1.0\n300000.5\n6200000.5\n").unwrap();
     let r = rpng::read(&path, Some(&wf), 32734).unwrap();
-    assert_eq!(r.transform, GeoTransform { origin_e: 300_000.0, origin_n: 6_200_001.0, pixel_w: 1.0, pixel_h: 1.0 });
+    assert_eq!(
+        r.transform,
+        GeoTransform { origin_e: 300_000.0, origin_n: 6_200_001.0, pixel_w: 1.0, pixel_h: 1.0 }
+    );
     assert!(close(r.transform.pixel_centre(0.0, 0.0), (300_000.5, 6_200_000.5)));
     assert_eq!(r.crs, UtmCrs { zone: 34, north: false });
 }

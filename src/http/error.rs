@@ -87,3 +87,7 @@ pub fn body_error(e: axum::Error) -> ApiError {
         ApiError::new(ErrorKind::BadRequest, "bad_body", format!("cannot read the request body: {text}"))
     }
 }
+
+pub fn body_error_too_large() -> ApiError {
+    ApiError::new(ErrorKind::PayloadTooLarge, "payload_too_large", "the request body exceeds the size limit")
+}

@@ -1,6 +1,6 @@
 //! Map routes, single-query localisation and health checks.
 
-use super::error::{body_error, ApiError, ErrorBody};
+use super::error::{body_error, body_error_too_large, ApiError, ErrorBody};
 use super::AppState;
 use crate::app::error::ErrorKind;
 use crate::app::localize::{Heading, LocalizeResult, RankedSubmap};
@@ -189,6 +189,12 @@ pub struct LocalizeJson {
 
 /// Reads a request body fully, as bytes, within the configured limit.
 pub async fn body_bytes(req: Request, limit: usize) -> Result<bytes::Bytes, ApiError> {
+    // Refuse a declared oversize body before reading any of it.
+    let declared =
+        req.headers().get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
+    if declared.is_some_and(|n| n > limit as u64) {
+        return Err(body_error_too_large());
+    }
     axum::body::to_bytes(req.into_body(), limit).await.map_err(body_error)
 }
 

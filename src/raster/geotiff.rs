@@ -77,9 +77,11 @@ pub fn read(path: impl AsRef<Path>) -> Result<SemanticRaster, RasterError> {
                 "{p}: {num_samples} bands; a semantic raster must have exactly one band of class indices"
             )))
         }
-        other => return Err(RasterError::Format(format!(
+        other => {
+            return Err(RasterError::Format(format!(
             "{p}: colour type {other:?} has more than one band; a semantic raster must be single-band uint8"
-        ))),
+        )))
+        }
     }
     let photometric =
         dec.find_tag_unsigned::<u16>(Tag::PhotometricInterpretation).map_err(|e| tiff_err(path, e))?;

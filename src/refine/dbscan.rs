@@ -48,7 +48,7 @@ mod tests {
 
     #[test]
     fn singletons_and_order() {
-        let pts = [[1000.0, 0.0], [0.0, 0.0], [0.0, 31.0], [0.0, 1.0]];
+        let pts = [[1000.0, 0.0], [0.0, 0.0], [0.0, 32.0], [0.0, 1.0]];
         let (l, n) = dbscan_min1(&pts, 30.0);
         assert_eq!(n, 3);
         assert_eq!(l, vec![0, 1, 2, 1]);

@@ -173,7 +173,10 @@ mod tests {
         for (mu, sigma, lo, hi) in cases {
             let exact = gauss_integral(mu, sigma, lo, hi);
             let num = simpson(|x: f64| (-(x - mu).powi(2) / (2.0 * sigma * sigma)).exp(), lo, hi, 20_000);
-            assert!((exact - num).abs() <= 1e-9 * num.abs().max(1e-300), "{mu} {sigma} {lo} {hi}: {exact} vs {num}");
+            assert!(
+                (exact - num).abs() <= 1e-9 * num.abs().max(1e-300),
+                "{mu} {sigma} {lo} {hi}: {exact} vs {num}"
+            );
         }
         // The whole line gives σ√(2π); the centred ±3σ square gives erf(3/√2) of it.
         let full = gauss_integral(0.0, 10.0, -1e4, 1e4);

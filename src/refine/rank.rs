@@ -55,9 +55,10 @@ impl TopN {
 /// Best score among items whose centre is farther than `dist` from `top` (0 when there is none).
 /// Two places more than `2r` apart cannot both be within `r` of the truth, so such a rival is a
 /// genuinely different hypothesis about where the vehicle is.
-pub(crate) fn rival<'a>(items: impl Iterator<Item = &'a Scored>, top: [f64; 2], dist: f64) -> f64 {
+pub(crate) fn rival(items: impl IntoIterator<Item = Scored>, top: [f64; 2], dist: f64) -> f64 {
     let d2 = dist * dist;
     items
+        .into_iter()
         .filter(|s| (s.centre[0] - top[0]).powi(2) + (s.centre[1] - top[1]).powi(2) > d2)
         .fold(0.0, |m, s| m.max(s.score))
 }
@@ -86,7 +87,14 @@ mod tests {
     #[test]
     fn order_is_score_then_similarity_then_id() {
         let mut t = TopN::new(4);
-        for x in [s(5, 1.0, None), s(4, 2.0, None), s(3, 1.0, Some(0.2)), s(2, 1.0, Some(0.9)), s(1, 1.0, None), s(0, 0.5, Some(1.0))] {
+        for x in [
+            s(5, 1.0, None),
+            s(4, 2.0, None),
+            s(3, 1.0, Some(0.2)),
+            s(2, 1.0, Some(0.9)),
+            s(1, 1.0, None),
+            s(0, 0.5, Some(1.0)),
+        ] {
             t.push(x);
         }
         let ids: Vec<u32> = t.into_vec().iter().map(|x| x.id).collect();
@@ -96,8 +104,8 @@ mod tests {
     #[test]
     fn rival_skips_the_neighbourhood() {
         let items = [s(0, 3.0, None), s(1, 2.0, None), s(2, 1.0, None)];
-        assert_eq!(rival(items.iter(), [0.0, 0.0], 60.0), 2.0);
-        assert_eq!(rival(items.iter(), [0.0, 0.0], 100.0), 1.0);
-        assert_eq!(rival(items.iter(), [0.0, 0.0], 1000.0), 0.0);
+        assert_eq!(rival(items.iter().copied(), [0.0, 0.0], 60.0), 2.0);
+        assert_eq!(rival(items.iter().copied(), [0.0, 0.0], 100.0), 1.0);
+        assert_eq!(rival(items.iter().copied(), [0.0, 0.0], 1000.0), 0.0);
     }
 }

@@ -43,10 +43,15 @@ impl MapIndex {
     /// one grid node are allowed.
     pub fn new(centres: &[[f64; 2]], grid_m: f64) -> Result<Self, RefineError> {
         if !(grid_m.is_finite() && grid_m > 0.0) {
-            return Err(RefineError::InvalidMap(format!("grid step must be a positive number, got {grid_m}")));
+            return Err(RefineError::InvalidMap(format!(
+                "grid step must be a positive number, got {grid_m}"
+            )));
         }
         if centres.len() >= u32::MAX as usize {
-            return Err(RefineError::InvalidMap(format!("{} submaps is more than u32 ids allow", centres.len())));
+            return Err(RefineError::InvalidMap(format!(
+                "{} submaps is more than u32 ids allow",
+                centres.len()
+            )));
         }
         let mut cells: Vec<(i64, i64, u32)> = Vec::with_capacity(centres.len());
         for (id, c) in centres.iter().enumerate() {
@@ -215,8 +220,11 @@ mod tests {
 
     fn cross() -> MapIndex {
         // A plus sign of 5 submaps around (100, 200), ids in scrambled order, plus a duplicate node.
-        MapIndex::new(&[[120.0, 200.0], [100.0, 200.0], [100.0, 220.0], [80.0, 200.0], [100.0, 180.0], [100.0, 200.0]], 20.0)
-            .unwrap()
+        MapIndex::new(
+            &[[120.0, 200.0], [100.0, 200.0], [100.0, 220.0], [80.0, 200.0], [100.0, 180.0], [100.0, 200.0]],
+            20.0,
+        )
+        .unwrap()
     }
 
     #[test]

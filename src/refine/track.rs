@@ -118,7 +118,8 @@ mod tests {
             seen.push(t.align.theta);
         }
         let mean = |a: usize, b: usize| {
-            let (s, c) = (a..b).fold((0.0, 0.0), |(s, c), i| (s + (0.01 * i as f64).sin(), c + (0.01 * i as f64).cos()));
+            let (s, c) = (a..b)
+                .fold((0.0, 0.0), |(s, c), i| (s + (0.01 * i as f64).sin(), c + (0.01 * i as f64).cos()));
             f64::atan2(s, c)
         };
         // s = 0, 5, 10, 15: the first query's value; s = 20 completes segment 0 (queries 0..=3).
@@ -172,7 +173,11 @@ mod tests {
             if i > 0 {
                 truth = [truth[0] + 5.0 * heading.cos(), truth[1] + 5.0 * heading.sin()];
             }
-            let o = pose(origin[0] + c0 * truth[0] - s0 * truth[1], origin[1] + s0 * truth[0] + c0 * truth[1], heading - theta0);
+            let o = pose(
+                origin[0] + c0 * truth[0] - s0 * truth[1],
+                origin[1] + s0 * truth[0] + c0 * truth[1],
+                heading - theta0,
+            );
             t.advance(o, heading, 20.0);
             assert!((t.pos[0] - truth[0]).abs() < 1e-9 && (t.pos[1] - truth[1]).abs() < 1e-9, "query {i}");
         }
@@ -200,7 +205,11 @@ mod tests {
                 truth = [truth[0] + 5.0 * heading.cos(), truth[1] + 5.0 * heading.sin()];
             }
             let mag = heading + rng.random_range(-10f64..10.0).to_radians();
-            t.advance(pose(c0 * truth[0] - s0 * truth[1], s0 * truth[0] + c0 * truth[1], heading - theta0), mag, 20.0);
+            t.advance(
+                pose(c0 * truth[0] - s0 * truth[1], s0 * truth[0] + c0 * truth[1], heading - theta0),
+                mag,
+                20.0,
+            );
             let err = (t.pos[0] - truth[0]).hypot(t.pos[1] - truth[1]);
             worst = worst.max(err);
             if t.align.completed {

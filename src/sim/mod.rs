@@ -1,3 +1,15 @@
-//! Simulator: an OpenStreetMap world and its satellite-view semantic raster.
+//! Simulator: a 2.5D world built from OpenStreetMap and its satellite-view semantic raster.
+//!
+//! [`world`] holds the geometry (reused by LiDAR simulation) and the drivable road graph,
+//! [`satellite`] paints it from above with the flaws of a real segmentation, [`gap`] changes it
+//! between map time and drive time, [`cli`] is `l2rsi sim …`.
 
 pub mod cli;
+pub mod draw;
+pub mod gap;
+pub mod index;
+pub mod noise;
+pub mod osm;
+pub mod preview;
+pub mod satellite;
+pub mod world;

@@ -1,0 +1,450 @@
+//! End-to-end tests of `refine::step`.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::synth::{self, CandidateModel, SensorModel};
+use super::*;
+
+fn cand(map: &MapIndex, id: u32, sim: f32) -> Candidate {
+    Candidate { submap: id, centre: map.centre(id).unwrap(), similarity: sim }
+}
+
+fn query(seq: u64, x: f64, candidates: &[Candidate]) -> QueryInput<'_> {
+    QueryInput { seq, mag_yaw: 0.0, odom: OdomPose { x, y: 0.0, yaw: 0.0 }, candidates }
+}
+
+/// Two parallel streets 1 km apart, x = 0..=2000, on the 20 m grid: ids 0..=100 on y = 0,
+/// 101..=201 on y = 1000.
+fn two_streets() -> MapIndex {
+    let mut c: Vec<[f64; 2]> = (0..=100).map(|i| [20.0 * i as f64, 0.0]).collect();
+    c.extend((0..=100).map(|i| [20.0 * i as f64, 1000.0]));
+    MapIndex::new(&c, 20.0).unwrap()
+}
+
+#[test]
+fn none_keeps_the_similarity_ranking() {
+    let map = two_streets();
+    let c: Vec<Candidate> =
+        [150u32, 3, 60, 7].iter().enumerate().map(|(i, &id)| cand(&map, id, 0.9 - i as f32 * 0.1)).collect();
+    let p = RefineParams { top_n: 3, ..Default::default() };
+    let mut s = SessionState::new(Refiner::None, 1);
+    let out = step(&mut s, &map, &p, &query(0, 0.0, &c)).unwrap();
+    assert_eq!(out.ranking.iter().map(|r| r.submap).collect::<Vec<_>>(), vec![150, 3, 60]);
+    assert_eq!(out.ranking[0].share, None);
+    assert_eq!(out.ranking[1].score, f64::from(c[1].similarity));
+    let e = out.estimate.unwrap();
+    assert_eq!(e.position, map.centre(150).unwrap());
+    assert_eq!(e.cov, [[300.0, 0.0], [0.0, 300.0]]);
+    assert!(!out.trusted);
+}
+
+/// Straight drive along the y = 0 street with perfect odometry, one query per grid node: each
+/// query's true candidate is its own node, a decoy sits on the other street at a random place.
+/// Shifting by the track difference must stack every true component exactly on the current node.
+#[test]
+fn straight_drive_stacks_the_shifted_mixtures_at_the_truth() {
+    let map = two_streets();
+    let p = RefineParams { k: 2, lambda: 1.0, ..Default::default() };
+    let mut s = SessionState::new(Refiner::Stpe, 1);
+    let mut last = None;
+    for t in 0..12u64 {
+        let truth = 10 + t as u32;
+        let decoy = 101 + ((t * 37) % 101) as u32;
+        let c = [cand(&map, decoy, 0.9), cand(&map, truth, 0.8)];
+        last = Some(step(&mut s, &map, &p, &query(t, 20.0 * t as f64, &c)).unwrap());
+    }
+    let out = last.unwrap();
+    let FilterState::Stpe(st) = &s.filter else { panic!() };
+    // 12 queries × 20 m = 220 m < 250 m: all in the window, all used (λ = 1).
+    assert_eq!((out.window_queries, out.used_queries), (12, 12));
+    let used: Vec<usize> = (0..12).collect();
+    let comps = stpe::shifted(&st.window, &used);
+    let truth_now = map.centre(21).unwrap();
+    let stacked: Vec<_> = comps.iter().filter(|c| c.mu[1].abs() < 500.0).collect();
+    assert_eq!(stacked.len(), 12);
+    for c in &stacked {
+        assert!((c.mu[0] - truth_now[0]).abs() < 1e-9 && c.mu[1].abs() < 1e-9, "{:?}", c.mu);
+        assert_eq!((c.a, c.sigma), (0.5, [10.0, 10.0]));
+    }
+    assert_eq!(out.ranking[0].submap, 21);
+    // Stacked singletons of weight 1/2 give the square mean ½·(10√(π/2)·2·erf(3/√2))²/3600 · ...
+    // averaged over 12 queries (the decoys do not stack, and are 1 km away).
+    let ax = synth_axis(10.0, 30.0);
+    let want = 0.5 * ax * ax / 3600.0;
+    assert!((out.ranking[0].score - want).abs() < 1e-12 * want, "{} vs {want}", out.ranking[0].score);
+    let e = out.estimate.unwrap();
+    assert!((e.position[0] - truth_now[0]).abs() < 1e-9 && e.position[1].abs() < 1e-9);
+    assert!(e.cov[0][0] > 50.0 && e.cov[0][0] < 100.0, "{:?}", e.cov);
+    assert!(out.trusted);
+    // Exactly the submaps within reach (r + 5σ = 80 m per axis) of a component are scored.
+    let in_reach = map
+        .centres()
+        .iter()
+        .filter(|u| comps.iter().any(|c| (u[0] - c.mu[0]).abs() <= 80.0 && (u[1] - c.mu[1]).abs() <= 80.0))
+        .count();
+    assert_eq!(out.scored, in_reach);
+    assert!(in_reach < map.len() / 2);
+    assert!(out.margin.unwrap() > 5.0, "{:?}", out.margin);
+    assert_eq!(out.ranking[0].similarity, Some(0.8));
+}
+
+fn synth_axis(sigma: f64, r: f64) -> f64 {
+    mixture::gauss_integral(0.0, sigma, -r, r)
+}
+
+/// Database scope agrees with candidates scope on the candidates and with a brute-force sum over
+/// the whole map, and misses no submap with a noticeable score.
+#[test]
+fn database_scope_matches_brute_force() {
+    let sm = synth::road_map(3000, 5);
+    let map = MapIndex::new(&sm.centres, synth::GRID_M).unwrap();
+    let route = synth::drive(&sm, 40, 5, 5);
+    let sens = synth::sensors(
+        &route,
+        &SensorModel { odom_rotation: 0.4, yaw_noise: 0.0, xy_noise: 0.0, mag_noise: 0.0 },
+        5,
+    );
+    let model = CandidateModel { c: 100, k: 30, p_hit: 0.7, p_top1: 0.4, neighbours: 3 };
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let pd = RefineParams { top_n: 10_000, ..Default::default() };
+    let pc = RefineParams { scope: Scope::Candidates, ..pd.clone() };
+    let (mut sd, mut sc) = (SessionState::new(Refiner::Stpe, 0), SessionState::new(Refiner::Stpe, 0));
+    for (t, (pose, (odom, mag))) in route.iter().zip(&sens).enumerate() {
+        let c = synth::candidates(&map, pose.pos, &model, &mut rng);
+        let q = QueryInput { seq: t as u64, mag_yaw: *mag, odom: *odom, candidates: &c };
+        let od = step(&mut sd, &map, &pd, &q).unwrap();
+        let oc = step(&mut sc, &map, &pc, &q).unwrap();
+        if t < 39 {
+            continue;
+        }
+        // Candidates scope ranks exactly the candidates, with the database scope's scores.
+        assert_eq!(oc.ranking.len(), 100);
+        for r in &oc.ranking {
+            let d = od.ranking.iter().find(|x| x.submap == r.submap).unwrap();
+            assert!((d.score - r.score).abs() <= 1e-12 * r.score.max(1e-300), "{} {}", d.score, r.score);
+            assert_eq!(d.similarity, r.similarity);
+        }
+        // Brute force: every used component against every map submap, no truncation.
+        let FilterState::Stpe(st) = &sd.filter else { panic!() };
+        let used = stpe::subsample(st.window.len(), pd.lambda);
+        let comps = stpe::shifted(&st.window, &used);
+        let norm = 1.0 / (used.len() as f64 * 3600.0);
+        let brute: Vec<f64> = (0..map.len() as u32)
+            .map(|id| {
+                let [u, v] = map.centre(id).unwrap();
+                comps
+                    .iter()
+                    .map(|c| {
+                        c.a * mixture::gauss_integral(c.mu[0], c.sigma[0], u - 30.0, u + 30.0)
+                            * mixture::gauss_integral(c.mu[1], c.sigma[1], v - 30.0, v + 30.0)
+                    })
+                    .sum::<f64>()
+                    * norm
+            })
+            .collect();
+        let max = brute.iter().cloned().fold(0.0, f64::max);
+        assert!((od.ranking[0].score - max).abs() < 1e-6 * max);
+        for r in &od.ranking {
+            assert!((r.score - brute[r.submap as usize]).abs() < 1e-6 * max);
+        }
+        let missing = brute
+            .iter()
+            .enumerate()
+            .filter(|(id, &b)| b > 1e-5 * max && !od.ranking.iter().any(|r| r.submap as usize == *id))
+            .count();
+        assert_eq!(missing, 0);
+        let total: f64 = od.ranking.iter().map(|r| r.score).sum();
+        let share: f64 = od.ranking.iter().map(|r| r.share.unwrap()).sum();
+        assert!(od.ranking.len() == od.scored && (share - 1.0).abs() < 1e-9 && total > 0.0);
+    }
+}
+
+#[test]
+fn errors_leave_the_state_unchanged() {
+    let map = two_streets();
+    let p = RefineParams::default();
+    let mut s = SessionState::new(Refiner::Stpe, 3);
+    let good = [cand(&map, 5, 0.9), cand(&map, 6, 0.8)];
+    step(&mut s, &map, &p, &query(10, 0.0, &good)).unwrap();
+    let before = s.clone();
+    let bad_sorted = [cand(&map, 5, 0.8), cand(&map, 6, 0.9)];
+    let dup = [cand(&map, 5, 0.9), cand(&map, 5, 0.8)];
+    let unknown = [Candidate { submap: 999, centre: [0.0, 0.0], similarity: 0.5 }];
+    let moved = [Candidate { submap: 5, centre: [101.0, 0.0], similarity: 0.5 }];
+    let nan = [Candidate { similarity: f32::NAN, ..good[0] }];
+    let cases: Vec<(QueryInput<'_>, &str)> = vec![
+        (query(10, 1.0, &good), "does not follow"),
+        (query(9, 1.0, &good), "does not follow"),
+        (query(11, f64::NAN, &good), "odometry x is NaN"),
+        (query(11, 1.0, &bad_sorted), "sorted by similarity"),
+        (query(11, 1.0, &dup), "appears twice"),
+        (query(11, 1.0, &unknown), "not in the map"),
+        (query(11, 1.0, &moved), "differs from the map"),
+        (query(11, 1.0, &nan), "similarity NaN"),
+        (QueryInput { mag_yaw: f64::INFINITY, ..query(11, 1.0, &good) }, "magnetometer yaw is inf"),
+    ];
+    for (q, msg) in cases {
+        let e = step(&mut s, &map, &p, &q).unwrap_err().to_string();
+        assert!(e.contains(msg), "{e} should contain {msg}");
+        assert_eq!(s, before);
+    }
+    let e = step(&mut s, &map, &RefineParams { k: 0, ..p.clone() }, &query(11, 1.0, &good)).unwrap_err();
+    assert!(matches!(e, RefineError::InvalidParam { name: "k", .. }));
+    assert_eq!(s, before);
+    // No candidates is not an error: nothing to rank.
+    let out = step(&mut s, &map, &p, &query(11, 1.0, &[])).unwrap();
+    assert!(out.ranking.is_empty() && out.estimate.is_none() && !out.trusted);
+}
+
+#[test]
+fn params_defaults_serde_and_validation() {
+    let p = RefineParams::default();
+    assert_eq!(
+        (p.k, p.window_len, p.r_m, p.lambda, p.window_m, p.align_segment_m),
+        (30, 50, 30.0, 0.3, 250.0, 20.0)
+    );
+    assert_eq!((p.top_c, p.top_n, p.pf_k, p.scope), (100, 10, 120, Scope::Database));
+    assert!(p.validate().is_ok());
+    assert_eq!(p.candidates_needed(Refiner::Pf), 120);
+    assert_eq!(p.candidates_needed(Refiner::Stpe), 100);
+    let q: RefineParams = serde_json::from_str(r#"{"lambda": 0.5, "scope": "candidates"}"#).unwrap();
+    assert_eq!((q.lambda, q.scope, q.k), (0.5, Scope::Candidates, 30));
+    assert!(serde_json::from_str::<RefineParams>(r#"{"lamda": 0.5}"#).is_err());
+    let bad = |f: fn(&mut RefineParams)| {
+        let mut p = RefineParams::default();
+        f(&mut p);
+        p.validate().unwrap_err().to_string()
+    };
+    assert!(bad(|p| p.k = 0).contains("`k`: must be between 1 and 1000, got 0"));
+    assert!(bad(|p| p.lambda = 0.0).contains("`lambda`: must be in (0, 1], got 0"));
+    assert!(bad(|p| p.lambda = 1.5).contains("`lambda`"));
+    assert!(bad(|p| p.lambda = f64::NAN).contains("got NaN"));
+    assert!(bad(|p| p.sigma_min_m = 0.0).contains("`sigma_min_m`"));
+    assert!(bad(|p| p.window_m = -1.0).contains("`window_m`: must be in [0, 1000000], got -1"));
+    assert!(bad(|p| p.r_m = f64::INFINITY).contains("`r_m`"));
+    assert!(bad(|p| p.pf_noise_m = -0.1).contains("`pf_noise_m`"));
+    assert!(bad(|p| p.top_n = 0).contains("`top_n`"));
+    assert!(bad(|p| p.trust_min_ratio = 0.5).contains("`trust_min_ratio`"));
+    assert_eq!(serde_json::to_string(&Refiner::Pf).unwrap(), "\"pf\"");
+}
+
+/// Runs a synthetic session and returns (outputs, final state).
+fn run(
+    refiner: Refiner,
+    p: &RefineParams,
+    map: &MapIndex,
+    route: &[synth::Pose],
+    sens: &[(OdomPose, f64)],
+    cands: &[Vec<Candidate>],
+    seed: u64,
+) -> (Vec<StepOutput>, SessionState) {
+    let mut s = SessionState::new(refiner, seed);
+    let outs = (0..route.len())
+        .map(|t| {
+            let (odom, mag) = sens[t];
+            step(
+                &mut s,
+                map,
+                p,
+                &QueryInput { seq: 100 + t as u64, mag_yaw: mag, odom, candidates: &cands[t] },
+            )
+            .unwrap()
+        })
+        .collect();
+    (outs, s)
+}
+
+fn recall_at_1(outs: &[StepOutput], route: &[synth::Pose], skip: usize) -> f64 {
+    let hits = outs
+        .iter()
+        .zip(route)
+        .skip(skip)
+        .filter(|(o, p)| {
+            o.ranking.first().is_some_and(|r| (r.centre[0] - p.pos[0]).hypot(r.centre[1] - p.pos[1]) <= 30.0)
+        })
+        .count();
+    hits as f64 / (outs.len() - skip) as f64
+}
+
+struct Drive {
+    map: MapIndex,
+    route: Vec<synth::Pose>,
+    sens: Vec<(OdomPose, f64)>,
+    cands: Vec<Vec<Candidate>>,
+}
+
+fn drive(n: usize, model: CandidateModel, seed: u64) -> Drive {
+    let sm = synth::road_map(3000, seed);
+    let map = MapIndex::new(&sm.centres, synth::GRID_M).unwrap();
+    let route = synth::drive(&sm, n, 5, seed);
+    let noise = SensorModel {
+        odom_rotation: 2.5,
+        yaw_noise: 0.5f64.to_radians(),
+        xy_noise: 0.2,
+        mag_noise: 5f64.to_radians(),
+    };
+    let sens = synth::sensors(&route, &noise, seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let cands = route.iter().map(|p| synth::candidates(&map, p.pos, &model, &mut rng)).collect();
+    Drive { map, route, sens, cands }
+}
+
+/// A 2 km drive on a 3,000-submap map, a query every 5 m. The true submap is in the top 30 with
+/// probability 0.6 and first with probability 0.4 of that (single-query Recall@1 ≈ 0.24, the
+/// paper's single-query level); everything else is random map submaps.
+#[test]
+fn synthetic_drive_stpe_beats_none_and_pf_sits_between() {
+    let model = CandidateModel { c: 120, k: 30, p_hit: 0.6, p_top1: 0.4, neighbours: 2 };
+    let d = drive(400, model, 11);
+    let p = RefineParams { top_c: 120, ..Default::default() };
+    let skip = 20;
+    let (none, _) = run(Refiner::None, &p, &d.map, &d.route, &d.sens, &d.cands, 1);
+    let (stpe, _) = run(Refiner::Stpe, &p, &d.map, &d.route, &d.sens, &d.cands, 1);
+    let (pf, pf_state) = run(Refiner::Pf, &p, &d.map, &d.route, &d.sens, &d.cands, 1);
+    let (rn, rs, rp) = (
+        recall_at_1(&none, &d.route, skip),
+        recall_at_1(&stpe, &d.route, skip),
+        recall_at_1(&pf, &d.route, skip),
+    );
+    eprintln!("Recall@1 none {rn:.3} stpe {rs:.3} pf {rp:.3}");
+    assert!((0.17..0.32).contains(&rn), "none {rn}");
+    assert!(rs > 0.9, "stpe {rs}");
+    assert!(rs > rn + 0.5);
+    assert!(rp > rn + 0.04 && rp < rs - 0.3, "pf {rp}");
+    let FilterState::Pf(pfs) = &pf_state.filter else { panic!() };
+    assert!(pfs.restarts > 0);
+    // Trusted answers are right far more often than the rest.
+    let trusted: Vec<_> = stpe.iter().zip(&d.route).skip(skip).filter(|(o, _)| o.trusted).collect();
+    let right = trusted
+        .iter()
+        .filter(|(o, p)| (o.ranking[0].centre[0] - p.pos[0]).hypot(o.ranking[0].centre[1] - p.pos[1]) <= 30.0)
+        .count();
+    eprintln!("stpe trusted {} of {}, {} right", trusted.len(), stpe.len() - skip, right);
+    assert!(trusted.len() > (stpe.len() - skip) / 2);
+    assert!(right as f64 / trusted.len() as f64 > 0.97);
+    // The estimate is near the truth when right.
+    let err: Vec<f64> = stpe
+        .iter()
+        .zip(&d.route)
+        .skip(skip)
+        .filter_map(|(o, p)| o.estimate.map(|e| (e.position[0] - p.pos[0]).hypot(e.position[1] - p.pos[1])))
+        .filter(|&e| e <= 30.0)
+        .collect();
+    let mean = err.iter().sum::<f64>() / err.len() as f64;
+    assert!(mean < 12.0, "mean estimate error {mean}");
+}
+
+/// Serialising the state mid-session and continuing from the copy gives identical results, and
+/// PF noise depends on the seed only through (seed, seq).
+#[test]
+fn state_round_trips_and_steps_are_deterministic() {
+    let model = CandidateModel { c: 120, k: 30, p_hit: 0.6, p_top1: 0.4, neighbours: 2 };
+    let d = drive(80, model, 3);
+    let p = RefineParams { top_c: 120, ..Default::default() };
+    for refiner in [Refiner::Stpe, Refiner::Pf] {
+        let (a, sa) = run(refiner, &p, &d.map, &d.route, &d.sens, &d.cands, 42);
+        let (b, sb) = run(refiner, &p, &d.map, &d.route, &d.sens, &d.cands, 42);
+        assert_eq!(a, b);
+        assert_eq!(sa, sb);
+        // Persist after 40 queries and continue from the stored JSON. serde_json's default float
+        // parser may be off by an ulp, so compare the continuation closely, not bit for bit;
+        // two replicas reading the same JSON agree exactly.
+        let mut s = SessionState::new(refiner, 42);
+        for t in 0..80 {
+            if t == 40 {
+                let json = serde_json::to_string(&s).unwrap();
+                let (mut r1, mut r2): (SessionState, SessionState) =
+                    (serde_json::from_str(&json).unwrap(), serde_json::from_str(&json).unwrap());
+                for u in 40..80 {
+                    let (odom, mag) = d.sens[u];
+                    let q = QueryInput { seq: 100 + u as u64, mag_yaw: mag, odom, candidates: &d.cands[u] };
+                    assert_eq!(
+                        step(&mut r1, &d.map, &p, &q).unwrap(),
+                        step(&mut r2, &d.map, &p, &q).unwrap()
+                    );
+                }
+                s = serde_json::from_str(&json).unwrap();
+            }
+            let (odom, mag) = d.sens[t];
+            let q = QueryInput { seq: 100 + t as u64, mag_yaw: mag, odom, candidates: &d.cands[t] };
+            let o = step(&mut s, &d.map, &p, &q).unwrap();
+            let ids = |o: &StepOutput| o.ranking.iter().map(|r| r.submap).collect::<Vec<_>>();
+            assert_eq!(ids(&o), ids(&a[t]), "{refiner} query {t}");
+            assert_eq!(
+                (o.trusted, o.used_queries, o.particles),
+                (a[t].trusted, a[t].used_queries, a[t].particles)
+            );
+            for (x, y) in o.ranking.iter().zip(&a[t].ranking) {
+                assert!((x.score - y.score).abs() <= 1e-12 * y.score.abs().max(1e-300));
+            }
+        }
+        if refiner == Refiner::Stpe {
+            let FilterState::Stpe(st) = &s.filter else { panic!() };
+            assert!(st.window.len() <= 50);
+        }
+    }
+    let (_, s1) = run(Refiner::Pf, &p, &d.map, &d.route, &d.sens, &d.cands, 1);
+    let (_, s2) = run(Refiner::Pf, &p, &d.map, &d.route, &d.sens, &d.cands, 2);
+    assert_ne!(s1, s2);
+    assert_ne!(pf::noise_seed(1, 5), pf::noise_seed(1, 6));
+}
+
+/// PF by hand: survival near the candidates, a restart when they jump, ranking by count.
+#[test]
+fn pf_survives_restarts_and_ranks_by_count() {
+    let map = two_streets();
+    let p = RefineParams { pf_k: 4, pf_noise_m: 0.0, trust_min_used: 2, ..Default::default() };
+    let mut s = SessionState::new(Refiner::Pf, 7);
+    // Query 0 at x = 200 (id 10): candidates 10, 11, 12 on the street and 150 on the other.
+    let c0 = [cand(&map, 150, 0.95), cand(&map, 10, 0.9), cand(&map, 11, 0.8), cand(&map, 12, 0.7)];
+    let o = step(&mut s, &map, &p, &query(0, 0.0, &c0)).unwrap();
+    assert_eq!(o.particles, 4);
+    // Counts within 30 m: 10 → {10, 11}, 11 → {10, 11, 12}, 12 → {11, 12}, 150 → {150}.
+    assert_eq!(
+        o.ranking.iter().map(|r| (r.submap, r.score)).collect::<Vec<_>>(),
+        vec![(11, 3.0), (10, 2.0), (12, 2.0), (150, 1.0)]
+    );
+    assert_eq!(o.ranking[0].share, Some(3.0 / 8.0));
+    // Drive 20 m east: particles move to x = 220..260 and (1000, 1000) on the far street; candidates at
+    // 11..13 keep the street particles and lose the far one.
+    let c1 = [cand(&map, 12, 0.9), cand(&map, 13, 0.85), cand(&map, 11, 0.8), cand(&map, 190, 0.7)];
+    let o = step(&mut s, &map, &p, &query(1, 20.0, &c1)).unwrap();
+    assert_eq!((o.particles, o.pf_age), (3, 1));
+    let FilterState::Pf(st) = &s.filter else { panic!() };
+    assert_eq!(st.particles, vec![[220.0, 0.0], [240.0, 0.0], [260.0, 0.0]]);
+    // 12 (x = 240) sees all three, 11 and 13 see two each; tie 13/11 broken by similarity.
+    assert_eq!(o.ranking.iter().map(|r| r.submap).collect::<Vec<_>>(), vec![12, 13, 11, 190]);
+    assert_eq!(o.ranking[3].score, 0.0);
+    let e = o.estimate.unwrap();
+    assert_eq!(e.position, [240.0, 0.0]);
+    assert!((e.cov[0][0] - (800.0 / 3.0 + 400.0 / 12.0)).abs() < 1e-9);
+    let o = step(&mut s, &map, &p, &query(2, 40.0, &[cand(&map, 13, 0.9), cand(&map, 14, 0.8)])).unwrap();
+    assert_eq!(o.pf_age, 2);
+    assert!(o.trusted, "no rival beyond 60 m and two queries survived");
+    // Candidates jump to the far street: nobody survives, restart from them.
+    let c3 = [cand(&map, 170, 0.9), cand(&map, 171, 0.8)];
+    let o = step(&mut s, &map, &p, &query(3, 60.0, &c3)).unwrap();
+    let FilterState::Pf(st) = &s.filter else { panic!() };
+    assert_eq!((st.particles.clone(), st.age, st.restarts), (vec![[1380.0, 1000.0], [1400.0, 1000.0]], 0, 1));
+    assert!(!o.trusted);
+    assert_eq!(o.ranking[0].submap, 170);
+}
+
+/// Noise is applied: with σ = 1 m the particles spread but stay near the driven positions.
+#[test]
+fn pf_noise_is_seeded_gaussian() {
+    let map = two_streets();
+    let p = RefineParams { pf_k: 50, pf_noise_m: 1.0, ..Default::default() };
+    let ids: Vec<u32> = (0..50).collect();
+    let c: Vec<Candidate> = ids.iter().map(|&i| cand(&map, i, 0.9 - i as f32 * 0.001)).collect();
+    let mut s = SessionState::new(Refiner::Pf, 99);
+    step(&mut s, &map, &p, &query(0, 0.0, &c)).unwrap();
+    step(&mut s, &map, &p, &query(1, 0.0, &c)).unwrap();
+    let FilterState::Pf(st) = &s.filter else { panic!() };
+    let dev: Vec<f64> =
+        st.particles.iter().zip(&ids).map(|(q, &i)| q[1] - map.centre(i).unwrap()[1]).collect();
+    let var = dev.iter().map(|d| d * d).sum::<f64>() / dev.len() as f64;
+    assert_eq!(st.particles.len(), 50);
+    assert!((0.5..1.6).contains(&var), "variance {var}");
+}

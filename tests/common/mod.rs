@@ -1,0 +1,161 @@
+//! Shared test harness: real databases (a SQLite file, or a fresh PostgreSQL database per
+//! test), the real server binary on port 0, and a generated city map.
+#![allow(dead_code)]
+
+use l2rsi::config::Config;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+pub fn ort_dylib() -> PathBuf {
+    std::env::var_os("L2RSI_ONNXRUNTIME__DYLIB_PATH")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".deps/python/onnxruntime/capi/libonnxruntime.so.1.31.1"))
+}
+
+pub fn baseline_model() -> PathBuf {
+    root().join("models/baseline-pyramid-pool-v2.onnx")
+}
+
+/// A configuration for tests: everything under `dir`, the given database.
+pub fn test_config(dir: &Path, db_url: &str) -> Config {
+    let mut c = Config::default();
+    c.database.url = db_url.to_string();
+    c.database.max_connections = 4;
+    c.onnxruntime.dylib_path = ort_dylib();
+    c.encoder.model = baseline_model();
+    c.index.cache_dir = dir.join("index");
+    c.server.bind = "127.0.0.1:0".into();
+    c
+}
+
+/// A database for one test; PostgreSQL ones are created fresh and dropped by `cleanup`.
+pub struct TestDb {
+    pub url: String,
+    pg_admin: Option<(String, String)>,
+    _dir: Option<tempfile::TempDir>,
+}
+
+impl TestDb {
+    pub fn sqlite(dir: &Path) -> Self {
+        Self { url: format!("sqlite://{}", dir.join("l2rsi.db").display()), pg_admin: None, _dir: None }
+    }
+
+    /// A fresh PostgreSQL database, or `None` (with a loud message) when
+    /// `L2RSI_TEST_POSTGRES_URL` is unset.
+    pub async fn postgres(test: &str) -> Option<Self> {
+        let Ok(admin) = std::env::var("L2RSI_TEST_POSTGRES_URL") else {
+            eprintln!("SKIPPED (PostgreSQL): {test} — set L2RSI_TEST_POSTGRES_URL to run it (.ci/run does)");
+            return None;
+        };
+        use sqlx::Connection;
+        let name = format!("l2rsi_test_{}_{}", std::process::id(), rand_suffix());
+        let mut conn = sqlx::PgConnection::connect(&admin).await.expect("connect to L2RSI_TEST_POSTGRES_URL");
+        sqlx::query(&format!("CREATE DATABASE {name}"))
+            .execute(&mut conn)
+            .await
+            .expect("create test database");
+        let base = admin.rsplit_once('/').map(|(b, _)| b.to_string()).unwrap_or(admin.clone());
+        Some(Self { url: format!("{base}/{name}"), pg_admin: Some((admin, name)), _dir: None })
+    }
+
+    pub async fn cleanup(self) {
+        if let Some((admin, name)) = &self.pg_admin {
+            use sqlx::Connection;
+            if let Ok(mut conn) = sqlx::PgConnection::connect(admin).await {
+                let _ = sqlx::query(&format!("DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+                    .execute(&mut conn)
+                    .await;
+            }
+        }
+    }
+}
+
+fn rand_suffix() -> String {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
+    format!("{t:x}{}", N.fetch_add(1, Ordering::Relaxed))
+}
+
+/// The real `l2rsi serve` process on port 0, killed on drop.
+pub struct Server {
+    pub child: Child,
+    pub base: String,
+}
+
+impl Server {
+    pub fn start(config: &Config, dir: &Path) -> Self {
+        let addr_file = dir.join(format!("addr-{}", rand_suffix()));
+        let config_file = dir.join(format!("config-{}.toml", rand_suffix()));
+        std::fs::write(&config_file, toml::to_string(config).unwrap()).unwrap();
+        let child = Command::new(env!("CARGO_BIN_EXE_l2rsi"))
+            .args([
+                "--config",
+                config_file.to_str().unwrap(),
+                "serve",
+                "--addr-file",
+                addr_file.to_str().unwrap(),
+            ])
+            .env("L2RSI_LOG", "warn")
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn l2rsi serve");
+        let deadline = Instant::now() + Duration::from_secs(120);
+        let mut server = Self { child, base: String::new() };
+        loop {
+            if let Ok(addr) = std::fs::read_to_string(&addr_file) {
+                if !addr.is_empty() {
+                    server.base = format!("http://{addr}");
+                    return server;
+                }
+            }
+            if let Ok(Some(status)) = server.child.try_wait() {
+                panic!("l2rsi serve exited early: {status}");
+            }
+            assert!(Instant::now() < deadline, "server did not start in time");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{}", self.base, path)
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Runs an async test body against SQLite and (when configured) PostgreSQL.
+#[macro_export]
+macro_rules! both_backends {
+    ($name:ident, $body:path) => {
+        mod $name {
+            use super::*;
+            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+            async fn sqlite() {
+                let dir = tempfile::tempdir().unwrap();
+                let db = common::TestDb::sqlite(dir.path());
+                $body(db.url.clone(), dir.path().to_path_buf()).await;
+            }
+            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+            async fn postgres() {
+                let Some(db) = common::TestDb::postgres(concat!(module_path!(), "::postgres")).await else {
+                    return;
+                };
+                let dir = tempfile::tempdir().unwrap();
+                $body(db.url.clone(), dir.path().to_path_buf()).await;
+                db.cleanup().await;
+            }
+        }
+    };
+}

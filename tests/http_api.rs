@@ -1,0 +1,275 @@
+//! The HTTP API end to end: the real server binary on port 0 over a real SQLite file or a fresh
+//! PostgreSQL database, a generated city imported through the library's import path.
+
+mod common;
+
+use base64::Engine;
+use l2rsi::app::import::{import_raster, ImportOptions};
+use l2rsi::app::Service;
+use l2rsi::bev::png::encode_class_png;
+use l2rsi::raster::synthetic::{city, CityParams};
+use l2rsi::raster::SemanticRaster;
+use l2rsi::submap::{cut_submap, grid_centres, SubmapParams};
+use rand::{Rng, SeedableRng};
+use serde_json::{json, Value};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+fn test_city() -> SemanticRaster {
+    city(&CityParams { width_m: 1000.0, height_m: 800.0, pixel_m: 0.5, seed: 7, ..Default::default() })
+}
+
+async fn import_city(config: &l2rsi::config::Config, raster: &SemanticRaster) -> usize {
+    let service = Service::open(config.clone()).await.unwrap();
+    let meta = l2rsi::storage::RasterMeta {
+        source: "synthetic".into(),
+        source_sha256: "0".repeat(64),
+        width: raster.width as u64,
+        height: raster.height as u64,
+        pixel_m: 0.5,
+    };
+    let opts = ImportOptions { name: "city".into(), replace: false, params: SubmapParams::default() };
+    let rec = import_raster(
+        &service.store,
+        &service.encoder,
+        &config.index,
+        Arc::new(raster.clone()),
+        meta,
+        &opts,
+        Arc::new(|_, _| {}),
+    )
+    .await
+    .unwrap();
+    rec.submap_count
+}
+
+fn png_b64(img: &l2rsi::bev::SemanticImage) -> String {
+    base64::engine::general_purpose::STANDARD.encode(encode_class_png(img))
+}
+
+async fn post_json(client: &reqwest::Client, url: &str, body: Value) -> (u16, Value) {
+    let r = client.post(url).json(&body).send().await.unwrap();
+    let status = r.status().as_u16();
+    (status, r.json().await.unwrap_or(Value::Null))
+}
+
+fn assert_error(status: u16, body: &Value, expected_status: u16, code: &str) {
+    assert_eq!(status, expected_status, "{body}");
+    assert_eq!(body["error"]["code"], code, "{body}");
+    assert!(body["error"]["message"].as_str().is_some_and(|m| !m.is_empty()), "{body}");
+}
+
+async fn localisation(url: String, dir: PathBuf) {
+    let mut config = common::test_config(&dir, &url);
+    // Small enough that an oversized body still fits the loopback socket buffers, so the client
+    // reads the 413 instead of a reset.
+    config.server.max_body_bytes = 128 << 10;
+    let raster = test_city();
+    let count = import_city(&config, &raster).await;
+    let centres = grid_centres(&raster, &SubmapParams::default());
+    assert_eq!(count, centres.len());
+    assert!(count > 800, "{count} submaps");
+
+    let server = common::Server::start(&config, &dir);
+    let client = reqwest::Client::new();
+    let loc = server.url("/v1/maps/city/localize");
+
+    // Metadata.
+    let maps: Value = client.get(server.url("/v1/maps")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(maps["maps"][0]["name"], "city");
+    assert_eq!(maps["maps"][0]["submap_count"], count);
+    let info: Value = client.get(server.url("/v1/maps/city")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(info["epsg"], 32632);
+    assert_eq!(info["bounds"]["min_e"], 500_000.0);
+    let west = info["bounds_wgs84"]["west"].as_f64().unwrap();
+    assert!((8.9..9.1).contains(&west), "UTM 32N easting 500 km is near 9°E: {west}");
+    assert_eq!(client.get(server.url("/readyz")).send().await.unwrap().status(), 200);
+
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let picks: Vec<usize> = (0..40).map(|_| rng.random_range(0..count)).collect();
+
+    // A BEV cut at a submap centre comes back first (exact search: always; HNSW: nearly always).
+    let (mut exact_first, mut hnsw_first) = (0, 0);
+    for &i in &picks {
+        let c = centres[i];
+        let img = cut_submap(&raster, c.e, c.n, 60.0, 128);
+        for (search, counter) in [("exact", &mut exact_first), ("hnsw", &mut hnsw_first)] {
+            let (s, body) = post_json(
+                &client,
+                &loc,
+                json!({"image_png_base64": png_b64(&img), "compass_deg": 0.0, "top_n": 5, "search": search}),
+            )
+            .await;
+            assert_eq!(s, 200, "{body}");
+            // First, or tied for first with an identical-looking submap (equal similarity).
+            let cands = body["candidates"].as_array().unwrap();
+            let best = cands[0]["similarity"].as_f64().unwrap();
+            if cands.iter().any(|k| {
+                k["easting"] == c.e
+                    && k["northing"] == c.n
+                    && k["similarity"].as_f64().unwrap() >= best - 1e-6
+            }) {
+                *counter += 1;
+            }
+        }
+    }
+    eprintln!("cut-at-centre top-1: exact {exact_first}/40, hnsw {hnsw_first}/40");
+    assert_eq!(exact_first, 40);
+    assert!(hnsw_first >= 38, "hnsw {hnsw_first}/40");
+
+    // A random 0–360° rotation undone by the given heading; then with ±10° heading error.
+    let (mut rotated_first, mut noisy_within_30) = (0, 0);
+    for &i in &picks {
+        let c = centres[i];
+        let yaw = rng.random_range(0.0..std::f64::consts::TAU);
+        let heading_up = cut_submap(&raster, c.e, c.n, 60.0, 128).north_up_to_heading_up(yaw);
+        let (s, body) =
+            post_json(&client, &loc, json!({"image_png_base64": png_b64(&heading_up), "yaw": yaw})).await;
+        assert_eq!(s, 200, "{body}");
+        if body["candidates"][0]["easting"] == c.e && body["candidates"][0]["northing"] == c.n {
+            rotated_first += 1;
+        }
+        let err = rng.random_range(-10f64..10.0).to_radians();
+        let (_, body) =
+            post_json(&client, &loc, json!({"image_png_base64": png_b64(&heading_up), "yaw": yaw + err}))
+                .await;
+        let (e, n) = (
+            body["candidates"][0]["easting"].as_f64().unwrap(),
+            body["candidates"][0]["northing"].as_f64().unwrap(),
+        );
+        if (e - c.e).hypot(n - c.n) <= 30.0 {
+            noisy_within_30 += 1;
+        }
+    }
+    eprintln!(
+        "rotated top-1: {rotated_first}/40; ±10° heading error, top-1 within 30 m: {noisy_within_30}/40"
+    );
+    assert!(rotated_first >= 36, "{rotated_first}/40");
+    assert!(noisy_within_30 >= 24, "{noisy_within_30}/40");
+
+    // Multipart form, GeoJSON answer.
+    let c = centres[picks[0]];
+    let img = cut_submap(&raster, c.e, c.n, 60.0, 128);
+    let form = reqwest::multipart::Form::new()
+        .part("image", reqwest::multipart::Part::bytes(encode_class_png(&img)).file_name("bev.png"))
+        .text("query", json!({"compass_deg": 0.0, "top_n": 3}).to_string());
+    let r = client.post(&loc).header("accept", "application/geo+json").multipart(form).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["content-type"], "application/geo+json");
+    let gj: Value = r.json().await.unwrap();
+    assert_eq!(gj["type"], "FeatureCollection");
+    assert_eq!(gj["features"].as_array().unwrap().len(), 3);
+    let coords = &gj["features"][0]["geometry"]["coordinates"];
+    assert!(coords[0].as_f64().unwrap() > 8.9 && coords[1].as_f64().unwrap() > 45.0, "[lon, lat]: {coords}");
+    assert_eq!(gj["features"][0]["properties"]["easting"], c.e);
+
+    // Bad input: each gets its documented status and code.
+    let ok_png = png_b64(&img);
+    let (s, b) = post_json(
+        &client,
+        &loc,
+        json!({"image_png_base64": base64::engine::general_purpose::STANDARD.encode(b"garbage"), "yaw": 0.0}),
+    )
+    .await;
+    assert_error(s, &b, 422, "bad_image");
+    let (s, b) = post_json(
+        &client,
+        &loc,
+        json!({"image_png_base64": png_b64(&l2rsi::bev::SemanticImage::empty(128, 64)), "yaw": 0.0}),
+    )
+    .await;
+    assert_error(s, &b, 422, "image_size");
+    let mut bad_class = img.clone();
+    bad_class.set(5, 6, 9);
+    let (s, b) = post_json(&client, &loc, json!({"image_png_base64": png_b64(&bad_class), "yaw": 0.0})).await;
+    assert_error(s, &b, 422, "class_out_of_range");
+    assert!(b["error"]["message"].as_str().unwrap().contains("(5, 6)"));
+    let (s, b) = post_json(
+        &client,
+        &server.url("/v1/maps/nowhere/localize"),
+        json!({"image_png_base64": ok_png, "yaw": 0.0}),
+    )
+    .await;
+    assert_error(s, &b, 404, "map_not_found");
+    let (s, b) = post_json(&client, &loc, json!({"image_png_base64": ok_png})).await;
+    assert_error(s, &b, 422, "missing_heading");
+    let (s, b) =
+        post_json(&client, &loc, json!({"image_png_base64": ok_png, "yaw": 1.0, "compass_deg": 3.0})).await;
+    assert_error(s, &b, 422, "ambiguous_heading");
+    let r = client
+        .post(&loc)
+        .header("content-type", "application/json")
+        .body(r#"{"image_png_base64": "x", "yaw": NaN}"#)
+        .send()
+        .await
+        .unwrap();
+    let s = r.status().as_u16();
+    assert_error(s, &r.json().await.unwrap(), 400, "invalid_json");
+    let (s, b) = post_json(&client, &loc, json!({"image_png_base64": ok_png, "yaw": "NaN"})).await;
+    assert_error(s, &b, 422, "invalid_json");
+    let (s, b) = post_json(&client, &loc, json!({"image_png_base64": ok_png, "yaw": 0.0, "top_n": 0})).await;
+    assert_error(s, &b, 422, "bad_top_n");
+    let big = vec![b'a'; 200 << 10];
+    let r = client.post(&loc).header("content-type", "application/json").body(big).send().await.unwrap();
+    let s = r.status().as_u16();
+    assert_error(s, &r.json().await.unwrap(), 413, "payload_too_large");
+    let r = client.post(&loc).header("content-type", "text/plain").body("hi").send().await.unwrap();
+    let s = r.status().as_u16();
+    assert_error(s, &r.json().await.unwrap(), 415, "unsupported_media_type");
+    let r = client.get(server.url("/v1/nothing")).send().await.unwrap();
+    let s = r.status().as_u16();
+    assert_error(s, &r.json().await.unwrap(), 404, "route_not_found");
+    let form = reqwest::multipart::Form::new().text("query", json!({"yaw": 0.0}).to_string());
+    let r = client.post(&loc).multipart(form).send().await.unwrap();
+    let s = r.status().as_u16();
+    assert_error(s, &r.json().await.unwrap(), 422, "missing_part");
+
+    // A restarted server on the same database answers the same, without re-importing.
+    let probe = json!({"image_png_base64": ok_png, "compass_deg": 0.0, "top_n": 10, "search": "exact"});
+    let (_, before) = post_json(&client, &loc, probe.clone()).await;
+    drop(server);
+    let server = common::Server::start(&config, &dir);
+    let (s, after) = post_json(&client, &server.url("/v1/maps/city/localize"), probe).await;
+    assert_eq!(s, 200);
+    assert_eq!(before["candidates"], after["candidates"]);
+}
+
+both_backends!(localize, localisation);
+
+/// A server with another model refuses a map embedded with the baseline (SPEC §4).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn map_of_another_model_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = common::TestDb::sqlite(dir.path());
+    let config = common::test_config(dir.path(), &db.url);
+    let raster = city(&CityParams { width_m: 300.0, height_m: 300.0, seed: 2, ..Default::default() });
+    import_city(&config, &raster).await;
+    // Same architecture, different bytes (a metadata change) → a different model identity.
+    let other = dir.path().join("other.onnx");
+    let mut bytes = std::fs::read(common::baseline_model()).unwrap();
+    let pos = bytes.windows(11).position(|w| w == b"baseline-v2").unwrap();
+    bytes[pos + 10] = b'9';
+    std::fs::write(&other, bytes).unwrap();
+    let mut config2 = config.clone();
+    config2.encoder.model = other;
+    let server = common::Server::start(&config2, dir.path());
+    let img = cut_submap(&raster, 500_100.0, 5_200_100.0, 60.0, 128);
+    let (s, b) = post_json(
+        &reqwest::Client::new(),
+        &server.url("/v1/maps/city/localize"),
+        json!({"image_png_base64": png_b64(&img), "yaw": 0.0}),
+    )
+    .await;
+    assert_error(s, &b, 409, "model_mismatch");
+}
+
+#[test]
+fn committed_openapi_matches_the_code() {
+    let committed = std::fs::read_to_string(common::root().join("openapi/openapi.yaml")).unwrap_or_default();
+    let generated = l2rsi::http::openapi::yaml();
+    assert!(generated.contains("openapi: 3.1"), "OpenAPI 3.1 expected");
+    assert!(
+        committed == generated,
+        "openapi/openapi.yaml is stale: run `cargo run -- openapi > openapi/openapi.yaml`"
+    );
+}
