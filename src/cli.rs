@@ -43,6 +43,16 @@ pub enum Command {
     Migrate,
     /// Print the OpenAPI 3.1 document (YAML).
     Openapi,
+    /// Query BEVs for trying the API.
+    Bev {
+        #[command(subcommand)]
+        command: BevCommand,
+    },
+    /// Benchmarks that print figures.
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
+    },
     /// World and drive simulation from OpenStreetMap.
     Sim {
         #[command(subcommand)]
@@ -73,6 +83,145 @@ pub enum MapCommand {
     List,
     /// Delete a map and its submaps.
     Delete { name: String },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BevCommand {
+    /// Cut a heading-up BEV (class-index PNG) out of a map raster, as a vehicle with the given
+    /// heading would see it there; prints the ground truth as JSON.
+    Cut {
+        /// The raster (.tif/.tiff or .png).
+        raster: PathBuf,
+        /// EPSG code of a PNG's CRS.
+        #[arg(long)]
+        epsg: Option<u32>,
+        /// World file of a PNG.
+        #[arg(long)]
+        world_file: Option<PathBuf>,
+        /// Centre `E,N` in the raster's CRS; default: a random road submap plus up to 10 m offset.
+        #[arg(long, allow_hyphen_values = true)]
+        at: Option<String>,
+        /// ENU yaw in radians (0 = east, counter-clockwise); default: random.
+        #[arg(long, allow_hyphen_values = true)]
+        yaw: Option<f64>,
+        /// Seed for the random choices.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output size in pixels.
+        #[arg(long, default_value_t = 128)]
+        px: usize,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// HNSW build/reload time, query latency and recall@k against exact search.
+    Index {
+        #[arg(long, default_value_t = 63_000)]
+        n: usize,
+        #[arg(long, default_value_t = 256)]
+        dim: usize,
+        #[arg(long, default_value_t = 1000)]
+        queries: usize,
+        #[arg(long, default_value_t = 30)]
+        k: usize,
+        #[arg(long, default_value_t = 16)]
+        m: usize,
+        #[arg(long, default_value_t = 200)]
+        ef_construction: usize,
+        /// Comma-separated ef values.
+        #[arg(long, default_value = "32,64,128,256")]
+        ef: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Write a generated city as a uint8 GeoTIFF (for import time and memory measurements).
+    SyntheticMap {
+        #[arg(long, default_value_t = 10_000.0)]
+        width_m: f64,
+        #[arg(long, default_value_t = 10_000.0)]
+        height_m: f64,
+        #[arg(long, default_value_t = 0.5)]
+        pixel_m: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn bench_command(command: BenchCommand) -> anyhow::Result<()> {
+    match command {
+        BenchCommand::Index { n, dim, queries, k, m, ef_construction, ef, seed } => {
+            let ef = ef.split(',').map(|v| v.trim().parse::<usize>()).collect::<Result<Vec<_>, _>>()?;
+            let opts = crate::bench::IndexBenchOptions {
+                n,
+                dim,
+                queries,
+                k,
+                params: crate::index::HnswParams { m, ef_construction },
+                ef,
+                seed,
+            };
+            print!("{}", crate::bench::run_index_bench(&opts)?);
+        }
+        BenchCommand::SyntheticMap { width_m, height_m, pixel_m, seed, out } => {
+            let p = crate::raster::synthetic::CityParams {
+                width_m,
+                height_m,
+                pixel_m,
+                seed,
+                ..Default::default()
+            };
+            let raster = crate::raster::synthetic::city(&p);
+            crate::raster::geotiff::write(&raster, &out)?;
+            println!(
+                "wrote {} ({}×{} px, EPSG:{})",
+                out.display(),
+                raster.width,
+                raster.height,
+                raster.crs.epsg()
+            );
+        }
+    }
+    Ok(())
+}
+
+fn bev_command(config: &Config, command: BevCommand) -> anyhow::Result<()> {
+    use rand::{Rng, SeedableRng};
+    let BevCommand::Cut { raster, epsg, world_file, at, yaw, seed, px, out } = command;
+    let raster = read_raster(&raster, epsg, world_file.as_deref())?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let (e, n) = match at {
+        Some(text) => {
+            let v: Vec<f64> = text.split(',').map(|p| p.trim().parse::<f64>()).collect::<Result<_, _>>()?;
+            let [e, n] = v[..] else { bail!("--at takes E,N") };
+            (e, n)
+        }
+        None => {
+            let centres = crate::submap::grid_centres(&raster, &config.submap_params());
+            if centres.is_empty() {
+                bail!("the raster has no road submaps");
+            }
+            let c = centres[rng.random_range(0..centres.len())];
+            (c.e + rng.random_range(-10.0..10.0), c.n + rng.random_range(-10.0..10.0))
+        }
+    };
+    let yaw = yaw.unwrap_or_else(|| rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
+    let north_up = crate::submap::cut_submap(&raster, e, n, config.submaps.submap_m, px);
+    let heading_up = north_up.north_up_to_heading_up(yaw);
+    std::fs::write(&out, crate::bev::png::encode_class_png(&heading_up))
+        .with_context(|| format!("writing {}", out.display()))?;
+    let (lon, lat) = raster.crs.to_lon_lat(e, n).unwrap_or((f64::NAN, f64::NAN));
+    println!(
+        "{}",
+        serde_json::json!({"file": out.display().to_string(), "easting": e, "northing": n,
+            "epsg": raster.crs.epsg(), "lon": lon, "lat": lat, "yaw": yaw})
+    );
+    Ok(())
 }
 
 pub fn load_config(cli: &Cli) -> anyhow::Result<Config> {
@@ -124,6 +273,8 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Openapi => print!("{}", crate::http::openapi::yaml()),
         Command::Map { command } => map_command(config, command).await?,
+        Command::Bev { command } => bev_command(&config, command)?,
+        Command::Bench { command } => tokio::task::spawn_blocking(move || bench_command(command)).await??,
         Command::Sim { command } => {
             tokio::task::spawn_blocking(move || crate::sim::cli::run(command)).await??;
         }

@@ -6,6 +6,7 @@
 //! both; `http` is the thin axum layer; `config` and `cli` wire it together.
 
 pub mod app;
+pub mod bench;
 pub mod bev;
 pub mod cli;
 pub mod config;

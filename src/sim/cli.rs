@@ -136,13 +136,16 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
             write_clean,
         } => {
             let t_all = Instant::now();
-            std::fs::create_dir_all(&out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
+            std::fs::create_dir_all(&out_dir)
+                .with_context(|| format!("cannot create {}", out_dir.display()))?;
 
             let t = Instant::now();
             let spinner = ProgressBar::new_spinner()
                 .with_style(
-                    ProgressStyle::with_template("{spinner} {msg} {pos} elements [{elapsed_precise}] {per_sec}")
-                        .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+                    ProgressStyle::with_template(
+                        "{spinner} {msg} {pos} elements [{elapsed_precise}] {per_sec}",
+                    )
+                    .unwrap_or_else(|_| ProgressStyle::default_spinner()),
                 )
                 .with_message(format!("reading {}", osm.display()));
             spinner.enable_steady_tick(Duration::from_millis(200));
@@ -168,7 +171,8 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
             };
             let crop = match (lonlat, bbox_utm.as_deref()) {
                 (Some(b), _) => {
-                    let pts = [(b[0], b[1]), (b[2], b[1]), (b[0], b[3]), (b[2], b[3])].map(|(lo, la)| crs.from_lon_lat(lo, la));
+                    let pts = [(b[0], b[1]), (b[2], b[1]), (b[0], b[3]), (b[2], b[3])]
+                        .map(|(lo, la)| crs.from_lon_lat(lo, la));
                     Some(Bounds {
                         min_e: pts.iter().map(|p| p.0).fold(f64::MAX, f64::min),
                         min_n: pts.iter().map(|p| p.1).fold(f64::MAX, f64::min),
@@ -245,7 +249,10 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
                     edge_warp_scale_m,
                     boundary_flip,
                     blobs_per_ha,
-                    blob_radius_m: [FlawConfig::default().blob_radius_m[0].min(blob_radius_max_m), blob_radius_max_m],
+                    blob_radius_m: [
+                        FlawConfig::default().blob_radius_m[0].min(blob_radius_max_m),
+                        blob_radius_max_m,
+                    ],
                 }
             };
             let scfg = SatelliteConfig { pixel_m, seed, flaws };
@@ -269,7 +276,11 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
             let tif = out_dir.join("satellite.tif");
             crate::raster::geotiff::write(&raster, &tif)?;
             let (pw, ph) = super::preview::write_preview(&raster, &out_dir.join("preview.png"), preview_px)?;
-            println!("wrote {} and preview.png ({pw} × {ph}) in {:.1} s", tif.display(), t.elapsed().as_secs_f64());
+            println!(
+                "wrote {} and preview.png ({pw} × {ph}) in {:.1} s",
+                tif.display(),
+                t.elapsed().as_secs_f64()
+            );
 
             let b = raster.bounds();
             let shares = satellite::class_shares(&raster);

@@ -41,7 +41,8 @@ impl Grid {
         let ph = self.transform.pixel_h;
         let r0 = ((y0 / ph - 0.5).ceil()).max(0.0);
         let r1 = ((y1 / ph - 0.5).floor() + 1.0).min(self.height as f64);
-        if !(r1 > r0) {
+        // NaN bounds fall through to the empty range too.
+        if r1.partial_cmp(&r0) != Some(std::cmp::Ordering::Greater) {
             return 0..0;
         }
         r0 as usize..r1 as usize
@@ -123,7 +124,7 @@ impl Grid {
 
     /// Spans of the capsule (segment `a`–`b` swept by a disc of `radius` metres).
     pub fn capsule_spans(&self, a: P2, b: P2, radius: f64, mut span: impl FnMut(usize, usize, usize)) {
-        if !(radius > 0.0) {
+        if radius.is_nan() || radius <= 0.0 {
             return;
         }
         let (ax, ay) = self.local(a);

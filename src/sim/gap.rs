@@ -73,8 +73,12 @@ impl TemporalGap {
                 let ang = rng.random_range(0.0..std::f64::consts::TAU);
                 let d = diag * 0.6 + rng.random_range(3.0..12.0);
                 let (dx, dy) = (d * ang.cos(), d * ang.sin());
-                let rings: Vec<Vec<P2>> =
-                    t.polygon.rings.iter().map(|r| r.iter().map(|p| [p[0] + dx, p[1] + dy]).collect()).collect();
+                let rings: Vec<Vec<P2>> = t
+                    .polygon
+                    .rings
+                    .iter()
+                    .map(|r| r.iter().map(|p| [p[0] + dx, p[1] + dy]).collect())
+                    .collect();
                 let poly = Polygon { rings };
                 let Some(nb) = poly.bbox() else { break };
                 let grown = [nb[0] - 2.0, nb[1] - 2.0, nb[2] + 2.0, nb[3] + 2.0];
@@ -128,13 +132,23 @@ impl TemporalGap {
                 let d = rng.random_range(5.0..15.0);
                 let p = [base.pos[0] + d * ang.cos(), base.pos[1] + d * ang.sin()];
                 let in_building = bgrid.any_near(p, 2.0, |i| w.buildings[i as usize].polygon.contains(p));
-                let near_tree = w.trees.iter().rev().take(64).any(|t| {
-                    ((t.pos[0] - p[0]).powi(2) + (t.pos[1] - p[1]).powi(2)).sqrt() < 3.0
-                });
+                let near_tree = w
+                    .trees
+                    .iter()
+                    .rev()
+                    .take(64)
+                    .any(|t| ((t.pos[0] - p[0]).powi(2) + (t.pos[1] - p[1]).powi(2)).sqrt() < 3.0);
                 if in_building || near_tree || !clear_of_roads(p, 1.0) {
                     continue;
                 }
-                w.trees.push(sample_tree(p, None, seed, noise::hash3(seed, 0x9a95, k as u64), 0, Origin::GapAdded));
+                w.trees.push(sample_tree(
+                    p,
+                    None,
+                    seed,
+                    noise::hash3(seed, 0x9a95, k as u64),
+                    0,
+                    Origin::GapAdded,
+                ));
                 break;
             }
         }

@@ -41,7 +41,11 @@ pub fn downscale_majority(r: &SemanticRaster, max_side: usize) -> SemanticRaster
 }
 
 /// Writes a `max_side`-bounded overview PNG (+ `.pgw`); returns its size.
-pub fn write_preview(r: &SemanticRaster, path: &Path, max_side: usize) -> Result<(usize, usize), RasterError> {
+pub fn write_preview(
+    r: &SemanticRaster,
+    path: &Path,
+    max_side: usize,
+) -> Result<(usize, usize), RasterError> {
     let small = downscale_majority(r, max_side);
     crate::raster::png::write(&small, path)?;
     Ok((small.width, small.height))

@@ -30,13 +30,25 @@ pub struct FlawConfig {
 
 impl Default for FlawConfig {
     fn default() -> Self {
-        Self { edge_warp_m: 0.75, edge_warp_scale_m: 5.0, boundary_flip: 0.2, blobs_per_ha: 2.0, blob_radius_m: [0.6, 2.5] }
+        Self {
+            edge_warp_m: 0.75,
+            edge_warp_scale_m: 5.0,
+            boundary_flip: 0.2,
+            blobs_per_ha: 2.0,
+            blob_radius_m: [0.6, 2.5],
+        }
     }
 }
 
 impl FlawConfig {
     pub fn none() -> Self {
-        Self { edge_warp_m: 0.0, edge_warp_scale_m: 5.0, boundary_flip: 0.0, blobs_per_ha: 0.0, blob_radius_m: [0.6, 2.5] }
+        Self {
+            edge_warp_m: 0.0,
+            edge_warp_scale_m: 5.0,
+            boundary_flip: 0.0,
+            blobs_per_ha: 0.0,
+            blob_radius_m: [0.6, 2.5],
+        }
     }
 
     pub fn is_none(&self) -> bool {
@@ -61,24 +73,34 @@ impl Default for SatelliteConfig {
 /// 10 m-aligned grid when the pixel size divides 10 m (stable across re-renders).
 pub fn grid_for(bounds: &Bounds, pixel_m: f64) -> anyhow::Result<(usize, usize, GeoTransform)> {
     anyhow::ensure!(pixel_m.is_finite() && pixel_m > 0.0, "pixel size {pixel_m} m must be positive");
-    anyhow::ensure!(
-        bounds.max_e > bounds.min_e && bounds.max_n > bounds.min_n,
-        "empty bounds {bounds:?}"
-    );
+    anyhow::ensure!(bounds.max_e > bounds.min_e && bounds.max_n > bounds.min_n, "empty bounds {bounds:?}");
     let per10 = 10.0 / pixel_m;
     let snap = if (per10 - per10.round()).abs() < 1e-9 { 10.0 } else { pixel_m };
     let min_e = (bounds.min_e / snap).floor() * snap;
     let max_n = (bounds.max_n / snap).ceil() * snap;
     let width = ((bounds.max_e - min_e) / pixel_m).ceil().max(1.0);
     let height = ((max_n - bounds.min_n) / pixel_m).ceil().max(1.0);
-    anyhow::ensure!(width * height <= 4.0e9, "raster of {width} × {height} px is too large; crop or use larger pixels");
-    Ok((width as usize, height as usize, GeoTransform { origin_e: min_e, origin_n: max_n, pixel_w: pixel_m, pixel_h: pixel_m }))
+    anyhow::ensure!(
+        width * height <= 4.0e9,
+        "raster of {width} × {height} px is too large; crop or use larger pixels"
+    );
+    Ok((
+        width as usize,
+        height as usize,
+        GeoTransform { origin_e: min_e, origin_n: max_n, pixel_w: pixel_m, pixel_h: pixel_m },
+    ))
 }
 
 /// Paints the world without flaws. `bounds` defaults to the world's.
-pub fn render_clean(world: &World, bounds: Option<Bounds>, pixel_m: f64, pb: &ProgressBar) -> anyhow::Result<SemanticRaster> {
+pub fn render_clean(
+    world: &World,
+    bounds: Option<Bounds>,
+    pixel_m: f64,
+    pb: &ProgressBar,
+) -> anyhow::Result<SemanticRaster> {
     let (width, height, transform) = grid_for(&bounds.unwrap_or(world.bounds), pixel_m)?;
-    let mut r = SemanticRaster { width, height, data: vec![UNKNOWN; width * height], transform, crs: world.crs };
+    let mut r =
+        SemanticRaster { width, height, data: vec![UNKNOWN; width * height], transform, crs: world.crs };
     let total = world.gardens.areas.len()
         + world.vegetation.len()
         + world.water.len()
@@ -147,7 +169,12 @@ pub fn render_clean(world: &World, bounds: Option<Bounds>, pixel_m: f64, pb: &Pr
 }
 
 /// Renders the world and applies the flaws.
-pub fn render(world: &World, bounds: Option<Bounds>, cfg: &SatelliteConfig, pb: &ProgressBar) -> anyhow::Result<SemanticRaster> {
+pub fn render(
+    world: &World,
+    bounds: Option<Bounds>,
+    cfg: &SatelliteConfig,
+    pb: &ProgressBar,
+) -> anyhow::Result<SemanticRaster> {
     let mut r = render_clean(world, bounds, cfg.pixel_m, pb)?;
     apply_flaws(&mut r, &cfg.flaws, cfg.seed, pb);
     Ok(r)
@@ -233,7 +260,8 @@ fn warp_edges(r: &mut SemanticRaster, amp_px: f64, scale_px: f64, seed: u64, pb:
             let dx = amp_px * (0.75 * nx.at(x) + 0.25 * nx2.at(x));
             let dy = amp_px * (0.75 * ny.at(x) + 0.25 * ny2.at(x));
             let sc = (x + dx).floor().clamp(0.0, (w - 1) as f64) as usize;
-            let sr = (y + dy).floor().clamp(row.saturating_sub(reach) as f64, (row + reach).min(h - 1) as f64) as usize;
+            let sr = (y + dy).floor().clamp(row.saturating_sub(reach) as f64, (row + reach).min(h - 1) as f64)
+                as usize;
             *o = ring[(sr % slots) * w + sc];
         }
         if row % 256 == 0 {

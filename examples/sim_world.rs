@@ -1,0 +1,13 @@
+//! Runs `l2rsi sim …` without the main binary: `cargo run --release --example sim_world -- world --osm … --out-dir …`.
+
+use clap::Parser;
+
+#[derive(Parser)]
+struct Args {
+    #[command(subcommand)]
+    cmd: l2rsi::sim::cli::SimCommand,
+}
+
+fn main() -> anyhow::Result<()> {
+    l2rsi::sim::cli::run(Args::parse().cmd)
+}

@@ -1,0 +1,110 @@
+//! Benchmarks run by `l2rsi bench …` (they print figures; none is a timed test).
+
+use crate::index::{exact_search, DescriptorMatrix, HnswIndex, HnswParams};
+use rand::{Rng, SeedableRng};
+use std::collections::HashSet;
+use std::time::Instant;
+
+/// `n` normalised `dim`-d descriptors around `clusters` centres: neighbouring submaps look alike,
+/// as real map descriptors do.
+pub fn clustered_descriptors(
+    n: usize,
+    dim: usize,
+    clusters: usize,
+    spread: f32,
+    seed: u64,
+) -> DescriptorMatrix {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let centres: Vec<Vec<f32>> =
+        (0..clusters).map(|_| (0..dim).map(|_| rng.random_range(-1.0f32..1.0)).collect()).collect();
+    let mut data = Vec::with_capacity(n * dim);
+    for _ in 0..n {
+        let c = &centres[rng.random_range(0..clusters)];
+        let start = data.len();
+        data.extend(c.iter().map(|x| x + rng.random_range(-spread..spread)));
+        crate::encoder::normalise(&mut data[start..]);
+    }
+    DescriptorMatrix::new(dim, data)
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+pub struct IndexBenchOptions {
+    pub n: usize,
+    pub dim: usize,
+    pub queries: usize,
+    pub k: usize,
+    pub params: HnswParams,
+    pub ef: Vec<usize>,
+    pub seed: u64,
+}
+
+/// Build, dump/reload, then latency and recall@k against exact search for each `ef`.
+pub fn run_index_bench(o: &IndexBenchOptions) -> anyhow::Result<String> {
+    let mut report = String::new();
+    let m = clustered_descriptors(o.n, o.dim, 2000, 0.5, o.seed);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(o.seed + 1);
+    // Queries: perturbed copies of stored descriptors (a query is near, not equal to, its submap).
+    let queries: Vec<Vec<f32>> = (0..o.queries)
+        .map(|_| {
+            let row = m.row(rng.random_range(0..m.len()));
+            let mut q: Vec<f32> = row.iter().map(|x| x + rng.random_range(-0.02f32..0.02)).collect();
+            crate::encoder::normalise(&mut q);
+            q
+        })
+        .collect();
+    let t = Instant::now();
+    let truth: Vec<HashSet<u32>> =
+        queries.iter().map(|q| exact_search(&m, q, o.k).iter().map(|h| h.submap).collect()).collect();
+    let exact_ms = t.elapsed().as_secs_f64() * 1e3 / o.queries as f64;
+    let t = Instant::now();
+    let index = HnswIndex::build(&m, o.params);
+    let build_s = t.elapsed().as_secs_f64();
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("bench");
+    let t = Instant::now();
+    index.save(&path)?;
+    let dump_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let reloaded = HnswIndex::load(&path, m.len())?;
+    let reload_s = t.elapsed().as_secs_f64();
+    report += &format!(
+        "index bench: {} × {}-d clustered descriptors, M={}, ef_construction={}, {} queries, k={}, {} rayon threads\n",
+        o.n,
+        o.dim,
+        o.params.m,
+        o.params.ef_construction,
+        o.queries,
+        o.k,
+        rayon_threads()
+    );
+    report += &format!("build {build_s:.2} s, dump {dump_s:.2} s, reload {reload_s:.2} s; exact search {exact_ms:.2} ms/query\n");
+    report += "| ef | p50 ms | p99 ms | recall@k |\n|---|---|---|---|\n";
+    for &ef in &o.ef {
+        let mut lat = Vec::with_capacity(queries.len());
+        let mut found = 0usize;
+        for (q, t_set) in queries.iter().zip(&truth) {
+            let t = Instant::now();
+            let hits = reloaded.search(q, o.k, ef);
+            lat.push(t.elapsed().as_secs_f64() * 1e3);
+            found += hits.iter().filter(|h| t_set.contains(&h.submap)).count();
+        }
+        lat.sort_by(f64::total_cmp);
+        let recall = found as f64 / (queries.len() * o.k) as f64;
+        report += &format!(
+            "| {ef} | {:.3} | {:.3} | {recall:.4} |\n",
+            percentile(&lat, 0.5),
+            percentile(&lat, 0.99)
+        );
+    }
+    Ok(report)
+}
+
+fn rayon_threads() -> usize {
+    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+}
