@@ -143,6 +143,198 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+  /v1/sessions:
+    post:
+      tags:
+      - sessions
+      operationId: create
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/CreateSession'
+        required: true
+      responses:
+        '201':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/SessionInfo'
+        '404':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '422':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+  /v1/sessions/{id}:
+    get:
+      tags:
+      - sessions
+      operationId: info
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+      - name: track
+        in: query
+        description: Include the dead-reckoned track.
+        required: false
+        schema:
+          type:
+          - boolean
+          - 'null'
+      responses:
+        '200':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/SessionInfo'
+        '404':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+    delete:
+      tags:
+      - sessions
+      operationId: delete
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+      responses:
+        '204':
+          description: ''
+        '404':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+  /v1/sessions/{id}/density:
+    get:
+      tags:
+      - sessions
+      summary: The current STPE density on a grid, for dashboards.
+      operationId: density
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+      - name: bbox
+        in: query
+        description: '`min_e,min_n,max_e,max_n` in the map CRS; default: 600 m around the estimate.'
+        required: false
+        schema:
+          type:
+          - string
+          - 'null'
+      - name: cell_m
+        in: query
+        description: Grid cell in metres (default 10).
+        required: false
+        schema:
+          type:
+          - number
+          - 'null'
+          format: double
+      - name: format
+        in: query
+        description: '`json` (default) or `png` (grayscale, brightest = densest).'
+        required: false
+        schema:
+          type:
+          - string
+          - 'null'
+      responses:
+        '200':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/DensityGrid'
+        '404':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '422':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+  /v1/sessions/{id}/queries:
+    post:
+      tags:
+      - sessions
+      summary: |-
+        Post queries: JSON `{"queries": [...]}` with base64 BEVs, or multipart with a `queries` JSON
+        part whose items name their BEV part in `bev_part`. A re-sent sequence number returns its
+        stored answer; a gap or a number never applied → 409 naming the expected number.
+      operationId: post_queries
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/QueryBatch'
+          multipart/form-data:
+            schema:
+              $ref: '#/components/schemas/QueryBatch'
+        required: true
+      responses:
+        '200':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/QueryBatchResult'
+        '404':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '409':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '413':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '422':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
 components:
   schemas:
     BoundsProjected:
@@ -190,6 +382,67 @@ components:
         west:
           type: number
           format: double
+    CreateSession:
+      type: object
+      description: Body of `POST /v1/sessions`.
+      required:
+      - map
+      properties:
+        map:
+          type: string
+          description: Map to localise on.
+        params:
+          type:
+          - object
+          - 'null'
+          description: Refinement parameters (SPEC §5); missing ones take their defaults, unknown ones are refused.
+        refiner:
+          type:
+          - string
+          - 'null'
+          description: '`stpe` (default), `pf` or `none`.'
+      additionalProperties: false
+    DensityGrid:
+      type: object
+      required:
+      - epsg
+      - min_e
+      - max_n
+      - cell_m
+      - width
+      - height
+      - values
+      - max
+      properties:
+        cell_m:
+          type: number
+          format: double
+        epsg:
+          type: integer
+          format: int32
+          minimum: 0
+        height:
+          type: integer
+          minimum: 0
+        max:
+          type: number
+          format: float
+        max_n:
+          type: number
+          format: double
+        min_e:
+          type: number
+          format: double
+          description: West edge of column 0 and north edge of row 0 (map CRS, m).
+        values:
+          type: array
+          items:
+            type: number
+            format: float
+          description: 'Row-major, row 0 = north; STPE: `P_t` at cell centres; PF: particles per cell.'
+        width:
+          type: integer
+          minimum: 0
     ErrorBody:
       type: object
       required:
@@ -209,6 +462,40 @@ components:
         message:
           type: string
           description: What went wrong, for a person.
+    EstimateOut:
+      type: object
+      required:
+      - easting
+      - northing
+      - lon
+      - lat
+      - cov
+      - sigma_major_m
+      properties:
+        cov:
+          type: array
+          items:
+            type: array
+            items:
+              type: number
+              format: double
+          description: 2×2 covariance (m²) in the map CRS.
+        easting:
+          type: number
+          format: double
+        lat:
+          type: number
+          format: double
+        lon:
+          type: number
+          format: double
+        northing:
+          type: number
+          format: double
+        sigma_major_m:
+          type: number
+          format: double
+          description: '√ of the covariance''s largest eigenvalue (m): the spread along the worst axis.'
     Health:
       type: object
       required:
@@ -378,6 +665,161 @@ components:
         submap_m:
           type: number
           format: double
+    OdomIn:
+      type: object
+      description: 'Odometry pose of `base_link` in the vehicle''s `odom` frame (REP-105): metres, radians.'
+      required:
+      - x
+      - y
+      - yaw
+      properties:
+        x:
+          type: number
+          format: double
+        y:
+          type: number
+          format: double
+        yaw:
+          type: number
+          format: double
+      additionalProperties: false
+    QueryBatch:
+      type: object
+      required:
+      - queries
+      properties:
+        queries:
+          type: array
+          items:
+            $ref: '#/components/schemas/QueryItem'
+          description: Queries in driving order.
+      additionalProperties: false
+    QueryBatchResult:
+      type: object
+      required:
+      - session
+      - results
+      properties:
+        results:
+          type: array
+          items:
+            $ref: '#/components/schemas/QueryResult'
+        session:
+          type: string
+    QueryItem:
+      type: object
+      description: One query of a batch.
+      required:
+      - seq
+      - odom
+      properties:
+        bev_part:
+          type:
+          - string
+          - 'null'
+          description: Name of the multipart part holding the BEV PNG (multipart body).
+        bev_png_base64:
+          type:
+          - string
+          - 'null'
+          description: Heading-up BEV as a base64 class-index PNG (JSON body).
+        compass_deg:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Magnetometer heading in compass degrees (0 = north, clockwise).
+        odom:
+          $ref: '#/components/schemas/OdomIn'
+          description: Odometry pose of the submap's reference scan in the vehicle's odom frame.
+        seq:
+          type: integer
+          format: int64
+          description: 'Sequence number: consecutive within the session (the first query''s number is free).'
+          minimum: 0
+        timestamp:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Seconds (any epoch), echoed back.
+        yaw:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Magnetometer heading as ENU yaw (radians). Exactly one of `yaw`, `compass_deg`.
+      additionalProperties: false
+    QueryResult:
+      type: object
+      description: The answer to one query of a batch.
+      required:
+      - seq
+      - raw
+      - refined
+      - trusted
+      - track
+      - theta_align
+      - window_queries
+      - used_queries
+      - particles
+      - timings
+      properties:
+        estimate:
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/EstimateOut'
+        margin:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Top score over the best rival's more than 2r away.
+        particles:
+          type: integer
+          minimum: 0
+        raw:
+          type: array
+          items:
+            type: object
+          description: Top-N by descriptor similarity.
+        refined:
+          type: array
+          items:
+            $ref: '#/components/schemas/RefinedSubmap'
+          description: Top-N after refinement.
+        replayed:
+          type: boolean
+          description: True when this answer is the stored one of a re-sent sequence number.
+        seq:
+          type: integer
+          format: int64
+          minimum: 0
+        theta_align:
+          type: number
+          format: double
+        timestamp:
+          type:
+          - number
+          - 'null'
+          format: double
+        timings:
+          $ref: '#/components/schemas/StageTimings'
+        track:
+          type: array
+          items:
+            type: number
+            format: double
+          description: Dead-reckoned track position (m, ENU, origin at the first query).
+        trusted:
+          type: boolean
+          description: False while the estimate cannot be trusted yet (too few queries in the window, or no clear winner).
+        used_queries:
+          type: integer
+          minimum: 0
+        window_queries:
+          type: integer
+          minimum: 0
     RankedSubmap:
       type: object
       description: One ranked submap with its centre in the map CRS and in WGS84.
@@ -459,6 +901,105 @@ components:
           $ref: '#/components/schemas/ModelSummary'
         status:
           type: string
+    RefinedSubmap:
+      type: object
+      description: A refined submap in an answer.
+      required:
+      - rank
+      - submap
+      - easting
+      - northing
+      - lon
+      - lat
+      - score
+      properties:
+        easting:
+          type: number
+          format: double
+        lat:
+          type: number
+          format: double
+        lon:
+          type: number
+          format: double
+        northing:
+          type: number
+          format: double
+        rank:
+          type: integer
+          minimum: 0
+        score:
+          type: number
+          format: double
+          description: 'STPE: mean density over the submap''s square (eq. 10); PF: particles within R; none: similarity.'
+        share:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Share of the probability over all scored submaps (STPE, PF).
+        similarity:
+          type:
+          - number
+          - 'null'
+          format: float
+          description: Descriptor similarity, when the submap is among this query's candidates.
+        submap:
+          type: integer
+          format: int32
+          minimum: 0
+    SessionInfo:
+      type: object
+      description: A session as the API shows it.
+      required:
+      - id
+      - map
+      - refiner
+      - params
+      - query_count
+      - created_at_ms
+      - updated_at_ms
+      properties:
+        created_at_ms:
+          type: integer
+          format: int64
+        id:
+          type: string
+        last:
+          type:
+          - object
+          - 'null'
+          description: Answer to the last query.
+        last_seq:
+          type:
+          - integer
+          - 'null'
+          format: int64
+          minimum: 0
+        map:
+          type: string
+        params:
+          type: object
+          description: The effective parameters (defaults filled in).
+        query_count:
+          type: integer
+          format: int64
+          minimum: 0
+        refiner:
+          type: string
+        track:
+          type:
+          - array
+          - 'null'
+          items:
+            type: array
+            items:
+              type: number
+              format: double
+          description: Dead-reckoned track `[seq, x, y]` (metres, ENU, origin at the first query); with `?track=true`.
+        updated_at_ms:
+          type: integer
+          format: int64
     StageTimings:
       type: object
       description: Per-stage wall time of one query in milliseconds.
@@ -484,3 +1025,4 @@ tags:
 - name: health
 - name: maps
 - name: localize
+- name: sessions

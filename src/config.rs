@@ -16,7 +16,21 @@ pub struct Config {
     pub index: IndexConfig,
     pub submaps: SubmapConfig,
     pub localize: LocalizeConfig,
+    pub sessions: SessionConfig,
     pub log: LogConfig,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct SessionConfig {
+    pub idle_timeout_s: u64,
+    pub max_batch: usize,
+}
+
+impl Default for SessionConfig {
+    fn default() -> Self {
+        Self { idle_timeout_s: 3600, max_batch: 64 }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -156,6 +170,7 @@ impl Default for Config {
             index: Default::default(),
             submaps: Default::default(),
             localize: Default::default(),
+            sessions: Default::default(),
             log: Default::default(),
         }
     }

@@ -54,7 +54,7 @@ impl Heading {
 }
 
 /// Per-stage wall time of one query in milliseconds.
-#[derive(Debug, Clone, Copy, Default, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Default, Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct StageTimings {
     pub bev_ms: f64,
     pub embed_ms: f64,

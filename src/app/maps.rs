@@ -19,9 +19,17 @@ pub struct LoadedMap {
     pub centres: Vec<SubmapCentre>,
     pub descriptors: DescriptorMatrix,
     pub hnsw: Option<HnswIndex>,
+    /// Submap centres on their grid, for STPE/PF scoring (built once per load).
+    pub refine_index: Result<crate::refine::MapIndex, String>,
 }
 
 impl LoadedMap {
+    pub fn refine_index(&self) -> Result<&crate::refine::MapIndex, AppError> {
+        self.refine_index
+            .as_ref()
+            .map_err(|e| AppError::internal(format!("map {:?} cannot be refined on: {e}", self.record.name)))
+    }
+
     /// Top-`k` submaps for a normalised query descriptor.
     pub fn search(&self, query: &[f32], k: usize, search: SearchKind, ef: usize) -> Vec<Hit> {
         match (search, &self.hnsw) {
@@ -112,7 +120,10 @@ impl MapRegistry {
         let loaded = tokio::task::spawn_blocking(move || {
             let hnsw = (!submaps.descriptors.is_empty())
                 .then(|| load_or_build_index(&config, &record, &submaps.descriptors));
-            LoadedMap { record, crs, centres: submaps.centres, descriptors: submaps.descriptors, hnsw }
+            let points: Vec<[f64; 2]> = submaps.centres.iter().map(|c| [c.e, c.n]).collect();
+            let refine_index =
+                crate::refine::MapIndex::new(&points, record.params.stride_m).map_err(|e| e.to_string());
+            LoadedMap { record, crs, centres: submaps.centres, descriptors: submaps.descriptors, hnsw, refine_index }
         })
         .await
         .map_err(|e| AppError::internal(format!("index load failed: {e}")))?;

@@ -2,10 +2,12 @@
 //! (encoder, index, BEV, refinement) with storage, and owns the in-memory cache of loaded maps.
 //! No HTTP types here.
 
+pub mod density;
 pub mod error;
 pub mod import;
 pub mod localize;
 pub mod maps;
+pub mod sessions;
 
 pub use error::AppError;
 pub use maps::{LoadedMap, MapRegistry};

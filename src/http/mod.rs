@@ -5,6 +5,7 @@
 pub mod error;
 pub mod maps;
 pub mod openapi;
+pub mod sessions;
 
 use crate::app::Service;
 use axum::extract::DefaultBodyLimit;
@@ -29,6 +30,10 @@ pub fn router(service: Arc<Service>) -> Router {
         .route("/v1/maps", get(maps::list_maps))
         .route("/v1/maps/{map}", get(maps::get_map))
         .route("/v1/maps/{map}/localize", post(maps::localize))
+        .route("/v1/sessions", post(sessions::create))
+        .route("/v1/sessions/{id}", get(sessions::info).delete(sessions::delete))
+        .route("/v1/sessions/{id}/queries", post(sessions::post_queries))
+        .route("/v1/sessions/{id}/density", get(sessions::density))
         .fallback(error::not_found_fallback)
         .method_not_allowed_fallback(error::method_not_allowed)
         .layer(DefaultBodyLimit::max(max_body))
@@ -43,6 +48,7 @@ pub fn router(service: Arc<Service>) -> Router {
 
 /// Serves until ctrl-c / SIGTERM, then drains for the configured grace period.
 pub async fn serve(listener: tokio::net::TcpListener, service: Arc<Service>) -> std::io::Result<()> {
+    tokio::spawn(expire_sessions_forever(service.clone()));
     let app = router(service);
     axum::serve(listener, app).with_graceful_shutdown(shutdown_signal()).await
 }
@@ -61,4 +67,18 @@ async fn shutdown_signal() {
     let term = std::future::pending::<()>();
     tokio::select! { _ = ctrl_c => {}, _ = term => {} }
     tracing::info!("shutting down");
+}
+
+/// Deletes idle sessions once a minute (every replica may do it; deletes are idempotent).
+async fn expire_sessions_forever(service: Arc<Service>) {
+    let idle_ms = (service.config.sessions.idle_timeout_s as i64).saturating_mul(1000);
+    let mut tick = tokio::time::interval(std::time::Duration::from_secs(60));
+    loop {
+        tick.tick().await;
+        match service.store.expire_sessions(crate::storage::now_ms() - idle_ms).await {
+            Ok(0) => {}
+            Ok(n) => tracing::info!(sessions = n, "expired idle sessions"),
+            Err(e) => tracing::warn!(error = %e, "session expiry failed"),
+        }
+    }
 }

@@ -113,6 +113,20 @@ impl CloudFormat {
     }
 }
 
+impl CloudFormat {
+    /// Guesses the format from a file name's extension (`.pcd`, `.ply`, `.bin`), as uploads
+    /// usually carry one.
+    pub fn from_file_name(name: &str) -> Option<Self> {
+        let ext = name.rsplit_once('.')?.1.to_ascii_lowercase();
+        match ext.as_str() {
+            "pcd" => Some(CloudFormat::Pcd),
+            "ply" => Some(CloudFormat::Ply),
+            "bin" => Some(CloudFormat::Kitti),
+            _ => None,
+        }
+    }
+}
+
 impl fmt::Display for CloudFormat {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
@@ -214,6 +228,34 @@ pub fn parse_cloud(
     }
 }
 
+/// What an upload handler returns: the north-up BEV and where the points went.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UploadBev {
+    pub image: crate::bev::SemanticImage,
+    /// BEV statistics over every point of the upload: `points_in` and `non_finite` include the
+    /// points the parser skipped for non-finite coordinates.
+    pub stats: BevStats,
+}
+
+/// Parses an upload and makes its BEV in one call (see [`parse_cloud`] and [`bev_from_points`]).
+pub fn bev_from_upload(
+    format: CloudFormat,
+    data: &[u8],
+    labels: Option<&[u8]>,
+    opts: &ParseOptions,
+    yaw_enu: f64,
+    lut: &LabelLut,
+    params: &BevParams,
+) -> Result<UploadBev, LidarError> {
+    // Check the cheap things before parsing a large upload.
+    params.validate()?;
+    let parsed = parse_cloud(format, data, labels, opts)?;
+    let (image, mut stats) = bev_from_points(&parsed.cloud, yaw_enu, lut, params)?;
+    stats.points_in += parsed.skipped_non_finite;
+    stats.non_finite += parsed.skipped_non_finite;
+    Ok(UploadBev { image, stats })
+}
+
 /// Accumulates parsed points, dropping non-finite ones and counting them.
 pub(crate) struct CloudBuilder {
     out: ParsedCloud,
@@ -273,5 +315,36 @@ mod tests {
         assert_eq!(parse_cloud(CloudFormat::Pcd, &pcd, None, &opts).unwrap().cloud, c);
         let ply = write_ply(&c, PlyEncoding::Ascii);
         assert_eq!(parse_cloud(CloudFormat::Ply, &ply, None, &opts).unwrap().cloud, c);
+    }
+
+    #[test]
+    fn upload_helper_counts_skipped_points() {
+        let c = PointCloud {
+            xyz: vec![[1.0, 2.0, -1.7], [f32::NAN, 0.0, 0.0], [99.0, 0.0, 0.0]],
+            labels: vec![40; 3],
+        };
+        let pcd = write_pcd(&c, PcdEncoding::Binary);
+        let lut = LabelLut::default();
+        let out = bev_from_upload(
+            CloudFormat::Pcd,
+            &pcd,
+            None,
+            &ParseOptions::default(),
+            0.0,
+            &lut,
+            &BevParams::default(),
+        )
+        .unwrap();
+        assert_eq!(
+            (out.stats.points_in, out.stats.non_finite, out.stats.kept, out.stats.out_of_square),
+            (3, 1, 1, 1)
+        );
+        assert_eq!(out.image.data.iter().filter(|&&v| v == crate::semantics::ROAD).count(), 1);
+        let bad = BevParams { input_px: 0, ..BevParams::default() };
+        let e = bev_from_upload(CloudFormat::Pcd, &pcd, None, &ParseOptions::default(), 0.0, &lut, &bad);
+        assert_eq!(e.unwrap_err().code(), "invalid_params");
+        assert_eq!(CloudFormat::from_file_name("scan.000.PCD"), Some(CloudFormat::Pcd));
+        assert_eq!(CloudFormat::from_file_name("000000.bin"), Some(CloudFormat::Kitti));
+        assert_eq!(CloudFormat::from_file_name("cloud"), None);
     }
 }

@@ -386,7 +386,7 @@ fn read_compressed(h: &Header, payload: &[u8], opts: &ParseOptions) -> Result<Pa
 fn read_ascii(h: &Header, payload: &[u8], label_field: &str) -> Result<ParsedCloud, LidarError> {
     let text = std::str::from_utf8(payload).map_err(|e| LidarError::MalformedNumber {
         what: format!("ascii payload (not text at byte {})", e.valid_up_to()),
-        token: String::new(),
+        token: "non-UTF-8 bytes".into(),
     })?;
     let [sx, sy, sz, sl] = h.slots;
     // Each point needs at least one character and a separator per token.

@@ -187,7 +187,7 @@ pub fn parse_ply(data: &[u8], opts: &ParseOptions) -> Result<ParsedCloud, LidarE
         PlyEncoding::Ascii => {
             let text = std::str::from_utf8(body).map_err(|e| LidarError::MalformedNumber {
                 what: format!("ascii PLY body (not text at byte {})", e.valid_up_to()),
-                token: String::new(),
+                token: "non-UTF-8 bytes".into(),
             })?;
             read_ascii(before, vertex, slots, text, &opts.label_field)
         }

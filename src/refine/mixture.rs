@@ -98,8 +98,8 @@ pub fn gauss_integral(mu: f64, sigma: f64, lo: f64, hi: f64) -> f64 {
     axis_factor(sigma) * erf_diff(Bound::new(lo, mu, inv), Bound::new(hi, mu, inv))
 }
 
-/// The axis integrals `∫_{i·g−r}^{i·g+r}` for the grid columns (or rows) `i = i0..=i1`, written to
-/// `out[i − i0]`. When `2r` is a whole number `s` of grid steps (the default: r = 30, g = 20 gives
+/// The axis integrals `∫_{i·g−r}^{i·g+r}` for the grid columns (or rows) `i = i0..=i1`, appended to
+/// `out` (`i0` first). When `2r` is a whole number `s` of grid steps (the default: r = 30, g = 20 gives
 /// s = 3), the upper bound of column `i` is the lower bound of column `i + s`, so `n + s` erfc calls
 /// serve `n` columns instead of `2n`.
 pub(crate) fn grid_axis_integrals(
@@ -111,7 +111,6 @@ pub(crate) fn grid_axis_integrals(
     out: &mut Vec<f64>,
     bounds: &mut Vec<Bound>,
 ) {
-    out.clear();
     let n = (i1 - i0 + 1) as usize;
     let (inv, f) = (axis_inv(sigma), axis_factor(sigma));
     let s = 2.0 * r / g;
@@ -194,6 +193,7 @@ mod tests {
         let mut out = Vec::new();
         let mut b = Vec::new();
         for r in [30.0, 25.0] {
+            out.clear();
             grid_axis_integrals(mu, sigma, (55, 70), 20.0, r, &mut out, &mut b);
             assert_eq!(out.len(), 16);
             for (k, v) in out.iter().enumerate() {

@@ -34,6 +34,12 @@ impl TopN {
         Self { n, items: Vec::with_capacity(n + 1) }
     }
 
+    /// True when an item of this score cannot enter (a cheap test before building the item).
+    #[inline]
+    pub(crate) fn rejects(&self, score: f64) -> bool {
+        self.items.len() == self.n && self.items.last().is_some_and(|l| score < l.score)
+    }
+
     #[inline]
     pub(crate) fn push(&mut self, s: Scored) {
         if self.items.len() == self.n {

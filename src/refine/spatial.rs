@@ -16,6 +16,10 @@ const ON_GRID_TOL_M: f64 = 1e-3;
 const MAX_ROWS: i64 = 1 << 22;
 /// Grid indices must stay well inside `i32` so that `ix ± reach` never overflows.
 const MAX_CELL_INDEX: f64 = (1u64 << 30) as f64;
+/// The lower-bound table is built while the rows' column spans total at most this many cells
+/// per submap (plus a constant): road maps fill a third to a half of their bounding box, so this
+/// costs a few bytes per cell; a sparse map (far-apart parts) falls back to binary search.
+const LOWER_CELLS_PER_SUBMAP: usize = 16;
 
 /// Grid index over the submap centres of one map (not serialised; rebuild it from the centres).
 #[derive(Debug, Clone)]
@@ -35,6 +39,10 @@ pub struct MapIndex {
     pos_of: Vec<u32>,
     col_min: i64,
     col_max: i64,
+    /// Replaces the per-row binary search: `lower[lower_off[i] + (c − first column of row i)]` is
+    /// the offset within row `i` of its first entry with column `≥ c`. Empty when not built.
+    lower_off: Vec<u32>,
+    lower: Vec<u32>,
 }
 
 impl MapIndex {
@@ -97,7 +105,54 @@ impl MapIndex {
             col_min = col_min.min(ix);
             col_max = col_max.max(ix);
         }
-        Ok(Self { grid_m, centres: centres.to_vec(), row0, row_start, cols, ids, pos_of, col_min, col_max })
+        let mut m = Self {
+            grid_m,
+            centres: centres.to_vec(),
+            row0,
+            row_start,
+            cols,
+            ids,
+            pos_of,
+            col_min,
+            col_max,
+            lower_off: Vec::new(),
+            lower: Vec::new(),
+        };
+        m.build_lower();
+        Ok(m)
+    }
+
+    fn build_lower(&mut self) {
+        let rows = self.row_start.len().saturating_sub(1);
+        let span = |i: usize| {
+            let (a, b) = (self.row_start[i] as usize, self.row_start[i + 1] as usize);
+            if a == b {
+                0
+            } else {
+                (i64::from(self.cols[b - 1]) - i64::from(self.cols[a]) + 1) as usize
+            }
+        };
+        let total: usize = (0..rows).map(span).sum();
+        if total > LOWER_CELLS_PER_SUBMAP * self.ids.len() + 65_536 {
+            return;
+        }
+        let mut lower_off = Vec::with_capacity(rows + 1);
+        let mut lower = Vec::with_capacity(total);
+        lower_off.push(0u32);
+        for i in 0..rows {
+            let row = &self.cols[self.row_start[i] as usize..self.row_start[i + 1] as usize];
+            if let (Some(&first), Some(&last)) = (row.first(), row.last()) {
+                let mut k = 0usize;
+                for c in first..=last {
+                    while row[k] < c {
+                        k += 1;
+                    }
+                    lower.push(k as u32);
+                }
+            }
+            lower_off.push(lower.len() as u32);
+        }
+        (self.lower_off, self.lower) = (lower_off, lower);
     }
 
     /// Number of submaps.
@@ -145,13 +200,12 @@ impl MapIndex {
         let Some((iy0, iy1)) = self.row_span(n - radius, n + radius) else { return out };
         let Some((ix0, ix1)) = self.col_span(e - radius, e + radius) else { return out };
         for iy in iy0..=iy1 {
-            let (base, cols) = self.row(iy);
-            let start = cols.partition_point(|&c| i64::from(c) < ix0);
-            for (k, &c) in cols[start..].iter().enumerate() {
+            let (base, cols) = self.row_from(iy, ix0);
+            for (k, &c) in cols.iter().enumerate() {
                 if i64::from(c) > ix1 {
                     break;
                 }
-                let id = self.ids[base + start + k];
+                let id = self.ids[base + k];
                 let q = self.centres[id as usize];
                 if (q[0] - e).powi(2) + (q[1] - n).powi(2) <= radius * radius {
                     out.push(id);
@@ -179,6 +233,13 @@ impl MapIndex {
         span(lo, hi, self.grid_m, self.col_min, self.col_max)
     }
 
+    /// Grid extent `[col_min, col_max, row_min, row_max]`; `None` for an empty map.
+    pub(crate) fn extent(&self) -> Option<[i64; 4]> {
+        (!self.ids.is_empty()).then(|| {
+            [self.col_min, self.col_max, self.row0, self.row0 + self.row_start.len() as i64 - 2]
+        })
+    }
+
     /// The positions of grid row `iy`: `(first position, columns)`.
     #[inline]
     pub(crate) fn row(&self, iy: i64) -> (usize, &[i32]) {
@@ -188,6 +249,28 @@ impl MapIndex {
         }
         let (a, b) = (self.row_start[i as usize] as usize, self.row_start[i as usize + 1] as usize);
         (a, &self.cols[a..b])
+    }
+
+    /// Like [`Self::row`] from the first entry with column `≥ c0`: `(its position, columns)`.
+    #[inline]
+    pub(crate) fn row_from(&self, iy: i64, c0: i64) -> (usize, &[i32]) {
+        let (base, row) = self.row(iy);
+        let Some(&first) = row.first() else { return (base, row) };
+        let k = if c0 <= i64::from(first) {
+            0
+        } else if self.lower.is_empty() {
+            row.partition_point(|&c| i64::from(c) < c0)
+        } else {
+            let i = (iy - self.row0) as usize;
+            let (a, b) = (self.lower_off[i] as usize, self.lower_off[i + 1] as usize);
+            let off = (c0 - i64::from(first)) as usize;
+            if off >= b - a {
+                row.len()
+            } else {
+                self.lower[a + off] as usize
+            }
+        };
+        (base + k, &row[k..])
     }
 
     /// Position (in the sorted order) of submap `id`; `id` must be valid.
@@ -251,6 +334,36 @@ mod tests {
         assert_eq!(m.row_span(150.0, 1e9), Some((9, 11)));
         assert_eq!(m.col_span(-1e300, 85.0), Some((4, 4)));
         assert_eq!(m.col_span(101.0, 119.0), None);
+        assert_eq!(m.extent(), Some([4, 6, 9, 11]));
+    }
+
+    #[test]
+    fn lower_table_agrees_with_binary_search() {
+        let sm = crate::refine::synth::road_map(3000, 4);
+        let fast = MapIndex::new(&sm.centres, 20.0).unwrap();
+        assert!(!fast.lower.is_empty());
+        let slow = MapIndex { lower: Vec::new(), lower_off: Vec::new(), ..fast.clone() };
+        let [c0, c1, r0, r1] = fast.extent().unwrap();
+        for iy in r0 - 1..=r1 + 1 {
+            for c in (c0 - 2..=c1 + 2).step_by(3) {
+                assert_eq!(fast.row_from(iy, c), slow.row_from(iy, c), "row {iy} col {c}");
+            }
+        }
+        for (e, n, rad) in [(500.0, 700.0, 75.0), (0.0, 0.0, 40.0), (1234.0, 987.0, 200.0)] {
+            assert_eq!(fast.within(e, n, rad), slow.within(e, n, rad));
+            let brute: Vec<u32> = (0..sm.centres.len() as u32)
+                .filter(|&i| {
+                    let c = sm.centres[i as usize];
+                    (c[0] - e).powi(2) + (c[1] - n).powi(2) <= rad * rad
+                })
+                .collect();
+            assert_eq!(fast.within(e, n, rad), brute);
+        }
+        // Far-apart parts: no table, binary search.
+        let sparse = MapIndex::new(&[[0.0, 0.0], [4_000_000.0, 0.0], [20.0, 0.0]], 20.0).unwrap();
+        assert!(sparse.lower.is_empty());
+        assert_eq!(sparse.within(10.0, 0.0, 10.0), vec![0, 2]);
+        assert_eq!(sparse.row_from(0, 2), (2, &[200_000][..]));
     }
 
     #[test]

@@ -20,7 +20,7 @@ use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
-use super::mixture::{axis_moments, components, gauss_integral, grid_axis_integrals, Bound, Component};
+use super::mixture::{axis_moments, components, grid_axis_integrals, Bound, Component};
 use super::rank::{rival, Scored, TopN};
 use super::{Candidate, Estimate, MapIndex, RefineParams, Scope};
 
@@ -105,15 +105,14 @@ pub(crate) fn step(
     st.window.push_back(WindowQuery { seq, pos, dist, comps: components(&pts, p.eps_m, p.sigma_min_m) });
     trim_window(&mut st.window, seq, dist, p.window_len, p.window_m);
     let used = subsample(st.window.len(), p.lambda);
-    let comps = shifted(&st.window, &used);
     // (1/|used|) of eq. 9 and 1/S = 1/(4r²) of eq. 10.
     let norm = 1.0 / (used.len() as f64 * 4.0 * p.r_m * p.r_m);
     let cands = &cands[..cands.len().min(p.top_c)];
-    let s = match p.scope {
-        Scope::Database => score_database(map, p, &comps, cands, norm),
-        Scope::Candidates => score_candidates(p, &comps, cands, norm),
-    };
-    let estimate = s.top.first().and_then(|t| estimate(p, &comps, t.centre));
+    let s = with_scratch(|sc| match p.scope {
+        Scope::Database => score_database(sc, map, p, (&st.window, &used), cands, norm),
+        Scope::Candidates => score_candidates(sc, map.grid_m(), p, (&st.window, &used), cands, norm),
+    });
+    let estimate = s.top.first().and_then(|t| estimate(p, &shifted(&st.window, &used), t.centre));
     StpeOutcome {
         top: s.top,
         total: s.total,
@@ -138,6 +137,96 @@ fn reaches(comp: &Component, c: [f64; 2], r: f64, ks: f64) -> bool {
     (c[0] - comp.mu[0]).abs() <= r + ks * comp.sigma[0] && (c[1] - comp.mu[1]).abs() <= r + ks * comp.sigma[1]
 }
 
+/// One axis of a shifted component in grid terms. The mean `μ + Δ` is written as `n·g + o` with
+/// `n` the grid node nearest the unshifted mean and `o = (μ − n·g) + Δ` a small offset, so the
+/// axis integrals of columns `n + k` depend only on `(σ, o)`: every singleton cluster of a query
+/// (mean exactly on a node, σ = σ_min) shares one table, and the arithmetic stays in small
+/// numbers rather than ~10⁶ m map coordinates.
+#[derive(Clone, Copy)]
+struct Axis {
+    n: i64,
+    o: f64,
+    sigma: f64,
+    /// Reached offsets `k0..=k1`: `|k·g − o| ≤ r + reach_sigmas·σ`.
+    k: (i64, i64),
+}
+
+impl Axis {
+    #[inline]
+    fn new(mu: f64, delta: f64, sigma: f64, g: f64, reach: f64) -> Self {
+        let n = floor_i64(mu / g + 0.5);
+        let o = (mu - n as f64 * g) + delta;
+        Self { n, o, sigma, k: (ceil_i64((o - reach) / g), floor_i64((o + reach) / g)) }
+    }
+
+    /// Reached grid indices clamped to `[lo, hi]`.
+    #[inline]
+    fn span(&self, lo: i64, hi: i64) -> Option<(i64, i64)> {
+        let (a, b) = ((self.n + self.k.0).max(lo), (self.n + self.k.1).min(hi));
+        (a <= b).then_some((a, b))
+    }
+
+    #[inline]
+    fn contains(&self, i: i64) -> bool {
+        let k = i - self.n;
+        k >= self.k.0 && k <= self.k.1
+    }
+}
+
+/// `⌊x⌋` for finite `x`, saturating. Plain `f64::floor` is a libm call on baseline x86-64, and
+/// this runs a few times per component.
+#[inline]
+fn floor_i64(x: f64) -> i64 {
+    let i = x as i64;
+    if (i as f64) > x {
+        i.saturating_sub(1)
+    } else {
+        i
+    }
+}
+
+/// `⌈x⌉` for finite `x`, saturating.
+#[inline]
+fn ceil_i64(x: f64) -> i64 {
+    let i = x as i64;
+    if (i as f64) < x {
+        i.saturating_add(1)
+    } else {
+        i
+    }
+}
+
+/// Axis tables of the components of one used query, keyed by `(σ, o)` bit patterns. Index with
+/// `table[i − first]` for grid index `i`.
+#[derive(Default)]
+struct Tables {
+    buf: Vec<f64>,
+    keys: Vec<(u64, u64, usize)>,
+    bounds: Vec<Bound>,
+}
+
+impl Tables {
+    fn clear(&mut self) {
+        self.buf.clear();
+        self.keys.clear();
+    }
+
+    /// `(start in buf, first grid index)` of the axis table, computing it on first use.
+    fn get(&mut self, a: &Axis, g: f64, r: f64) -> (usize, i64) {
+        let key = (a.sigma.to_bits(), a.o.to_bits());
+        let start = match self.keys.iter().find(|e| (e.0, e.1) == key) {
+            Some(e) => e.2,
+            None => {
+                let start = self.buf.len();
+                grid_axis_integrals(a.o, a.sigma, a.k, g, r, &mut self.buf, &mut self.bounds);
+                self.keys.push((key.0, key.1, start));
+                start
+            }
+        };
+        (start, a.n + a.k.0)
+    }
+}
+
 /// Per-thread scoring buffers sized to the largest map seen. `stamp` marks the entries of the
 /// current call (generation counter), so nothing map-sized is cleared per query.
 #[derive(Default)]
@@ -147,9 +236,8 @@ struct Scratch {
     sim: Vec<f32>,
     gen: u32,
     touched: Vec<u32>,
-    ax: Vec<f64>,
-    ay: Vec<f64>,
-    bounds: Vec<Bound>,
+    tx: Tables,
+    ty: Tables,
 }
 
 impl Scratch {
@@ -180,107 +268,165 @@ fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
     })
 }
 
+/// Calls `f(A, x axis, y axis)` for every component of the used queries, shifted to time `t`,
+/// after resetting the table caches at each query.
+fn for_each_axes(
+    (window, used): (&VecDeque<WindowQuery>, &[usize]),
+    g: f64,
+    p: &RefineParams,
+    tables: (&mut Tables, &mut Tables),
+    mut f: impl FnMut(f64, Axis, Axis, &mut Tables, &mut Tables),
+) {
+    let Some(cur) = window.back() else { return };
+    let (tx, ty) = tables;
+    for &j in used {
+        let q = &window[j];
+        let d = [cur.pos[0] - q.pos[0], cur.pos[1] - q.pos[1]];
+        tx.clear();
+        ty.clear();
+        for c in &q.comps {
+            let ax = Axis::new(c.mu[0], d[0], c.sigma[0], g, p.r_m + p.reach_sigmas * c.sigma[0]);
+            let ay = Axis::new(c.mu[1], d[1], c.sigma[1], g, p.r_m + p.reach_sigmas * c.sigma[1]);
+            f(c.a, ax, ay, tx, ty);
+        }
+    }
+}
+
+/// Number of grid nodes within `d` of a node: bounds how many submaps can be near the winner.
+fn nodes_within(d: f64, g: f64) -> usize {
+    let m = (d / g).floor() as i64;
+    let lim = (d / g) * (d / g);
+    (-m..=m).map(|i| (-m..=m).filter(|j| (i * i + j * j) as f64 <= lim + 1e-9).count()).sum()
+}
+
+/// Top-`top_n` plus the rival from one pass. The `M` best entries, with `M` above the number of
+/// grid nodes within `2r` of the winner, always include an entry beyond `2r` unless several
+/// submaps share nodes, in which case the caller's full pass decides.
+fn collect_top(
+    p: &RefineParams,
+    g: f64,
+    items: impl Iterator<Item = (f64, u32)>,
+    mut build: impl FnMut(u32) -> Scored,
+) -> (Vec<Scored>, f64, usize) {
+    let m = p.top_n.max(nodes_within(2.0 * p.r_m, g) + 1);
+    let mut top = TopN::new(m);
+    let (mut total, mut n) = (0.0, 0usize);
+    for (score, key) in items {
+        total += score;
+        n += 1;
+        if !top.rejects(score) {
+            top.push(Scored { score, ..build(key) });
+        }
+    }
+    (top.into_vec(), total, n)
+}
+
+/// The rival among the `M` best (0 without entries), or `None` when the full pass is needed.
+fn rival_in_top(best: &[Scored], scored: usize, dist: f64) -> Option<f64> {
+    let Some(t) = best.first() else { return Some(0.0) };
+    let d2 = dist * dist;
+    match best.iter().find(|s| (s.centre[0] - t.centre[0]).powi(2) + (s.centre[1] - t.centre[1]).powi(2) > d2) {
+        Some(s) => Some(s.score),
+        None if scored <= best.len() => Some(0.0),
+        None => None,
+    }
+}
+
 fn score_database(
+    sc: &mut Scratch,
     map: &MapIndex,
     p: &RefineParams,
-    comps: &[Component],
+    win: (&VecDeque<WindowQuery>, &[usize]),
     cands: &[Candidate],
     norm: f64,
 ) -> Scores {
-    with_scratch(|s| {
-        s.begin(map.len());
-        let Scratch { acc, stamp, sim, gen, touched, ax, ay, bounds } = s;
-        let gen = *gen;
-        let (g, r, ks) = (map.grid_m(), p.r_m, p.reach_sigmas);
-        let mut add = |pi: usize, v: f64| {
-            if stamp[pi] == gen {
-                acc[pi] += v;
-            } else {
-                stamp[pi] = gen;
-                acc[pi] = v;
-                touched.push(pi as u32);
-            }
-        };
-        for c in comps {
-            let (rx, ry) = (r + ks * c.sigma[0], r + ks * c.sigma[1]);
-            let Some(rows) = map.row_span(c.mu[1] - ry, c.mu[1] + ry) else { continue };
-            let Some(cols) = map.col_span(c.mu[0] - rx, c.mu[0] + rx) else { continue };
-            grid_axis_integrals(c.mu[0], c.sigma[0], cols, g, r, ax, bounds);
-            grid_axis_integrals(c.mu[1], c.sigma[1], rows, g, r, ay, bounds);
-            for (iy, &iy_int) in (rows.0..=rows.1).zip(ay.iter()) {
-                let (base, row) = map.row(iy);
-                if row.is_empty() {
-                    continue;
-                }
-                let wy = c.a * iy_int;
-                let start = row.partition_point(|&x| i64::from(x) < cols.0);
-                for (k, &col) in row[start..].iter().enumerate() {
+    sc.begin(map.len());
+    let Scratch { acc, stamp, sim, gen, touched, tx, ty } = sc;
+    let gen = *gen;
+    let (g, r) = (map.grid_m(), p.r_m);
+    let mut add = |pi: usize, v: f64| {
+        if stamp[pi] == gen {
+            acc[pi] += v;
+        } else {
+            stamp[pi] = gen;
+            acc[pi] = v;
+            touched.push(pi as u32);
+        }
+    };
+    if let Some([c0, c1, r0, r1]) = map.extent() {
+        for_each_axes(win, g, p, (tx, ty), |a, ax, ay, tx, ty| {
+            let (Some(cols), Some(rows)) = (ax.span(c0, c1), ay.span(r0, r1)) else { return };
+            let (sx, fx) = tx.get(&ax, g, r);
+            let (sy, fy) = ty.get(&ay, g, r);
+            for iy in rows.0..=rows.1 {
+                let (base, row) = map.row_from(iy, cols.0);
+                let wy = a * ty.buf[sy + (iy - fy) as usize];
+                for (k, &col) in row.iter().enumerate() {
                     let col = i64::from(col);
                     if col > cols.1 {
                         break;
                     }
-                    add(base + start + k, wy * ax[(col - cols.0) as usize]);
+                    add(base + k, wy * tx.buf[sx + (col - fx) as usize]);
                 }
             }
-        }
-        // Query t's candidates always rank: score 0 outside every reach, then ties by similarity.
-        for cd in cands {
-            let pi = map.pos_of(cd.submap);
-            add(pi, 0.0);
-            sim[pi] = cd.similarity;
-        }
-        let at = |pi: u32| {
-            let pi = pi as usize;
-            let id = map.id_at(pi);
-            let sm = sim[pi];
-            Scored {
-                id,
-                centre: map.centres()[id as usize],
-                score: acc[pi] * norm,
-                sim: (!sm.is_nan()).then_some(sm),
-            }
-        };
-        let mut top = TopN::new(p.top_n);
-        let mut total = 0.0;
-        for &pi in touched.iter() {
-            let sc = at(pi);
-            total += sc.score;
-            top.push(sc);
-        }
-        let top = top.into_vec();
-        let rv = top.first().map_or(0.0, |t| rival(touched.iter().map(|&pi| at(pi)), t.centre, 2.0 * r));
-        let scored = touched.len();
-        for cd in cands {
-            sim[map.pos_of(cd.submap)] = f32::NAN;
-        }
-        Scores { top, total, rival: rv, scored }
-    })
+        });
+    }
+    // Query t's candidates always rank: score 0 outside every reach, then ties by similarity.
+    for cd in cands {
+        let pi = map.pos_of(cd.submap);
+        add(pi, 0.0);
+        sim[pi] = cd.similarity;
+    }
+    let build = |pi: u32| {
+        let pi = pi as usize;
+        let id = map.id_at(pi);
+        let sm = sim[pi];
+        Scored { id, centre: map.centres()[id as usize], score: acc[pi] * norm, sim: (!sm.is_nan()).then_some(sm) }
+    };
+    let (mut top, total, scored) = collect_top(p, g, touched.iter().map(|&pi| (acc[pi as usize] * norm, pi)), build);
+    let rv = rival_in_top(&top, scored, 2.0 * r).unwrap_or_else(|| {
+        let c = top[0].centre;
+        rival(touched.iter().map(|&pi| build(pi)), c, 2.0 * r)
+    });
+    top.truncate(p.top_n);
+    for cd in cands {
+        sim[map.pos_of(cd.submap)] = f32::NAN;
+    }
+    Scores { top, total, rival: rv, scored }
 }
 
-fn score_candidates(p: &RefineParams, comps: &[Component], cands: &[Candidate], norm: f64) -> Scores {
-    let (r, ks) = (p.r_m, p.reach_sigmas);
-    let all: Vec<Scored> = cands
-        .iter()
-        .map(|cd| {
-            let [u, v] = cd.centre;
-            let score: f64 = comps
-                .iter()
-                .filter(|c| reaches(c, cd.centre, r, ks))
-                .map(|c| {
-                    c.a * gauss_integral(c.mu[0], c.sigma[0], u - r, u + r)
-                        * gauss_integral(c.mu[1], c.sigma[1], v - r, v + r)
-                })
-                .sum();
-            Scored { id: cd.submap, centre: cd.centre, score: score * norm, sim: Some(cd.similarity) }
-        })
-        .collect();
-    let mut top = TopN::new(p.top_n);
-    for s in &all {
-        top.push(*s);
-    }
-    let top = top.into_vec();
-    let rv = top.first().map_or(0.0, |t| rival(all.iter().copied(), t.centre, 2.0 * r));
-    Scores { top, total: all.iter().map(|s| s.score).sum(), rival: rv, scored: all.len() }
+/// Scope `candidates`: the same tables and summation order as the database scope, so a
+/// candidate gets bit for bit the score it would get there.
+fn score_candidates(
+    sc: &mut Scratch,
+    g: f64,
+    p: &RefineParams,
+    win: (&VecDeque<WindowQuery>, &[usize]),
+    cands: &[Candidate],
+    norm: f64,
+) -> Scores {
+    let cells: Vec<(i64, i64)> =
+        cands.iter().map(|c| (floor_i64(c.centre[0] / g + 0.5), floor_i64(c.centre[1] / g + 0.5))).collect();
+    let mut acc = vec![0.0f64; cands.len()];
+    let r = p.r_m;
+    for_each_axes(win, g, p, (&mut sc.tx, &mut sc.ty), |a, ax, ay, tx, ty| {
+        for (i, &(ix, iy)) in cells.iter().enumerate() {
+            if ax.contains(ix) && ay.contains(iy) {
+                let (sx, fx) = tx.get(&ax, g, r);
+                let (sy, fy) = ty.get(&ay, g, r);
+                acc[i] += a * ty.buf[sy + (iy - fy) as usize] * tx.buf[sx + (ix - fx) as usize];
+            }
+        }
+    });
+    let build = |i: u32| {
+        let c = &cands[i as usize];
+        Scored { id: c.submap, centre: c.centre, score: acc[i as usize] * norm, sim: Some(c.similarity) }
+    };
+    let (mut top, total, scored) = collect_top(p, g, (0..cands.len() as u32).map(|i| (acc[i as usize] * norm, i)), build);
+    let rv = rival_in_top(&top, scored, 2.0 * r)
+        .unwrap_or_else(|| rival((0..cands.len() as u32).map(build), top[0].centre, 2.0 * r));
+    top.truncate(p.top_n);
+    Scores { top, total, rival: rv, scored }
 }
 
 /// Mean and covariance of `P_t` restricted to the top submap's square (truncated Gaussian
@@ -350,6 +496,24 @@ mod tests {
         let mut w = window((0..80).map(|i| (i, 0.0)));
         trim_window(&mut w, 79, 0.0, 50, 250.0);
         assert_eq!(w.len(), 50);
+    }
+
+    #[test]
+    fn fast_floor_and_ceil() {
+        for x in [-2.5, -2.0, -1e-300, 0.0, 0.3, 1.0, 7.9999, 1e15 + 0.5, -1e15 - 0.5] {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+            assert_eq!(ceil_i64(x), x.ceil() as i64, "{x}");
+        }
+        assert_eq!(ceil_i64(1e300), i64::MAX);
+        assert_eq!(floor_i64(-1e300), i64::MIN);
+    }
+
+    #[test]
+    fn nodes_within_counts_the_disc() {
+        assert_eq!(nodes_within(60.0, 20.0), 29);
+        assert_eq!(nodes_within(0.0, 20.0), 1);
+        assert_eq!(nodes_within(20.0, 20.0), 5);
+        assert_eq!(nodes_within(30.0, 20.0), 9);
     }
 
     #[test]

@@ -118,12 +118,12 @@ fn database_scope_matches_brute_force() {
         if t < 39 {
             continue;
         }
-        // Candidates scope ranks exactly the candidates, with the database scope's scores.
+        // Candidates scope ranks exactly the candidates, with the database scope's scores (bit for
+        // bit: same tables, same summation order).
         assert_eq!(oc.ranking.len(), 100);
         for r in &oc.ranking {
             let d = od.ranking.iter().find(|x| x.submap == r.submap).unwrap();
-            assert!((d.score - r.score).abs() <= 1e-12 * r.score.max(1e-300), "{} {}", d.score, r.score);
-            assert_eq!(d.similarity, r.similarity);
+            assert_eq!((d.score, d.similarity), (r.score, r.similarity));
         }
         // Brute force: every used component against every map submap, no truncation.
         let FilterState::Stpe(st) = &sd.filter else { panic!() };

@@ -165,7 +165,7 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
                 (Some(e), _) => UtmCrs::from_epsg(e)?,
                 (None, Some(b)) => UtmCrs::for_lon_lat((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0),
                 (None, None) => {
-                    let ext = data.way_node_extent().context("the extract holds no ways with known nodes")?;
+                    let ext = data.data_extent().context("the extract holds no ways with known nodes")?;
                     UtmCrs::for_lon_lat((ext.0 + ext.2) / 2.0, (ext.1 + ext.3) / 2.0)
                 }
             };

@@ -312,8 +312,9 @@ impl Gardens {
             .collect();
         s.sort_by(f64::total_cmp);
         let share = share.clamp(0.0, 1.0);
+        // The noise stays within [-1, 1]: 2 means "never" (and stays valid JSON, unlike ∞).
         let threshold = if share <= 0.0 {
-            f64::INFINITY
+            2.0
         } else {
             s[((1.0 - share) * (s.len() - 1) as f64).round() as usize]
         };
@@ -701,7 +702,7 @@ impl World {
 
     /// Builds the world from parsed OSM data.
     pub fn from_osm(osm: &OsmData, cfg: &WorldConfig) -> anyhow::Result<Self> {
-        let Some(ext) = osm.way_node_extent() else {
+        let Some(ext) = osm.data_extent() else {
             anyhow::bail!("the OSM data holds no ways with known nodes");
         };
         let crs = match cfg.crs {
@@ -749,8 +750,9 @@ impl World {
                     });
             Bounds { min_e, min_n, max_e, max_n }
         };
+        // Without a crop the extract's own area crops: whole ways reaching far out are dropped.
         let bounds = cfg.crop.unwrap_or(data_bounds);
-        let keep = |b: Option<[f64; 4]>| b.is_some_and(|b| cfg.crop.is_none_or(|c| intersects(b, &c, 50.0)));
+        let keep = |b: Option<[f64; 4]>| b.is_some_and(|b| intersects(b, &bounds, 50.0));
 
         let mut w = World::empty(crs, bounds, cfg.seed);
         let mut gardens = Vec::new();

@@ -27,6 +27,9 @@ pub enum StorageError {
     Migrate(#[from] sqlx::migrate::MigrateError),
     #[error("unsupported database URL {0:?} (use sqlite://PATH or postgres://…)")]
     BadUrl(String),
+    /// The caller's update function refused the change; the transaction was rolled back.
+    #[error("{0}")]
+    Rejected(Box<dyn std::error::Error + Send + Sync>),
 }
 
 pub type StorageResult<T> = Result<T, StorageError>;
@@ -81,6 +84,41 @@ pub struct MapSubmaps {
     pub descriptors: DescriptorMatrix,
 }
 
+/// A vehicle session as stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionRecord {
+    pub id: String,
+    pub map_name: String,
+    pub map_import_id: String,
+    pub refiner: String,
+    /// JSON refinement parameters.
+    pub params: String,
+    /// Serialised refinement state.
+    pub state: Vec<u8>,
+    pub last_seq: Option<u64>,
+    pub query_count: u64,
+    /// JSON answer of the last query.
+    pub last_result: Option<String>,
+    pub created_at_ms: i64,
+    pub updated_at_ms: i64,
+}
+
+/// One applied query, written with the new session state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QueryRow {
+    pub seq: u64,
+    pub track: [f64; 2],
+    pub result: String,
+}
+
+/// The update run inside the session's locked transaction: it gets the session and the stored
+/// results of the batch's sequence numbers (`None` where not applied yet), may change the session
+/// and returns the new query rows. An `Err` rolls everything back.
+pub type SessionUpdate = Box<
+    dyn FnOnce(&mut SessionRecord, &[Option<String>]) -> Result<Vec<QueryRow>, Box<dyn std::error::Error + Send + Sync>>
+        + Send,
+>;
+
 #[async_trait]
 pub trait Store: Send + Sync + 'static {
     fn backend(&self) -> &'static str;
@@ -94,6 +132,19 @@ pub trait Store: Send + Sync + 'static {
     async fn get_map(&self, name: &str) -> StorageResult<Option<MapRecord>>;
     async fn load_submaps(&self, map: &MapRecord) -> StorageResult<MapSubmaps>;
     async fn delete_map(&self, name: &str) -> StorageResult<bool>;
+
+    async fn create_session(&self, session: &SessionRecord) -> StorageResult<()>;
+    async fn get_session(&self, id: &str) -> StorageResult<Option<SessionRecord>>;
+    /// Sessions of a map, most recently updated first.
+    async fn list_sessions(&self, map_name: &str, limit: u32) -> StorageResult<Vec<SessionRecord>>;
+    async fn delete_session(&self, id: &str) -> StorageResult<bool>;
+    /// `(seq, track x, track y)` of every applied query, in order.
+    async fn session_track(&self, id: &str) -> StorageResult<Vec<(u64, [f64; 2])>>;
+    /// Locks the session (serialising concurrent posts, also across processes), runs `update`
+    /// and writes the session and the new query rows in one transaction.
+    async fn update_session(&self, id: &str, seqs: &[u64], update: SessionUpdate) -> StorageResult<SessionRecord>;
+    /// Deletes sessions not updated since `before_ms`; returns how many.
+    async fn expire_sessions(&self, before_ms: i64) -> StorageResult<u64>;
 }
 
 pub type DynStore = Arc<dyn Store>;

@@ -95,8 +95,35 @@ where
 const MAP_COLUMNS: &str = "id, name, epsg, min_e, min_n, max_e, max_n, raster, model_sha256, model_name, \
      descriptor_dim, input_px, params, submap_count, import_id, created_at_ms";
 
+const SESSION_COLUMNS: &str = "id, map_name, map_import_id, refiner, params, state, last_seq, query_count, \
+     last_result, created_at_ms, updated_at_ms";
+
+fn session_from_row<R: Row>(row: &R) -> StorageResult<SessionRecord>
+where
+    for<'a> &'a str: sqlx::ColumnIndex<R>,
+    for<'a> i64: sqlx::Decode<'a, R::Database> + sqlx::Type<R::Database>,
+    for<'a> String: sqlx::Decode<'a, R::Database> + sqlx::Type<R::Database>,
+    for<'a> Vec<u8>: sqlx::Decode<'a, R::Database> + sqlx::Type<R::Database>,
+    for<'a> Option<i64>: sqlx::Decode<'a, R::Database> + sqlx::Type<R::Database>,
+    for<'a> Option<String>: sqlx::Decode<'a, R::Database> + sqlx::Type<R::Database>,
+{
+    Ok(SessionRecord {
+        id: row.try_get("id")?,
+        map_name: row.try_get("map_name")?,
+        map_import_id: row.try_get("map_import_id")?,
+        refiner: row.try_get("refiner")?,
+        params: row.try_get("params")?,
+        state: row.try_get("state")?,
+        last_seq: row.try_get::<Option<i64>, _>("last_seq")?.map(|v| v as u64),
+        query_count: row.try_get::<i64, _>("query_count")? as u64,
+        last_result: row.try_get("last_result")?,
+        created_at_ms: row.try_get("created_at_ms")?,
+        updated_at_ms: row.try_get("updated_at_ms")?,
+    })
+}
+
 macro_rules! impl_store {
-    ($store:ty, $db:ty, $backend:literal, $migrations:literal) => {
+    ($store:ty, $db:ty, $backend:literal, $migrations:literal, $begin_locked:literal, $lock_clause:literal) => {
         #[async_trait]
         impl Store for $store {
             fn backend(&self) -> &'static str {
@@ -249,9 +276,143 @@ macro_rules! impl_store {
                 tx.commit().await?;
                 Ok(true)
             }
+
+            async fn create_session(&self, s: &SessionRecord) -> StorageResult<()> {
+                sqlx::query(&format!(
+                    "INSERT INTO sessions ({SESSION_COLUMNS}) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11)"
+                ))
+                .bind(&s.id)
+                .bind(&s.map_name)
+                .bind(&s.map_import_id)
+                .bind(&s.refiner)
+                .bind(&s.params)
+                .bind(&s.state)
+                .bind(s.last_seq.map(|v| v as i64))
+                .bind(s.query_count as i64)
+                .bind(&s.last_result)
+                .bind(s.created_at_ms)
+                .bind(s.updated_at_ms)
+                .execute(&self.pool)
+                .await?;
+                Ok(())
+            }
+
+            async fn get_session(&self, id: &str) -> StorageResult<Option<SessionRecord>> {
+                let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1"))
+                    .bind(id)
+                    .fetch_optional(&self.pool)
+                    .await?;
+                row.as_ref().map(session_from_row).transpose()
+            }
+
+            async fn list_sessions(&self, map_name: &str, limit: u32) -> StorageResult<Vec<SessionRecord>> {
+                let rows = sqlx::query(&format!(
+                    "SELECT {SESSION_COLUMNS} FROM sessions WHERE map_name = $1 ORDER BY updated_at_ms DESC LIMIT $2"
+                ))
+                .bind(map_name)
+                .bind(limit as i64)
+                .fetch_all(&self.pool)
+                .await?;
+                rows.iter().map(session_from_row).collect()
+            }
+
+            async fn delete_session(&self, id: &str) -> StorageResult<bool> {
+                let mut tx = self.pool.begin().await?;
+                sqlx::query("DELETE FROM session_queries WHERE session_id = $1").bind(id).execute(&mut *tx).await?;
+                let n = sqlx::query("DELETE FROM sessions WHERE id = $1").bind(id).execute(&mut *tx).await?;
+                tx.commit().await?;
+                Ok(n.rows_affected() > 0)
+            }
+
+            async fn session_track(&self, id: &str) -> StorageResult<Vec<(u64, [f64; 2])>> {
+                let rows = sqlx::query(
+                    "SELECT seq, track_x, track_y FROM session_queries WHERE session_id = $1 ORDER BY seq",
+                )
+                .bind(id)
+                .fetch_all(&self.pool)
+                .await?;
+                rows.iter()
+                    .map(|r| Ok((r.try_get::<i64, _>("seq")? as u64, [r.try_get("track_x")?, r.try_get("track_y")?])))
+                    .collect()
+            }
+
+            async fn update_session(
+                &self,
+                id: &str,
+                seqs: &[u64],
+                update: SessionUpdate,
+            ) -> StorageResult<SessionRecord> {
+                // The lock is taken before the session is read, so two posts (in any process)
+                // cannot both start from the same state.
+                let mut tx = self.pool.begin_with($begin_locked).await?;
+                let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1{}", $lock_clause))
+                    .bind(id)
+                    .fetch_optional(&mut *tx)
+                    .await?;
+                let Some(row) = row else {
+                    return Err(StorageError::NotFound(format!("no session {id:?}")));
+                };
+                let mut session = session_from_row(&row)?;
+                let mut stored = Vec::with_capacity(seqs.len());
+                for &seq in seqs {
+                    let r: Option<String> =
+                        sqlx::query_scalar("SELECT result FROM session_queries WHERE session_id = $1 AND seq = $2")
+                            .bind(id)
+                            .bind(seq as i64)
+                            .fetch_optional(&mut *tx)
+                            .await?;
+                    stored.push(r);
+                }
+                let rows = update(&mut session, &stored).map_err(StorageError::Rejected)?;
+                let now = now_ms();
+                for q in &rows {
+                    sqlx::query(
+                        "INSERT INTO session_queries (session_id, seq, track_x, track_y, result, created_at_ms) \
+                         VALUES ($1, $2, $3, $4, $5, $6)",
+                    )
+                    .bind(id)
+                    .bind(q.seq as i64)
+                    .bind(q.track[0])
+                    .bind(q.track[1])
+                    .bind(&q.result)
+                    .bind(now)
+                    .execute(&mut *tx)
+                    .await?;
+                }
+                session.updated_at_ms = now;
+                sqlx::query(
+                    "UPDATE sessions SET state = $1, last_seq = $2, query_count = $3, last_result = $4, \
+                     updated_at_ms = $5 WHERE id = $6",
+                )
+                .bind(&session.state)
+                .bind(session.last_seq.map(|v| v as i64))
+                .bind(session.query_count as i64)
+                .bind(&session.last_result)
+                .bind(now)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+                tx.commit().await?;
+                Ok(session)
+            }
+
+            async fn expire_sessions(&self, before_ms: i64) -> StorageResult<u64> {
+                let mut tx = self.pool.begin().await?;
+                sqlx::query(
+                    "DELETE FROM session_queries WHERE session_id IN (SELECT id FROM sessions WHERE updated_at_ms < $1)",
+                )
+                .bind(before_ms)
+                .execute(&mut *tx)
+                .await?;
+                let n = sqlx::query("DELETE FROM sessions WHERE updated_at_ms < $1").bind(before_ms).execute(&mut *tx).await?;
+                tx.commit().await?;
+                Ok(n.rows_affected())
+            }
         }
     };
 }
 
-impl_store!(SqliteStore, sqlx::Sqlite, "sqlite", "migrations/sqlite");
-impl_store!(PgStore, sqlx::Postgres, "postgres", "migrations/postgres");
+// SQLite: BEGIN IMMEDIATE takes the database write lock up front (a deferred transaction that
+// reads first would fail to upgrade under contention). PostgreSQL: a row lock on the session.
+impl_store!(SqliteStore, sqlx::Sqlite, "sqlite", "migrations/sqlite", "BEGIN IMMEDIATE", "");
+impl_store!(PgStore, sqlx::Postgres, "postgres", "migrations/postgres", "BEGIN", " FOR UPDATE");

@@ -1,0 +1,385 @@
+//! Vehicle sessions: a stream of queries re-ranked by STPE (or PF, or none). The session's state
+//! lives in the database and is read, advanced and written inside one locked transaction per
+//! batch, so retries are idempotent and concurrent posts — in one process or several sharing a
+//! PostgreSQL database — are serialised with no lost update.
+
+use super::localize::{rank_hits, RankedSubmap, StageTimings};
+use super::{AppError, LoadedMap, Service};
+use crate::bev::SemanticImage;
+use crate::refine::{self, Candidate, OdomPose, QueryInput, Refiner, RefineParams, SessionState};
+use crate::storage::{now_ms, QueryRow, SessionRecord, StorageError};
+use rand::RngCore;
+use serde::{Deserialize, Serialize};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+use utoipa::ToSchema;
+
+/// Body of `POST /v1/sessions`.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CreateSession {
+    /// Map to localise on.
+    pub map: String,
+    /// `stpe` (default), `pf` or `none`.
+    #[schema(value_type = Option<String>)]
+    pub refiner: Option<Refiner>,
+    /// Refinement parameters (SPEC §5); missing ones take their defaults, unknown ones are refused.
+    #[schema(value_type = Option<Object>)]
+    pub params: Option<serde_json::Value>,
+}
+
+/// A session as the API shows it.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SessionInfo {
+    pub id: String,
+    pub map: String,
+    #[schema(value_type = String)]
+    pub refiner: Refiner,
+    /// The effective parameters (defaults filled in).
+    #[schema(value_type = Object)]
+    pub params: RefineParams,
+    pub query_count: u64,
+    pub last_seq: Option<u64>,
+    pub created_at_ms: i64,
+    pub updated_at_ms: i64,
+    /// Dead-reckoned track `[seq, x, y]` (metres, ENU, origin at the first query); with `?track=true`.
+    pub track: Option<Vec<[f64; 3]>>,
+    /// Answer to the last query.
+    #[schema(value_type = Option<Object>)]
+    pub last: Option<serde_json::Value>,
+}
+
+/// Odometry pose of `base_link` in the vehicle's `odom` frame (REP-105): metres, radians.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct OdomIn {
+    pub x: f64,
+    pub y: f64,
+    pub yaw: f64,
+}
+
+/// One query after parsing: a north-up BEV at the encoder's size plus its motion data.
+pub struct PreparedQuery {
+    pub seq: u64,
+    pub timestamp: Option<f64>,
+    pub mag_yaw: f64,
+    pub odom: OdomPose,
+    pub bev: SemanticImage,
+    pub bev_ms: f64,
+}
+
+/// A refined submap in an answer.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RefinedSubmap {
+    pub rank: usize,
+    pub submap: u32,
+    pub easting: f64,
+    pub northing: f64,
+    pub lon: f64,
+    pub lat: f64,
+    /// STPE: mean density over the submap's square (eq. 10); PF: particles within R; none: similarity.
+    pub score: f64,
+    /// Share of the probability over all scored submaps (STPE, PF).
+    pub share: Option<f64>,
+    /// Descriptor similarity, when the submap is among this query's candidates.
+    pub similarity: Option<f32>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct EstimateOut {
+    pub easting: f64,
+    pub northing: f64,
+    pub lon: f64,
+    pub lat: f64,
+    /// 2×2 covariance (m²) in the map CRS.
+    pub cov: [[f64; 2]; 2],
+    /// √ of the covariance's largest eigenvalue (m): the spread along the worst axis.
+    pub sigma_major_m: f64,
+}
+
+/// The answer to one query of a batch.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct QueryResult {
+    pub seq: u64,
+    pub timestamp: Option<f64>,
+    /// Top-N by descriptor similarity.
+    #[schema(value_type = Vec<Object>)]
+    pub raw: Vec<serde_json::Value>,
+    /// Top-N after refinement.
+    pub refined: Vec<RefinedSubmap>,
+    pub estimate: Option<EstimateOut>,
+    /// False while the estimate cannot be trusted yet (too few queries in the window, or no clear winner).
+    pub trusted: bool,
+    /// Top score over the best rival's more than 2r away.
+    pub margin: Option<f64>,
+    /// Dead-reckoned track position (m, ENU, origin at the first query).
+    pub track: [f64; 2],
+    pub theta_align: f64,
+    pub window_queries: usize,
+    pub used_queries: usize,
+    pub particles: usize,
+    pub timings: StageTimings,
+    /// True when this answer is the stored one of a re-sent sequence number.
+    #[serde(default)]
+    pub replayed: bool,
+}
+
+fn rejected(e: AppError) -> Box<dyn std::error::Error + Send + Sync> {
+    Box::new(e)
+}
+
+fn from_storage(e: StorageError) -> AppError {
+    match e {
+        StorageError::Rejected(inner) => match inner.downcast::<AppError>() {
+            Ok(app) => *app,
+            Err(other) => AppError::internal(other.to_string()),
+        },
+        StorageError::NotFound(m) => AppError::not_found("session_not_found", m),
+        other => AppError::from(other),
+    }
+}
+
+pub fn new_session_id() -> String {
+    let mut bytes = [0u8; 24];
+    rand::rng().fill_bytes(&mut bytes);
+    hex::encode(bytes)
+}
+
+fn to_refined(map: &LoadedMap, ranking: &[refine::RankedSubmap]) -> Vec<RefinedSubmap> {
+    ranking
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            let (lon, lat) = map.crs.to_lon_lat(r.centre[0], r.centre[1]).unwrap_or((f64::NAN, f64::NAN));
+            RefinedSubmap {
+                rank: i + 1,
+                submap: r.submap,
+                easting: r.centre[0],
+                northing: r.centre[1],
+                lon,
+                lat,
+                score: r.score,
+                share: r.share,
+                similarity: r.similarity,
+            }
+        })
+        .collect()
+}
+
+fn to_estimate(map: &LoadedMap, e: &refine::Estimate) -> EstimateOut {
+    let [[a, b], [_, d]] = e.cov;
+    let tr = a + d;
+    let det = a * d - b * b;
+    let lmax = tr / 2.0 + ((tr * tr / 4.0 - det).max(0.0)).sqrt();
+    let (lon, lat) = map.crs.to_lon_lat(e.position[0], e.position[1]).unwrap_or((f64::NAN, f64::NAN));
+    EstimateOut { easting: e.position[0], northing: e.position[1], lon, lat, cov: e.cov, sigma_major_m: lmax.sqrt() }
+}
+
+impl Service {
+    fn session_idle_ms(&self) -> i64 {
+        (self.config.sessions.idle_timeout_s as i64).saturating_mul(1000)
+    }
+
+    /// The session `id` unless missing or idle past its expiry.
+    pub async fn session(&self, id: &str) -> Result<SessionRecord, AppError> {
+        let rec = self.store.get_session(id).await?;
+        match rec {
+            Some(r) if now_ms() - r.updated_at_ms <= self.session_idle_ms() => Ok(r),
+            _ => Err(AppError::not_found("session_not_found", format!("no session {id:?} (unknown or expired)"))),
+        }
+    }
+
+    pub async fn create_session(&self, req: CreateSession) -> Result<SessionInfo, AppError> {
+        let map = self.maps.get(&self.store, &self.encoder, &req.map).await?;
+        let refiner = req.refiner.unwrap_or(Refiner::Stpe);
+        let params: RefineParams = match req.params {
+            Some(v) => serde_json::from_value(v)
+                .map_err(|e| AppError::unprocessable("bad_params", format!("refinement parameters: {e}")))?,
+            None => RefineParams::default(),
+        };
+        params.validate().map_err(|e| AppError::unprocessable("bad_params", e.to_string()))?;
+        let state = SessionState::new(refiner, rand::rng().next_u64());
+        let now = now_ms();
+        let rec = SessionRecord {
+            id: new_session_id(),
+            map_name: map.record.name.clone(),
+            map_import_id: map.record.import_id.clone(),
+            refiner: refiner.to_string(),
+            params: serde_json::to_string(&params).map_err(|e| AppError::internal(e.to_string()))?,
+            state: serde_json::to_vec(&state).map_err(|e| AppError::internal(e.to_string()))?,
+            last_seq: None,
+            query_count: 0,
+            last_result: None,
+            created_at_ms: now,
+            updated_at_ms: now,
+        };
+        self.store.create_session(&rec).await?;
+        session_info(&rec, None)
+    }
+
+    pub async fn session_info(&self, id: &str, with_track: bool) -> Result<SessionInfo, AppError> {
+        let rec = self.session(id).await?;
+        let track = if with_track {
+            Some(self.store.session_track(id).await?.into_iter().map(|(s, p)| [s as f64, p[0], p[1]]).collect())
+        } else {
+            None
+        };
+        session_info(&rec, track)
+    }
+
+    pub async fn delete_session(&self, id: &str) -> Result<(), AppError> {
+        if !self.store.delete_session(id).await? {
+            return Err(AppError::not_found("session_not_found", format!("no session {id:?}")));
+        }
+        Ok(())
+    }
+
+    /// Applies a batch of queries in driving order; see the module documentation.
+    pub async fn post_queries(&self, id: &str, batch: Vec<PreparedQuery>) -> Result<Vec<QueryResult>, AppError> {
+        if batch.is_empty() {
+            return Err(AppError::unprocessable("empty_batch", "a batch holds at least one query"));
+        }
+        if batch.len() > self.config.sessions.max_batch {
+            return Err(AppError::unprocessable(
+                "batch_too_large",
+                format!("at most {} queries per batch", self.config.sessions.max_batch),
+            ));
+        }
+        if let Some(w) = batch.windows(2).find(|w| w[1].seq != w[0].seq + 1) {
+            return Err(AppError::unprocessable(
+                "bad_sequence",
+                format!("a batch holds consecutive sequence numbers in driving order; {} follows {}", w[1].seq, w[0].seq),
+            ));
+        }
+        let rec = self.session(id).await?;
+        let params: RefineParams = serde_json::from_str(&rec.params)
+            .map_err(|e| AppError::internal(format!("stored session parameters are unreadable: {e}")))?;
+        let map = self.maps.get(&self.store, &self.encoder, &rec.map_name).await?;
+        if map.record.import_id != rec.map_import_id {
+            return Err(AppError::conflict(
+                "map_changed",
+                format!("map {:?} was re-imported after this session began; start a new session", rec.map_name),
+            ));
+        }
+        let refiner: Refiner = serde_json::from_value(serde_json::Value::String(rec.refiner.clone()))
+            .map_err(|e| AppError::internal(format!("stored refiner is unreadable: {e}")))?;
+        // Fail fast on an obvious gap before paying for the encoder; the locked transaction
+        // below re-checks against the then-current state.
+        let first = batch[0].seq;
+        if let Some(last) = rec.last_seq {
+            if first > last + 1 {
+                return Err(seq_conflict(last + 1, first));
+            }
+        }
+        let n = batch.len();
+        let t = Instant::now();
+        let images: Vec<SemanticImage> = batch.iter().map(|q| q.bev.clone()).collect();
+        let descriptors = self.embed(images).await?;
+        let embed_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
+        let dim = self.encoder.dim();
+        let c = params.candidates_needed(refiner);
+        let (search, ef) = (self.config.index.search, self.config.index.ef_search.max(c));
+        let mut searched = Vec::with_capacity(n);
+        for (i, q) in batch.iter().enumerate() {
+            let t = Instant::now();
+            let hits = map.search(&descriptors[i * dim..(i + 1) * dim], c, search, ef);
+            searched.push((hits, t.elapsed().as_secs_f64() * 1e3, q.bev_ms));
+        }
+        let top_n = params.top_n;
+        let seqs: Vec<u64> = batch.iter().map(|q| q.seq).collect();
+        let out: Arc<Mutex<Vec<QueryResult>>> = Arc::new(Mutex::new(Vec::with_capacity(n)));
+        let (out2, map2) = (out.clone(), map.clone());
+        let update: crate::storage::SessionUpdate = Box::new(move |rec, stored| {
+            let mut state: SessionState = serde_json::from_slice(&rec.state)
+                .map_err(|e| rejected(AppError::internal(format!("stored session state is unreadable: {e}"))))?;
+            let index = map2.refine_index().map_err(rejected)?;
+            let mut rows = Vec::new();
+            let mut results = Vec::with_capacity(batch.len());
+            for (i, q) in batch.iter().enumerate() {
+                if let Some(json) = &stored[i] {
+                    let mut r: QueryResult = serde_json::from_str(json)
+                        .map_err(|e| rejected(AppError::internal(format!("stored answer is unreadable: {e}"))))?;
+                    r.replayed = true;
+                    results.push(r);
+                    continue;
+                }
+                let expected = rec.last_seq.map(|l| l + 1);
+                if let Some(e) = expected {
+                    if q.seq != e {
+                        return Err(rejected(seq_conflict(e, q.seq)));
+                    }
+                }
+                let (hits, search_ms, bev_ms) = &searched[i];
+                let candidates: Vec<Candidate> = hits
+                    .iter()
+                    .filter_map(|h| {
+                        let c = map2.centres.get(h.submap as usize)?;
+                        Some(Candidate { submap: h.submap, centre: [c.e, c.n], similarity: h.similarity })
+                    })
+                    .collect();
+                let t = Instant::now();
+                let input = QueryInput { seq: q.seq, mag_yaw: q.mag_yaw, odom: q.odom, candidates: &candidates };
+                let step = refine::step(&mut state, index, &params, &input)
+                    .map_err(|e| rejected(AppError::unprocessable("bad_query", e.to_string())))?;
+                let refine_ms = t.elapsed().as_secs_f64() * 1e3;
+                let raw: Vec<serde_json::Value> = rank_hits(&map2, &hits[..hits.len().min(top_n)])
+                    .into_iter()
+                    .map(|r: RankedSubmap| serde_json::to_value(r).unwrap_or_default())
+                    .collect();
+                let result = QueryResult {
+                    seq: q.seq,
+                    timestamp: q.timestamp,
+                    raw,
+                    refined: to_refined(&map2, &step.ranking),
+                    estimate: step.estimate.as_ref().map(|e| to_estimate(&map2, e)),
+                    trusted: step.trusted,
+                    margin: step.margin,
+                    track: step.track,
+                    theta_align: step.theta_align,
+                    window_queries: step.window_queries,
+                    used_queries: step.used_queries,
+                    particles: step.particles,
+                    timings: StageTimings { bev_ms: *bev_ms, embed_ms, search_ms: *search_ms, refine_ms },
+                    replayed: false,
+                };
+                let json = serde_json::to_string(&result).map_err(|e| rejected(AppError::internal(e.to_string())))?;
+                rows.push(QueryRow { seq: q.seq, track: step.track, result: json.clone() });
+                rec.last_seq = Some(q.seq);
+                rec.query_count += 1;
+                rec.last_result = Some(json);
+                results.push(result);
+            }
+            rec.state = serde_json::to_vec(&state).map_err(|e| rejected(AppError::internal(e.to_string())))?;
+            if let Ok(mut o) = out2.lock() {
+                *o = results;
+            }
+            Ok(rows)
+        });
+        self.store.update_session(id, &seqs, update).await.map_err(from_storage)?;
+        let results = out.lock().map(|mut o| std::mem::take(&mut *o)).unwrap_or_default();
+        Ok(results)
+    }
+}
+
+fn seq_conflict(expected: u64, got: u64) -> AppError {
+    AppError::conflict(
+        "sequence_conflict",
+        format!("query sequence number {got} does not follow the session: expected {expected}"),
+    )
+}
+
+fn session_info(rec: &SessionRecord, track: Option<Vec<[f64; 3]>>) -> Result<SessionInfo, AppError> {
+    Ok(SessionInfo {
+        id: rec.id.clone(),
+        map: rec.map_name.clone(),
+        refiner: serde_json::from_value(serde_json::Value::String(rec.refiner.clone()))
+            .map_err(|e| AppError::internal(e.to_string()))?,
+        params: serde_json::from_str(&rec.params).map_err(|e| AppError::internal(e.to_string()))?,
+        query_count: rec.query_count,
+        last_seq: rec.last_seq,
+        created_at_ms: rec.created_at_ms,
+        updated_at_ms: rec.updated_at_ms,
+        track,
+        last: rec.last_result.as_deref().and_then(|s| serde_json::from_str(s).ok()),
+    })
+}
