@@ -248,8 +248,8 @@ fn bev_matches_map_submap_on_an_aligned_raster() {
     let map = cut_submap(&sc.raster, positions[0].0, positions[0].1, D, PX);
     let shares = l2rsi::bev::SemanticImage::new(PX, PX, map.data.clone()).unwrap().class_shares();
     println!("map submap shares (unknown, road, sidewalk, vegetation, building): {shares:.3?}");
-    for k in 1..5 {
-        assert!(shares[k] > 0.05, "class {k} share {}", shares[k]);
+    for (k, share) in shares.iter().enumerate().skip(1) {
+        assert!(*share > 0.05, "class {k} share {share}");
     }
     assert!(shares[0] > 0.005, "the unmapped patch is in view");
     for &(e0, n0) in &positions {

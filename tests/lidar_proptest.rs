@@ -319,7 +319,7 @@ proptest! {
         n in 0usize..50,
         payload in prop::collection::vec(any::<u8>(), 0..1024),
     ) {
-        let mut f = write_general_pcd(&fields, &vec![vec![]; 0], enc, false);
+        let mut f = write_general_pcd(&fields, &[], enc, false);
         // Re-declare the point count, then append garbage as the payload.
         let text = String::from_utf8(f.clone()).unwrap().replace("WIDTH 0", &format!("WIDTH {n}")).replace("POINTS 0", &format!("POINTS {n}"));
         f = text.into_bytes();

@@ -87,8 +87,10 @@ fn tree_crown_hides_the_road_and_buildings_keep_courtyards() {
         origin: Origin::Osm,
     });
     // A building ring with a courtyard (even-odd).
-    let outer = vec![[E0 + 10.0, N0 + 70.0], [E0 + 40.0, N0 + 70.0], [E0 + 40.0, N0 + 95.0], [E0 + 10.0, N0 + 95.0]];
-    let inner = vec![[E0 + 20.0, N0 + 78.0], [E0 + 30.0, N0 + 78.0], [E0 + 30.0, N0 + 88.0], [E0 + 20.0, N0 + 88.0]];
+    let outer =
+        vec![[E0 + 10.0, N0 + 70.0], [E0 + 40.0, N0 + 70.0], [E0 + 40.0, N0 + 95.0], [E0 + 10.0, N0 + 95.0]];
+    let inner =
+        vec![[E0 + 20.0, N0 + 78.0], [E0 + 30.0, N0 + 78.0], [E0 + 30.0, N0 + 88.0], [E0 + 20.0, N0 + 88.0]];
     w.buildings.push(Building {
         osm_id: 5,
         kind: "yes".into(),
@@ -162,7 +164,8 @@ fn building_heights_come_from_height_levels_or_a_seeded_draw() {
     let h = osm.building(10.0, 10.0, &[("building", "yes"), ("height", "12.5 m")]);
     let f = osm.building(40.0, 10.0, &[("building", "yes"), ("height", "40'")]);
     let l = osm.building(70.0, 10.0, &[("building", "apartments"), ("building:levels", "4")]);
-    let lr = osm.building(100.0, 10.0, &[("building", "house"), ("building:levels", "2"), ("roof:levels", "1")]);
+    let lr =
+        osm.building(100.0, 10.0, &[("building", "house"), ("building:levels", "2"), ("roof:levels", "1")]);
     let s = osm.building(130.0, 10.0, &[("building", "house")]);
     let g = osm.building(160.0, 10.0, &[("building", "garage")]);
     let no = osm.building(190.0, 10.0, &[("building", "no")]);
@@ -188,7 +191,11 @@ fn sampled_heights_are_deterministic_per_seed() {
     let make = |seed: u64| {
         let mut osm = Osm::new();
         for k in 0..20 {
-            osm.building(10.0 + 14.0 * (k % 10) as f64, 10.0 + 14.0 * (k / 10) as f64, &[("building", "yes")]);
+            osm.building(
+                10.0 + 14.0 * (k % 10) as f64,
+                10.0 + 14.0 * (k / 10) as f64,
+                &[("building", "yes")],
+            );
         }
         osm.build(&WorldConfig { seed, ..cfg() }).buildings.iter().map(|b| b.height_m).collect::<Vec<_>>()
     };
@@ -199,7 +206,11 @@ fn sampled_heights_are_deterministic_per_seed() {
 #[test]
 fn roads_widths_sidewalks_and_graph_from_tags() {
     let mut osm = Osm::new();
-    let a = osm.way(&[(20.0, 150.0), (150.0, 150.0)], false, &[("highway", "residential"), ("width", "6"), ("sidewalk", "both")]);
+    let a = osm.way(
+        &[(20.0, 150.0), (150.0, 150.0)],
+        false,
+        &[("highway", "residential"), ("width", "6"), ("sidewalk", "both")],
+    );
     // Shares its last node with the next road → a junction in the graph.
     let last = *osm.data.ways.last().unwrap().nodes.last().unwrap();
     let n1 = osm.node(280.0, 150.0);
@@ -212,13 +223,17 @@ fn roads_widths_sidewalks_and_graph_from_tags() {
     });
     let c = osm.way(&[(20.0, 50.0), (150.0, 50.0)], false, &[("highway", "service")]);
     let t = osm.way(&[(20.0, 250.0), (150.0, 250.0)], false, &[("highway", "track")]);
-    let fw = osm.way(&[(20.0, 100.0), (150.0, 100.0)], false, &[("highway", "footway"), ("footway", "sidewalk")]);
+    let fw =
+        osm.way(&[(20.0, 100.0), (150.0, 100.0)], false, &[("highway", "footway"), ("footway", "sidewalk")]);
     let w = osm.build(&WorldConfig { synthetic_sidewalks: false, street_tree_share: 0.0, ..cfg() });
 
     let ra = w.roads.iter().find(|r| r.osm_id == a).unwrap();
     assert_eq!(ra.width_m, 6.0);
     assert_eq!(w.roads.iter().find(|r| r.osm_id == bid).unwrap().width_m, 3.0 * 3.25);
-    assert_eq!(w.roads.iter().find(|r| r.osm_id == c).unwrap().width_m, RoadKind::Service.default_width_m(false));
+    assert_eq!(
+        w.roads.iter().find(|r| r.osm_id == c).unwrap().width_m,
+        RoadKind::Service.default_width_m(false)
+    );
     assert!(w.roads.iter().all(|r| r.osm_id != t), "tracks are not roads");
     assert!(w.paths.iter().any(|p| p.osm_id == fw && p.kind == StripKind::Sidewalk));
 
@@ -265,7 +280,9 @@ fn multipolygons_trees_and_areas_from_tags() {
     });
     // A mapped tree with a crown diameter, and a tree row.
     let t = osm.node(200.0, 200.0);
-    osm.data.tagged_nodes.push((t, Tags::from_pairs([("natural", "tree"), ("diameter_crown", "8"), ("height", "20")])));
+    osm.data
+        .tagged_nodes
+        .push((t, Tags::from_pairs([("natural", "tree"), ("diameter_crown", "8"), ("height", "20")])));
     osm.way(&[(150.0, 150.0), (220.0, 150.0)], false, &[("natural", "tree_row")]);
     osm.way(&[(150.0, 20.0), (250.0, 20.0), (250.0, 80.0), (150.0, 80.0)], true, &[("amenity", "parking")]);
     let w = osm.build(&cfg());
@@ -320,7 +337,8 @@ fn temporal_gap_removes_and_adds_deterministically() {
     }
     let w = osm.build(&WorldConfig { street_tree_share: 0.0, ..cfg() });
     assert_eq!(w.buildings.len(), 100);
-    let gap = TemporalGap { buildings_removed: 0.2, buildings_added: 0.1, trees_removed: 0.0, trees_added: 0.0 };
+    let gap =
+        TemporalGap { buildings_removed: 0.2, buildings_added: 0.1, trees_removed: 0.0, trees_added: 0.0 };
     let d1 = gap.apply(&w, 5);
     let d2 = gap.apply(&w, 5);
     assert_eq!(d1, d2);

@@ -66,7 +66,12 @@ pub fn stpe_density(state: &SessionState, params: &RefineParams, points: &[[f64;
 }
 
 impl Service {
-    pub async fn session_density(&self, id: &str, bbox: Option<[f64; 4]>, cell_m: f64) -> Result<DensityGrid, AppError> {
+    pub async fn session_density(
+        &self,
+        id: &str,
+        bbox: Option<[f64; 4]>,
+        cell_m: f64,
+    ) -> Result<DensityGrid, AppError> {
         let rec = self.session(id).await?;
         let map = self.store.get_map(&rec.map_name).await?;
         let epsg = map.map(|m| m.epsg).unwrap_or(0);
@@ -121,7 +126,10 @@ impl Service {
                 v
             }
             FilterState::None => {
-                return Err(AppError::unprocessable("no_density", "a session with refiner `none` has no density"))
+                return Err(AppError::unprocessable(
+                    "no_density",
+                    "a session with refiner `none` has no density",
+                ))
             }
         };
         let max = values.iter().cloned().fold(0.0f32, f32::max);

@@ -123,7 +123,14 @@ impl MapRegistry {
             let points: Vec<[f64; 2]> = submaps.centres.iter().map(|c| [c.e, c.n]).collect();
             let refine_index =
                 crate::refine::MapIndex::new(&points, record.params.stride_m).map_err(|e| e.to_string());
-            LoadedMap { record, crs, centres: submaps.centres, descriptors: submaps.descriptors, hnsw, refine_index }
+            LoadedMap {
+                record,
+                crs,
+                centres: submaps.centres,
+                descriptors: submaps.descriptors,
+                hnsw,
+                refine_index,
+            }
         })
         .await
         .map_err(|e| AppError::internal(format!("index load failed: {e}")))?;

@@ -6,7 +6,7 @@
 use super::localize::{rank_hits, RankedSubmap, StageTimings};
 use super::{AppError, LoadedMap, Service};
 use crate::bev::SemanticImage;
-use crate::refine::{self, Candidate, OdomPose, QueryInput, Refiner, RefineParams, SessionState};
+use crate::refine::{self, Candidate, OdomPose, QueryInput, RefineParams, Refiner, SessionState};
 use crate::storage::{now_ms, QueryRow, SessionRecord, StorageError};
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
@@ -172,7 +172,14 @@ fn to_estimate(map: &LoadedMap, e: &refine::Estimate) -> EstimateOut {
     let det = a * d - b * b;
     let lmax = tr / 2.0 + ((tr * tr / 4.0 - det).max(0.0)).sqrt();
     let (lon, lat) = map.crs.to_lon_lat(e.position[0], e.position[1]).unwrap_or((f64::NAN, f64::NAN));
-    EstimateOut { easting: e.position[0], northing: e.position[1], lon, lat, cov: e.cov, sigma_major_m: lmax.sqrt() }
+    EstimateOut {
+        easting: e.position[0],
+        northing: e.position[1],
+        lon,
+        lat,
+        cov: e.cov,
+        sigma_major_m: lmax.sqrt(),
+    }
 }
 
 impl Service {
@@ -185,7 +192,10 @@ impl Service {
         let rec = self.store.get_session(id).await?;
         match rec {
             Some(r) if now_ms() - r.updated_at_ms <= self.session_idle_ms() => Ok(r),
-            _ => Err(AppError::not_found("session_not_found", format!("no session {id:?} (unknown or expired)"))),
+            _ => Err(AppError::not_found(
+                "session_not_found",
+                format!("no session {id:?} (unknown or expired)"),
+            )),
         }
     }
 
@@ -220,7 +230,14 @@ impl Service {
     pub async fn session_info(&self, id: &str, with_track: bool) -> Result<SessionInfo, AppError> {
         let rec = self.session(id).await?;
         let track = if with_track {
-            Some(self.store.session_track(id).await?.into_iter().map(|(s, p)| [s as f64, p[0], p[1]]).collect())
+            Some(
+                self.store
+                    .session_track(id)
+                    .await?
+                    .into_iter()
+                    .map(|(s, p)| [s as f64, p[0], p[1]])
+                    .collect(),
+            )
         } else {
             None
         };
@@ -235,7 +252,11 @@ impl Service {
     }
 
     /// Applies a batch of queries in driving order; see the module documentation.
-    pub async fn post_queries(&self, id: &str, batch: Vec<PreparedQuery>) -> Result<Vec<QueryResult>, AppError> {
+    pub async fn post_queries(
+        &self,
+        id: &str,
+        batch: Vec<PreparedQuery>,
+    ) -> Result<Vec<QueryResult>, AppError> {
         if batch.is_empty() {
             return Err(AppError::unprocessable("empty_batch", "a batch holds at least one query"));
         }
@@ -248,7 +269,10 @@ impl Service {
         if let Some(w) = batch.windows(2).find(|w| w[1].seq != w[0].seq + 1) {
             return Err(AppError::unprocessable(
                 "bad_sequence",
-                format!("a batch holds consecutive sequence numbers in driving order; {} follows {}", w[1].seq, w[0].seq),
+                format!(
+                    "a batch holds consecutive sequence numbers in driving order; {} follows {}",
+                    w[1].seq, w[0].seq
+                ),
             ));
         }
         let rec = self.session(id).await?;
@@ -258,7 +282,10 @@ impl Service {
         if map.record.import_id != rec.map_import_id {
             return Err(AppError::conflict(
                 "map_changed",
-                format!("map {:?} was re-imported after this session began; start a new session", rec.map_name),
+                format!(
+                    "map {:?} was re-imported after this session began; start a new session",
+                    rec.map_name
+                ),
             ));
         }
         let refiner: Refiner = serde_json::from_value(serde_json::Value::String(rec.refiner.clone()))
@@ -290,15 +317,17 @@ impl Service {
         let out: Arc<Mutex<Vec<QueryResult>>> = Arc::new(Mutex::new(Vec::with_capacity(n)));
         let (out2, map2) = (out.clone(), map.clone());
         let update: crate::storage::SessionUpdate = Box::new(move |rec, stored| {
-            let mut state: SessionState = serde_json::from_slice(&rec.state)
-                .map_err(|e| rejected(AppError::internal(format!("stored session state is unreadable: {e}"))))?;
+            let mut state: SessionState = serde_json::from_slice(&rec.state).map_err(|e| {
+                rejected(AppError::internal(format!("stored session state is unreadable: {e}")))
+            })?;
             let index = map2.refine_index().map_err(rejected)?;
             let mut rows = Vec::new();
             let mut results = Vec::with_capacity(batch.len());
             for (i, q) in batch.iter().enumerate() {
                 if let Some(json) = &stored[i] {
-                    let mut r: QueryResult = serde_json::from_str(json)
-                        .map_err(|e| rejected(AppError::internal(format!("stored answer is unreadable: {e}"))))?;
+                    let mut r: QueryResult = serde_json::from_str(json).map_err(|e| {
+                        rejected(AppError::internal(format!("stored answer is unreadable: {e}")))
+                    })?;
                     r.replayed = true;
                     results.push(r);
                     continue;
@@ -318,7 +347,8 @@ impl Service {
                     })
                     .collect();
                 let t = Instant::now();
-                let input = QueryInput { seq: q.seq, mag_yaw: q.mag_yaw, odom: q.odom, candidates: &candidates };
+                let input =
+                    QueryInput { seq: q.seq, mag_yaw: q.mag_yaw, odom: q.odom, candidates: &candidates };
                 let step = refine::step(&mut state, index, &params, &input)
                     .map_err(|e| rejected(AppError::unprocessable("bad_query", e.to_string())))?;
                 let refine_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -342,14 +372,16 @@ impl Service {
                     timings: StageTimings { bev_ms: *bev_ms, embed_ms, search_ms: *search_ms, refine_ms },
                     replayed: false,
                 };
-                let json = serde_json::to_string(&result).map_err(|e| rejected(AppError::internal(e.to_string())))?;
+                let json = serde_json::to_string(&result)
+                    .map_err(|e| rejected(AppError::internal(e.to_string())))?;
                 rows.push(QueryRow { seq: q.seq, track: step.track, result: json.clone() });
                 rec.last_seq = Some(q.seq);
                 rec.query_count += 1;
                 rec.last_result = Some(json);
                 results.push(result);
             }
-            rec.state = serde_json::to_vec(&state).map_err(|e| rejected(AppError::internal(e.to_string())))?;
+            rec.state =
+                serde_json::to_vec(&state).map_err(|e| rejected(AppError::internal(e.to_string())))?;
             if let Ok(mut o) = out2.lock() {
                 *o = results;
             }

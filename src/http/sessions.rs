@@ -105,7 +105,9 @@ pub async fn post_queries(
         (parse_json::<QueryBatch>(&body)?, None)
     } else if ct.starts_with("multipart/form-data") {
         let mut parts = Parts::read(req, &s).await?;
-        let q = parts.take("queries").ok_or_else(|| bad("missing_part", "multipart needs a `queries` JSON part"))?;
+        let q = parts
+            .take("queries")
+            .ok_or_else(|| bad("missing_part", "multipart needs a `queries` JSON part"))?;
         (parse_json::<QueryBatch>(&q)?, Some(parts))
     } else {
         return Err(ApiError::new(
@@ -133,12 +135,21 @@ pub async fn post_queries(
             (None, Some(name), Some(parts)) => parts
                 .take(name)
                 .ok_or_else(|| bad("missing_part", format!("query {i}: no multipart part named {name:?}")))?,
-            _ => return Err(bad("missing_bev", format!("query {i}: give its BEV as bev_png_base64 (JSON) or bev_part (multipart)"))),
+            _ => {
+                return Err(bad(
+                    "missing_bev",
+                    format!("query {i}: give its BEV as bev_png_base64 (JSON) or bev_part (multipart)"),
+                ))
+            }
         };
         let t = Instant::now();
-        let image = decode_class_png(&png, max_px as u32).map_err(|e| bad("bad_image", format!("query {i}: {e}")))?;
+        let image =
+            decode_class_png(&png, max_px as u32).map_err(|e| bad("bad_image", format!("query {i}: {e}")))?;
         if image.width != image.height || image.width < 8 {
-            return Err(bad("image_size", format!("query {i}: a BEV must be square, got {}×{}", image.width, image.height)));
+            return Err(bad(
+                "image_size",
+                format!("query {i}: a BEV must be square, got {}×{}", image.width, image.height),
+            ));
         }
         image.validate_classes().map_err(|e| bad("class_out_of_range", format!("query {i}: {e}")))?;
         let bev = north_up_bev(&image, heading, px);
@@ -188,7 +199,10 @@ pub async fn density(
     };
     let grid = s.session_density(&id, bbox, q.cell_m.unwrap_or(10.0)).await?;
     let png = q.format.as_deref() == Some("png")
-        || headers.get(header::ACCEPT).and_then(|v| v.to_str().ok()).is_some_and(|a| a.starts_with("image/png"));
+        || headers
+            .get(header::ACCEPT)
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(|a| a.starts_with("image/png"));
     if png {
         return Ok(([(header::CONTENT_TYPE, "image/png")], grid.to_png()).into_response());
     }

@@ -235,13 +235,12 @@ impl MapIndex {
 
     /// Grid extent `[col_min, col_max, row_min, row_max]`; `None` for an empty map.
     pub(crate) fn extent(&self) -> Option<[i64; 4]> {
-        (!self.ids.is_empty()).then(|| {
-            [self.col_min, self.col_max, self.row0, self.row0 + self.row_start.len() as i64 - 2]
-        })
+        (!self.ids.is_empty())
+            .then(|| [self.col_min, self.col_max, self.row0, self.row0 + self.row_start.len() as i64 - 2])
     }
 
     /// The positions of grid row `iy`: `(first position, columns)`.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn row(&self, iy: i64) -> (usize, &[i32]) {
         let i = iy - self.row0;
         if i < 0 || i + 1 >= self.row_start.len() as i64 {
@@ -252,7 +251,7 @@ impl MapIndex {
     }
 
     /// Like [`Self::row`] from the first entry with column `≥ c0`: `(its position, columns)`.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn row_from(&self, iy: i64, c0: i64) -> (usize, &[i32]) {
         let (base, row) = self.row(iy);
         let Some(&first) = row.first() else { return (base, row) };

@@ -227,13 +227,20 @@ impl Tables {
     }
 }
 
+/// One map position's accumulator: score, generation stamp and (for the current query's
+/// candidates) similarity, together so that an update touches one cache line.
+#[derive(Clone, Copy)]
+struct Cell {
+    acc: f64,
+    stamp: u32,
+    sim: f32,
+}
+
 /// Per-thread scoring buffers sized to the largest map seen. `stamp` marks the entries of the
 /// current call (generation counter), so nothing map-sized is cleared per query.
 #[derive(Default)]
 struct Scratch {
-    acc: Vec<f64>,
-    stamp: Vec<u32>,
-    sim: Vec<f32>,
+    cells: Vec<Cell>,
     gen: u32,
     touched: Vec<u32>,
     tx: Tables,
@@ -242,14 +249,12 @@ struct Scratch {
 
 impl Scratch {
     fn begin(&mut self, n: usize) {
-        if self.acc.len() < n {
-            self.acc.resize(n, 0.0);
-            self.stamp.resize(n, 0);
-            self.sim.resize(n, f32::NAN);
+        if self.cells.len() < n {
+            self.cells.resize(n, Cell { acc: 0.0, stamp: 0, sim: f32::NAN });
         }
         self.gen = self.gen.wrapping_add(1);
         if self.gen == 0 {
-            self.stamp.fill(0);
+            self.cells.iter_mut().for_each(|c| c.stamp = 0);
             self.gen = 1;
         }
         self.touched.clear();
@@ -325,7 +330,8 @@ fn collect_top(
 fn rival_in_top(best: &[Scored], scored: usize, dist: f64) -> Option<f64> {
     let Some(t) = best.first() else { return Some(0.0) };
     let d2 = dist * dist;
-    match best.iter().find(|s| (s.centre[0] - t.centre[0]).powi(2) + (s.centre[1] - t.centre[1]).powi(2) > d2) {
+    match best.iter().find(|s| (s.centre[0] - t.centre[0]).powi(2) + (s.centre[1] - t.centre[1]).powi(2) > d2)
+    {
         Some(s) => Some(s.score),
         None if scored <= best.len() => Some(0.0),
         None => None,
@@ -341,15 +347,16 @@ fn score_database(
     norm: f64,
 ) -> Scores {
     sc.begin(map.len());
-    let Scratch { acc, stamp, sim, gen, touched, tx, ty } = sc;
+    let Scratch { cells, gen, touched, tx, ty } = sc;
     let gen = *gen;
     let (g, r) = (map.grid_m(), p.r_m);
     let mut add = |pi: usize, v: f64| {
-        if stamp[pi] == gen {
-            acc[pi] += v;
+        let c = &mut cells[pi];
+        if c.stamp == gen {
+            c.acc += v;
         } else {
-            stamp[pi] = gen;
-            acc[pi] = v;
+            c.stamp = gen;
+            c.acc = v;
             touched.push(pi as u32);
         }
     };
@@ -374,23 +381,33 @@ fn score_database(
     // Query t's candidates always rank: score 0 outside every reach, then ties by similarity.
     for cd in cands {
         let pi = map.pos_of(cd.submap);
-        add(pi, 0.0);
-        sim[pi] = cd.similarity;
+        let c = &mut cells[pi];
+        if c.stamp != gen {
+            (c.stamp, c.acc) = (gen, 0.0);
+            touched.push(pi as u32);
+        }
+        c.sim = cd.similarity;
     }
     let build = |pi: u32| {
         let pi = pi as usize;
         let id = map.id_at(pi);
-        let sm = sim[pi];
-        Scored { id, centre: map.centres()[id as usize], score: acc[pi] * norm, sim: (!sm.is_nan()).then_some(sm) }
+        let sm = cells[pi].sim;
+        Scored {
+            id,
+            centre: map.centres()[id as usize],
+            score: cells[pi].acc * norm,
+            sim: (!sm.is_nan()).then_some(sm),
+        }
     };
-    let (mut top, total, scored) = collect_top(p, g, touched.iter().map(|&pi| (acc[pi as usize] * norm, pi)), build);
+    let (mut top, total, scored) =
+        collect_top(p, g, touched.iter().map(|&pi| (cells[pi as usize].acc * norm, pi)), build);
     let rv = rival_in_top(&top, scored, 2.0 * r).unwrap_or_else(|| {
         let c = top[0].centre;
         rival(touched.iter().map(|&pi| build(pi)), c, 2.0 * r)
     });
     top.truncate(p.top_n);
     for cd in cands {
-        sim[map.pos_of(cd.submap)] = f32::NAN;
+        cells[map.pos_of(cd.submap)].sim = f32::NAN;
     }
     Scores { top, total, rival: rv, scored }
 }
@@ -405,13 +422,20 @@ fn score_candidates(
     cands: &[Candidate],
     norm: f64,
 ) -> Scores {
-    let cells: Vec<(i64, i64)> =
-        cands.iter().map(|c| (floor_i64(c.centre[0] / g + 0.5), floor_i64(c.centre[1] / g + 0.5))).collect();
+    // (column, row, index) sorted by column, so a component finds its columns by binary search.
+    let mut cells: Vec<(i64, i64, usize)> = cands
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (floor_i64(c.centre[0] / g + 0.5), floor_i64(c.centre[1] / g + 0.5), i))
+        .collect();
+    cells.sort_unstable();
     let mut acc = vec![0.0f64; cands.len()];
     let r = p.r_m;
     for_each_axes(win, g, p, (&mut sc.tx, &mut sc.ty), |a, ax, ay, tx, ty| {
-        for (i, &(ix, iy)) in cells.iter().enumerate() {
-            if ax.contains(ix) && ay.contains(iy) {
+        let Some((c0, c1)) = ax.span(i64::MIN, i64::MAX) else { return };
+        let from = cells.partition_point(|c| c.0 < c0);
+        for &(ix, iy, i) in cells[from..].iter().take_while(|c| c.0 <= c1) {
+            if ay.contains(iy) {
                 let (sx, fx) = tx.get(&ax, g, r);
                 let (sy, fy) = ty.get(&ay, g, r);
                 acc[i] += a * ty.buf[sy + (iy - fy) as usize] * tx.buf[sx + (ix - fx) as usize];
@@ -422,7 +446,8 @@ fn score_candidates(
         let c = &cands[i as usize];
         Scored { id: c.submap, centre: c.centre, score: acc[i as usize] * norm, sim: Some(c.similarity) }
     };
-    let (mut top, total, scored) = collect_top(p, g, (0..cands.len() as u32).map(|i| (acc[i as usize] * norm, i)), build);
+    let (mut top, total, scored) =
+        collect_top(p, g, (0..cands.len() as u32).map(|i| (acc[i as usize] * norm, i)), build);
     let rv = rival_in_top(&top, scored, 2.0 * r)
         .unwrap_or_else(|| rival((0..cands.len() as u32).map(build), top[0].centre, 2.0 * r));
     top.truncate(p.top_n);

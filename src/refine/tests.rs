@@ -351,7 +351,7 @@ fn state_round_trips_and_steps_are_deterministic() {
         // parser may be off by an ulp, so compare the continuation closely, not bit for bit;
         // two replicas reading the same JSON agree exactly.
         let mut s = SessionState::new(refiner, 42);
-        for t in 0..80 {
+        for (t, want) in a.iter().enumerate() {
             if t == 40 {
                 let json = serde_json::to_string(&s).unwrap();
                 let (mut r1, mut r2): (SessionState, SessionState) =
@@ -370,12 +370,12 @@ fn state_round_trips_and_steps_are_deterministic() {
             let q = QueryInput { seq: 100 + t as u64, mag_yaw: mag, odom, candidates: &d.cands[t] };
             let o = step(&mut s, &d.map, &p, &q).unwrap();
             let ids = |o: &StepOutput| o.ranking.iter().map(|r| r.submap).collect::<Vec<_>>();
-            assert_eq!(ids(&o), ids(&a[t]), "{refiner} query {t}");
+            assert_eq!(ids(&o), ids(want), "{refiner} query {t}");
             assert_eq!(
                 (o.trusted, o.used_queries, o.particles),
-                (a[t].trusted, a[t].used_queries, a[t].particles)
+                (want.trusted, want.used_queries, want.particles)
             );
-            for (x, y) in o.ranking.iter().zip(&a[t].ranking) {
+            for (x, y) in o.ranking.iter().zip(&want.ranking) {
                 assert!((x.score - y.score).abs() <= 1e-12 * y.score.abs().max(1e-300));
             }
         }
@@ -447,4 +447,85 @@ fn pf_noise_is_seeded_gaussian() {
     let var = dev.iter().map(|d| d * d).sum::<f64>() / dev.len() as f64;
     assert_eq!(st.particles.len(), 50);
     assert!((0.5..1.6).contains(&var), "variance {var}");
+}
+
+/// Motion noise at the level the paper still tolerates (its table of motion-model noise: ±5° on
+/// each increment's yaw, ±1 m on x and y) plus ±10° magnetometer noise, with a weaker retrieval
+/// (true submap in the top 30 with probability 0.4): STPE still clearly beats the single query.
+#[test]
+fn synthetic_drive_with_motion_noise() {
+    let model = CandidateModel { c: 120, k: 30, p_hit: 0.4, p_top1: 0.4, neighbours: 2 };
+    let mut d = drive(400, model, 21);
+    let noise = SensorModel {
+        odom_rotation: -0.7,
+        yaw_noise: 5f64.to_radians(),
+        xy_noise: 1.0,
+        mag_noise: 10f64.to_radians(),
+    };
+    d.sens = synth::sensors(&d.route, &noise, 21);
+    let p = RefineParams { top_c: 120, ..Default::default() };
+    let skip = 20;
+    let (none, _) = run(Refiner::None, &p, &d.map, &d.route, &d.sens, &d.cands, 1);
+    let (stpe, _) = run(Refiner::Stpe, &p, &d.map, &d.route, &d.sens, &d.cands, 1);
+    let (pf, _) = run(Refiner::Pf, &p, &d.map, &d.route, &d.sens, &d.cands, 1);
+    let (rn, rs, rp) = (
+        recall_at_1(&none, &d.route, skip),
+        recall_at_1(&stpe, &d.route, skip),
+        recall_at_1(&pf, &d.route, skip),
+    );
+    let trusted: Vec<_> = stpe.iter().zip(&d.route).skip(skip).filter(|(o, _)| o.trusted).collect();
+    let right = trusted
+        .iter()
+        .filter(|(o, p)| (o.ranking[0].centre[0] - p.pos[0]).hypot(o.ranking[0].centre[1] - p.pos[1]) <= 30.0)
+        .count();
+    eprintln!(
+        "noisy: Recall@1 none {rn:.3} stpe {rs:.3} pf {rp:.3}; trusted {} right {right}",
+        trusted.len()
+    );
+    assert!((0.12..0.24).contains(&rn), "none {rn}");
+    assert!(rs > 0.9 && rs > rn + 0.6, "stpe {rs}");
+    assert!(trusted.len() > 300 && right + 2 >= trusted.len());
+    // PF's cloud dies whenever the truth misses the top K (60 % of queries here): it restarts
+    // from the current candidates so often that it is no better than the single query.
+    assert!(rp < rn + 0.05, "pf {rp}");
+}
+
+/// A perfect alias: a parallel street 1 km away whose submap shows up as often as the true one,
+/// and moves with it. STPE cannot tell them apart, and the trust rule must say so.
+#[test]
+fn a_consistent_alias_is_not_trusted() {
+    use rand::Rng;
+    let map = two_streets();
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    let p = RefineParams::default();
+    let mut s = SessionState::new(Refiner::Stpe, 0);
+    let (mut trusted, mut right, mut n) = (0, 0, 0);
+    for t in 0..120u64 {
+        let x = 200.0 + 5.0 * t as f64;
+        let truth = map.at_node(x, 0.0).unwrap();
+        let alias = map.at_node(x, 1000.0).unwrap();
+        let mut ids: Vec<u32> = Vec::new();
+        while ids.len() < 30 {
+            let id = rng.random_range(0..map.len() as u32);
+            if id != truth && id != alias && !ids.contains(&id) {
+                ids.push(id);
+            }
+        }
+        for id in [truth, alias] {
+            if rng.random_bool(0.6) {
+                ids[rng.random_range(0..30)] = id;
+            }
+        }
+        let c: Vec<Candidate> =
+            ids.iter().enumerate().map(|(i, &id)| cand(&map, id, 0.9 - 0.01 * i as f32)).collect();
+        let out = step(&mut s, &map, &p, &query(t, x - 200.0, &c)).unwrap();
+        if t >= 20 {
+            n += 1;
+            trusted += usize::from(out.trusted);
+            right += usize::from(out.ranking[0].centre[1] == 0.0);
+        }
+    }
+    eprintln!("alias: top on the true street {right} of {n}, trusted {trusted}");
+    assert!(trusted * 5 < n, "trusted {trusted} of {n}");
+    assert!(right > n / 5 && right < n * 4 / 5, "{right} of {n}");
 }

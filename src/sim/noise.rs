@@ -28,8 +28,9 @@ pub fn rng_for(seed: u64, salt: u64, id: u64) -> rand_chacha::ChaCha8Rng {
     rand_chacha::ChaCha8Rng::seed_from_u64(hash3(seed, salt, id))
 }
 
+/// The lattice value of [`value_noise`] at integer point `(ix, iy)`, in `[-1, 1)`.
 #[inline]
-fn lattice(seed: u64, ix: i64, iy: i64) -> f64 {
+pub fn lattice(seed: u64, ix: i64, iy: i64) -> f64 {
     let h = mix64(
         seed ^ (ix as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
             ^ (iy as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F),

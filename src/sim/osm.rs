@@ -91,7 +91,9 @@ impl OsmData {
     }
 
     fn push_element(&mut self, el: Element<'_>) {
-        let tags_of = |it: &mut dyn Iterator<Item = (&str, &str)>| Tags(it.map(|(k, v)| (k.into(), v.into())).collect());
+        let tags_of = |it: &mut dyn Iterator<Item = (&str, &str)>| {
+            Tags(it.map(|(k, v)| (k.into(), v.into())).collect())
+        };
         match el {
             Element::Node(n) => {
                 self.nodes.push((n.id(), n.lon(), n.lat()));
@@ -108,7 +110,11 @@ impl OsmData {
                 }
             }
             Element::Way(w) => {
-                self.ways.push(OsmWay { id: w.id(), nodes: w.refs().collect(), tags: tags_of(&mut w.tags()) });
+                self.ways.push(OsmWay {
+                    id: w.id(),
+                    nodes: w.refs().collect(),
+                    tags: tags_of(&mut w.tags()),
+                });
             }
             Element::Relation(r) => {
                 let tags = tags_of(&mut r.tags());

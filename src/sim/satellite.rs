@@ -180,25 +180,43 @@ pub fn render(
     Ok(r)
 }
 
-/// Value noise along one raster row, evaluated from two lattice rows (cheap per pixel).
+/// Value noise (same lattice as [`noise::value_noise`]) evaluated row by row: the two lattice
+/// rows bracketing the raster row are cached, so a pixel costs a few multiplications.
 struct RowNoise {
+    seed: u64,
+    inv_scale: f64,
+    iy: i64,
     top: Vec<f64>,
     bot: Vec<f64>,
     sy: f64,
-    inv_scale: f64,
 }
 
 impl RowNoise {
-    fn new(seed: u64, y: f64, width_px: usize, scale_px: f64) -> Self {
-        let yl = y / scale_px;
-        let iy = yl.floor();
-        let ty = yl - iy;
+    fn new(seed: u64, width_px: usize, scale_px: f64) -> Self {
         let n = (width_px as f64 / scale_px).ceil() as usize + 2;
-        // value_noise at integer x equals the lattice value; sampling rows iy and iy+1 at
-        // integer x recovers the lattice exactly.
-        let top = (0..n).map(|ix| noise::value_noise(seed, ix as f64, iy)).collect();
-        let bot = (0..n).map(|ix| noise::value_noise(seed, ix as f64, iy + 1.0)).collect();
-        Self { top, bot, sy: ty * ty * (3.0 - 2.0 * ty), inv_scale: 1.0 / scale_px }
+        Self { seed, inv_scale: 1.0 / scale_px, iy: i64::MIN, top: vec![0.0; n], bot: vec![0.0; n], sy: 0.0 }
+    }
+
+    /// Moves to raster row coordinate `y` (pixels).
+    fn set_row(&mut self, y: f64) {
+        let yl = y * self.inv_scale;
+        let iy = yl.floor() as i64;
+        if iy != self.iy {
+            let seed = self.seed;
+            if iy == self.iy + 1 {
+                std::mem::swap(&mut self.top, &mut self.bot);
+            } else {
+                for (ix, v) in self.top.iter_mut().enumerate() {
+                    *v = noise::lattice(seed, ix as i64, iy);
+                }
+            }
+            for (ix, v) in self.bot.iter_mut().enumerate() {
+                *v = noise::lattice(seed, ix as i64, iy + 1);
+            }
+            self.iy = iy;
+        }
+        let ty = yl - iy as f64;
+        self.sy = ty * ty * (3.0 - 2.0 * ty);
     }
 
     #[inline]
@@ -244,24 +262,49 @@ fn warp_edges(r: &mut SemanticRaster, amp_px: f64, scale_px: f64, seed: u64, pb:
     pb.set_length(h as u64);
     pb.set_position(0);
     let (sx_seed, sy_seed) = (noise::hash3(seed, 0x3a4, 1), noise::hash3(seed, 0x3a4, 2));
+    let mut nx = RowNoise::new(sx_seed, w, scale_px);
+    let mut ny = RowNoise::new(sy_seed, w, scale_px);
+    // Finer second octave for raggedness at the pixel scale.
+    let mut nx2 = RowNoise::new(sx_seed ^ 0x99, w, scale_px / 3.0);
+    let mut ny2 = RowNoise::new(sy_seed ^ 0x99, w, scale_px / 3.0);
+    let (mut vert, mut left, mut right) = (vec![0u8; w], vec![0usize; w], vec![0usize; w]);
     for row in 0..h {
         if row + reach < h {
             copy_row(&mut ring, &r.data, row + reach);
         }
         let y = row as f64 + 0.5;
-        let nx = RowNoise::new(sx_seed, y, w, scale_px);
-        let ny = RowNoise::new(sy_seed, y, w, scale_px);
-        // Finer second octave for raggedness at the pixel scale.
-        let nx2 = RowNoise::new(sx_seed ^ 0x99, y, w, scale_px / 3.0);
-        let ny2 = RowNoise::new(sy_seed ^ 0x99, y, w, scale_px / 3.0);
+        for n in [&mut nx, &mut ny, &mut nx2, &mut ny2] {
+            n.set_row(y);
+        }
+        // Skip the noise where every pixel the warp could read has one class (most of a map):
+        // `vert[c]` is that class if the window's rows agree in column c, else 255, and the
+        // runs of equal `vert` to the left/right say whether the columns agree too.
+        let (r0, r1) = (row.saturating_sub(reach), (row + reach).min(h - 1));
+        vert.copy_from_slice(&ring[(r0 % slots) * w..(r0 % slots + 1) * w]);
+        for k in r0 + 1..=r1 {
+            let other = &ring[(k % slots) * w..(k % slots + 1) * w];
+            for (v, &o) in vert.iter_mut().zip(other) {
+                // Branch-free so it vectorises.
+                *v |= 0u8.wrapping_sub((*v != o) as u8);
+            }
+        }
+        for c in 0..w {
+            left[c] = if c > 0 && vert[c] == vert[c - 1] { left[c - 1] + 1 } else { 0 };
+        }
+        for c in (0..w).rev() {
+            right[c] = if c + 1 < w && vert[c] == vert[c + 1] { right[c + 1] + 1 } else { 0 };
+        }
         let out = &mut r.data[row * w..(row + 1) * w];
         for (col, o) in out.iter_mut().enumerate() {
+            if vert[col] != 255 && left[col] >= reach.min(col) && right[col] >= reach.min(w - 1 - col) {
+                *o = vert[col];
+                continue;
+            }
             let x = col as f64 + 0.5;
             let dx = amp_px * (0.75 * nx.at(x) + 0.25 * nx2.at(x));
             let dy = amp_px * (0.75 * ny.at(x) + 0.25 * ny2.at(x));
             let sc = (x + dx).floor().clamp(0.0, (w - 1) as f64) as usize;
-            let sr = (y + dy).floor().clamp(row.saturating_sub(reach) as f64, (row + reach).min(h - 1) as f64)
-                as usize;
+            let sr = (y + dy).floor().clamp(r0 as f64, r1 as f64) as usize;
             *o = ring[(sr % slots) * w + sc];
         }
         if row % 256 == 0 {

@@ -313,11 +313,8 @@ impl Gardens {
         s.sort_by(f64::total_cmp);
         let share = share.clamp(0.0, 1.0);
         // The noise stays within [-1, 1]: 2 means "never" (and stays valid JSON, unlike ∞).
-        let threshold = if share <= 0.0 {
-            2.0
-        } else {
-            s[((1.0 - share) * (s.len() - 1) as f64).round() as usize]
-        };
+        let threshold =
+            if share <= 0.0 { 2.0 } else { s[((1.0 - share) * (s.len() - 1) as f64).round() as usize] };
         Self { areas, share, scale_m, seed, threshold }
     }
 
@@ -916,7 +913,7 @@ impl World {
         w.add_sidewalks(&road_tags, cfg, &urban);
         w.add_street_trees(cfg, &urban);
         w.graph = build_graph(&road_nodes, &pt);
-        w.gardens = Gardens::new(gardens, cfg.garden_share, 6.0, cfg.seed);
+        w.gardens = Gardens::new(gardens, cfg.garden_share, 8.0, cfg.seed);
         Ok(w)
     }
 

@@ -115,7 +115,10 @@ pub struct QueryRow {
 /// results of the batch's sequence numbers (`None` where not applied yet), may change the session
 /// and returns the new query rows. An `Err` rolls everything back.
 pub type SessionUpdate = Box<
-    dyn FnOnce(&mut SessionRecord, &[Option<String>]) -> Result<Vec<QueryRow>, Box<dyn std::error::Error + Send + Sync>>
+    dyn FnOnce(
+            &mut SessionRecord,
+            &[Option<String>],
+        ) -> Result<Vec<QueryRow>, Box<dyn std::error::Error + Send + Sync>>
         + Send,
 >;
 
@@ -142,7 +145,12 @@ pub trait Store: Send + Sync + 'static {
     async fn session_track(&self, id: &str) -> StorageResult<Vec<(u64, [f64; 2])>>;
     /// Locks the session (serialising concurrent posts, also across processes), runs `update`
     /// and writes the session and the new query rows in one transaction.
-    async fn update_session(&self, id: &str, seqs: &[u64], update: SessionUpdate) -> StorageResult<SessionRecord>;
+    async fn update_session(
+        &self,
+        id: &str,
+        seqs: &[u64],
+        update: SessionUpdate,
+    ) -> StorageResult<SessionRecord>;
     /// Deletes sessions not updated since `before_ms`; returns how many.
     async fn expire_sessions(&self, before_ms: i64) -> StorageResult<u64>;
 }
