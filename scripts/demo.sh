@@ -40,14 +40,17 @@ ADDR=$(cat var/demo/addr)
 rm -f var/demo/addr
 CURL="curl -s -F image=@var/demo/query.png -F 'query={\"yaw\": $YAW, \"top_n\": 5}' http://$ADDR/v1/maps/$NAME/localize"
 echo "\$ $CURL"
-eval "$CURL" | python3 -c '
+eval "$CURL" > var/demo/answer.json
+python3 - "$TRUTH" var/demo/answer.json <<'PY'
 import json, math, sys
-truth = json.loads(sys.argv[1]); r = json.load(sys.stdin)
-for c in r["candidates"]:
+truth = json.loads(sys.argv[1])
+answer = json.load(open(sys.argv[2]))
+for c in answer["candidates"]:
     d = math.hypot(c["easting"] - truth["easting"], c["northing"] - truth["northing"])
-    print(f"  #{c[\"rank\"]}  similarity {c[\"similarity\"]:.3f}  E {c[\"easting\"]:.0f} N {c[\"northing\"]:.0f}  ({c[\"lat\"]:.5f}, {c[\"lon\"]:.5f})  {d:.0f} m from the truth")
-print("  timings (ms):", r["timings"])
-' "$TRUTH"
+    print(f"  #{c['rank']}  similarity {c['similarity']:.3f}  E {c['easting']:.0f} N {c['northing']:.0f}"
+          f"  ({c['lat']:.5f}, {c['lon']:.5f})  {d:.0f} m from the truth")
+print("  timings (ms):", answer["timings"])
+PY
 echo
 echo "Try it yourself:"
 echo "  $CURL"

@@ -157,7 +157,7 @@ impl Default for LocalizeConfig {
 }
 impl Default for LogConfig {
     fn default() -> Self {
-        Self { format: LogFormat::Text, level: "info".into() }
+        Self { format: LogFormat::Text, level: "info,hnsw_rs=warn".into() }
     }
 }
 impl Default for Config {

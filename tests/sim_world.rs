@@ -345,7 +345,7 @@ fn temporal_gap_removes_and_adds_deterministically() {
     let kept = d1.buildings.iter().filter(|b| b.origin == Origin::Osm).count();
     let added = d1.buildings.iter().filter(|b| b.origin == Origin::GapAdded).count();
     assert!((65..=92).contains(&kept), "kept {kept}");
-    assert!(added >= 1 && added <= 10, "added {added}");
+    assert!((1..=10).contains(&added), "added {added}");
     assert_eq!(TemporalGap::none().apply(&w, 5), w);
 }
 

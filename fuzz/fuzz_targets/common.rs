@@ -7,7 +7,8 @@ pub fn check(res: Result<ParsedCloud, LidarError>) {
             assert_eq!(p.cloud.xyz.len(), p.cloud.labels.len());
             assert!(p.cloud.xyz.iter().flatten().all(|v| v.is_finite()));
             let params = BevParams::with_px(32);
-            let (img, st) = bev_from_points(&p.cloud, 0.5, &LabelLut::default(), &params).expect("valid params");
+            let (img, st) =
+                bev_from_points(&p.cloud, 0.5, &LabelLut::default(), &params).expect("valid params");
             assert_eq!(img.data.len(), 32 * 32);
             assert!(img.data.iter().all(|&v| v < 5));
             assert_eq!(

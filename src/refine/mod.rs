@@ -17,20 +17,24 @@
 //! mixture `P_t`, (10) the square integral.
 //!
 //! **Trust rule.** `trusted` is true when both hold:
-//! - enough evidence: STPE uses at least `trust_min_used` (5) queries (with λ = 0.3 that is a
+//! - enough evidence: STPE uses at least `trust_min_used` (5) queries (with λ = 0.3 that takes a
 //!   window of 14 queries, about 70 m at a query every 5 m); PF's cloud has survived at least
 //!   `trust_min_used` consecutive queries since its last (re)start;
 //! - a clear winner: the top score is at least `trust_min_ratio` (2) times the best score of any
-//!   submap more than `2r` from the top one (PF: particle counts, `2R`). Two submaps more than
-//!   `2r` apart cannot both be within `r` of the truth, so that rival is a different place (SPEC §6
-//!   counts a result correct within 30 m); overlapping neighbours of the winner share its mode
-//!   and are not rivals. A ratio test rather than a share threshold, because the share of the top
-//!   submap is diluted by its own overlapping neighbours (a perfectly concentrated density gives
-//!   the top submap only about 1/9 of the total on the 20 m grid with r = 30 m) and by clutter from wrong
-//!   candidates, which says little about whether the top is right.
+//!   submap more than `2r` from the top one (PF: particle counts and `2R`). Two submaps more than
+//!   `2r` apart cannot both be within `r` of the truth (SPEC §6 counts a result as correct within
+//!   30 m), so that rival is a different place, while the winner's overlapping neighbours share
+//!   its mode and are not rivals.
 //!
-//! `none` is never trusted: a single query is wrong most of the time at city scale (paper §7
-//! figures in SPEC: Recall@1 of 20–30 %).
+//! A ratio rather than a threshold on `share`: the top submap's share is diluted by its own
+//! overlapping neighbours (a perfectly concentrated density leaves it only about 1/9 of the total
+//! on the 20 m grid with r = 30 m) and by the clutter of wrong candidates elsewhere, neither of
+//! which says whether the top is right. On the synthetic drives of the tests, trusted answers are
+//! right 99–100 % of the time, and a perfect alias (a parallel street seen as often as the true
+//! one) is never trusted.
+//!
+//! `none` is never trusted: a single query is wrong most of the time at city scale (SPEC §7:
+//! single-query Recall@1 of 20–30 %).
 
 pub mod dbscan;
 pub mod mixture;
@@ -152,8 +156,9 @@ impl Default for RefineParams {
 }
 
 impl RefineParams {
-    /// Checks every parameter. The upper bounds keep one request from buying unbounded work
-    /// (DBSCAN is quadratic in K, a component's reach grows with σ).
+    /// Checks every parameter. The upper bounds sit well beyond any useful setting and keep a
+    /// session from buying unbounded work: DBSCAN is quadratic in K, and the scoring cost grows
+    /// with K, L·λ and the square of a component's reach `r + reach_sigmas·σ`.
     pub fn validate(&self) -> Result<(), RefineError> {
         fn count(name: &'static str, v: usize, max: usize) -> Result<(), RefineError> {
             if (1..=max).contains(&v) {
@@ -174,22 +179,22 @@ impl RefineParams {
                 Err(RefineError::InvalidParam { name, reason: format!("must be in {l}{lo}, {hi}], got {v}") })
             }
         }
-        count("top_c", self.top_c, 10_000)?;
+        count("top_c", self.top_c, 5_000)?;
         count("top_n", self.top_n, 10_000)?;
-        count("k", self.k, 1_000)?;
-        count("window_len", self.window_len, 10_000)?;
-        count("pf_k", self.pf_k, 10_000)?;
-        count("trust_min_used", self.trust_min_used, 10_000)?;
-        real("window_m", self.window_m, 0.0, false, 1e6)?;
+        count("k", self.k, 500)?;
+        count("window_len", self.window_len, 1_000)?;
+        count("pf_k", self.pf_k, 5_000)?;
+        count("trust_min_used", self.trust_min_used, 1_000)?;
+        real("window_m", self.window_m, 0.0, false, 100_000.0)?;
         real("lambda", self.lambda, 0.0, true, 1.0)?;
-        real("r_m", self.r_m, 0.0, true, 1_000.0)?;
-        real("eps_m", self.eps_m, 0.0, true, 1_000.0)?;
-        real("sigma_min_m", self.sigma_min_m, 0.0, true, 1_000.0)?;
-        real("reach_sigmas", self.reach_sigmas, 1.0, false, 10.0)?;
-        real("align_segment_m", self.align_segment_m, 0.0, true, 1e5)?;
-        real("pf_r_m", self.pf_r_m, 0.0, true, 1_000.0)?;
-        real("pf_noise_m", self.pf_noise_m, 0.0, false, 1_000.0)?;
-        real("trust_min_ratio", self.trust_min_ratio, 1.0, false, 1e12)?;
+        real("r_m", self.r_m, 0.0, true, 200.0)?;
+        real("eps_m", self.eps_m, 0.0, true, 200.0)?;
+        real("sigma_min_m", self.sigma_min_m, 0.0, true, 200.0)?;
+        real("reach_sigmas", self.reach_sigmas, 1.0, false, 8.0)?;
+        real("align_segment_m", self.align_segment_m, 0.0, true, 10_000.0)?;
+        real("pf_r_m", self.pf_r_m, 0.0, true, 200.0)?;
+        real("pf_noise_m", self.pf_noise_m, 0.0, false, 100.0)?;
+        real("trust_min_ratio", self.trust_min_ratio, 1.0, false, 1e6)?;
         Ok(())
     }
 

@@ -216,12 +216,12 @@ fn params_defaults_serde_and_validation() {
         f(&mut p);
         p.validate().unwrap_err().to_string()
     };
-    assert!(bad(|p| p.k = 0).contains("`k`: must be between 1 and 1000, got 0"));
+    assert!(bad(|p| p.k = 0).contains("`k`: must be between 1 and 500, got 0"));
     assert!(bad(|p| p.lambda = 0.0).contains("`lambda`: must be in (0, 1], got 0"));
     assert!(bad(|p| p.lambda = 1.5).contains("`lambda`"));
     assert!(bad(|p| p.lambda = f64::NAN).contains("got NaN"));
     assert!(bad(|p| p.sigma_min_m = 0.0).contains("`sigma_min_m`"));
-    assert!(bad(|p| p.window_m = -1.0).contains("`window_m`: must be in [0, 1000000], got -1"));
+    assert!(bad(|p| p.window_m = -1.0).contains("`window_m`: must be in [0, 100000], got -1"));
     assert!(bad(|p| p.r_m = f64::INFINITY).contains("`r_m`"));
     assert!(bad(|p| p.pf_noise_m = -0.1).contains("`pf_noise_m`"));
     assert!(bad(|p| p.top_n = 0).contains("`top_n`"));

@@ -359,6 +359,9 @@ pub struct WorldConfig {
     /// Add ~2 m sidewalk bands beside urban primary…residential roads where OSM is silent.
     pub synthetic_sidewalks: bool,
     pub sidewalk_width_m: f64,
+    /// Share of untagged urban residential road sides that get a synthetic sidewalk (main
+    /// roads always do): small residential streets often have none.
+    pub residential_sidewalk_share: f64,
     /// Share of urban roads (per side) lined with synthetic street trees where OSM maps none.
     pub street_tree_share: f64,
     pub street_tree_spacing_m: f64,
@@ -376,6 +379,7 @@ impl Default for WorldConfig {
             crop: None,
             synthetic_sidewalks: true,
             sidewalk_width_m: 2.0,
+            residential_sidewalk_share: 0.6,
             street_tree_share: 0.35,
             street_tree_spacing_m: 11.0,
             garden_share: 0.4,
@@ -955,7 +959,16 @@ impl World {
                         origin: Origin::Osm,
                     }),
                     Some(false) => {}
-                    None if cfg.synthetic_sidewalks && road.kind.urban_sidewalk() && !road.link => {
+                    None if cfg.synthetic_sidewalks
+                        && road.kind.urban_sidewalk()
+                        && !road.link
+                        && (road.kind != RoadKind::Residential
+                            || noise::unit(noise::hash3(
+                                cfg.seed,
+                                0x51de,
+                                road.osm_id as u64 * 2 + (sign < 0.0) as u64,
+                            )) < cfg.residential_sidewalk_share) =>
+                    {
                         // Decide per ≤ 20 m piece so bands stop where the town or a mapped sidewalk does.
                         let dense = densify(&road.line, 20.0);
                         let offset = draw::offset_polyline(&dense, off);
