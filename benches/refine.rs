@@ -3,7 +3,8 @@
 //!
 //! `cargo bench --bench refine` first prints p50/p99 of individually timed steps over a long
 //! synthetic drive (one core, after a warm-up that fills the window), then runs criterion.
-//! `REFINE_PERCENTILES_ONLY=1 cargo bench --bench refine` skips criterion.
+//! `REFINE_PERCENTILES_ONLY=1 cargo bench --bench refine` skips criterion; pin the run to one
+//! core with `taskset -c 1` on the bench binary for steadier tails on a shared machine.
 
 use std::hint::black_box;
 use std::time::Instant;

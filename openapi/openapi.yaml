@@ -38,6 +38,46 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+  /v1/bev:
+    post:
+      tags:
+      - localize
+      summary: |-
+        The north-up BEV of an uploaded point-cloud submap, as a PNG (multipart: `cloud`, optional
+        `labels`, and a `query` JSON part with the heading and format).
+      operationId: render_bev
+      parameters:
+      - name: render
+        in: query
+        description: '`index` (default: 8-bit class indices) or `color` (palette in the README).'
+        required: false
+        schema:
+          type:
+          - string
+          - 'null'
+      requestBody:
+        content:
+          multipart/form-data:
+            schema:
+              $ref: '#/components/schemas/CloudParams'
+        required: true
+      responses:
+        '200':
+          description: class-index or coloured PNG
+          content:
+            image/png: {}
+        '413':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '422':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
   /v1/maps:
     get:
       tags:
@@ -382,6 +422,45 @@ components:
         west:
           type: number
           format: double
+    CloudParams:
+      type: object
+      description: Point-cloud options of a multipart localisation or BEV request (`query` part).
+      properties:
+        compass_deg:
+          type:
+          - number
+          - 'null'
+          format: double
+        format:
+          type:
+          - string
+          - 'null'
+          description: '`pcd`, `kitti` or `ply` (default: from the `cloud` part''s file name).'
+        label_field:
+          type:
+          - string
+          - 'null'
+          description: Per-point label field of PCD/PLY (default from the configuration).
+        label_map:
+          type:
+          - object
+          - 'null'
+          description: Raw label id → class (1 road, 2 sidewalk, 3 vegetation, 4 building); default SemanticKITTI.
+        search:
+          type:
+          - string
+          - 'null'
+        top_n:
+          type:
+          - integer
+          - 'null'
+          minimum: 0
+        yaw:
+          type:
+          - number
+          - 'null'
+          format: double
+      additionalProperties: false
     CreateSession:
       type: object
       description: Body of `POST /v1/sessions`.

@@ -6,7 +6,7 @@ use figment::Figment;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     pub server: ServerConfig,
@@ -17,7 +17,23 @@ pub struct Config {
     pub submaps: SubmapConfig,
     pub localize: LocalizeConfig,
     pub sessions: SessionConfig,
+    pub lidar: LidarConfig,
     pub log: LogConfig,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct LidarConfig {
+    pub max_points: usize,
+    pub label_field: String,
+    pub min_z: f32,
+    pub max_z: f32,
+}
+
+impl Default for LidarConfig {
+    fn default() -> Self {
+        Self { max_points: 2_000_000, label_field: "label".into(), min_z: -10.0, max_z: 30.0 }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -160,33 +176,19 @@ impl Default for LogConfig {
         Self { format: LogFormat::Text, level: "info,hnsw_rs=warn".into() }
     }
 }
-impl Default for Config {
-    fn default() -> Self {
-        Self {
-            server: Default::default(),
-            database: Default::default(),
-            onnxruntime: Default::default(),
-            encoder: Default::default(),
-            index: Default::default(),
-            submaps: Default::default(),
-            localize: Default::default(),
-            sessions: Default::default(),
-            log: Default::default(),
-        }
-    }
-}
 
 impl Config {
     /// Defaults ← `file` (if it exists, or required when `explicit`) ← `L2RSI_…` environment.
-    pub fn load(file: &Path, explicit: bool) -> Result<Self, figment::Error> {
+    pub fn load(file: &Path, explicit: bool) -> Result<Self, Box<figment::Error>> {
         if explicit && !file.is_file() {
-            return Err(figment::Error::from(format!("config file {} not found", file.display())));
+            return Err(Box::new(figment::Error::from(format!("config file {} not found", file.display()))));
         }
         Figment::from(Serialized::defaults(Config::default()))
             .merge(Toml::file(file))
             // Only SECTION__KEY variables are settings; other L2RSI_* variables (test knobs) are not.
             .merge(Env::prefixed("L2RSI_").filter(|k| k.as_str().contains("__")).split("__"))
             .extract()
+            .map_err(Box::new)
     }
 
     pub fn submap_params(&self) -> crate::submap::SubmapParams {

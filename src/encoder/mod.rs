@@ -140,8 +140,7 @@ impl Encoder {
             let input_px: usize = parse_meta(&meta, "l2rsi.input_px", &path)?;
             let submap_m: f64 = parse_meta(&meta, "l2rsi.submap_m", &path)?;
             let descriptor_dim: usize = parse_meta(&meta, "l2rsi.descriptor_dim", &path)?;
-            if !(8..=2048).contains(&input_px)
-                || !(submap_m.is_finite() && submap_m > 0.0)
+            if !((8..=2048).contains(&input_px) && submap_m.is_finite() && submap_m > 0.0)
                 || descriptor_dim == 0
             {
                 return Err(contract(format!(

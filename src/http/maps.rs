@@ -174,6 +174,166 @@ pub struct LocalizeParams {
     pub search: Option<SearchKind>,
 }
 
+/// Point-cloud options of a multipart localisation or BEV request (`query` part).
+#[derive(Debug, Default, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CloudParams {
+    pub yaw: Option<f64>,
+    pub compass_deg: Option<f64>,
+    pub top_n: Option<usize>,
+    #[schema(value_type = Option<String>)]
+    pub search: Option<SearchKind>,
+    /// `pcd`, `kitti` or `ply` (default: from the `cloud` part's file name).
+    pub format: Option<String>,
+    /// Per-point label field of PCD/PLY (default from the configuration).
+    pub label_field: Option<String>,
+    /// Raw label id → class (1 road, 2 sidewalk, 3 vegetation, 4 building); default SemanticKITTI.
+    #[schema(value_type = Option<Object>)]
+    pub label_map: Option<std::collections::BTreeMap<String, u8>>,
+}
+
+/// Parses an uploaded point-cloud submap (`cloud` part, plus `labels` for KITTI) into a north-up
+/// BEV at the encoder's input size.
+pub fn cloud_bev(
+    s: &AppState,
+    parts: &mut Parts,
+    p: &CloudParams,
+    yaw: f64,
+) -> Result<(SemanticImage, crate::lidar::BevStats), ApiError> {
+    use crate::lidar::{bev_from_upload, BevParams, CloudFormat, LabelLut, ParseOptions};
+    let file_name = parts.parts.iter().find(|x| x.0 == "cloud").and_then(|x| x.1.clone());
+    let cloud = parts.take("cloud").ok_or_else(|| {
+        ApiError::new(
+            ErrorKind::Unprocessable,
+            "missing_part",
+            "multipart needs a `cloud` part (PCD, PLY or KITTI .bin)",
+        )
+    })?;
+    let labels = parts.take("labels");
+    let format = match (&p.format, file_name.as_deref().and_then(CloudFormat::from_file_name)) {
+        (Some(f), _) => f.parse::<CloudFormat>().map_err(|_| {
+            ApiError::new(
+                ErrorKind::Unprocessable,
+                "unknown_format",
+                format!("unknown point-cloud format {f:?}; use pcd, kitti or ply"),
+            )
+        })?,
+        (None, Some(f)) => f,
+        (None, None) => {
+            return Err(ApiError::new(
+                ErrorKind::Unprocessable,
+                "unknown_format",
+                "name the point-cloud `format` (pcd, kitti, ply)",
+            ))
+        }
+    };
+    let label_map = match &p.label_map {
+        Some(m) => {
+            let pairs: Result<Vec<(u16, u8)>, _> =
+                m.iter().map(|(k, v)| k.trim().parse::<u16>().map(|k| (k, *v))).collect();
+            let pairs = pairs.map_err(|_| {
+                ApiError::new(
+                    ErrorKind::Unprocessable,
+                    "bad_label_map",
+                    "label_map keys are label ids 0..=65535",
+                )
+            })?;
+            crate::semantics::LabelMap::from_pairs(pairs)
+                .map_err(|e| ApiError::new(ErrorKind::Unprocessable, "bad_label_map", e))?
+        }
+        None => crate::semantics::LabelMap::default(),
+    };
+    let cfg = &s.config.lidar;
+    let opts = ParseOptions {
+        label_field: p.label_field.clone().unwrap_or_else(|| cfg.label_field.clone()),
+        max_points: cfg.max_points,
+        ..Default::default()
+    };
+    let params = BevParams {
+        submap_m: s.encoder.info().submap_m,
+        input_px: s.encoder.input_px(),
+        min_z: cfg.min_z,
+        max_z: cfg.max_z,
+    };
+    let upload =
+        bev_from_upload(format, &cloud, labels.as_deref(), &opts, yaw, &LabelLut::new(&label_map), &params)
+            .map_err(|e| {
+            let kind = if matches!(
+                e,
+                crate::lidar::LidarError::TooManyPoints { .. } | crate::lidar::LidarError::TooLarge { .. }
+            ) {
+                ErrorKind::PayloadTooLarge
+            } else if e.is_client_error() {
+                ErrorKind::Unprocessable
+            } else {
+                ErrorKind::Internal
+            };
+            ApiError::new(kind, e.code(), e.to_string())
+        })?;
+    Ok((upload.image, upload.stats))
+}
+
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+pub struct RenderQuery {
+    /// `index` (default: 8-bit class indices) or `color` (palette in the README).
+    pub render: Option<String>,
+}
+
+/// The north-up BEV of an uploaded point-cloud submap, as a PNG (multipart: `cloud`, optional
+/// `labels`, and a `query` JSON part with the heading and format).
+#[utoipa::path(post, path = "/v1/bev", tag = "localize", params(RenderQuery),
+    request_body(content((CloudParams = "multipart/form-data"))),
+    responses((status = 200, content_type = "image/png", description = "class-index or coloured PNG"),
+              (status = 413, body = ErrorBody), (status = 422, body = ErrorBody)))]
+pub async fn render_bev(
+    State(s): State<AppState>,
+    axum::extract::Query(q): axum::extract::Query<RenderQuery>,
+    headers: HeaderMap,
+    req: Request,
+) -> Result<Response, ApiError> {
+    if !content_type(&headers).starts_with("multipart/form-data") {
+        return Err(ApiError::new(
+            ErrorKind::UnsupportedMediaType,
+            "unsupported_media_type",
+            "send multipart/form-data",
+        ));
+    }
+    let mut parts = Parts::read(req, &s).await?;
+    let query = parts.take("query").unwrap_or_else(|| bytes::Bytes::from_static(b"{}"));
+    let p: CloudParams = parse_json(&query)?;
+    let heading = Heading::from_fields(p.yaw, p.compass_deg)?;
+    let (image, stats) = cloud_bev(&s, &mut parts, &p, heading.yaw())?;
+    let png = match q.render.as_deref() {
+        None | Some("index") => crate::lidar::encode_index_png(&image),
+        Some("color") => crate::lidar::render_color_png(&image),
+        Some(other) => {
+            return Err(ApiError::new(
+                ErrorKind::Unprocessable,
+                "bad_render",
+                format!("render is index or color, not {other:?}"),
+            ))
+        }
+    }
+    .map_err(|e| ApiError::new(ErrorKind::Internal, "render", e.to_string()))?;
+    let stats = format!(
+        "points_in={} kept={} ignored_class={} out_of_square={} z_filtered={} non_finite={}",
+        stats.points_in,
+        stats.kept,
+        stats.ignored_class,
+        stats.out_of_square,
+        stats.z_filtered,
+        stats.non_finite
+    );
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png".to_string()),
+            (header::HeaderName::from_static("x-l2rsi-bev-stats"), stats),
+        ],
+        png,
+    )
+        .into_response())
+}
+
 /// JSON form of a localisation: the BEV as a base64 class-index PNG plus the parameters.
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -326,6 +486,18 @@ pub async fn localize(
                 "multipart needs a `query` part (JSON with the heading)",
             )
         })?;
+        if parts.parts.iter().any(|p| p.0 == "cloud") {
+            // A point-cloud submap: the BEV is made north-up from the points directly.
+            let p: CloudParams = parse_json(&query)?;
+            let heading = Heading::from_fields(p.yaw, p.compass_deg)?;
+            let top_n = s.top_n(p.top_n)?;
+            let t = std::time::Instant::now();
+            let (bev, _) = cloud_bev(&s, &mut parts, &p, heading.yaw())?;
+            let bev_ms = t.elapsed().as_secs_f64() * 1e3;
+            let loaded = s.maps.get(&s.store, &s.encoder, &map).await?;
+            let result = s.localize_north_up(&loaded, bev, top_n, p.search, bev_ms).await?;
+            return Ok(respond(&headers, result));
+        }
         let p: LocalizeParams = parse_json(&query)?;
         let png = parts.take("image").ok_or_else(|| {
             ApiError::new(
@@ -344,10 +516,14 @@ pub async fn localize(
     };
     let heading = Heading::from_fields(params.yaw, params.compass_deg)?;
     let result = s.localize_image(&map, image, heading, params.top_n, params.search).await?;
-    if wants_geojson(&headers) {
+    Ok(respond(&headers, result))
+}
+
+fn respond(headers: &HeaderMap, result: LocalizeResult) -> Response {
+    if wants_geojson(headers) {
         let extra = serde_json::json!({"map": result.map, "model": result.model, "timings": result.timings});
         let body = geojson(&result.candidates, extra);
-        return Ok(([(header::CONTENT_TYPE, "application/geo+json")], Json(body)).into_response());
+        return ([(header::CONTENT_TYPE, "application/geo+json")], Json(body)).into_response();
     }
-    Ok(Json(result).into_response())
+    Json(result).into_response()
 }

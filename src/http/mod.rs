@@ -30,6 +30,7 @@ pub fn router(service: Arc<Service>) -> Router {
         .route("/v1/maps", get(maps::list_maps))
         .route("/v1/maps/{map}", get(maps::get_map))
         .route("/v1/maps/{map}/localize", post(maps::localize))
+        .route("/v1/bev", post(maps::render_bev))
         .route("/v1/sessions", post(sessions::create))
         .route("/v1/sessions/{id}", get(sessions::info).delete(sessions::delete))
         .route("/v1/sessions/{id}/queries", post(sessions::post_queries))

@@ -12,13 +12,13 @@ use utoipa::OpenApi;
 #[openapi(
     info(title = "l2rsi", description = "LiDAR place recognition against remote-sensing semantic maps (L2RSI)."),
     paths(
-        livez, readyz, list_maps, get_map, localize,
+        livez, readyz, list_maps, get_map, localize, render_bev,
         super::sessions::create, super::sessions::info, super::sessions::delete,
         super::sessions::post_queries, super::sessions::density
     ),
     components(schemas(
         ErrorBody, ErrorDetail, Health, Readiness, ModelSummary, MapList, MapInfo, BoundsProjected, BoundsWgs84,
-        RasterMeta, LocalizeJson, LocalizeParams, LocalizeResult, RankedSubmap, StageTimings,
+        RasterMeta, LocalizeJson, LocalizeParams, CloudParams, LocalizeResult, RankedSubmap, StageTimings,
         crate::app::sessions::CreateSession, crate::app::sessions::SessionInfo, crate::app::sessions::OdomIn,
         crate::app::sessions::QueryResult, crate::app::sessions::RefinedSubmap, crate::app::sessions::EstimateOut,
         crate::app::density::DensityGrid, super::sessions::QueryItem, super::sessions::QueryBatch,

@@ -6,7 +6,10 @@ use super::dbscan::dbscan_min1;
 
 /// One mixture component of a query (eq. 4): weight `A_m` (eq. 5), mean (eq. 6) and per-axis
 /// standard deviation (eq. 7, floored at `σ_min`). Axes are independent (zero covariance).
+/// Serialised as `[a, μx, μy, σx, σy]`: a session stores about K of these per window query, so
+/// the field names would be a third of its persisted state.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(from = "[f64; 5]", into = "[f64; 5]")]
 pub struct Component {
     /// `A_m = N_m / Σ N_i`.
     pub a: f64,
@@ -14,6 +17,18 @@ pub struct Component {
     pub mu: [f64; 2],
     /// `(σx, σy)`: population standard deviations, each at least `σ_min`.
     pub sigma: [f64; 2],
+}
+
+impl From<[f64; 5]> for Component {
+    fn from(v: [f64; 5]) -> Self {
+        Self { a: v[0], mu: [v[1], v[2]], sigma: [v[3], v[4]] }
+    }
+}
+
+impl From<Component> for [f64; 5] {
+    fn from(c: Component) -> Self {
+        [c.a, c.mu[0], c.mu[1], c.sigma[0], c.sigma[1]]
+    }
 }
 
 /// Clusters the candidate centres (top-K of one query) with DBSCAN (`eps`, min_samples 1) and
@@ -237,5 +252,8 @@ mod tests {
         let total: f64 = c.iter().map(|c| c.a).sum();
         assert!((total - 1.0).abs() < 1e-15);
         assert!(components(&[], 30.0, 10.0).is_empty());
+        let j = serde_json::to_string(&c[1]).unwrap();
+        assert_eq!(j, "[0.3333333333333333,1005.0,0.0,5.0,1.0]");
+        assert_eq!(serde_json::from_str::<Component>(&j).unwrap(), c[1]);
     }
 }

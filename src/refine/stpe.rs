@@ -53,8 +53,10 @@ pub(crate) struct StpeOutcome {
     pub used: usize,
 }
 
-/// Drops the queries `j` that left the window: `t − j ≥ len` or travelled distance from `j` to
-/// `t` above `window_m`. Both grow towards the front, so trimming the front is enough.
+/// Drops the queries `j` that left the window: `t − j ≥ len` (sequence numbers) or a track
+/// distance from `j` to `t` above `window_m`. Track distance is the travelled path length (the
+/// sum of odometry increment lengths), not the straight line `|p̂_t − p̂_j|`, so a loop does not
+/// keep old queries alive. Both grow towards the front, so trimming the front is enough.
 pub fn trim_window(window: &mut VecDeque<WindowQuery>, seq: u64, dist: f64, len: usize, window_m: f64) {
     while let Some(f) = window.front() {
         if seq.saturating_sub(f.seq) >= len as u64 || dist - f.dist > window_m {

@@ -529,3 +529,20 @@ fn a_consistent_alias_is_not_trusted() {
     assert!(trusted * 5 < n, "trusted {trusted} of {n}");
     assert!(right > n / 5 && right < n * 4 / 5, "{right} of {n}");
 }
+
+/// The persisted state stays small: the window is trimmed to L and a component is five numbers.
+#[test]
+fn state_stays_compact() {
+    let model = CandidateModel { c: 120, k: 30, p_hit: 0.6, p_top1: 0.4, neighbours: 2 };
+    let d = drive(120, model, 3);
+    let p = RefineParams { top_c: 120, ..Default::default() };
+    let (_, s) = run(Refiner::Stpe, &p, &d.map, &d.route, &d.sens, &d.cands, 42);
+    let FilterState::Stpe(st) = &s.filter else { panic!() };
+    let comps: usize = st.window.iter().map(|q| q.comps.len()).sum();
+    let json = serde_json::to_string(&s).unwrap().len();
+    // 50 queries of up to 30 components (random clutter is mostly singletons) at ~50 bytes each.
+    assert!(st.window.len() == 50 && comps <= 1500, "{} queries, {comps} components", st.window.len());
+    assert!(json < 75_000, "{json} bytes");
+    let (_, s) = run(Refiner::Pf, &p, &d.map, &d.route, &d.sens, &d.cands, 42);
+    assert!(serde_json::to_string(&s).unwrap().len() < 6_000);
+}

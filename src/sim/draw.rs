@@ -359,3 +359,78 @@ pub fn sample_polyline(line: &[P2], start: f64, step: f64) -> Vec<(P2, [f64; 2])
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geo::UtmCrs;
+
+    fn raster(w: usize, h: usize, px: f64) -> SemanticRaster {
+        SemanticRaster {
+            width: w,
+            height: h,
+            data: vec![0; w * h],
+            transform: GeoTransform { origin_e: 1000.0, origin_n: 2000.0, pixel_w: px, pixel_h: px },
+            crs: UtmCrs::from_epsg(32632).unwrap(),
+        }
+    }
+
+    #[test]
+    fn adjacent_polygons_tile_without_gaps_or_overlap() {
+        let mut r = raster(40, 40, 0.5);
+        // Two triangles splitting a slanted quad along a diagonal, each adding 1.
+        let (a, b, c, d) = ([1001.3, 1981.1], [1018.7, 1983.9], [1016.2, 1998.4], [1002.9, 1995.0]);
+        let grid = Grid::of(&r);
+        for tri in [vec![a, b, c], vec![a, c, d]] {
+            grid.polygon_spans(&[tri], |row, c0, c1| {
+                for v in &mut r.data[row * 40 + c0..=row * 40 + c1] {
+                    *v += 1;
+                }
+            });
+        }
+        assert!(r.data.iter().all(|&v| v <= 1), "overlap on the shared edge");
+        let quad = [vec![a, b, c, d]];
+        for row in 0..40 {
+            for col in 0..40 {
+                let (e, n) = r.transform.pixel_centre(col as f64, row as f64);
+                assert_eq!(r.data[row * 40 + col] == 1, point_in_rings(&quad, [e, n]), "({col}, {row})");
+            }
+        }
+    }
+
+    #[test]
+    fn capsule_and_disc_match_distance() {
+        let mut r = raster(60, 60, 0.5);
+        let mut c = Canvas::new(&mut r);
+        c.disc([1015.0, 1985.0], 3.3, 1);
+        let (p, q) = ([1003.1, 1972.2], [1027.7, 1994.9]);
+        c.polyline(&[p, q], 2.5, 2);
+        for row in 0..60 {
+            for col in 0..60 {
+                let (e, n) = r.transform.pixel_centre(col as f64, row as f64);
+                let v = r.data[row * 60 + col];
+                let want = if dist_to_segment([e, n], p, q) <= 1.25 {
+                    2
+                } else if dist_to_segment([e, n], [1015.0, 1985.0], [1015.0, 1985.0]) <= 3.3 {
+                    1
+                } else {
+                    0
+                };
+                assert_eq!(v, want, "({col}, {row})");
+            }
+        }
+    }
+
+    #[test]
+    fn offset_keeps_distance_on_straight_and_mitred_lines() {
+        let l = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]];
+        let o = offset_polyline(&l, 2.0);
+        assert_eq!(o[0], [0.0, 2.0]);
+        assert!((o[1][0] - 8.0).abs() < 1e-9 && (o[1][1] - 2.0).abs() < 1e-9, "{o:?}");
+        assert!((o[2][0] - 8.0).abs() < 1e-9 && (o[2][1] - 10.0).abs() < 1e-9);
+        assert!((polyline_length(&l) - 20.0).abs() < 1e-12);
+        let s = sample_polyline(&l, 1.0, 5.0);
+        assert_eq!(s.len(), 4);
+        assert_eq!(s[2].0, [10.0, 1.0]);
+    }
+}

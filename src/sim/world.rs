@@ -1218,3 +1218,70 @@ fn build_graph(road_nodes: &[Vec<i64>], pt: &dyn Fn(i64) -> Option<P2>) -> RoadG
     }
     g
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lengths_parse_in_osm_units() {
+        assert_eq!(parse_length_m("12"), Some(12.0));
+        assert_eq!(parse_length_m("12.5 m"), Some(12.5));
+        assert_eq!(parse_length_m("7,5m"), Some(7.5));
+        assert!((parse_length_m("10'6\"").unwrap() - 3.2004).abs() < 1e-9);
+        assert!((parse_length_m("20 ft").unwrap() - 6.096).abs() < 1e-9);
+        assert_eq!(parse_length_m("tall"), None);
+        assert_eq!(parse_length_m("-3"), None);
+    }
+
+    #[test]
+    fn sidewalk_tags_resolve_per_side() {
+        let t = |pairs: &[(&str, &str)]| sidewalk_sides(&Tags::from_pairs(pairs.iter().copied()));
+        assert_eq!(t(&[("sidewalk", "both")]), (Some(true), Some(true)));
+        assert_eq!(t(&[("sidewalk", "right")]), (Some(false), Some(true)));
+        assert_eq!(t(&[("sidewalk", "separate")]), (Some(false), Some(false)));
+        assert_eq!(t(&[("sidewalk:left", "yes")]), (Some(true), None));
+        assert_eq!(t(&[("sidewalk:both", "no"), ("sidewalk:right", "yes")]), (Some(false), Some(true)));
+        assert_eq!(t(&[]), (None, None));
+    }
+
+    #[test]
+    fn rings_assemble_from_open_members() {
+        let (a, b, c) = ([1i64, 2, 3][..].to_vec(), vec![3i64, 4, 5], vec![1i64, 6, 5]);
+        let closed = vec![10i64, 11, 12, 10];
+        let dangling = vec![20i64, 21];
+        let rings = assemble_rings(&[&a, &b, &c, &closed, &dangling]);
+        assert_eq!(rings.len(), 2);
+        assert!(rings.iter().any(|r| r == &vec![10, 11, 12]));
+        let big = rings.iter().find(|r| r.len() == 6).unwrap();
+        let mut sorted = big.clone();
+        sorted.sort();
+        assert_eq!(sorted, vec![1, 2, 3, 4, 5, 6]);
+    }
+
+    #[test]
+    fn widths_follow_width_then_lanes_then_defaults() {
+        let t = |pairs: &[(&str, &str)]| Tags::from_pairs(pairs.iter().copied());
+        assert_eq!(road_width_m(&t(&[("width", "8.5")]), RoadKind::Residential, false), 8.5);
+        assert_eq!(road_width_m(&t(&[("lanes", "2")]), RoadKind::Primary, false), 6.5);
+        assert_eq!(road_width_m(&t(&[("width", "0.3")]), RoadKind::Service, false), 3.5);
+        assert_eq!(RoadKind::from_highway("primary_link"), Some((RoadKind::Primary, true)));
+        assert_eq!(RoadKind::from_highway("track"), None);
+        assert_eq!(RoadKind::from_highway("footway"), None);
+    }
+
+    #[test]
+    fn gardens_hit_their_share() {
+        let g = Gardens::new(Vec::new(), 0.4, 8.0, 3);
+        let n = 40_000;
+        let hits = (0..n)
+            .filter(|&i| {
+                let (e, n) = ((i % 200) as f64 * 3.1, (i / 200) as f64 * 3.1);
+                g.is_vegetation(e, n)
+            })
+            .count();
+        let share = hits as f64 / n as f64;
+        assert!((share - 0.4).abs() < 0.08, "share {share}");
+        assert!(!Gardens::new(Vec::new(), 0.0, 8.0, 3).is_vegetation(1.0, 2.0));
+    }
+}
