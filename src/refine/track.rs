@@ -218,9 +218,10 @@ mod tests {
             }
         }
         let mean_deg = (sum_err / n as f64).to_degrees();
+        eprintln!("mag noise: mean θ error {mean_deg:.2}°, worst track error {worst:.1} m");
         assert!(mean_deg < 3.0, "mean |θ_align error| = {mean_deg}°");
-        // 2 km with ~2.9° per-segment errors: a few tens of metres at worst.
-        assert!(worst < 40.0, "worst track error {worst} m");
+        // 2 km with ~2.9° per-segment errors that partly cancel: 14 m at worst with this seed.
+        assert!(worst < 25.0, "worst track error {worst} m");
         assert!(worst > 0.5, "noise should show: {worst} m");
     }
 
