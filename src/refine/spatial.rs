@@ -39,10 +39,22 @@ pub struct MapIndex {
     pos_of: Vec<u32>,
     col_min: i64,
     col_max: i64,
-    /// Replaces the per-row binary search: `lower[lower_off[i] + (c − first column of row i)]` is
-    /// the offset within row `i` of its first entry with column `≥ c`. Empty when not built.
-    lower_off: Vec<u32>,
+    /// Per grid row, what [`Self::row_from`] needs in one cache line.
+    meta: Vec<RowMeta>,
+    /// Replaces the per-row binary search: `lower[meta.lower + (c − meta.first)]` is the offset
+    /// within the row of its first entry with column `≥ c`. Empty when not built.
     lower: Vec<u32>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct RowMeta {
+    start: u32,
+    end: u32,
+    /// First and last column (`i32::MAX`, `i32::MIN` for an empty row).
+    first: i32,
+    last: i32,
+    /// Offset of the row's lower-bound table, `u32::MAX` without one.
+    lower: u32,
 }
 
 impl MapIndex {
@@ -115,7 +127,7 @@ impl MapIndex {
             pos_of,
             col_min,
             col_max,
-            lower_off: Vec::new(),
+            meta: Vec::new(),
             lower: Vec::new(),
         };
         m.build_lower();
@@ -133,26 +145,29 @@ impl MapIndex {
             }
         };
         let total: usize = (0..rows).map(span).sum();
-        if total > LOWER_CELLS_PER_SUBMAP * self.ids.len() + 65_536 {
-            return;
-        }
-        let mut lower_off = Vec::with_capacity(rows + 1);
-        let mut lower = Vec::with_capacity(total);
-        lower_off.push(0u32);
+        let table = total <= LOWER_CELLS_PER_SUBMAP * self.ids.len() + 65_536;
+        let mut meta = Vec::with_capacity(rows);
+        let mut lower = Vec::with_capacity(if table { total } else { 0 });
         for i in 0..rows {
-            let row = &self.cols[self.row_start[i] as usize..self.row_start[i + 1] as usize];
+            let (a, b) = (self.row_start[i], self.row_start[i + 1]);
+            let row = &self.cols[a as usize..b as usize];
+            let mut m = RowMeta { start: a, end: b, first: i32::MAX, last: i32::MIN, lower: u32::MAX };
             if let (Some(&first), Some(&last)) = (row.first(), row.last()) {
-                let mut k = 0usize;
-                for c in first..=last {
-                    while row[k] < c {
-                        k += 1;
+                (m.first, m.last) = (first, last);
+                if table {
+                    m.lower = lower.len() as u32;
+                    let mut k = 0usize;
+                    for c in first..=last {
+                        while row[k] < c {
+                            k += 1;
+                        }
+                        lower.push(k as u32);
                     }
-                    lower.push(k as u32);
                 }
             }
-            lower_off.push(lower.len() as u32);
+            meta.push(m);
         }
-        (self.lower_off, self.lower) = (lower_off, lower);
+        (self.meta, self.lower) = (meta, lower);
     }
 
     /// Number of submaps.
@@ -253,23 +268,22 @@ impl MapIndex {
     /// Like [`Self::row`] from the first entry with column `≥ c0`: `(its position, columns)`.
     #[inline(always)]
     pub(crate) fn row_from(&self, iy: i64, c0: i64) -> (usize, &[i32]) {
-        let (base, row) = self.row(iy);
-        let Some(&first) = row.first() else { return (base, row) };
-        let k = if c0 <= i64::from(first) {
+        let i = iy - self.row0;
+        if i < 0 || i >= self.meta.len() as i64 {
+            return (0, &[]);
+        }
+        let m = self.meta[i as usize];
+        let (a, b) = (m.start as usize, m.end as usize);
+        let k = if c0 <= i64::from(m.first) {
             0
-        } else if self.lower.is_empty() {
-            row.partition_point(|&c| i64::from(c) < c0)
+        } else if c0 > i64::from(m.last) {
+            b - a
+        } else if m.lower == u32::MAX {
+            self.cols[a..b].partition_point(|&c| i64::from(c) < c0)
         } else {
-            let i = (iy - self.row0) as usize;
-            let (a, b) = (self.lower_off[i] as usize, self.lower_off[i + 1] as usize);
-            let off = (c0 - i64::from(first)) as usize;
-            if off >= b - a {
-                row.len()
-            } else {
-                self.lower[a + off] as usize
-            }
+            self.lower[m.lower as usize + (c0 - i64::from(m.first)) as usize] as usize
         };
-        (base + k, &row[k..])
+        (a + k, &self.cols[a + k..b])
     }
 
     /// Position (in the sorted order) of submap `id`; `id` must be valid.
@@ -341,7 +355,9 @@ mod tests {
         let sm = crate::refine::synth::road_map(3000, 4);
         let fast = MapIndex::new(&sm.centres, 20.0).unwrap();
         assert!(!fast.lower.is_empty());
-        let slow = MapIndex { lower: Vec::new(), lower_off: Vec::new(), ..fast.clone() };
+        let mut slow = fast.clone();
+        slow.lower.clear();
+        slow.meta.iter_mut().for_each(|m| m.lower = u32::MAX);
         let [c0, c1, r0, r1] = fast.extent().unwrap();
         for iy in r0 - 1..=r1 + 1 {
             for c in (c0 - 2..=c1 + 2).step_by(3) {
