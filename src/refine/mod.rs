@@ -6,7 +6,9 @@
 //! per map from the submap centres, cached by the caller, not serialised), and [`step`] is the one
 //! entry point: it takes query `t`'s magnetometer yaw, odometry pose and top-C candidates and
 //! returns the refined ranking while advancing the state. The same state and input always give
-//! the same output and next state.
+//! the same output and next state. (STPE's database scope reuses a per-thread scoring buffer of
+//! 8 bytes per submap of the largest map seen; it is reset after each call and never affects
+//! results.)
 //!
 //! Refiners ([`Refiner`]): `none` (the similarity ranking as is), `stpe` (module [`stpe`]) and
 //! `pf` (module [`pf`]). All three keep the dead-reckoned track (module [`track`]).

@@ -16,10 +16,10 @@ const ON_GRID_TOL_M: f64 = 1e-3;
 const MAX_ROWS: i64 = 1 << 22;
 /// Grid indices must stay well inside `i32` so that `ix ± reach` never overflows.
 const MAX_CELL_INDEX: f64 = (1u64 << 30) as f64;
-/// The lower-bound table is built while the rows' column spans total at most this many cells
-/// per submap (plus a constant): road maps fill a third to a half of their bounding box, so this
-/// costs a few bytes per cell; a sparse map (far-apart parts) falls back to binary search.
-const LOWER_CELLS_PER_SUBMAP: usize = 16;
+/// The dense cell table is built while the rows' column spans total at most this many cells per
+/// submap (plus a constant): road maps fill a third to a half of their bounding box, so it costs
+/// 8–12 bytes per submap; a sparse map (far-apart parts) falls back to binary search per row.
+const DENSE_CELLS_PER_SUBMAP: usize = 16;
 
 /// Grid index over the submap centres of one map (not serialised; rebuild it from the centres).
 #[derive(Debug, Clone)]
@@ -39,11 +39,12 @@ pub struct MapIndex {
     pos_of: Vec<u32>,
     col_min: i64,
     col_max: i64,
-    /// Per grid row, what [`Self::row_from`] needs in one cache line.
+    /// Per grid row, what a row walk needs in one cache line.
     meta: Vec<RowMeta>,
-    /// Replaces the per-row binary search: `lower[meta.lower + (c − meta.first)]` is the offset
-    /// within the row of its first entry with column `≥ c`. Empty when not built.
-    lower: Vec<u32>,
+    /// Dense cells over each row's column span: `dense[meta.dense + (c − meta.first)]` is the
+    /// position of the submap at column `c`, or `u32::MAX`. Empty when not built (sparse maps,
+    /// or several submaps on one node), and rows are then binary-searched.
+    dense: Vec<u32>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -53,8 +54,8 @@ struct RowMeta {
     /// First and last column (`i32::MAX`, `i32::MIN` for an empty row).
     first: i32,
     last: i32,
-    /// Offset of the row's lower-bound table, `u32::MAX` without one.
-    lower: u32,
+    /// Offset of the row's dense cells, `u32::MAX` without them.
+    dense: u32,
 }
 
 impl MapIndex {
@@ -128,13 +129,13 @@ impl MapIndex {
             col_min,
             col_max,
             meta: Vec::new(),
-            lower: Vec::new(),
+            dense: Vec::new(),
         };
-        m.build_lower();
+        m.build_rows();
         Ok(m)
     }
 
-    fn build_lower(&mut self) {
+    fn build_rows(&mut self) {
         let rows = self.row_start.len().saturating_sub(1);
         let span = |i: usize| {
             let (a, b) = (self.row_start[i] as usize, self.row_start[i + 1] as usize);
@@ -145,29 +146,31 @@ impl MapIndex {
             }
         };
         let total: usize = (0..rows).map(span).sum();
-        let table = total <= LOWER_CELLS_PER_SUBMAP * self.ids.len() + 65_536;
+        let shared_node = (0..rows).any(|i| {
+            self.cols[self.row_start[i] as usize..self.row_start[i + 1] as usize]
+                .windows(2)
+                .any(|c| c[0] == c[1])
+        });
+        let table = !shared_node && total <= DENSE_CELLS_PER_SUBMAP * self.ids.len() + 65_536;
         let mut meta = Vec::with_capacity(rows);
-        let mut lower = Vec::with_capacity(if table { total } else { 0 });
+        let mut dense = Vec::with_capacity(if table { total } else { 0 });
         for i in 0..rows {
             let (a, b) = (self.row_start[i], self.row_start[i + 1]);
             let row = &self.cols[a as usize..b as usize];
-            let mut m = RowMeta { start: a, end: b, first: i32::MAX, last: i32::MIN, lower: u32::MAX };
+            let mut m = RowMeta { start: a, end: b, first: i32::MAX, last: i32::MIN, dense: u32::MAX };
             if let (Some(&first), Some(&last)) = (row.first(), row.last()) {
                 (m.first, m.last) = (first, last);
                 if table {
-                    m.lower = lower.len() as u32;
-                    let mut k = 0usize;
-                    for c in first..=last {
-                        while row[k] < c {
-                            k += 1;
-                        }
-                        lower.push(k as u32);
+                    m.dense = dense.len() as u32;
+                    dense.resize(dense.len() + (i64::from(last) - i64::from(first) + 1) as usize, u32::MAX);
+                    for (k, &c) in row.iter().enumerate() {
+                        dense[m.dense as usize + (i64::from(c) - i64::from(first)) as usize] = a + k as u32;
                     }
                 }
             }
             meta.push(m);
         }
-        (self.meta, self.lower) = (meta, lower);
+        (self.meta, self.dense) = (meta, dense);
     }
 
     /// Number of submaps.
@@ -215,17 +218,13 @@ impl MapIndex {
         let Some((iy0, iy1)) = self.row_span(n - radius, n + radius) else { return out };
         let Some((ix0, ix1)) = self.col_span(e - radius, e + radius) else { return out };
         for iy in iy0..=iy1 {
-            let (base, cols) = self.row_from(iy, ix0);
-            for (k, &c) in cols.iter().enumerate() {
-                if i64::from(c) > ix1 {
-                    break;
-                }
-                let id = self.ids[base + k];
+            self.for_each_in_row(iy, (ix0, ix1), |p, _| {
+                let id = self.ids[p];
                 let q = self.centres[id as usize];
                 if (q[0] - e).powi(2) + (q[1] - n).powi(2) <= radius * radius {
                     out.push(id);
                 }
-            }
+            });
         }
         out.sort_unstable();
         out
@@ -265,25 +264,37 @@ impl MapIndex {
         (a, &self.cols[a..b])
     }
 
-    /// Like [`Self::row`] from the first entry with column `≥ c0`: `(its position, columns)`.
+    /// Calls `f(position, column)` for the submaps of grid row `iy` with column in `c0..=c1`,
+    /// in column order.
     #[inline(always)]
-    pub(crate) fn row_from(&self, iy: i64, c0: i64) -> (usize, &[i32]) {
+    pub(crate) fn for_each_in_row(&self, iy: i64, (c0, c1): (i64, i64), mut f: impl FnMut(usize, i64)) {
         let i = iy - self.row0;
         if i < 0 || i >= self.meta.len() as i64 {
-            return (0, &[]);
+            return;
         }
         let m = self.meta[i as usize];
-        let (a, b) = (m.start as usize, m.end as usize);
-        let k = if c0 <= i64::from(m.first) {
-            0
-        } else if c0 > i64::from(m.last) {
-            b - a
-        } else if m.lower == u32::MAX {
-            self.cols[a..b].partition_point(|&c| i64::from(c) < c0)
+        let (lo, hi) = (c0.max(i64::from(m.first)), c1.min(i64::from(m.last)));
+        if lo > hi {
+            return;
+        }
+        if m.dense != u32::MAX {
+            let at = m.dense as usize + (lo - i64::from(m.first)) as usize;
+            for (k, &p) in self.dense[at..at + (hi - lo + 1) as usize].iter().enumerate() {
+                if p != u32::MAX {
+                    f(p as usize, lo + k as i64);
+                }
+            }
         } else {
-            self.lower[m.lower as usize + (c0 - i64::from(m.first)) as usize] as usize
-        };
-        (a + k, &self.cols[a + k..b])
+            let (a, b) = (m.start as usize, m.end as usize);
+            let row = &self.cols[a..b];
+            let k0 = row.partition_point(|&c| i64::from(c) < lo);
+            for (k, &c) in row[k0..].iter().enumerate() {
+                if i64::from(c) > hi {
+                    break;
+                }
+                f(a + k0 + k, i64::from(c));
+            }
+        }
     }
 
     /// Position (in the sorted order) of submap `id`; `id` must be valid.
@@ -350,20 +361,31 @@ mod tests {
         assert_eq!(m.extent(), Some([4, 6, 9, 11]));
     }
 
+    fn walk(m: &MapIndex, iy: i64, c: (i64, i64)) -> Vec<(usize, i64)> {
+        let mut v = Vec::new();
+        m.for_each_in_row(iy, c, |p, col| v.push((p, col)));
+        v
+    }
+
     #[test]
-    fn lower_table_agrees_with_binary_search() {
+    fn dense_rows_agree_with_binary_search() {
         let sm = crate::refine::synth::road_map(3000, 4);
         let fast = MapIndex::new(&sm.centres, 20.0).unwrap();
-        assert!(!fast.lower.is_empty());
+        assert!(!fast.dense.is_empty());
         let mut slow = fast.clone();
-        slow.lower.clear();
-        slow.meta.iter_mut().for_each(|m| m.lower = u32::MAX);
+        slow.dense.clear();
+        slow.meta.iter_mut().for_each(|m| m.dense = u32::MAX);
         let [c0, c1, r0, r1] = fast.extent().unwrap();
+        let mut seen = 0;
         for iy in r0 - 1..=r1 + 1 {
             for c in (c0 - 2..=c1 + 2).step_by(3) {
-                assert_eq!(fast.row_from(iy, c), slow.row_from(iy, c), "row {iy} col {c}");
+                let w = walk(&fast, iy, (c, c + 8));
+                assert_eq!(w, walk(&slow, iy, (c, c + 8)), "row {iy} col {c}");
+                assert!(w.iter().all(|&(p, col)| fast.cols[p] as i64 == col && (c..=c + 8).contains(&col)));
+                seen += w.len();
             }
         }
+        assert!(seen > 3000);
         for (e, n, rad) in [(500.0, 700.0, 75.0), (0.0, 0.0, 40.0), (1234.0, 987.0, 200.0)] {
             assert_eq!(fast.within(e, n, rad), slow.within(e, n, rad));
             let brute: Vec<u32> = (0..sm.centres.len() as u32)
@@ -374,11 +396,12 @@ mod tests {
                 .collect();
             assert_eq!(fast.within(e, n, rad), brute);
         }
-        // Far-apart parts: no table, binary search.
+        // Far-apart parts, or two submaps on one node: no dense table.
         let sparse = MapIndex::new(&[[0.0, 0.0], [4_000_000.0, 0.0], [20.0, 0.0]], 20.0).unwrap();
-        assert!(sparse.lower.is_empty());
+        assert!(sparse.dense.is_empty());
         assert_eq!(sparse.within(10.0, 0.0, 10.0), vec![0, 2]);
-        assert_eq!(sparse.row_from(0, 2), (2, &[200_000][..]));
+        assert_eq!(walk(&sparse, 0, (2, i64::MAX)), vec![(2, 200_000)]);
+        assert!(cross().dense.is_empty());
     }
 
     #[test]

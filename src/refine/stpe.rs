@@ -229,37 +229,36 @@ impl Tables {
     }
 }
 
-/// One map position's accumulator: score, generation stamp and (for the current query's
-/// candidates) similarity, together so that an update touches one cache line.
-#[derive(Clone, Copy)]
-struct Cell {
-    acc: f64,
-    stamp: u32,
-    sim: f32,
-}
-
-/// Per-thread scoring buffers sized to the largest map seen. `stamp` marks the entries of the
-/// current call (generation counter), so nothing map-sized is cleared per query.
+/// Per-thread scoring buffers sized to the largest map seen. `acc` is all zeros between calls:
+/// a call resets only the entries it touched, so nothing map-sized is cleared per query, and
+/// 8 bytes per submap keep the working set small (random access into it is the main cost).
 #[derive(Default)]
 struct Scratch {
-    cells: Vec<Cell>,
-    gen: u32,
+    acc: Vec<f64>,
     touched: Vec<u32>,
+    /// Set while a call runs; still set at the next call only if one panicked half-way.
+    dirty: bool,
     tx: Tables,
     ty: Tables,
 }
 
 impl Scratch {
     fn begin(&mut self, n: usize) {
-        if self.cells.len() < n {
-            self.cells.resize(n, Cell { acc: 0.0, stamp: 0, sim: f32::NAN });
+        if self.dirty {
+            self.acc.fill(0.0);
         }
-        self.gen = self.gen.wrapping_add(1);
-        if self.gen == 0 {
-            self.cells.iter_mut().for_each(|c| c.stamp = 0);
-            self.gen = 1;
+        if self.acc.len() < n {
+            self.acc.resize(n, 0.0);
         }
         self.touched.clear();
+        self.dirty = true;
+    }
+
+    fn end(&mut self) {
+        for &pi in &self.touched {
+            self.acc[pi as usize] = 0.0;
+        }
+        self.dirty = false;
     }
 }
 
@@ -349,18 +348,18 @@ fn score_database(
     norm: f64,
 ) -> Scores {
     sc.begin(map.len());
-    let Scratch { cells, gen, touched, tx, ty } = sc;
-    let gen = *gen;
+    let Scratch { acc, touched, tx, ty, .. } = &mut *sc;
     let (g, r) = (map.grid_m(), p.r_m);
+    // Contributions are positive inside the reach, so a zero accumulator means "not yet touched".
     let mut add = |pi: usize, v: f64| {
-        let c = &mut cells[pi];
-        if c.stamp == gen {
-            c.acc += v;
-        } else {
-            c.stamp = gen;
-            c.acc = v;
+        let c = &mut acc[pi];
+        if *c == 0.0 {
+            if v == 0.0 {
+                return;
+            }
             touched.push(pi as u32);
         }
+        *c += v;
     };
     if let Some([c0, c1, r0, r1]) = map.extent() {
         for_each_axes(win, g, p, (tx, ty), |a, ax, ay, tx, ty| {
@@ -368,49 +367,33 @@ fn score_database(
             let (sx, fx) = tx.get(&ax, g, r);
             let (sy, fy) = ty.get(&ay, g, r);
             for iy in rows.0..=rows.1 {
-                let (base, row) = map.row_from(iy, cols.0);
                 let wy = a * ty.buf[sy + (iy - fy) as usize];
-                for (k, &col) in row.iter().enumerate() {
-                    let col = i64::from(col);
-                    if col > cols.1 {
-                        break;
-                    }
-                    add(base + k, wy * tx.buf[sx + (col - fx) as usize]);
-                }
+                map.for_each_in_row(iy, cols, |pi, col| add(pi, wy * tx.buf[sx + (col - fx) as usize]));
             }
         });
     }
     // Query t's candidates always rank: score 0 outside every reach, then ties by similarity.
-    for cd in cands {
-        let pi = map.pos_of(cd.submap);
-        let c = &mut cells[pi];
-        if c.stamp != gen {
-            (c.stamp, c.acc) = (gen, 0.0);
-            touched.push(pi as u32);
+    let mut sims: Vec<(u32, f32)> =
+        cands.iter().map(|c| (map.pos_of(c.submap) as u32, c.similarity)).collect();
+    sims.sort_unstable_by_key(|s| s.0);
+    for &(pi, _) in &sims {
+        if acc[pi as usize] == 0.0 {
+            touched.push(pi);
         }
-        c.sim = cd.similarity;
     }
     let build = |pi: u32| {
-        let pi = pi as usize;
-        let id = map.id_at(pi);
-        let sm = cells[pi].sim;
-        Scored {
-            id,
-            centre: map.centres()[id as usize],
-            score: cells[pi].acc * norm,
-            sim: (!sm.is_nan()).then_some(sm),
-        }
+        let id = map.id_at(pi as usize);
+        let sim = sims.binary_search_by_key(&pi, |s| s.0).ok().map(|k| sims[k].1);
+        Scored { id, centre: map.centres()[id as usize], score: acc[pi as usize] * norm, sim }
     };
     let (mut top, total, scored) =
-        collect_top(p, g, touched.iter().map(|&pi| (cells[pi as usize].acc * norm, pi)), build);
+        collect_top(p, g, touched.iter().map(|&pi| (acc[pi as usize] * norm, pi)), build);
     let rv = rival_in_top(&top, scored, 2.0 * r).unwrap_or_else(|| {
         let c = top[0].centre;
         rival(touched.iter().map(|&pi| build(pi)), c, 2.0 * r)
     });
     top.truncate(p.top_n);
-    for cd in cands {
-        cells[map.pos_of(cd.submap)].sim = f32::NAN;
-    }
+    sc.end();
     Scores { top, total, rival: rv, scored }
 }
 
