@@ -108,3 +108,56 @@ pub fn run_index_bench(o: &IndexBenchOptions) -> anyhow::Result<String> {
 fn rayon_threads() -> usize {
     std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
 }
+
+/// Session state read + write per query: the locked transaction of `Store::update_session`
+/// with a state of `state_bytes` and one new query row, `n` times in sequence.
+pub async fn run_session_store_bench(db_url: &str, n: usize, state_bytes: usize) -> anyhow::Result<String> {
+    use crate::storage::{now_ms, QueryRow, SessionRecord};
+    let store = crate::storage::connect(db_url, 2).await?;
+    store.migrate().await?;
+    let id = format!("bench-{}", crate::app::sessions::new_session_id());
+    let now = now_ms();
+    store
+        .create_session(&SessionRecord {
+            id: id.clone(),
+            map_name: "bench".into(),
+            map_import_id: "bench".into(),
+            refiner: "stpe".into(),
+            params: "{}".into(),
+            state: vec![b'0'; state_bytes],
+            last_seq: None,
+            query_count: 0,
+            last_result: None,
+            created_at_ms: now,
+            updated_at_ms: now,
+        })
+        .await?;
+    let result = "x".repeat(4000); // about the size of one stored answer
+    let mut lat = Vec::with_capacity(n);
+    for seq in 0..n as u64 {
+        let result = result.clone();
+        let t = Instant::now();
+        store
+            .update_session(
+                &id,
+                &[seq],
+                Box::new(move |rec, _stored| {
+                    rec.state[0] = rec.state[0].wrapping_add(1);
+                    rec.last_seq = Some(seq);
+                    rec.query_count += 1;
+                    rec.last_result = Some(result.clone());
+                    Ok(vec![QueryRow { seq, track: [seq as f64, 0.0], result }])
+                }),
+            )
+            .await?;
+        lat.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    store.delete_session(&id).await?;
+    lat.sort_by(f64::total_cmp);
+    Ok(format!(
+        "session store bench ({}): {n} sequential updates, state {state_bytes} B: p50 {:.3} ms, p99 {:.3} ms\n",
+        store.backend(),
+        percentile(&lat, 0.5),
+        percentile(&lat, 0.99)
+    ))
+}

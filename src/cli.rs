@@ -138,6 +138,15 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Session state read + write per query (the locked update transaction) on the configured
+    /// database (`--database-url`).
+    SessionStore {
+        #[arg(long, default_value_t = 500)]
+        n: usize,
+        /// Serialised state size in bytes (STPE at L = 50 is about 68 KB of JSON).
+        #[arg(long, default_value_t = 68_000)]
+        state_bytes: usize,
+    },
     /// Write a generated city as a uint8 GeoTIFF (for import time and memory measurements).
     SyntheticMap {
         #[arg(long, default_value_t = 10_000.0)]
@@ -168,6 +177,7 @@ fn bench_command(command: BenchCommand) -> anyhow::Result<()> {
             };
             print!("{}", crate::bench::run_index_bench(&opts)?);
         }
+        BenchCommand::SessionStore { .. } => bail!("session-store runs on the async runtime"),
         BenchCommand::SyntheticMap { width_m, height_m, pixel_m, seed, out } => {
             let p = crate::raster::synthetic::CityParams {
                 width_m,
@@ -274,6 +284,9 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Openapi => print!("{}", crate::http::openapi::yaml()),
         Command::Map { command } => map_command(config, command).await?,
         Command::Bev { command } => bev_command(&config, command)?,
+        Command::Bench { command: BenchCommand::SessionStore { n, state_bytes } } => {
+            print!("{}", crate::bench::run_session_store_bench(&config.database.url, n, state_bytes).await?);
+        }
         Command::Bench { command } => tokio::task::spawn_blocking(move || bench_command(command)).await??,
         Command::Sim { command } => {
             tokio::task::spawn_blocking(move || crate::sim::cli::run(command)).await??;
