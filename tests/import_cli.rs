@@ -87,7 +87,7 @@ async fn killed_import_leaves_nothing_and_can_be_rerun() {
     let expected = grid_centres(&raster, &SubmapParams::default()).len();
     let tif = dir.path().join("big.tif");
     l2rsi::raster::geotiff::write(&raster, &tif).unwrap();
-    for delay_ms in [300u64, 900, 1800] {
+    for delay_ms in [200u64, 500, 800, 1100, 1400, 1800] {
         let mut child = l2rsi(dir.path(), &db.url)
             .args(["map", "import"])
             .arg(&tif)
@@ -97,14 +97,20 @@ async fn killed_import_leaves_nothing_and_can_be_rerun() {
             .spawn()
             .unwrap();
         std::thread::sleep(Duration::from_millis(delay_ms));
-        let finished = child.try_wait().unwrap().is_some();
         let _ = child.kill(); // SIGKILL: no cleanup code runs
         let _ = child.wait();
+        // Atomic: either nothing, or the whole map with every submap.
         let maps = stored(&db.url).await;
-        if finished {
-            break;
+        match maps.as_slice() {
+            [] => {}
+            [(name, n)] if name == "big" && *n == expected => {
+                let store = l2rsi::storage::connect(&db.url, 1).await.unwrap();
+                let rec = store.get_map("big").await.unwrap().unwrap();
+                assert_eq!(store.load_submaps(&rec).await.unwrap().centres.len(), expected);
+                break; // the import committed before the kill
+            }
+            other => panic!("killed after {delay_ms} ms, half-visible: {other:?}"),
         }
-        assert!(maps.is_empty(), "killed after {delay_ms} ms, yet visible: {maps:?}");
     }
     let out = l2rsi(dir.path(), &db.url)
         .args(["map", "import"])
