@@ -210,7 +210,10 @@ async fn localisation(url: String, dir: PathBuf) {
     let (s, b) = post_json(&client, &loc, json!({"image_png_base64": ok_png, "yaw": 0.0, "top_n": 0})).await;
     assert_error(s, &b, 422, "bad_top_n");
     let big = vec![b'a'; 200 << 10];
-    let r = client.post(&loc).header("content-type", "application/json").body(big).send().await.unwrap();
+    // The server answers 413 without reading the body and closes the connection: use a client
+    // that does not pool it, so later requests do not land on the dead connection.
+    let once = reqwest::Client::builder().pool_max_idle_per_host(0).build().unwrap();
+    let r = once.post(&loc).header("content-type", "application/json").body(big).send().await.unwrap();
     let s = r.status().as_u16();
     assert_error(s, &r.json().await.unwrap(), 413, "payload_too_large");
     let r = client.post(&loc).header("content-type", "text/plain").body("hi").send().await.unwrap();
