@@ -4,8 +4,6 @@
 mod common;
 
 use base64::Engine;
-use l2rsi::app::import::{import_raster, ImportOptions};
-use l2rsi::app::Service;
 use l2rsi::bev::png::encode_class_png;
 use l2rsi::raster::synthetic::{city, CityParams};
 use l2rsi::raster::SemanticRaster;
@@ -13,34 +11,9 @@ use l2rsi::submap::{cut_submap, grid_centres, SubmapParams};
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
 use std::path::PathBuf;
-use std::sync::Arc;
 
 fn test_city() -> SemanticRaster {
     city(&CityParams { width_m: 1000.0, height_m: 800.0, pixel_m: 0.5, seed: 7, ..Default::default() })
-}
-
-async fn import_city(config: &l2rsi::config::Config, raster: &SemanticRaster) -> usize {
-    let service = Service::open(config.clone()).await.unwrap();
-    let meta = l2rsi::storage::RasterMeta {
-        source: "synthetic".into(),
-        source_sha256: "0".repeat(64),
-        width: raster.width as u64,
-        height: raster.height as u64,
-        pixel_m: 0.5,
-    };
-    let opts = ImportOptions { name: "city".into(), replace: false, params: SubmapParams::default() };
-    let rec = import_raster(
-        &service.store,
-        &service.encoder,
-        &config.index,
-        Arc::new(raster.clone()),
-        meta,
-        &opts,
-        Arc::new(|_, _| {}),
-    )
-    .await
-    .unwrap();
-    rec.submap_count
 }
 
 fn png_b64(img: &l2rsi::bev::SemanticImage) -> String {
@@ -65,7 +38,7 @@ async fn localisation(url: String, dir: PathBuf) {
     // reads the 413 instead of a reset.
     config.server.max_body_bytes = 128 << 10;
     let raster = test_city();
-    let count = import_city(&config, &raster).await;
+    let count = common::import_city(&config, &raster).await;
     let centres = grid_centres(&raster, &SubmapParams::default());
     assert_eq!(count, centres.len());
     assert!(count > 800, "{count} submaps");
@@ -246,7 +219,7 @@ async fn map_of_another_model_is_refused() {
     let db = common::TestDb::sqlite(dir.path());
     let config = common::test_config(dir.path(), &db.url);
     let raster = city(&CityParams { width_m: 300.0, height_m: 300.0, seed: 2, ..Default::default() });
-    import_city(&config, &raster).await;
+    common::import_city(&config, &raster).await;
     // Same architecture, different bytes (a metadata change) → a different model identity.
     let other = dir.path().join("other.onnx");
     let mut bytes = std::fs::read(common::baseline_model()).unwrap();

@@ -3,15 +3,12 @@
 
 mod common;
 
-use l2rsi::app::import::{import_raster, ImportOptions};
-use l2rsi::app::Service;
 use l2rsi::lidar::{write_kitti, write_pcd, PcdEncoding, PointCloud};
 use l2rsi::raster::synthetic::{city, CityParams};
 use l2rsi::raster::SemanticRaster;
 use l2rsi::semantics::{BUILDING, ROAD, SIDEWALK, VEGETATION};
 use l2rsi::submap::{grid_centres, SubmapParams};
 use serde_json::{json, Value};
-use std::sync::Arc;
 
 /// The raster around `(ce, cn)` as a labelled cloud in base_link of a vehicle with `yaw`:
 /// ground points with the raster's class (SemanticKITTI ids), buildings raised.
@@ -48,28 +45,7 @@ async fn point_clouds_localise_and_render() {
     let mut config = common::test_config(dir.path(), &db.url);
     config.lidar.max_points = 50_000;
     let raster = city(&CityParams { width_m: 600.0, height_m: 600.0, seed: 3, ..Default::default() });
-    {
-        let service = Service::open(config.clone()).await.unwrap();
-        let meta = l2rsi::storage::RasterMeta {
-            source: "synthetic".into(),
-            source_sha256: "0".repeat(64),
-            width: 1200,
-            height: 1200,
-            pixel_m: 0.5,
-        };
-        let opts = ImportOptions { name: "city".into(), replace: false, params: SubmapParams::default() };
-        import_raster(
-            &service.store,
-            &service.encoder,
-            &config.index,
-            Arc::new(raster.clone()),
-            meta,
-            &opts,
-            Arc::new(|_, _| {}),
-        )
-        .await
-        .unwrap();
-    }
+    common::import_city(&config, &raster).await;
     let server = common::Server::start(&config, dir.path());
     let client = reqwest::Client::new();
     let centres = grid_centres(&raster, &SubmapParams::default());

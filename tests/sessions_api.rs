@@ -5,43 +5,17 @@
 mod common;
 
 use base64::Engine;
-use l2rsi::app::import::{import_raster, ImportOptions};
-use l2rsi::app::Service;
 use l2rsi::bev::png::encode_class_png;
 use l2rsi::raster::synthetic::{city, CityParams};
 use l2rsi::raster::SemanticRaster;
 use l2rsi::semantics::{NUM_CLASSES, ROAD};
-use l2rsi::submap::{cut_submap, SubmapParams};
+use l2rsi::submap::cut_submap;
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
 use std::path::PathBuf;
-use std::sync::Arc;
 
 fn test_city() -> SemanticRaster {
     city(&CityParams { width_m: 1500.0, height_m: 1500.0, pixel_m: 0.5, seed: 11, ..Default::default() })
-}
-
-async fn import(config: &l2rsi::config::Config, raster: &SemanticRaster) {
-    let service = Service::open(config.clone()).await.unwrap();
-    let meta = l2rsi::storage::RasterMeta {
-        source: "synthetic".into(),
-        source_sha256: "0".repeat(64),
-        width: raster.width as u64,
-        height: raster.height as u64,
-        pixel_m: 0.5,
-    };
-    let opts = ImportOptions { name: "city".into(), replace: false, params: SubmapParams::default() };
-    import_raster(
-        &service.store,
-        &service.encoder,
-        &config.index,
-        Arc::new(raster.clone()),
-        meta,
-        &opts,
-        Arc::new(|_, _| {}),
-    )
-    .await
-    .unwrap();
 }
 
 /// A drive along roads: 5 m steps, turning at dead ends, never leaving the road.
@@ -142,7 +116,7 @@ fn hit(result: &Value, key: &str, truth: [f64; 2]) -> bool {
 async fn drive_session(url: String, dir: PathBuf) {
     let config = common::test_config(&dir, &url);
     let raster = test_city();
-    import(&config, &raster).await;
+    common::import_city(&config, &raster).await;
     let route = drive(&raster, 120, 5);
     let server = common::Server::start(&config, &dir);
     let client = reqwest::Client::new();
@@ -331,7 +305,7 @@ async fn two_replicas_serialise_one_session() {
     let dir = tempfile::tempdir().unwrap();
     let config = common::test_config(dir.path(), &db.url);
     let raster = city(&CityParams { width_m: 800.0, height_m: 800.0, seed: 4, ..Default::default() });
-    import(&config, &raster).await;
+    common::import_city(&config, &raster).await;
     let route = drive(&raster, 30, 2);
     let a = common::Server::start(&config, dir.path());
     let b = common::Server::start(&config, dir.path());

@@ -159,3 +159,32 @@ macro_rules! both_backends {
         }
     };
 }
+
+/// Imports `raster` as map `city` through the library's import path; returns the submap count.
+pub async fn import_city(config: &Config, raster: &l2rsi::raster::SemanticRaster) -> usize {
+    let service = l2rsi::app::Service::open(config.clone()).await.unwrap();
+    let meta = l2rsi::storage::RasterMeta {
+        source: "synthetic".into(),
+        source_sha256: "0".repeat(64),
+        width: raster.width as u64,
+        height: raster.height as u64,
+        pixel_m: raster.transform.pixel_w,
+    };
+    let opts = l2rsi::app::import::ImportOptions {
+        name: "city".into(),
+        replace: false,
+        params: l2rsi::submap::SubmapParams::default(),
+    };
+    let rec = l2rsi::app::import::import_raster(
+        &service.store,
+        &service.encoder,
+        &config.index,
+        std::sync::Arc::new(raster.clone()),
+        meta,
+        &opts,
+        std::sync::Arc::new(|_, _| {}),
+    )
+    .await
+    .unwrap();
+    rec.submap_count
+}
