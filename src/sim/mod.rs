@@ -6,6 +6,7 @@
 
 pub mod cli;
 pub mod draw;
+pub mod drive;
 pub mod gap;
 pub mod index;
 pub mod noise;

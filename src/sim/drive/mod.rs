@@ -1,0 +1,3 @@
+//! Simulated LiDAR drives through a [`super::world::World`].
+
+pub mod manifest;
