@@ -53,6 +53,8 @@ pub enum Command {
         #[command(subcommand)]
         command: BenchCommand,
     },
+    /// Evaluate a simulated drive against an imported map (SPEC §6): recall, timings, noise table.
+    Eval(crate::eval::cli::EvalArgs),
     /// World and drive simulation from OpenStreetMap.
     Sim {
         #[command(subcommand)]
@@ -78,6 +80,10 @@ pub enum MapCommand {
         /// Replace an existing map of the same name (atomically).
         #[arg(long)]
         replace: bool,
+        /// Import only the part of the raster inside `min_e,min_n,max_e,max_n` (map CRS, metres):
+        /// e.g. the S/M/L/G databases of the benchmark from one raster.
+        #[arg(long, allow_hyphen_values = true)]
+        crop_utm: Option<String>,
     },
     /// List the imported maps.
     List,
@@ -147,6 +153,39 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 68_000)]
         state_bytes: usize,
     },
+    /// Closed-loop load on `POST /v1/sessions/{id}/queries`: SESSIONS vehicles, each posting one
+    /// BEV at a time (cut from RASTER along a northward drive). Without --url the service is
+    /// started in this process on 127.0.0.1:0 with the configured database.
+    SessionsLoad {
+        /// The imported map to drive on.
+        #[arg(long)]
+        map: String,
+        /// The raster the map was imported from (BEVs are cut from it).
+        #[arg(long)]
+        raster: PathBuf,
+        /// EPSG code for a PNG raster.
+        #[arg(long)]
+        epsg: Option<u32>,
+        /// World file for a PNG raster (default: beside it).
+        #[arg(long)]
+        world_file: Option<PathBuf>,
+        /// A running service (e.g. `http://127.0.0.1:8080`).
+        #[arg(long)]
+        url: Option<String>,
+        #[arg(long, default_value_t = 32)]
+        sessions: usize,
+        /// Timed queries per session.
+        #[arg(long, default_value_t = 25)]
+        queries: usize,
+        #[arg(long, default_value = "stpe")]
+        refiner: String,
+        #[arg(long, default_value_t = 128)]
+        input_px: usize,
+        #[arg(long, default_value_t = 5.0)]
+        step_m: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Write a generated city as a uint8 GeoTIFF (for import time and memory measurements).
     SyntheticMap {
         #[arg(long, default_value_t = 10_000.0)]
@@ -177,7 +216,9 @@ fn bench_command(command: BenchCommand) -> anyhow::Result<()> {
             };
             print!("{}", crate::bench::run_index_bench(&opts)?);
         }
-        BenchCommand::SessionStore { .. } => bail!("session-store runs on the async runtime"),
+        BenchCommand::SessionStore { .. } | BenchCommand::SessionsLoad { .. } => {
+            bail!("this benchmark runs on the async runtime")
+        }
         BenchCommand::SyntheticMap { width_m, height_m, pixel_m, seed, out } => {
             let p = crate::raster::synthetic::CityParams {
                 width_m,
@@ -287,7 +328,51 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench { command: BenchCommand::SessionStore { n, state_bytes } } => {
             print!("{}", crate::bench::run_session_store_bench(&config.database.url, n, state_bytes).await?);
         }
+        Command::Bench {
+            command:
+                BenchCommand::SessionsLoad {
+                    map,
+                    raster,
+                    epsg,
+                    world_file,
+                    url,
+                    sessions,
+                    queries,
+                    refiner,
+                    input_px,
+                    step_m,
+                    seed,
+                },
+        } => {
+            let raster = read_raster(&raster, epsg, world_file.as_deref())?;
+            let (url, server) = match url {
+                Some(u) => (u, None),
+                None => {
+                    let service = Service::open(config.clone()).await?;
+                    service.warm_up().await?;
+                    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+                    let addr = listener.local_addr()?;
+                    let server = tokio::spawn(crate::http::serve(listener, service));
+                    (format!("http://{addr}"), Some(server))
+                }
+            };
+            let opts = crate::bench::load::LoadOptions {
+                url,
+                map,
+                sessions,
+                queries,
+                refiner,
+                input_px,
+                step_m,
+                seed,
+            };
+            print!("{}", crate::bench::load::run(&raster, &opts).await?);
+            if let Some(s) = server {
+                s.abort();
+            }
+        }
         Command::Bench { command } => tokio::task::spawn_blocking(move || bench_command(command)).await??,
+        Command::Eval(args) => crate::eval::cli::run(config, args).await?,
         Command::Sim { command } => {
             tokio::task::spawn_blocking(move || crate::sim::cli::run(command)).await??;
         }
@@ -321,12 +406,29 @@ fn read_raster(
 
 async fn map_command(config: Config, command: MapCommand) -> anyhow::Result<()> {
     match command {
-        MapCommand::Import { file, name, epsg, world_file, replace } => {
+        MapCommand::Import { file, name, epsg, world_file, replace, crop_utm } => {
             let started = std::time::Instant::now();
-            let raster = read_raster(&file, epsg, world_file.as_deref())?;
+            let crop = crop_utm
+                .as_deref()
+                .map(crate::raster::Bounds::parse_csv)
+                .transpose()
+                .map_err(|e| anyhow::anyhow!("--crop-utm {e}"))?;
+            let mut raster = read_raster(&file, epsg, world_file.as_deref())?;
+            if let Some(b) = crop {
+                let full = raster.bounds();
+                raster = raster.crop(&b).with_context(|| {
+                    format!(
+                        "--crop-utm {b:?} does not overlap the raster ({:.0},{:.0},{:.0},{:.0})",
+                        full.min_e, full.min_n, full.max_e, full.max_n
+                    )
+                })?;
+            }
             let source_sha256 = crate::encoder::sha256_file(&file)?;
             let meta = RasterMeta {
-                source: file.display().to_string(),
+                source: match crop_utm.as_deref() {
+                    Some(c) => format!("{} (crop {c})", file.display()),
+                    None => file.display().to_string(),
+                },
                 source_sha256,
                 width: raster.width as u64,
                 height: raster.height as u64,

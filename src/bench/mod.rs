@@ -1,5 +1,7 @@
 //! Benchmarks run by `l2rsi bench …` (they print figures; none is a timed test).
 
+pub mod load;
+
 use crate::index::{exact_search, DescriptorMatrix, HnswIndex, HnswParams};
 use rand::{Rng, SeedableRng};
 use std::collections::HashSet;

@@ -1,0 +1,189 @@
+//! `l2rsi bench sessions-load`: a closed-loop load generator for `POST /v1/sessions/{id}/queries`.
+//!
+//! Each simulated vehicle owns one session and posts one BEV at a time, waiting for the answer
+//! before sending the next (as a vehicle does), so `sessions` is the concurrency. BEVs are cut
+//! from the map's own raster along a northward drive and PNG-encoded before the clock starts, so
+//! the figures are the service's, not the generator's.
+
+use crate::bev::png::encode_class_png;
+use crate::raster::SemanticRaster;
+use crate::submap::{cut_submap, grid_centres, SubmapParams};
+use anyhow::{bail, Context};
+use base64::Engine;
+use rand::{Rng, SeedableRng};
+use serde_json::json;
+use std::time::{Duration, Instant};
+
+pub struct LoadOptions {
+    /// Base URL of a running service, e.g. `http://127.0.0.1:8080`.
+    pub url: String,
+    pub map: String,
+    pub sessions: usize,
+    /// Timed queries per session (after one untimed warm-up query each).
+    pub queries: usize,
+    /// `stpe`, `pf` or `none`.
+    pub refiner: String,
+    pub input_px: usize,
+    /// Metres driven between queries.
+    pub step_m: f64,
+    pub seed: u64,
+}
+
+/// One vehicle's pre-encoded queries: (base64 PNG, odometry x).
+struct Drive {
+    queries: Vec<(String, f64)>,
+}
+
+/// Northward drives starting at random road submaps; the BEV is north-up, posted with
+/// `yaw = π/2` (facing north), so heading-up and north-up coincide.
+fn make_drives(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Vec<Drive>> {
+    let params = SubmapParams::default();
+    let centres = grid_centres(raster, &params);
+    if centres.is_empty() {
+        bail!("the raster has no road submaps to drive on");
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(o.seed);
+    let b64 = base64::engine::general_purpose::STANDARD;
+    let mut drives = Vec::with_capacity(o.sessions);
+    for _ in 0..o.sessions {
+        let start = centres[rng.random_range(0..centres.len())];
+        let queries = (0..=o.queries)
+            .map(|i| {
+                let n = start.n + i as f64 * o.step_m;
+                let img = cut_submap(raster, start.e, n, params.submap_m, o.input_px);
+                (b64.encode(encode_class_png(&img)), i as f64 * o.step_m)
+            })
+            .collect();
+        drives.push(Drive { queries });
+    }
+    Ok(drives)
+}
+
+/// Latencies and server-side stage timings of one session's timed queries.
+#[derive(Default)]
+struct SessionFigures {
+    latency_ms: Vec<f64>,
+    stages: Vec<[f64; 4]>,
+}
+
+async fn post_query(
+    client: &reqwest::Client,
+    url: &str,
+    seq: u64,
+    bev: &str,
+    odom_x: f64,
+) -> anyhow::Result<(f64, [f64; 4])> {
+    let body = json!({"queries": [{
+        "seq": seq,
+        "yaw": std::f64::consts::FRAC_PI_2,
+        "odom": {"x": odom_x, "y": 0.0, "yaw": 0.0},
+        "bev_png_base64": bev,
+    }]});
+    let t = Instant::now();
+    let resp = client.post(url).json(&body).send().await?;
+    let status = resp.status();
+    let text = resp.text().await?;
+    let ms = t.elapsed().as_secs_f64() * 1e3;
+    if !status.is_success() {
+        bail!("POST {url} seq {seq}: {status}: {text}");
+    }
+    let v: serde_json::Value = serde_json::from_str(&text)?;
+    let t = &v["results"][0]["timings"];
+    let f = |k: &str| t[k].as_f64().unwrap_or(f64::NAN);
+    Ok((ms, [f("bev_ms"), f("embed_ms"), f("search_ms"), f("refine_ms")]))
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn median_of(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| x.is_finite());
+    v.sort_by(f64::total_cmp);
+    percentile(&v, 0.5)
+}
+
+/// Runs the load and returns a printable report.
+pub async fn run(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<String> {
+    if o.sessions == 0 || o.queries == 0 {
+        bail!("--sessions and --queries must be at least 1");
+    }
+    let drives = make_drives(raster, o)?;
+    let base = o.url.trim_end_matches('/').to_string();
+    let client = reqwest::Client::builder()
+        .pool_max_idle_per_host(o.sessions)
+        .timeout(Duration::from_secs(60))
+        .build()?;
+
+    // One session per vehicle, and one untimed warm-up query each (loads the map, fills caches).
+    let mut ids = Vec::with_capacity(o.sessions);
+    for d in &drives {
+        let resp = client
+            .post(format!("{base}/v1/sessions"))
+            .json(&json!({"map": o.map, "refiner": o.refiner}))
+            .send()
+            .await
+            .with_context(|| format!("cannot reach {base}"))?;
+        let status = resp.status();
+        let v: serde_json::Value = resp.json().await?;
+        let Some(id) = v["id"].as_str() else { bail!("POST /v1/sessions: {status}: {v}") };
+        let url = format!("{base}/v1/sessions/{id}/queries");
+        post_query(&client, &url, 0, &d.queries[0].0, d.queries[0].1).await?;
+        ids.push(id.to_string());
+    }
+
+    let started = Instant::now();
+    let tasks: Vec<_> = drives
+        .into_iter()
+        .zip(&ids)
+        .map(|(d, id)| {
+            let client = client.clone();
+            let url = format!("{base}/v1/sessions/{id}/queries");
+            tokio::spawn(async move {
+                let mut f = SessionFigures::default();
+                for (seq, (bev, x)) in d.queries.iter().enumerate().skip(1) {
+                    let (ms, stages) = post_query(&client, &url, seq as u64, bev, *x).await?;
+                    f.latency_ms.push(ms);
+                    f.stages.push(stages);
+                }
+                anyhow::Ok(f)
+            })
+        })
+        .collect();
+    let mut all = SessionFigures::default();
+    for t in tasks {
+        let f = t.await??;
+        all.latency_ms.extend(f.latency_ms);
+        all.stages.extend(f.stages);
+    }
+    let wall_s = started.elapsed().as_secs_f64();
+    for id in &ids {
+        let _ = client.delete(format!("{base}/v1/sessions/{id}")).send().await;
+    }
+
+    let n = all.latency_ms.len();
+    all.latency_ms.sort_by(f64::total_cmp);
+    let stage = |i: usize| median_of(all.stages.iter().map(|s| s[i]).collect());
+    Ok(format!(
+        "sessions load: {} sessions × {} queries (refiner {}, one {}-px BEV per POST, closed loop) against {base}, map {}\n\
+         requests {n} in {wall_s:.2} s: {:.1} queries/s; latency p50 {:.2} ms, p90 {:.2} ms, p99 {:.2} ms, max {:.2} ms\n\
+         server stage medians: bev {:.3} ms, embed {:.3} ms, search {:.3} ms, refine {:.3} ms\n",
+        o.sessions,
+        o.queries,
+        o.refiner,
+        o.input_px,
+        o.map,
+        n as f64 / wall_s,
+        percentile(&all.latency_ms, 0.5),
+        percentile(&all.latency_ms, 0.9),
+        percentile(&all.latency_ms, 0.99),
+        all.latency_ms.last().copied().unwrap_or(f64::NAN),
+        stage(0),
+        stage(1),
+        stage(2),
+        stage(3),
+    ))
+}
