@@ -55,6 +55,11 @@ pub enum Command {
     },
     /// Evaluate a simulated drive against an imported map (SPEC §6): recall, timings, noise table.
     Eval(crate::eval::cli::EvalArgs),
+    /// Training data for the encoder (see training/README.md).
+    Dataset {
+        #[command(subcommand)]
+        command: DatasetCommand,
+    },
     /// World and drive simulation from OpenStreetMap.
     Sim {
         #[command(subcommand)]
@@ -89,6 +94,39 @@ pub enum MapCommand {
     List,
     /// Delete a map and its submaps.
     Delete { name: String },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum DatasetCommand {
+    /// Export LiDAR BEVs of drives and the satellite submaps around them as flat uint8 arrays
+    /// (queries.u8/json, map.u8/json) for `training/train.py`.
+    Export {
+        /// The map raster (satellite.tif of `sim world`).
+        #[arg(long)]
+        raster: PathBuf,
+        /// Training drive folders (repeatable).
+        #[arg(long = "train", required = true)]
+        train: Vec<PathBuf>,
+        /// Validation drive folders (repeatable).
+        #[arg(long = "val")]
+        val: Vec<PathBuf>,
+        /// Drives to stay away from (the test drive): no query or map submap within
+        /// --exclude-radius-m of any of their queries is exported.
+        #[arg(long = "exclude-near")]
+        exclude_near: Vec<PathBuf>,
+        #[arg(long, default_value_t = 200.0)]
+        exclude_radius_m: f64,
+        /// Map submaps inside `min_e,min_n,max_e,max_n`; default: the drives' extent ± --margin-m.
+        #[arg(long, allow_hyphen_values = true)]
+        bbox_utm: Option<String>,
+        #[arg(long, default_value_t = 100.0)]
+        margin_m: f64,
+        #[arg(long, default_value_t = 128)]
+        px: usize,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -373,6 +411,47 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Bench { command } => tokio::task::spawn_blocking(move || bench_command(command)).await??,
         Command::Eval(args) => crate::eval::cli::run(config, args).await?,
+        Command::Dataset {
+            command:
+                DatasetCommand::Export {
+                    raster,
+                    train,
+                    val,
+                    exclude_near,
+                    exclude_radius_m,
+                    bbox_utm,
+                    margin_m,
+                    px,
+                    out,
+                },
+        } => {
+            let map_bounds = bbox_utm
+                .as_deref()
+                .map(crate::raster::Bounds::parse_csv)
+                .transpose()
+                .map_err(|e| anyhow::anyhow!("--bbox-utm {e}"))?;
+            let drives = train
+                .into_iter()
+                .map(|dir| crate::dataset::DriveInput { dir, split: "train".into() })
+                .chain(val.into_iter().map(|dir| crate::dataset::DriveInput { dir, split: "val".into() }))
+                .collect();
+            let opts = crate::dataset::ExportOptions {
+                drives,
+                map_bounds,
+                margin_m,
+                exclude: exclude_near,
+                exclude_radius_m,
+                input_px: px,
+                lut: crate::lidar::LabelLut::default(),
+                parse: crate::lidar::ParseOptions::default(),
+            };
+            let summary = tokio::task::spawn_blocking(move || {
+                let raster = read_raster(&raster, None, None)?;
+                crate::dataset::export(&raster, &opts, &out)
+            })
+            .await??;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+        }
         Command::Sim { command } => {
             tokio::task::spawn_blocking(move || crate::sim::cli::run(command)).await??;
         }

@@ -10,6 +10,7 @@ pub mod bench;
 pub mod bev;
 pub mod cli;
 pub mod config;
+pub mod dataset;
 pub mod encoder;
 pub mod eval;
 pub mod geo;

@@ -89,3 +89,22 @@ impl DriveManifest {
         Ok(())
     }
 }
+
+impl DriveQuery {
+    /// Reads this query's SemanticKITTI cloud from the drive folder `dir`.
+    pub fn read_cloud(
+        &self,
+        dir: &Path,
+        opts: &crate::lidar::ParseOptions,
+    ) -> anyhow::Result<crate::lidar::ParsedCloud> {
+        use anyhow::Context;
+        let read = |rel: &str| {
+            let path = dir.join(rel);
+            std::fs::read(&path)
+                .with_context(|| format!("query {}: cannot read {}", self.seq, path.display()))
+        };
+        let (bin, labels) = (read(&self.cloud)?, read(&self.labels)?);
+        crate::lidar::parse_kitti(&bin, &labels, opts)
+            .with_context(|| format!("query {}: {} is not a SemanticKITTI cloud", self.seq, self.cloud))
+    }
+}
