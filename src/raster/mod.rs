@@ -55,11 +55,10 @@ pub struct Bounds {
 impl Bounds {
     /// Parses `min_e,min_n,max_e,max_n` (metres in the map CRS).
     pub fn parse_csv(s: &str) -> Result<Self, String> {
-        let v: Vec<f64> = s
-            .split(',')
-            .map(|t| t.trim().parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| format!("{s:?}: expected four comma-separated numbers min_e,min_n,max_e,max_n"))?;
+        let v: Vec<f64> =
+            s.split(',').map(|t| t.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|_| {
+                format!("{s:?}: expected four comma-separated numbers min_e,min_n,max_e,max_n")
+            })?;
         let [min_e, min_n, max_e, max_n] = v[..] else {
             return Err(format!("{s:?}: expected four numbers, got {}", v.len()));
         };
@@ -90,7 +89,8 @@ impl SemanticRaster {
             return None;
         }
         let col = |e: f64| ((e - t.origin_e) / t.pixel_w - 0.5).ceil().clamp(0.0, self.width as f64) as usize;
-        let row = |n: f64| ((t.origin_n - n) / t.pixel_h - 0.5).ceil().clamp(0.0, self.height as f64) as usize;
+        let row =
+            |n: f64| ((t.origin_n - n) / t.pixel_h - 0.5).ceil().clamp(0.0, self.height as f64) as usize;
         let (c0, c1) = (col(b.min_e), col(b.max_e));
         let (r0, r1) = (row(b.max_n), row(b.min_n));
         if c0 >= c1 || r0 >= r1 {
