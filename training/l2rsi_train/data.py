@@ -1,0 +1,149 @@
+"""Dataset in the format written by `l2rsi dataset export` (see training/README.md), pairing and augmentation."""
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+POSITIVE_RADIUS_M = 30.0  # d/2 (paper §4.2): a pair's centres lie within d/2 of each other
+
+
+@dataclass
+class Dataset:
+    maps: np.ndarray  # uint8 [M, P, P] (memory-mapped)
+    centres: np.ndarray  # float64 [M, 2] easting, northing
+    queries: np.ndarray  # uint8 [N, P, P] (memory-mapped)
+    truths: np.ndarray  # float64 [N, 2]
+    splits: np.ndarray  # str [N]
+    meta: dict  # map.json without "centres"
+    query_meta: list  # queries.json "queries"
+
+    @property
+    def px(self) -> int:
+        return int(self.maps.shape[1])
+
+    def split_indices(self, split: str) -> np.ndarray:
+        return np.flatnonzero(self.splits == split)
+
+
+def _load_raw(path: str, px: int, count: int) -> np.ndarray:
+    size = os.path.getsize(path)
+    if size != count * px * px:
+        raise ValueError(f"{path}: {size} bytes, expected {count} x {px} x {px} = {count * px * px}")
+    if count == 0:
+        return np.zeros((0, px, px), np.uint8)
+    return np.memmap(path, dtype=np.uint8, mode="r", shape=(count, px, px))
+
+
+def load(data_dir: str) -> Dataset:
+    with open(os.path.join(data_dir, "map.json")) as f:
+        mj = json.load(f)
+    with open(os.path.join(data_dir, "queries.json")) as f:
+        qj = json.load(f)
+    px = int(mj["px"])
+    if int(qj["px"]) != px:
+        raise ValueError(f"map px {px} != queries px {qj['px']}")
+    centres = np.asarray(mj["centres"], dtype=np.float64).reshape(-1, 2)
+    qs = qj["queries"]
+    truths = np.asarray([q["truth"] for q in qs], dtype=np.float64).reshape(-1, 2)
+    splits = np.asarray([q.get("split", "train") for q in qs])
+    maps = _load_raw(os.path.join(data_dir, "map.u8"), px, len(centres))
+    queries = _load_raw(os.path.join(data_dir, "queries.u8"), px, len(qs))
+    meta = {k: v for k, v in mj.items() if k != "centres"}
+    return Dataset(maps, centres, queries, truths, splits, meta, qs)
+
+
+class GridIndex:
+    """Buckets points on a square grid for radius queries (no scipy needed)."""
+
+    def __init__(self, points: np.ndarray, cell: float):
+        self.points, self.cell = points, cell
+        self.buckets: dict = {}
+        keys = np.floor(points / cell).astype(np.int64)
+        for i, (kx, ky) in enumerate(keys):
+            self.buckets.setdefault((int(kx), int(ky)), []).append(i)
+
+    def within(self, p: np.ndarray, radius: float) -> np.ndarray:
+        r = int(math.ceil(radius / self.cell))
+        kx, ky = (int(v) for v in np.floor(p / self.cell))
+        cand = [i for dx in range(-r, r + 1) for dy in range(-r, r + 1) for i in self.buckets.get((kx + dx, ky + dy), ())]
+        if not cand:
+            return np.zeros(0, np.int64)
+        cand = np.asarray(cand, np.int64)
+        d = np.hypot(*(self.points[cand] - p).T)
+        return np.sort(cand[d <= radius])
+
+
+def positives(centres: np.ndarray, truths: np.ndarray, radius: float = POSITIVE_RADIUS_M) -> list:
+    """For each truth, the indices of map submaps whose centre is within `radius`."""
+    index = GridIndex(centres, radius)
+    return [index.within(t, radius) for t in truths]
+
+
+def make_batches(rng: np.random.Generator, items: np.ndarray, truths: np.ndarray, batch: int,
+                 min_sep: float = 2 * POSITIVE_RADIUS_M, max_scan: int = 8, min_fill: float = 0.5) -> list:
+    """Shuffles `items` into batches whose queries' truths are at least `min_sep` apart.
+
+    In-batch negatives: query j's positive lies within 30 m of truth j; with truths >= 60 m apart it is
+    more than 30 m from every other query i's truth, so no negative in the batch is in fact a positive
+    of another query (no false negatives). Greedy: each batch takes the first items of the shuffled
+    pool that keep the separation, scanning at most `max_scan * batch` items; what is skipped waits
+    for a later batch. When the pool runs short (the tail of an epoch, or queries crowded in a small
+    area) batches get smaller; the epoch ends at the first batch under `min_fill * batch` items (and
+    never keeps one under 2: InfoNCE needs a negative), leaving the rest for other epochs' shuffles.
+    """
+    pool = list(rng.permutation(items))
+    out = []
+    while len(pool) >= 2:
+        chosen, chosen_xy, rest, scanned = [], [], [], 0
+        for k, it in enumerate(pool):
+            if len(chosen) == batch or scanned >= max_scan * batch:
+                rest.extend(pool[k:])
+                break
+            scanned += 1
+            xy = truths[it]
+            if chosen_xy and np.min(np.hypot(*(np.asarray(chosen_xy) - xy).T)) < min_sep:
+                rest.append(it)
+                continue
+            chosen.append(it)
+            chosen_xy.append(xy)
+        if len(chosen) < max(2, int(min_fill * min(batch, len(items)))):
+            break
+        out.append(np.asarray(chosen))
+        pool = rest
+    return out
+
+
+def rotate_classes(img: torch.Tensor, angles_rad: torch.Tensor) -> torch.Tensor:
+    """Rotates class-index images [N, P, P] (any integer dtype) about their centre by `angles_rad` [N]
+    (counter-clockwise as seen north-up), nearest-neighbour so class values stay exact; cells that
+    come from outside the image become 0 (unknown)."""
+    n = img.shape[0]
+    x = img.unsqueeze(1).float()
+    c, s = torch.cos(angles_rad).float(), torch.sin(angles_rad).float()
+    # affine_grid maps output coords to input coords; normalised coords, x right, y down.
+    # Output pixel at angle phi CCW samples input at -phi: y axis points down, so the matrix below
+    # is a CCW rotation of the content as displayed north-up.
+    theta = torch.zeros(n, 2, 3, dtype=torch.float32, device=img.device)
+    theta[:, 0, 0], theta[:, 0, 1] = c, -s
+    theta[:, 1, 0], theta[:, 1, 1] = s, c
+    grid = F.affine_grid(theta, list(x.shape), align_corners=False)
+    out = F.grid_sample(x, grid, mode="nearest", padding_mode="zeros", align_corners=False)
+    return out.squeeze(1).round().to(img.dtype)
+
+
+def pick_positives(rng: np.random.Generator, pos_lists: list, qidx: np.ndarray) -> np.ndarray:
+    return np.asarray([pos_lists[q][rng.integers(len(pos_lists[q]))] for q in qidx], np.int64)
+
+
+def gather(arr: np.ndarray, idx: np.ndarray) -> torch.Tensor:
+    """Rows of a memory-mapped uint8 array (read in sorted order, returned in `idx` order)."""
+    order = np.argsort(idx, kind="stable")
+    rows = np.empty((len(idx),) + arr.shape[1:], np.uint8)
+    rows[order] = arr[idx[order]]
+    return torch.from_numpy(rows)

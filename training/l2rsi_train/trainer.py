@@ -1,0 +1,250 @@
+"""Training loop: symmetric InfoNCE on (LiDAR BEV, satellite submap) pairs, shared encoder."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import sys
+import time
+
+import numpy as np
+import torch
+
+from . import data as D
+from .metrics import recall_at_n, symmetric_info_nce
+from .model import build, one_hot, param_count
+
+
+
+def cpu_has_bf16() -> bool:
+    try:
+        flags = open("/proc/cpuinfo").read()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description="Train the L2RSI shared semantic encoder (see training/README.md).")
+    p.add_argument("--data", required=True, help="dataset folder (map.u8/map.json/queries.u8/queries.json)")
+    p.add_argument("--out", required=True, help="output folder: log.jsonl, last.pt, best.pt")
+    p.add_argument("--epochs", type=int, default=30)
+    p.add_argument("--batch", type=int, default=64, help="pairs per batch (paper: 64)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
+    p.add_argument("--schedule", choices=["cosine", "paper"], default="cosine",
+                   help="cosine: AdamW, linear warm-up then cosine decay (default, for training from scratch); "
+                        "paper: Adam, lr 5e-5, x0.95 every 1000 steps (the paper's fine-tuning of MAE-B)")
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate (default 1e-3 cosine, 5e-5 paper)")
+    p.add_argument("--weight-decay", type=float, default=0.01, help="AdamW weight decay (cosine schedule)")
+    p.add_argument("--warmup-steps", type=int, default=None, help="default: one epoch, at most 500 steps")
+    p.add_argument("--tau", type=float, default=0.1, help="InfoNCE temperature (paper: 0.1)")
+    p.add_argument("--rot-deg", type=float, default=10.0, help="query rotation augmentation, uniform +-deg")
+    p.add_argument("--no-batch-separation", action="store_true",
+                   help="do not keep the queries of a batch >= 60 m apart (allows false negatives)")
+    p.add_argument("--blocks", default="1,1,1,1", help="residual blocks per stage")
+    p.add_argument("--channels", default="32,64,128,256")
+    p.add_argument("--strides", default="2,2,2,2", help="first-block stride per stage (after the stride-2 stem)")
+    p.add_argument("--amp", choices=["auto", "on", "off"], default="auto",
+                   help="bf16 autocast for training steps (auto: on with CUDA, or a CPU with AMX/AVX512-BF16); "
+                        "validation and export always run float32")
+    p.add_argument("--dim", type=int, default=256, help="descriptor dimension")
+    p.add_argument("--max-steps-per-epoch", type=int, default=0, help="cap (0 = whole epoch); for smoke tests")
+    p.add_argument("--val-batch", type=int, default=128)
+    p.add_argument("--log-every", type=int, default=25)
+    return p.parse_args(argv)
+
+
+def set_seed(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+@torch.no_grad()
+def embed(model, images: np.ndarray, idx: np.ndarray, device: str, batch: int = 128) -> np.ndarray:
+    """float32 descriptors (no autocast: the service runs the exported model in float32)."""
+    model.eval()
+    fmt = memory_format_of(model)
+    out = []
+    for s in range(0, len(idx), batch):
+        x = one_hot(D.gather(images, idx[s:s + batch])).to(device).contiguous(memory_format=fmt)
+        out.append(model(x).float().cpu().numpy())
+    dim = model.fc.out_features
+    return np.concatenate(out) if out else np.zeros((0, dim), np.float32)
+
+
+def memory_format_of(model) -> torch.memory_format:
+    w = model.stem[0].weight
+    return torch.channels_last if w.is_contiguous(memory_format=torch.channels_last) and not w.is_contiguous() \
+        else torch.contiguous_format
+
+
+def validate(model, ds: D.Dataset, val_idx: np.ndarray, device: str, batch: int) -> dict:
+    t0 = time.time()
+    qd = embed(model, ds.queries, val_idx, device, batch)
+    md = embed(model, ds.maps, np.arange(len(ds.maps)), device, batch)
+    r = recall_at_n(qd, md, ds.truths[val_idx], ds.centres, ns=(1, 5, 10))
+    r["s"] = round(time.time() - t0, 1)
+    return r
+
+
+def lr_lambda_factory(schedule: str, warmup: int, total: int):
+    if schedule == "paper":
+        return lambda step: 0.95 ** (step // 1000)
+
+    def f(step: int) -> float:
+        if step < warmup:
+            return 0.01 + 0.99 * step / max(1, warmup)
+        prog = min(1.0, (step - warmup) / max(1, total - warmup))
+        return 0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * prog))
+
+    return f
+
+
+def make_optimizer(model, schedule: str, lr: float, wd: float):
+    if schedule == "paper":
+        return torch.optim.Adam(model.parameters(), lr=lr)
+    decay, no_decay = [], []
+    for n, p in model.named_parameters():
+        (no_decay if p.ndim <= 1 else decay).append(p)  # no decay on BN, biases, GeM p
+    return torch.optim.AdamW([{"params": decay, "weight_decay": wd}, {"params": no_decay, "weight_decay": 0.0}], lr=lr)
+
+
+def save_atomic(obj, path: str) -> None:
+    tmp = path + ".tmp"
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def train_step(model, opt, sched, ds, qidx, pidx, rng, args, device, amp: bool = False) -> float:
+    model.train()
+    q = D.gather(ds.queries, qidx)
+    if args.rot_deg > 0:
+        ang = torch.from_numpy(rng.uniform(-args.rot_deg, args.rot_deg, len(qidx)) * math.pi / 180.0)
+        q = D.rotate_classes(q, ang)
+    p = D.gather(ds.maps, pidx)
+    x = one_hot(torch.cat([q, p])).to(device).contiguous(memory_format=memory_format_of(model))
+    with torch.autocast(device, dtype=torch.bfloat16, enabled=amp):
+        f = model(x)
+    f = f.float()
+    n = len(qidx)
+    loss = symmetric_info_nce(f[:n], f[n:], args.tau)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    sched.step()
+    return float(loss.detach())
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    torch.set_num_threads(max(1, args.threads))
+    device = args.device
+    if device == "cuda" and not torch.cuda.is_available():
+        print("train: --device cuda but CUDA is not available", file=sys.stderr)
+        return 2
+    os.makedirs(args.out, exist_ok=True)
+    last_path, best_path = os.path.join(args.out, "last.pt"), os.path.join(args.out, "best.pt")
+    log_path = os.path.join(args.out, "log.jsonl")
+
+    ds = D.load(args.data)
+    pos = D.positives(ds.centres, ds.truths)
+    train_all = ds.split_indices("train")
+    train_idx = np.asarray([i for i in train_all if len(pos[i]) > 0], np.int64)
+    val_idx = ds.split_indices("val")
+    print(f"train: {len(ds.maps)} map submaps, {len(train_all)} train queries ({len(train_all) - len(train_idx)} without a "
+          f"submap within 30 m, skipped), {len(val_idx)} val queries, px {ds.px}", flush=True)
+    if len(train_idx) < 2:
+        print("train: need at least 2 train queries with a positive", file=sys.stderr)
+        return 2
+
+    ckpt = None
+    if args.resume and os.path.exists(last_path):
+        ckpt = torch.load(last_path, map_location="cpu", weights_only=False)
+        arch, sched_cfg = ckpt["arch"], ckpt["schedule"]
+        print(f"train: resuming from {last_path} after epoch {ckpt['epoch']}", flush=True)
+    else:
+        if args.resume:
+            print(f"train: --resume but {last_path} does not exist; starting fresh", flush=True)
+        arch = {"channels": [int(v) for v in args.channels.split(",")], "blocks": [int(v) for v in args.blocks.split(",")],
+                "strides": [int(v) for v in args.strides.split(",")], "dim": args.dim, "in_ch": 5}
+        # The batching of epoch 0 (dry run) sizes the schedule; later epochs differ by a batch or so.
+        steps_per_epoch = len(D.make_batches(np.random.default_rng([args.seed, 0]), train_idx, ds.truths, args.batch,
+                                             min_sep=0.0 if args.no_batch_separation else 2 * D.POSITIVE_RADIUS_M))
+        if args.max_steps_per_epoch:
+            steps_per_epoch = min(steps_per_epoch, args.max_steps_per_epoch)
+        lr = args.lr if args.lr is not None else (5e-5 if args.schedule == "paper" else 1e-3)
+        warmup = args.warmup_steps if args.warmup_steps is not None else min(500, steps_per_epoch)
+        sched_cfg = {"schedule": args.schedule, "lr": lr, "weight_decay": args.weight_decay, "warmup": warmup,
+                     "total": steps_per_epoch * args.epochs, "epochs": args.epochs}
+    set_seed(args.seed)
+    amp = args.amp == "on" or (args.amp == "auto" and (device == "cuda" or cpu_has_bf16()))
+    # Channels-last doubles bf16 CPU throughput (oneDNN/AMX). It is used only with autocast: float32
+    # channels-last backward crashed (heap corruption) in torch 2.15 CPU for 8-channel convolutions.
+    model = build(arch).to(device).to(memory_format=torch.channels_last if amp else torch.contiguous_format)
+    opt = make_optimizer(model, sched_cfg["schedule"], sched_cfg["lr"], sched_cfg["weight_decay"])
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda_factory(sched_cfg["schedule"], sched_cfg["warmup"], sched_cfg["total"]))
+    start_epoch, step, best = 0, 0, None
+    if ckpt is not None:
+        model.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        sched.load_state_dict(ckpt["scheduler"])
+        start_epoch, step, best = ckpt["epoch"], ckpt["step"], ckpt["best"]
+        torch.set_rng_state(ckpt["rng"]["torch"])
+        np.random.set_state(ckpt["rng"]["numpy"])
+        random.setstate(ckpt["rng"]["python"])
+        if args.epochs != sched_cfg["epochs"]:
+            print(f"train: note: the schedule was planned for {sched_cfg['epochs']} epochs; running to {args.epochs}", flush=True)
+    print(f"train: encoder {arch}, {param_count(model):,} parameters; bf16 autocast {'on' if amp else 'off'}; "
+          f"{sched_cfg}", flush=True)
+
+    for epoch in range(start_epoch, args.epochs):
+        # All randomness of an epoch (batch order, positives, rotations) comes from (seed, epoch), so a
+        # resumed run repeats exactly what an uninterrupted one would have done.
+        rng = np.random.default_rng([args.seed, epoch])
+        batches = D.make_batches(rng, train_idx, ds.truths, args.batch,
+                                 min_sep=0.0 if args.no_batch_separation else 2 * D.POSITIVE_RADIUS_M)
+        if args.max_steps_per_epoch:
+            batches = batches[:args.max_steps_per_epoch]
+        t0, losses, seen = time.time(), [], 0
+        for b, qidx in enumerate(batches):
+            pidx = D.pick_positives(rng, pos, qidx)
+            losses.append(train_step(model, opt, sched, ds, qidx, pidx, rng, args, device, amp))
+            step += 1
+            seen += 2 * len(qidx)
+            if args.log_every and (b + 1) % args.log_every == 0:
+                el = time.time() - t0
+                print(f"  epoch {epoch + 1} step {b + 1}/{len(batches)} loss {np.mean(losses[-args.log_every:]):.4f} "
+                      f"lr {sched.get_last_lr()[0]:.2e} {seen / el:.1f} img/s", flush=True)
+        train_s = time.time() - t0
+        rec = {"epoch": epoch + 1, "step": step, "loss": float(np.mean(losses)) if losses else float("nan"),
+               "lr": sched.get_last_lr()[0], "batches": len(batches), "train_s": round(train_s, 1),
+               "img_per_s": round(seen / max(train_s, 1e-9), 1)}
+        if len(val_idx):
+            v = validate(model, ds, val_idx, device, args.val_batch)
+            rec.update({f"val_{k}": v[k] for k in v})
+            score = (v["r@1"], v["r@10"])
+        else:
+            score = (-rec["loss"], 0.0)
+        is_best = best is None or tuple(score) > tuple(best)
+        if is_best:
+            best = list(score)
+        rec["best"] = is_best
+        state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                 "epoch": epoch + 1, "step": step, "best": best, "arch": arch, "schedule": sched_cfg,
+                 "data_meta": {"px": ds.px, "submap_m": float(ds.meta.get("submap_m", 60.0)),
+                               "epsg": ds.meta.get("epsg")},
+                 "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
+                 "metrics": rec, "args": vars(args)}
+        save_atomic(state, last_path)
+        if is_best:
+            save_atomic(state, best_path)
+        with open(log_path, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+        print(json.dumps(rec), flush=True)
+    return 0

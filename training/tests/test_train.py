@@ -1,0 +1,209 @@
+"""Tests of the training recipe. Need torch (bash training/setup.sh); not part of the service's CI.
+
+  .deps/train-venv/bin/python -m pytest training/tests -q
+"""
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import unittest
+
+import numpy as np
+import torch
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+TRAINING = os.path.dirname(HERE)
+sys.path.insert(0, TRAINING)
+
+from l2rsi_train import data as D  # noqa: E402
+from l2rsi_train.metrics import recall_at_n, symmetric_info_nce  # noqa: E402
+from l2rsi_train.model import build, one_hot, param_count  # noqa: E402
+
+SMALL = {"channels": [8, 16, 32, 64], "blocks": [1, 1, 1, 1], "strides": [2, 2, 2, 2], "dim": 32, "in_ch": 5}
+_TOY = None
+
+
+def toy_dir() -> str:
+    """A small toy dataset, made once per test run."""
+    global _TOY
+    if _TOY is None:
+        _TOY = tempfile.mkdtemp(prefix="l2rsi-toy-")
+        subprocess.run([sys.executable, os.path.join(TRAINING, "make_toy_data.py"), "--out", _TOY, "--extent-m", "300",
+                        "--step-m", "10", "--seed", "3"], check=True, capture_output=True)
+    return _TOY
+
+
+class DataFormat(unittest.TestCase):
+    def test_toy_data_loads_and_pairs(self):
+        ds = D.load(toy_dir())
+        self.assertEqual(ds.px, 128)
+        self.assertEqual(ds.maps.shape[1:], (128, 128))
+        self.assertEqual(len(ds.centres), len(ds.maps))
+        self.assertLessEqual(int(ds.maps.max()), 4)
+        self.assertTrue(set(ds.splits) <= {"train", "val"})
+        pos = D.positives(ds.centres, ds.truths)
+        for q in range(len(ds.truths)):
+            d = np.hypot(*(ds.centres - ds.truths[q]).T)
+            np.testing.assert_array_equal(pos[q], np.flatnonzero(d <= 30.0))
+
+    def test_batches_keep_queries_apart(self):
+        rng = np.random.default_rng(0)
+        truths = rng.uniform(0, 2000, (500, 2))
+        batches = D.make_batches(rng, np.arange(500), truths, 32)
+        seen = np.concatenate(batches)
+        self.assertEqual(len(seen), len(set(seen.tolist())))
+        for b in batches:
+            self.assertGreaterEqual(len(b), 16)
+            t = truths[b]
+            d = np.hypot(t[:, None, 0] - t[None, :, 0], t[:, None, 1] - t[None, :, 1])
+            d[np.arange(len(b)), np.arange(len(b))] = np.inf
+            self.assertGreaterEqual(d.min(), 60.0)
+
+
+class Augmentation(unittest.TestCase):
+    def test_rotation_keeps_class_values(self):
+        g = torch.Generator().manual_seed(0)
+        img = torch.randint(0, 5, (6, 128, 128), generator=g, dtype=torch.uint8)
+        ang = torch.tensor([-10.0, -3.3, 0.0, 2.5, 7.0, 10.0]) * math.pi / 180
+        out = D.rotate_classes(img, ang)
+        self.assertEqual(out.dtype, torch.uint8)
+        self.assertEqual(out.shape, img.shape)
+        self.assertTrue(set(out.unique().tolist()) <= {0, 1, 2, 3, 4})
+        torch.testing.assert_close(out[2], img[2])  # zero angle is the identity
+        # Each output cell is a copy of an input cell: the class histogram barely changes
+        # (only corner cells rotated in from outside become 0).
+        for i in range(6):
+            h0 = torch.bincount(img[i].flatten().long(), minlength=5)[1:].float()
+            h1 = torch.bincount(out[i].flatten().long(), minlength=5)[1:].float()
+            self.assertLess(((h0 - h1).abs() / h0).max().item(), 0.1)
+
+    def test_rotation_direction_and_centre(self):
+        img = torch.zeros(1, 128, 128, dtype=torch.uint8)
+        img[0, 63:65, 100:110] = 4  # a bar east of the centre
+        out = D.rotate_classes(img, torch.tensor([math.pi / 2]))
+        rows, cols = torch.nonzero(out[0] == 4, as_tuple=True)
+        self.assertGreater(len(rows), 0)
+        self.assertTrue(bool((rows < 64).all()))  # counter-clockwise: east goes north (row 0 = north)
+        self.assertTrue(bool(((cols >= 63) & (cols <= 64)).all()))
+
+
+class Metrics(unittest.TestCase):
+    def test_recall_hand_cases(self):
+        centres = np.array([[0.0, 0.0], [100.0, 0.0], [200.0, 0.0], [300.0, 0.0]])
+        m = np.eye(4, dtype=np.float32)
+        truths = np.array([[10.0, 0.0], [110.0, 0.0], [290.0, 0.0], [1000.0, 0.0]])
+        q = np.array([
+            [1.0, 0.0, 0.0, 0.0],  # top-1 = centre 0, 10 m away: hit at 1
+            [0.0, 0.0, 0.9, 0.1],  # ranks 2, 3, 1, 0: truth near 1 -> first hit at rank 3
+            [0.0, 0.0, 0.5, 0.4],  # ranks 2, 3: truth near 3 (10 m) -> hit at rank 2
+            [1.0, 0.0, 0.0, 0.0],  # nothing within 30 m
+        ], np.float32)
+        r = recall_at_n(q, m, truths, centres, ns=(1, 2, 3, 10))
+        self.assertAlmostEqual(r["r@1"], 1 / 4)
+        self.assertAlmostEqual(r["r@2"], 2 / 4)
+        self.assertAlmostEqual(r["r@3"], 3 / 4)
+        self.assertAlmostEqual(r["r@10"], 3 / 4)
+        self.assertEqual(r["no_positive"], 1)
+        self.assertEqual(r["queries"], 4)
+
+    def test_recall_radius_is_inclusive_30m(self):
+        r = recall_at_n(np.ones((1, 1), np.float32), np.ones((1, 1), np.float32), np.array([[30.0, 0.0]]),
+                        np.array([[0.0, 0.0]]), ns=(1,))
+        self.assertEqual(r["r@1"], 1.0)
+
+    def test_info_nce_is_low_for_matching_pairs(self):
+        f = torch.nn.functional.normalize(torch.randn(8, 16), dim=1)
+        good = symmetric_info_nce(f, f)
+        bad = symmetric_info_nce(f, f.roll(1, 0))
+        self.assertLess(good.item(), bad.item())
+
+
+class Model(unittest.TestCase):
+    def test_one_hot(self):
+        c = torch.tensor([[[0, 1], [4, 7]]], dtype=torch.uint8)
+        oh = one_hot(c)
+        self.assertEqual(oh.shape, (1, 5, 2, 2))
+        self.assertEqual(oh[0, :, 0, 1].tolist(), [0, 1, 0, 0, 0])
+        self.assertEqual(oh[0, :, 1, 0].tolist(), [0, 0, 0, 0, 1])
+        self.assertEqual(oh[0, :, 1, 1].tolist(), [0, 0, 0, 0, 0])  # out of range: all zero
+
+    def test_descriptor_shape_and_norm(self):
+        m = build(SMALL).eval()
+        with torch.no_grad():
+            f = m(one_hot(torch.randint(0, 5, (3, 128, 128))))
+        self.assertEqual(f.shape, (3, 32))
+        torch.testing.assert_close(f.norm(dim=1), torch.ones(3))
+        self.assertGreater(param_count(m), 0)
+
+    def test_overfits_one_batch(self):
+        torch.manual_seed(0)
+        ds = D.load(toy_dir())
+        pos = D.positives(ds.centres, ds.truths)
+        rng = np.random.default_rng(0)
+        q = D.make_batches(rng, np.flatnonzero([len(p) > 0 for p in pos]), ds.truths, 8)[0]
+        p = D.pick_positives(rng, pos, q)
+        x = one_hot(torch.cat([D.gather(ds.queries, q), D.gather(ds.maps, p)]))
+        m = build(SMALL)
+        opt = torch.optim.AdamW(m.parameters(), 3e-3)
+        losses = []
+        for _ in range(25):
+            f = m(x)
+            loss = symmetric_info_nce(f[:len(q)], f[len(q):])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(loss.item())
+        self.assertLess(losses[-1], 0.5 * losses[0], losses)
+
+
+class EndToEnd(unittest.TestCase):
+    def test_train_resume_export(self):
+        data = toy_dir()
+        out = tempfile.mkdtemp(prefix="l2rsi-run-")
+        common = [sys.executable, os.path.join(TRAINING, "train.py"), "--data", data, "--out", out, "--batch", "8",
+                  "--max-steps-per-epoch", "3", "--channels", "8,16,32,64", "--dim", "32", "--threads", "2",
+                  "--log-every", "0"]
+        subprocess.run(common + ["--epochs", "1"], check=True, capture_output=True)
+        r = subprocess.run(common + ["--epochs", "2", "--resume"], check=True, capture_output=True, text=True)
+        self.assertIn("resuming", r.stdout)
+        log = [json.loads(line) for line in open(os.path.join(out, "log.jsonl"))]
+        self.assertEqual([e["epoch"] for e in log], [1, 2])
+        for e in log:
+            self.assertTrue(math.isfinite(e["loss"]))
+            self.assertIn("val_r@1", e)
+            self.assertIn("val_r@10", e)
+        ck = torch.load(os.path.join(out, "last.pt"), map_location="cpu", weights_only=False)
+        self.assertEqual(ck["epoch"], 2)
+        self.assertEqual(ck["step"], 6)
+        self.assertTrue(os.path.exists(os.path.join(out, "best.pt")))
+
+        onnx_path = os.path.join(out, "toy-test.onnx")
+        r = subprocess.run([sys.executable, os.path.join(TRAINING, "export.py"), "--checkpoint",
+                            os.path.join(out, "best.pt"), "--out", onnx_path, "--data", data],
+                           check=True, capture_output=True, text=True)
+        rep = json.loads(r.stdout)
+        self.assertLess(rep["parity_max_abs_diff"], 1e-4)
+        import onnx
+
+        m = onnx.load(onnx_path)
+        meta = {p.key: p.value for p in m.metadata_props}
+        self.assertEqual(meta["l2rsi.classes"], "unknown,road,sidewalk,vegetation,building")
+        self.assertEqual(meta["l2rsi.input_px"], "128")
+        self.assertEqual(meta["l2rsi.submap_m"], "60")
+        self.assertEqual(meta["l2rsi.descriptor_dim"], "32")
+        self.assertEqual(meta["l2rsi.input_encoding"], "onehot")
+        self.assertEqual(meta["l2rsi.name"], "toy-test")
+        self.assertGreaterEqual(max(o.version for o in m.opset_import if o.domain in ("", "ai.onnx")), 17)
+        self.assertEqual([i.name for i in m.graph.input], ["input"])
+        self.assertEqual([o.name for o in m.graph.output], ["descriptor"])
+        self.assertEqual(m.graph.input[0].type.tensor_type.shape.dim[0].dim_param, "N")
+        import hashlib
+
+        digest = open(onnx_path + ".sha256").read().split()[0]
+        self.assertEqual(digest, hashlib.sha256(open(onnx_path, "rb").read()).hexdigest())
+
+
+if __name__ == "__main__":
+    unittest.main()
