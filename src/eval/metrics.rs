@@ -1,0 +1,175 @@
+//! Recall@N (SPEC §6) and timing summaries.
+
+use serde::{Deserialize, Serialize};
+
+/// The N of Recall@N that every report gives (SPEC §6).
+pub const RECALL_NS: [usize; 4] = [1, 5, 10, 30];
+
+/// A result counts as correct when its centre is within this distance of the truth (SPEC §6).
+pub const RECALL_RADIUS_M: f64 = 30.0;
+
+/// Rank (1-based) of the first entry of `ranking` whose centre lies within `radius` (inclusive)
+/// of `truth`; `None` when none does.
+pub fn first_correct_rank<I>(ranking: I, truth: [f64; 2], radius: f64) -> Option<usize>
+where
+    I: IntoIterator<Item = [f64; 2]>,
+{
+    let r2 = radius * radius;
+    ranking
+        .into_iter()
+        .position(|c| (c[0] - truth[0]).powi(2) + (c[1] - truth[1]).powi(2) <= r2)
+        .map(|i| i + 1)
+}
+
+/// Fraction of queries whose first correct rank is at most `n` (0 for no queries).
+pub fn recall_at(ranks: &[Option<usize>], n: usize) -> f64 {
+    if ranks.is_empty() {
+        return 0.0;
+    }
+    hits_at(ranks, n) as f64 / ranks.len() as f64
+}
+
+/// Number of queries whose first correct rank is at most `n`.
+pub fn hits_at(ranks: &[Option<usize>], n: usize) -> usize {
+    ranks.iter().filter(|r| r.is_some_and(|r| r <= n)).count()
+}
+
+/// Recall at each of [`RECALL_NS`], over all queries and over the reachable ones only.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecallSet {
+    /// `n` → fraction of all evaluated queries.
+    pub recall: Vec<RecallAt>,
+    /// `n` → fraction of the reachable queries (`None` when no query is reachable).
+    pub recall_reachable: Vec<RecallAtOpt>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RecallAt {
+    pub n: usize,
+    pub recall: f64,
+    pub hits: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RecallAtOpt {
+    pub n: usize,
+    pub recall: Option<f64>,
+    pub hits: usize,
+}
+
+impl RecallSet {
+    /// `ranks[i]`: first correct rank of query `i`; `reachable[i]`: whether any map submap lies
+    /// within the radius of its truth.
+    pub fn compute(ranks: &[Option<usize>], reachable: &[bool]) -> Self {
+        let reach: Vec<Option<usize>> =
+            ranks.iter().zip(reachable).filter(|(_, &ok)| ok).map(|(r, _)| *r).collect();
+        Self {
+            recall: RECALL_NS
+                .iter()
+                .map(|&n| RecallAt { n, recall: recall_at(ranks, n), hits: hits_at(ranks, n) })
+                .collect(),
+            recall_reachable: RECALL_NS
+                .iter()
+                .map(|&n| RecallAtOpt {
+                    n,
+                    recall: (!reach.is_empty()).then(|| recall_at(&reach, n)),
+                    hits: hits_at(&reach, n),
+                })
+                .collect(),
+        }
+    }
+
+    pub fn at(&self, n: usize) -> Option<f64> {
+        self.recall.iter().find(|r| r.n == n).map(|r| r.recall)
+    }
+}
+
+/// Median, 90th percentile and mean of a sample of durations (ms).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct TimeSummary {
+    pub median_ms: f64,
+    pub p90_ms: f64,
+    pub mean_ms: f64,
+    pub samples: usize,
+}
+
+impl TimeSummary {
+    /// Percentiles by linear interpolation between order statistics; zeros for no samples.
+    pub fn of(samples: &[f64]) -> Self {
+        let mut v: Vec<f64> = samples.iter().copied().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return Self::default();
+        }
+        v.sort_by(f64::total_cmp);
+        let q = |p: f64| {
+            let pos = p * (v.len() - 1) as f64;
+            let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+            v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
+        };
+        Self {
+            median_ms: q(0.5),
+            p90_ms: q(0.9),
+            mean_ms: v.iter().sum::<f64>() / v.len() as f64,
+            samples: v.len(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn first_correct_rank_by_hand() {
+        let truth = [100.0, 200.0];
+        let ranking = [[300.0, 200.0], [100.0, 231.0], [120.0, 210.0], [100.0, 200.0]];
+        assert_eq!(first_correct_rank(ranking, truth, 30.0), Some(3));
+        // Exactly on the radius counts (inclusive), like the map's `within`.
+        assert_eq!(first_correct_rank([[130.0, 200.0]], truth, 30.0), Some(1));
+        assert_eq!(first_correct_rank([[130.001, 200.0]], truth, 30.0), None);
+        assert_eq!(first_correct_rank(std::iter::empty(), truth, 30.0), None);
+        // Two correct entries (e.g. tied scores): the first in ranking order decides.
+        assert_eq!(first_correct_rank([[0.0, 0.0], [110.0, 200.0], [90.0, 200.0]], truth, 30.0), Some(2));
+    }
+
+    #[test]
+    fn recall_counts_and_is_monotone() {
+        let ranks = [Some(1), Some(2), Some(6), None, Some(30), Some(31), Some(1), None];
+        assert_eq!(hits_at(&ranks, 1), 2);
+        assert_eq!(hits_at(&ranks, 5), 3);
+        assert_eq!(hits_at(&ranks, 10), 4);
+        assert_eq!(hits_at(&ranks, 30), 5);
+        assert!((recall_at(&ranks, 1) - 0.25).abs() < 1e-12);
+        assert!((recall_at(&ranks, 30) - 5.0 / 8.0).abs() < 1e-12);
+        assert_eq!(recall_at(&[], 1), 0.0);
+        let set = RecallSet::compute(&ranks, &[true; 8]);
+        let r: Vec<f64> = set.recall.iter().map(|r| r.recall).collect();
+        assert!(r.windows(2).all(|w| w[0] <= w[1]), "{r:?}");
+        assert_eq!(set.at(10), Some(0.5));
+    }
+
+    #[test]
+    fn unreachable_queries_are_left_out_of_reachable_recall() {
+        // Queries 3 and 7 have no submap within 30 m: they can never be hits.
+        let ranks = [Some(1), Some(1), Some(4), None, Some(12), None, Some(1), None];
+        let reachable = [true, true, true, false, true, true, true, false];
+        let set = RecallSet::compute(&ranks, &reachable);
+        assert_eq!(set.recall[0], RecallAt { n: 1, recall: 3.0 / 8.0, hits: 3 });
+        assert_eq!(set.recall_reachable[0], RecallAtOpt { n: 1, recall: Some(3.0 / 6.0), hits: 3 });
+        assert_eq!(set.recall_reachable[3].recall, Some(5.0 / 6.0));
+        let none = RecallSet::compute(&[None, None], &[false, false]);
+        assert!(none.recall_reachable.iter().all(|r| r.recall.is_none() && r.hits == 0));
+        assert!(none.recall.iter().all(|r| r.recall == 0.0));
+    }
+
+    #[test]
+    fn time_summary_percentiles() {
+        let t = TimeSummary::of(&[5.0, 1.0, 3.0, 2.0, 4.0, f64::NAN]);
+        assert_eq!(t.samples, 5);
+        assert!((t.median_ms - 3.0).abs() < 1e-12);
+        assert!((t.p90_ms - 4.6).abs() < 1e-12);
+        assert!((t.mean_ms - 3.0).abs() < 1e-12);
+        assert_eq!(TimeSummary::of(&[]), TimeSummary::default());
+        assert_eq!(TimeSummary::of(&[7.0]).p90_ms, 7.0);
+    }
+}
