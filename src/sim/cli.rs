@@ -1,5 +1,8 @@
 //! `l2rsi sim …` subcommands (mounted by the main CLI).
 
+use super::drive::labels::LabelNoise;
+use super::drive::route::{RouteLimits, RouteMode};
+use super::drive::simulate::{DriveConfig, OdomNoise, Sensor, SensorPreset};
 use super::gap::TemporalGap;
 use super::osm::OsmData;
 use super::satellite::{self, FlawConfig, SatelliteConfig};
@@ -87,6 +90,117 @@ pub enum SimCommand {
         #[arg(long)]
         write_clean: bool,
     },
+    /// Simulate a LiDAR drive through a drive-time world (`world_drive.json` of `sim world`).
+    ///
+    /// Writes OUT_DIR/drive.json (queries with truth, magnetometer and odometry poses) and
+    /// OUT_DIR/clouds/NNNNNN.bin + .label (SemanticKITTI, each submap in base_link of its
+    /// latest scan); with --side-by-side N and --raster, N comparison PNGs into
+    /// OUT_DIR/side_by_side/.
+    Drive {
+        /// The drive-time world (`world_drive.json`).
+        #[arg(long)]
+        world: PathBuf,
+        /// Output folder (created if missing).
+        #[arg(long)]
+        out_dir: PathBuf,
+        /// Name written into drive.json (default: the output folder's name).
+        #[arg(long)]
+        name: Option<String>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Distance covered by queries, metres.
+        #[arg(long, default_value_t = 5000.0)]
+        length_m: f64,
+        #[arg(long, value_enum, default_value_t = RouteMode::RandomWalk)]
+        route: RouteMode,
+        /// A query (submap) every this many metres.
+        #[arg(long, default_value_t = 5.0)]
+        query_every_m: f64,
+        /// Each submap accumulates the scans of the last this many metres.
+        #[arg(long, default_value_t = DriveConfig::default().submap_history_m)]
+        submap_history_m: f64,
+        /// A scan every this many metres (1 m = 10 Hz at 36 km/h).
+        #[arg(long, default_value_t = DriveConfig::default().scan_every_m)]
+        scan_every_m: f64,
+        /// Vehicle speed (for timestamps only), m/s.
+        #[arg(long, default_value_t = DriveConfig::default().speed_mps)]
+        speed_mps: f64,
+        #[arg(long, value_enum, default_value_t = SensorPreset::Os1_64)]
+        sensor: SensorPreset,
+        /// Number of beams (default: the preset's).
+        #[arg(long)]
+        beams: Option<usize>,
+        /// Upper edge of the vertical field of view, degrees above horizontal (default: preset).
+        #[arg(long, allow_hyphen_values = true)]
+        vfov_up_deg: Option<f64>,
+        /// Lower edge of the vertical field of view, degrees below horizontal (default: preset).
+        #[arg(long, allow_hyphen_values = true)]
+        vfov_down_deg: Option<f64>,
+        /// Columns per revolution (default: the preset's).
+        #[arg(long)]
+        azimuth_steps: Option<usize>,
+        #[arg(long, default_value_t = 100.0)]
+        max_range_m: f64,
+        #[arg(long, default_value_t = 1.8)]
+        sensor_height_m: f64,
+        /// Range noise σ, metres.
+        #[arg(long, default_value_t = 0.02)]
+        range_noise_m: f64,
+        /// Target point-label accuracy of the simulated segmentation (1 = perfect labels).
+        #[arg(long, default_value_t = LabelNoise::default().accuracy)]
+        label_accuracy: f64,
+        /// Boundary points (within ~1 m of another class) are this many times likelier mislabelled.
+        #[arg(long, default_value_t = LabelNoise::default().boundary_factor)]
+        label_boundary_factor: f64,
+        /// Magnetometer heading error: uniform ± this many degrees.
+        #[arg(long, default_value_t = 10.0)]
+        heading_error_deg: f64,
+        /// Odometry: σ of each increment's translation error, share of its length.
+        #[arg(long, default_value_t = OdomNoise::default().trans_sigma)]
+        odom_trans_sigma: f64,
+        /// Odometry: σ of each increment's yaw error, degrees per √m (random walk).
+        #[arg(long, default_value_t = OdomNoise::default().yaw_sigma_deg_per_sqrt_m)]
+        odom_yaw_sigma_deg: f64,
+        /// Odometry: largest scale bias (uniform ±, drawn once), share of distance.
+        #[arg(long, default_value_t = OdomNoise::default().scale_bias)]
+        odom_scale_bias: f64,
+        /// Odometry: largest yaw bias (uniform ±, drawn once), degrees per metre.
+        #[arg(long, default_value_t = OdomNoise::default().yaw_bias_deg_per_m)]
+        odom_yaw_bias_deg_per_m: f64,
+        /// Parked cars per km of kerb (urban streets); label 10 (car), ignored by the BEV.
+        #[arg(long, default_value_t = DriveConfig::default().parked_cars_per_km)]
+        cars_per_km: f64,
+        /// Other traffic per km of lane (frozen in place; label 252).
+        #[arg(long, default_value_t = DriveConfig::default().moving_cars_per_km)]
+        moving_cars_per_km: f64,
+        /// Share of beams that pass through a tree crown (foliage gaps).
+        #[arg(long, default_value_t = DriveConfig::default().crown_porosity)]
+        crown_porosity: f64,
+        /// Voxel size of the submap down-sampling, metres (0 = keep every point).
+        #[arg(long, default_value_t = DriveConfig::default().voxel_m)]
+        voxel_m: f64,
+        /// Drop points further than this from the reference scan, metres (a 60 m BEV square at any
+        /// heading lies within 42.43 m).
+        #[arg(long, default_value_t = DriveConfig::default().crop_m)]
+        crop_m: f64,
+        /// Another drive (drive.json or its folder) whose queries this drive must stay away from.
+        #[arg(long, num_args = 1..)]
+        exclude_near: Vec<PathBuf>,
+        #[arg(long, default_value_t = 200.0)]
+        exclude_radius_m: f64,
+        /// Keep the route inside `min_e,min_n,max_e,max_n` (the world's CRS).
+        #[arg(long, allow_hyphen_values = true)]
+        bbox_utm: Option<String>,
+        /// Ray-casting threads (0 = all cores).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Write this many side-by-side PNGs (needs --raster).
+        #[arg(long, default_value_t = 0)]
+        side_by_side: usize,
+        /// The map raster (satellite.tif) for --side-by-side.
+        #[arg(long)]
+        raster: Option<PathBuf>,
+    },
 }
 
 fn parse4(s: &str, what: &str) -> anyhow::Result<[f64; 4]> {
@@ -111,6 +225,7 @@ fn bar(len: u64, msg: &'static str) -> ProgressBar {
 
 pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
     match cmd {
+        SimCommand::Drive { .. } => run_drive(cmd),
         SimCommand::World {
             osm,
             out_dir,
@@ -319,4 +434,191 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+fn run_drive(cmd: SimCommand) -> anyhow::Result<()> {
+    let SimCommand::Drive {
+        world,
+        out_dir,
+        name,
+        seed,
+        length_m,
+        route,
+        query_every_m,
+        submap_history_m,
+        scan_every_m,
+        speed_mps,
+        sensor,
+        beams,
+        vfov_up_deg,
+        vfov_down_deg,
+        azimuth_steps,
+        max_range_m,
+        sensor_height_m,
+        range_noise_m,
+        label_accuracy,
+        label_boundary_factor,
+        heading_error_deg,
+        odom_trans_sigma,
+        odom_yaw_sigma_deg,
+        odom_scale_bias,
+        odom_yaw_bias_deg_per_m,
+        cars_per_km,
+        moving_cars_per_km,
+        crown_porosity,
+        voxel_m,
+        crop_m,
+        exclude_near,
+        exclude_radius_m,
+        bbox_utm,
+        threads,
+        side_by_side,
+        raster,
+    } = cmd
+    else {
+        anyhow::bail!("not a drive command");
+    };
+    anyhow::ensure!(side_by_side == 0 || raster.is_some(), "--side-by-side needs --raster satellite.tif");
+    anyhow::ensure!(
+        exclude_radius_m.is_finite() && exclude_radius_m >= 0.0,
+        "--exclude-radius-m must be ≥ 0"
+    );
+    let t_all = Instant::now();
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let t = Instant::now();
+    let w = World::load_json(&world).with_context(|| format!("cannot load world {}", world.display()))?;
+    println!(
+        "loaded {} in {:.1} s: {} roads, {} buildings, {} trees, graph {} nodes / {} edges",
+        world.display(),
+        t.elapsed().as_secs_f64(),
+        w.roads.len(),
+        w.buildings.len(),
+        w.trees.len(),
+        w.graph.nodes.len(),
+        w.graph.edges.len()
+    );
+    let mut exclude = Vec::new();
+    for p in &exclude_near {
+        let (m, _) = super::drive::manifest::DriveManifest::load(p)?;
+        anyhow::ensure!(
+            m.epsg == w.crs.epsg(),
+            "{}: drive is in EPSG:{}, the world in EPSG:{}",
+            p.display(),
+            m.epsg,
+            w.crs.epsg()
+        );
+        exclude.extend(m.queries.iter().map(|q| [q.truth.x, q.truth.y]));
+    }
+    let bbox = bbox_utm
+        .as_deref()
+        .map(|s| {
+            parse4(s, "--bbox-utm").map(|b| Bounds { min_e: b[0], min_n: b[1], max_e: b[2], max_n: b[3] })
+        })
+        .transpose()?;
+    let limits = RouteLimits { bbox, exclude, exclude_radius_m };
+    let mut s = Sensor::preset(sensor);
+    s.beams = beams.unwrap_or(s.beams);
+    s.vfov_up_deg = vfov_up_deg.unwrap_or(s.vfov_up_deg);
+    s.vfov_down_deg = vfov_down_deg.unwrap_or(s.vfov_down_deg);
+    s.azimuth_steps = azimuth_steps.unwrap_or(s.azimuth_steps);
+    s.max_range_m = max_range_m;
+    s.height_m = sensor_height_m;
+    s.range_noise_m = range_noise_m;
+    let name = name.unwrap_or_else(|| {
+        out_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "drive".into())
+    });
+    let cfg = DriveConfig {
+        name,
+        seed,
+        length_m,
+        route,
+        query_every_m,
+        submap_history_m,
+        scan_every_m,
+        speed_mps,
+        sensor: s,
+        labels: LabelNoise {
+            accuracy: label_accuracy,
+            boundary_factor: label_boundary_factor,
+            ..LabelNoise::default()
+        },
+        heading_error_deg,
+        odom: OdomNoise {
+            trans_sigma: odom_trans_sigma,
+            yaw_sigma_deg_per_sqrt_m: odom_yaw_sigma_deg,
+            scale_bias: odom_scale_bias,
+            yaw_bias_deg_per_m: odom_yaw_bias_deg_per_m,
+        },
+        voxel_m,
+        crop_m,
+        parked_cars_per_km: cars_per_km,
+        moving_cars_per_km,
+        crown_porosity,
+        threads,
+    };
+    let pb = bar(0, "submaps");
+    let (manifest, report) = super::drive::simulate::simulate(&w, &cfg, &limits, &out_dir, |d, n| {
+        pb.set_length(n);
+        pb.set_position(d);
+    })?;
+    pb.finish_and_clear();
+    let n = manifest.queries.len().max(1) as f64;
+    println!(
+        "route {:.0} m, {} scans, {} queries; scene ({} primitives: {} parked + {} moving cars, {} forest trees) in {:.1} s",
+        report.route_m,
+        report.scans,
+        report.queries,
+        report.primitives,
+        report.parked_cars,
+        report.moving_cars,
+        report.forest_trees,
+        report.scene_seconds
+    );
+    println!(
+        "simulated in {:.1} s: {:.1} submaps/s, {:.0} points per submap, label accuracy {:.3}",
+        report.cast_seconds,
+        report.queries as f64 / report.cast_seconds.max(1e-9),
+        report.points_total as f64 / n,
+        report.label_accuracy
+    );
+    if side_by_side > 0 {
+        if let Some(rp) = &raster {
+            let r = crate::raster::geotiff::read(rp)
+                .with_context(|| format!("cannot read raster {}", rp.display()))?;
+            anyhow::ensure!(
+                r.crs.epsg() == manifest.epsg,
+                "raster is EPSG:{}, the drive EPSG:{}",
+                r.crs.epsg(),
+                manifest.epsg
+            );
+            let dir = out_dir.join("side_by_side");
+            std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            let k = side_by_side.min(manifest.queries.len());
+            for i in 0..k {
+                let qi = if k <= 1 { 0 } else { i * (manifest.queries.len() - 1) / (k - 1) };
+                let q = &manifest.queries[qi];
+                let bin = std::fs::read(out_dir.join(&q.cloud))?;
+                let lab = std::fs::read(out_dir.join(&q.labels))?;
+                let parsed = crate::lidar::parse_kitti(
+                    &bin,
+                    &lab,
+                    &crate::lidar::ParseOptions { max_points: usize::MAX, ..Default::default() },
+                )
+                .map_err(|e| anyhow::anyhow!("{}: {e}", q.cloud))?;
+                let (sat, bev) = super::drive::side_by_side::images(&r, &parsed.cloud, q.truth, 60.0, 256)?;
+                let occupied = bev.data.iter().filter(|&&c| c != 0).count();
+                let agree = bev.data.iter().zip(&sat.data).filter(|(b, s)| **b != 0 && b == s).count();
+                println!(
+                    "  query {qi}: LiDAR BEV fills {:.0} % of the cells; {:.0} % of those match the satellite class",
+                    100.0 * occupied as f64 / bev.data.len() as f64,
+                    100.0 * agree as f64 / occupied.max(1) as f64
+                );
+                let png = super::drive::side_by_side::render_png(&sat, &bev)?;
+                std::fs::write(dir.join(format!("{qi:06}.png")), png)?;
+            }
+            println!("wrote {k} side-by-side PNGs into {}", dir.display());
+        }
+    }
+    println!("wrote {} in {:.1} s", out_dir.join("drive.json").display(), t_all.elapsed().as_secs_f64());
+    Ok(())
 }
