@@ -121,6 +121,10 @@ pub enum DatasetCommand {
         bbox_utm: Option<String>,
         #[arg(long, default_value_t = 100.0)]
         margin_m: f64,
+        /// Without --bbox-utm: only map submaps within this distance of a query (0 = the whole
+        /// box of the drives ± --margin-m).
+        #[arg(long, default_value_t = 300.0)]
+        band_m: f64,
         #[arg(long, default_value_t = 128)]
         px: usize,
         /// Output folder.
@@ -421,6 +425,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
                     exclude_radius_m,
                     bbox_utm,
                     margin_m,
+                    band_m,
                     px,
                     out,
                 },
@@ -441,6 +446,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
                 margin_m,
                 exclude: exclude_near,
                 exclude_radius_m,
+                map_band_m: (band_m > 0.0).then_some(band_m),
                 input_px: px,
                 lut: crate::lidar::LabelLut::default(),
                 parse: crate::lidar::ParseOptions::default(),

@@ -30,6 +30,9 @@ pub struct ExportOptions {
     /// Drives whose queries no exported map submap or query may come near (the test drive).
     pub exclude: Vec<PathBuf>,
     pub exclude_radius_m: f64,
+    /// Without `map_bounds`: export only map submaps within this distance of a query (a band
+    /// along the drives, which holds the positives and the nearby hard negatives).
+    pub map_band_m: Option<f64>,
     pub input_px: usize,
     pub lut: LabelLut,
     pub parse: ParseOptions,
@@ -57,6 +60,30 @@ fn near_any(p: [f64; 2], points: &[[f64; 2]], r: f64) -> bool {
     points.iter().any(|q| (p[0] - q[0]).hypot(p[1] - q[1]) < r)
 }
 
+/// "Is a point within `r` of any of these?" over a hash grid of cell `r` (3 × 3 cells per test).
+struct NearIndex {
+    r: f64,
+    cells: std::collections::HashMap<(i64, i64), Vec<[f64; 2]>>,
+}
+
+impl NearIndex {
+    fn new(points: &[[f64; 2]], r: f64) -> Self {
+        let r = r.max(1e-9);
+        let mut cells: std::collections::HashMap<(i64, i64), Vec<[f64; 2]>> = Default::default();
+        for p in points {
+            cells.entry(((p[0] / r).floor() as i64, (p[1] / r).floor() as i64)).or_default().push(*p);
+        }
+        Self { r, cells }
+    }
+
+    fn near(&self, p: [f64; 2]) -> bool {
+        let (cx, cy) = ((p[0] / self.r).floor() as i64, (p[1] / self.r).floor() as i64);
+        (cx - 1..=cx + 1).any(|x| {
+            (cy - 1..=cy + 1).any(|y| self.cells.get(&(x, y)).is_some_and(|v| near_any(p, v, self.r)))
+        })
+    }
+}
+
 fn write_images(path: &Path, images: impl Iterator<Item = Vec<u8>>) -> anyhow::Result<()> {
     let f = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut w = std::io::BufWriter::new(f);
@@ -75,6 +102,7 @@ pub fn export(raster: &SemanticRaster, o: &ExportOptions, out: &Path) -> anyhow:
         let (m, _) = DriveManifest::load(e)?;
         excluded_pts.extend(m.queries.iter().map(|q| [q.truth.x, q.truth.y]));
     }
+    let excluded = NearIndex::new(&excluded_pts, o.exclude_radius_m);
     let bev = BevParams::with_px(o.input_px);
     let mut entries = Vec::new();
     let mut images = Vec::new();
@@ -95,7 +123,7 @@ pub fn export(raster: &SemanticRaster, o: &ExportOptions, out: &Path) -> anyhow:
         }
         for q in &m.queries {
             let truth = [q.truth.x, q.truth.y];
-            if near_any(truth, &excluded_pts, o.exclude_radius_m) {
+            if excluded.near(truth) {
                 queries_excluded += 1;
                 continue;
             }
@@ -116,17 +144,24 @@ pub fn export(raster: &SemanticRaster, o: &ExportOptions, out: &Path) -> anyhow:
         serde_json::to_string(&serde_json::json!({"px": o.input_px, "queries": entries}))?,
     )?;
 
-    let b = o.map_bounds.unwrap_or_else(|| Bounds {
-        min_e: truths.iter().map(|t| t[0]).fold(f64::MAX, f64::min) - o.margin_m,
-        min_n: truths.iter().map(|t| t[1]).fold(f64::MAX, f64::min) - o.margin_m,
-        max_e: truths.iter().map(|t| t[0]).fold(f64::MIN, f64::max) + o.margin_m,
-        max_n: truths.iter().map(|t| t[1]).fold(f64::MIN, f64::max) + o.margin_m,
-    });
     let params = SubmapParams::default();
+    // The submap centres of a band lie within the band of a query: pad the box by the band too.
+    let pad = o.margin_m.max(o.map_band_m.unwrap_or(0.0)) + params.submap_m / 2.0;
+    let b = o.map_bounds.unwrap_or_else(|| Bounds {
+        min_e: truths.iter().map(|t| t[0]).fold(f64::MAX, f64::min) - pad,
+        min_n: truths.iter().map(|t| t[1]).fold(f64::MAX, f64::min) - pad,
+        max_e: truths.iter().map(|t| t[0]).fold(f64::MIN, f64::max) + pad,
+        max_n: truths.iter().map(|t| t[1]).fold(f64::MIN, f64::max) + pad,
+    });
     let area = raster.crop(&b).context("the map box does not overlap the raster")?;
     let all = grid_centres(&area, &params);
+    let band = match (o.map_bounds, o.map_band_m) {
+        (None, Some(m)) => Some(NearIndex::new(&truths, m)),
+        _ => None,
+    };
+    let all: Vec<_> = all.into_iter().filter(|c| band.as_ref().is_none_or(|b| b.near([c.e, c.n]))).collect();
     let (kept, dropped): (Vec<&crate::submap::SubmapCentre>, Vec<_>) =
-        all.iter().partition(|c| !near_any([c.e, c.n], &excluded_pts, o.exclude_radius_m));
+        all.iter().partition(|c| !excluded.near([c.e, c.n]));
     // Cut from the full raster so submaps at the box edge see past it, as at import.
     write_images(
         &out.join("map.u8"),
@@ -215,6 +250,7 @@ mod tests {
             margin_m: 0.0,
             exclude: vec![test.clone()],
             exclude_radius_m: 100.0,
+            map_band_m: None,
             input_px: 32,
             lut: LabelLut::default(),
             parse: ParseOptions::default(),
@@ -247,5 +283,18 @@ mod tests {
         assert_eq!(map_u8.len(), s.map_submaps * 32 * 32);
         let first = [centres[0][0].as_f64().expect("e"), centres[0][1].as_f64().expect("n")];
         assert_eq!(&map_u8[..32 * 32], &cut_submap(&raster, first[0], first[1], 60.0, 32).data[..]);
+
+        // A band along the drive instead of a box: every submap within 50 m of a kept query.
+        let band = ExportOptions { map_bounds: None, map_band_m: Some(50.0), ..opts };
+        let s2 = export(&raster, &band, &out).expect("export");
+        assert!(s2.map_submaps > 0 && s2.map_submaps < s.map_submaps, "{s2:?} vs {s:?}");
+        let kept: Vec<[f64; 2]> =
+            (0..16).map(|i| [b.min_e + 100.0 + 10.0 * i as f64, b.min_n + 200.0]).collect();
+        let map: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("map.json")).expect("read")).expect("json");
+        for c in map["centres"].as_array().expect("centres") {
+            let p = [c[0].as_f64().expect("e"), c[1].as_f64().expect("n")];
+            assert!(near_any(p, &kept, 50.0), "{p:?} is outside the band");
+        }
     }
 }

@@ -55,6 +55,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--dim", type=int, default=256, help="descriptor dimension")
     p.add_argument("--max-steps-per-epoch", type=int, default=0, help="cap (0 = whole epoch); for smoke tests")
     p.add_argument("--val-batch", type=int, default=128)
+    p.add_argument("--val-radius-m", type=float, default=1500.0,
+                   help="validate against the map submaps within this distance of a val query (0 = all)")
     p.add_argument("--log-every", type=int, default=25)
     return p.parse_args(argv)
 
@@ -84,11 +86,27 @@ def memory_format_of(model) -> torch.memory_format:
         else torch.contiguous_format
 
 
-def validate(model, ds: D.Dataset, val_idx: np.ndarray, device: str, batch: int) -> dict:
+def val_database(ds: D.Dataset, val_idx: np.ndarray, radius_m: float) -> np.ndarray:
+    """Indices of the map submaps within `radius_m` of any validation query (all if radius <= 0):
+    a small database around the validation drive keeps per-epoch validation cheap."""
+    if radius_m <= 0:
+        return np.arange(len(ds.maps))
+    keep = np.zeros(len(ds.centres), dtype=bool)
+    truths = ds.truths[val_idx]
+    for start in range(0, len(truths), 256):
+        t = truths[start:start + 256]
+        d2 = ((ds.centres[None, :, :] - t[:, None, :]) ** 2).sum(-1)
+        keep |= (d2 <= radius_m ** 2).any(0)
+    return np.nonzero(keep)[0]
+
+
+def validate(model, ds: D.Dataset, val_idx: np.ndarray, device: str, batch: int, radius_m: float = 0.0) -> dict:
     t0 = time.time()
     qd = embed(model, ds.queries, val_idx, device, batch)
-    md = embed(model, ds.maps, np.arange(len(ds.maps)), device, batch)
-    r = recall_at_n(qd, md, ds.truths[val_idx], ds.centres, ns=(1, 5, 10))
+    db = val_database(ds, val_idx, radius_m)
+    md = embed(model, ds.maps, db, device, batch)
+    r = recall_at_n(qd, md, ds.truths[val_idx], ds.centres[db], ns=(1, 5, 10))
+    r["db"] = int(len(db))
     r["s"] = round(time.time() - t0, 1)
     return r
 
@@ -226,7 +244,7 @@ def main(argv=None) -> int:
                "lr": sched.get_last_lr()[0], "batches": len(batches), "train_s": round(train_s, 1),
                "img_per_s": round(seen / max(train_s, 1e-9), 1)}
         if len(val_idx):
-            v = validate(model, ds, val_idx, device, args.val_batch)
+            v = validate(model, ds, val_idx, device, args.val_batch, args.val_radius_m)
             rec.update({f"val_{k}": v[k] for k in v})
             score = (v["r@1"], v["r@10"])
         else:
