@@ -99,7 +99,9 @@ pub enum Scope {
 pub struct RefineParams {
     /// STPE scope.
     pub scope: Scope,
-    /// C: candidates per query asked of the index (provisional; SPEC: chosen by ablation).
+    /// C: candidates per query asked of the index. With scope `database` only `max(C, K)`
+    /// matters; with scope `candidates` R@1 rose slowly with C on the development drive
+    /// (30: 23.3 %, 50: 24.0 %, 100: 25.8 %, 200: 27.8 %), so 100 balances it against search time.
     pub top_c: usize,
     /// Entries in the returned ranking.
     pub top_n: usize,
@@ -115,7 +117,9 @@ pub struct RefineParams {
     pub r_m: f64,
     /// DBSCAN eps (m); the paper uses r for both.
     pub eps_m: f64,
-    /// σ_min (m): floor of each component's standard deviations (provisional; SPEC: ablation).
+    /// σ_min (m): floor of each component's standard deviations. 20 m by ablation on the
+    /// development drive (Schaan, 400 queries; `reports/ablation/`): R@1 5 m 10.0 %, 10 m 10.5 %,
+    /// 20 m 18.8 %, 25 m 18.8 %, 40 m 17.0 % with the baseline encoder.
     pub sigma_min_m: f64,
     /// A component reaches submaps within `r + reach_sigmas·σ` of its mean on each axis.
     pub reach_sigmas: f64,
@@ -145,7 +149,7 @@ impl Default for RefineParams {
             lambda: 0.3,
             r_m: 30.0,
             eps_m: 30.0,
-            sigma_min_m: 10.0,
+            sigma_min_m: 20.0,
             reach_sigmas: 5.0,
             align_segment_m: 20.0,
             pf_k: 120,

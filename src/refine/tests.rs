@@ -45,7 +45,8 @@ fn none_keeps_the_similarity_ranking() {
 #[test]
 fn straight_drive_stacks_the_shifted_mixtures_at_the_truth() {
     let map = two_streets();
-    let p = RefineParams { k: 2, lambda: 1.0, ..Default::default() };
+    // σ_min fixed here: the figures below are worked out for 10 m.
+    let p = RefineParams { k: 2, lambda: 1.0, sigma_min_m: 10.0, ..Default::default() };
     let mut s = SessionState::new(Refiner::Stpe, 1);
     let mut last = None;
     for t in 0..12u64 {
