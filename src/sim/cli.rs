@@ -23,7 +23,7 @@ pub enum SimCommand {
     /// satellite.tif (uint8 GeoTIFF with segmentation flaws), preview.png (+ .pgw) and
     /// summary.json; with --write-clean also satellite_clean.tif.
     World {
-        /// The `.osm.pbf` extract.
+        /// The OpenStreetMap extract: `.osm.pbf`, `.osm` (XML) or `.osm.gz` (gzip-compressed XML).
         #[arg(long)]
         osm: PathBuf,
         /// Output folder (created if missing).
@@ -264,7 +264,7 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
                 )
                 .with_message(format!("reading {}", osm.display()));
             spinner.enable_steady_tick(Duration::from_millis(200));
-            let data = OsmData::read_pbf(&osm, |n| spinner.set_position(n))?;
+            let data = OsmData::read_path(&osm, |n| spinner.set_position(n))?;
             spinner.finish_and_clear();
             println!(
                 "read {}: {} nodes, {} ways, {} multipolygons in {:.1} s",
