@@ -5,7 +5,7 @@
 #
 # Usage: scripts/bench_accuracy.sh [MODEL.onnx]        (default: the configured encoder)
 # Env:   SEED (1), OUT (var/bench), REPORT (reports/accuracy/<model name>),
-#        TRAIN_KM (40: km of training drives written for training/), STEPS ("world drives maps eval")
+#        TRAIN_KM (30: km of training drives written for training/), STEPS ("world drives maps eval")
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
@@ -14,7 +14,7 @@ BIN=$PWD/target/release/l2rsi
 DATA=${L2RSI_DATA:-../shared/data/osm}
 SEED=${SEED:-1}
 OUT=${OUT:-var/bench}
-TRAIN_KM=${TRAIN_KM:-40}
+TRAIN_KM=${TRAIN_KM:-30}
 STEPS=${STEPS:-world drives maps eval}
 MODEL=${1:-}
 if [ -n "$MODEL" ]; then

@@ -131,6 +131,17 @@ def main(argv=None) -> int:
     imgs = torch.cat([imgs, torch.zeros(1, px, px, dtype=torch.uint8)])  # the service's empty probe image
     diff = parity(model, args.out, imgs)
 
+    # The service checks the same thing through its own runtime binding (tests/model_parity.rs).
+    fixture = os.path.splitext(args.out)[0] + ".parity.json"
+    sel = torch.cat([imgs[:3], imgs[-1:]])
+    with torch.no_grad():
+        ref = model(one_hot(sel)).numpy()
+    import base64
+    with open(fixture, "w") as f:
+        json.dump({"model": os.path.basename(args.out), "px": px,
+                   "images_u8_base64": [base64.b64encode(i.numpy().tobytes()).decode() for i in sel],
+                   "torch_descriptors": ref.astype(float).tolist()}, f)
+
     digest = hashlib.sha256(open(args.out, "rb").read()).hexdigest()
     with open(args.out + ".sha256", "w") as f:
         f.write(f"{digest}  {os.path.basename(args.out)}\n")
