@@ -326,7 +326,8 @@ paths:
       - sessions
       summary: |-
         Post queries: JSON `{"queries": [...]}` with base64 BEVs, or multipart with a `queries` JSON
-        part whose items name their BEV part in `bev_part`. A re-sent sequence number returns its
+        part whose items name their BEV part in `bev_part`, or their point cloud in `cloud_part`
+        (+ `labels_part` for KITTI). A re-sent sequence number returns its
         stored answer; a gap or a number never applied → 409 naming the expected number.
       operationId: post_queries
       parameters:
@@ -802,12 +803,34 @@ components:
           - string
           - 'null'
           description: Heading-up BEV as a base64 class-index PNG (JSON body).
+        cloud_part:
+          type:
+          - string
+          - 'null'
+          description: |-
+            Instead of a BEV: the multipart part holding a point-cloud submap in base_link
+            (PCD, PLY or KITTI `.bin`), made into a north-up BEV with the heading (SPEC §3).
         compass_deg:
           type:
           - number
           - 'null'
           format: double
           description: Magnetometer heading in compass degrees (0 = north, clockwise).
+        format:
+          type:
+          - string
+          - 'null'
+          description: '`pcd`, `kitti` or `ply` (default: from the cloud part''s file name).'
+        label_field:
+          type:
+          - string
+          - 'null'
+          description: Per-point label field of PCD/PLY (default from the configuration).
+        labels_part:
+          type:
+          - string
+          - 'null'
+          description: The part holding the KITTI `.label` file of `cloud_part`.
         odom:
           $ref: '#/components/schemas/OdomIn'
           description: Odometry pose of the submap's reference scan in the vehicle's odom frame.

@@ -33,6 +33,12 @@ impl ApiError {
     pub fn new(kind: ErrorKind, code: &'static str, message: impl Into<String>) -> Self {
         Self(AppError::new(kind, code, message))
     }
+
+    /// Prefixes the message (e.g. with which query of a batch failed); kind and code stay.
+    pub fn context(mut self, prefix: impl std::fmt::Display) -> Self {
+        self.0.message = format!("{prefix}: {}", self.0.message);
+        self
+    }
 }
 
 pub fn status_of(kind: ErrorKind) -> StatusCode {

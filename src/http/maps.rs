@@ -200,16 +200,29 @@ pub fn cloud_bev(
     p: &CloudParams,
     yaw: f64,
 ) -> Result<(SemanticImage, crate::lidar::BevStats), ApiError> {
+    cloud_bev_from_parts(s, parts, "cloud", Some("labels"), p, yaw)
+}
+
+/// [`cloud_bev`] with the cloud and label parts named by the caller (session batches name one
+/// pair of parts per query).
+pub fn cloud_bev_from_parts(
+    s: &AppState,
+    parts: &mut Parts,
+    cloud_part: &str,
+    labels_part: Option<&str>,
+    p: &CloudParams,
+    yaw: f64,
+) -> Result<(SemanticImage, crate::lidar::BevStats), ApiError> {
     use crate::lidar::{bev_from_upload, BevParams, CloudFormat, LabelLut, ParseOptions};
-    let file_name = parts.parts.iter().find(|x| x.0 == "cloud").and_then(|x| x.1.clone());
-    let cloud = parts.take("cloud").ok_or_else(|| {
+    let file_name = parts.parts.iter().find(|x| x.0 == cloud_part).and_then(|x| x.1.clone());
+    let cloud = parts.take(cloud_part).ok_or_else(|| {
         ApiError::new(
             ErrorKind::Unprocessable,
             "missing_part",
-            "multipart needs a `cloud` part (PCD, PLY or KITTI .bin)",
+            format!("multipart needs a `{cloud_part}` part (PCD, PLY or KITTI .bin)"),
         )
     })?;
-    let labels = parts.take("labels");
+    let labels = labels_part.and_then(|l| parts.take(l));
     let format = match (&p.format, file_name.as_deref().and_then(CloudFormat::from_file_name)) {
         (Some(f), _) => f.parse::<CloudFormat>().map_err(|_| {
             ApiError::new(

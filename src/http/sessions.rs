@@ -67,6 +67,15 @@ pub struct QueryItem {
     pub bev_png_base64: Option<String>,
     /// Name of the multipart part holding the BEV PNG (multipart body).
     pub bev_part: Option<String>,
+    /// Instead of a BEV: the multipart part holding a point-cloud submap in base_link
+    /// (PCD, PLY or KITTI `.bin`), made into a north-up BEV with the heading (SPEC §3).
+    pub cloud_part: Option<String>,
+    /// The part holding the KITTI `.label` file of `cloud_part`.
+    pub labels_part: Option<String>,
+    /// `pcd`, `kitti` or `ply` (default: from the cloud part's file name).
+    pub format: Option<String>,
+    /// Per-point label field of PCD/PLY (default from the configuration).
+    pub label_field: Option<String>,
 }
 
 #[derive(Debug, Deserialize, ToSchema)]
@@ -87,7 +96,8 @@ fn bad(code: &'static str, m: impl Into<String>) -> ApiError {
 }
 
 /// Post queries: JSON `{"queries": [...]}` with base64 BEVs, or multipart with a `queries` JSON
-/// part whose items name their BEV part in `bev_part`. A re-sent sequence number returns its
+/// part whose items name their BEV part in `bev_part`, or their point cloud in `cloud_part`
+/// (+ `labels_part` for KITTI). A re-sent sequence number returns its
 /// stored answer; a gap or a number never applied → 409 naming the expected number.
 #[utoipa::path(post, path = "/v1/sessions/{id}/queries", tag = "sessions", params(("id" = String, Path)),
     request_body(content((QueryBatch = "application/json"), (QueryBatch = "multipart/form-data"))),
@@ -126,6 +136,38 @@ pub async fn post_queries(
             if !v.is_finite() {
                 return Err(bad("bad_odometry", format!("query {i} (seq {}): {name} must be finite", q.seq)));
             }
+        }
+        if let Some(cloud_part) = &q.cloud_part {
+            let Some(parts) = parts.as_mut() else {
+                return Err(bad("missing_part", format!("query {i}: cloud_part needs a multipart body")));
+            };
+            if q.bev_png_base64.is_some() || q.bev_part.is_some() {
+                return Err(bad("ambiguous_query", format!("query {i}: give a BEV or a cloud, not both")));
+            }
+            let t = Instant::now();
+            let p = super::maps::CloudParams {
+                format: q.format.clone(),
+                label_field: q.label_field.clone(),
+                ..Default::default()
+            };
+            let (bev, _) = super::maps::cloud_bev_from_parts(
+                &s,
+                parts,
+                cloud_part,
+                q.labels_part.as_deref(),
+                &p,
+                heading.yaw(),
+            )
+            .map_err(|e| e.context(format!("query {i} (seq {})", q.seq)))?;
+            prepared.push(PreparedQuery {
+                seq: q.seq,
+                timestamp: q.timestamp,
+                mag_yaw: heading.yaw(),
+                odom: crate::refine::OdomPose { x: q.odom.x, y: q.odom.y, yaw: q.odom.yaw },
+                bev,
+                bev_ms: t.elapsed().as_secs_f64() * 1e3,
+            });
+            continue;
         }
         let png = match (&q.bev_png_base64, &q.bev_part, parts.as_mut()) {
             (Some(b64), None, _) => base64::engine::general_purpose::STANDARD
