@@ -73,7 +73,7 @@ fn node_is_interesting(tags: &Tags) -> bool {
 /// Degrees as the PBF reader returns them: rounded to whole nanodegrees (the finest PBF
 /// granularity) and computed as `1e-9 * nano`, so XML exported from a PBF reads back bit-identical.
 fn nano_degrees(v: f64) -> f64 {
-    1e-9 * (v * 1e9).round() as f64
+    1e-9 * (v * 1e9).round()
 }
 
 /// An OSM element being read from XML, until its end tag.
