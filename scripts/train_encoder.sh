@@ -2,7 +2,7 @@
 # Optional: trains the learned encoder on the benchmark's Liechtenstein training drives and
 # exports it to models/$NAME.onnx. Needs the drives of `STEPS="world drives" scripts/bench_accuracy.sh`.
 # Usage: scripts/train_encoder.sh [--data-only]
-# Env: EPOCHS (12), NAME (l2rsi-cnn-v1), OUT (var/bench), RUN (var/runs/$NAME), DEVICE (cpu), TRAIN_ARGS
+# Env: EPOCHS (12), NAME (l2rsi-cnn-v1), OUT (var/bench), DATA ($OUT/train-data), RUN (var/runs/$NAME), DEVICE (cpu), TRAIN_ARGS
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-var/bench}
@@ -12,7 +12,7 @@ EPOCHS=${EPOCHS:-12}
 DEVICE=${DEVICE:-cpu}
 BIN=target/release/l2rsi
 DRIVES=$OUT/drives
-DATA=$OUT/train-data
+DATA=${DATA:-$OUT/train-data}
 cargo build --release --locked
 if [ ! -f "$DATA/queries.json" ]; then
   train=()
