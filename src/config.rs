@@ -147,7 +147,7 @@ impl Default for OrtConfig {
 }
 impl Default for EncoderConfig {
     fn default() -> Self {
-        Self { model: "models/l2rsi-cnn-v1.onnx".into(), threads: 2, batch_size: 32 }
+        Self { model: "models/l2rsi-cnn-v2.onnx".into(), threads: 2, batch_size: 32 }
     }
 }
 impl Default for IndexConfig {

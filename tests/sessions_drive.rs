@@ -41,6 +41,9 @@ async fn stpe_beats_single_queries_on_a_simulated_lidar_drive() {
     let d = dir.path();
     let db = common::TestDb::sqlite(d);
     let mut config = common::test_config(d, &db.url);
+    // v1, the weaker of the shipped trained encoders: its candidates are noisy but informative
+    // (single-query R@1 ≈ 50 % here), which is the regime STPE is for. With v2 `none` already
+    // finds ≈ 80 % of these places and the margin left for STPE is smaller.
     config.encoder.model = common::root().join("models/l2rsi-cnn-v1.onnx");
     let config_file = d.join("config.toml");
     std::fs::write(&config_file, toml::to_string(&config).unwrap()).unwrap();
