@@ -26,7 +26,7 @@ pub mod report;
 use crate::app::LoadedMap;
 use crate::config::SearchKind;
 use crate::encoder::Encoder;
-use crate::lidar::{bev_from_points, parse_kitti, BevParams, LabelLut, ParseOptions};
+use crate::lidar::{bev_from_points, BevParams, LabelLut, ParseOptions};
 use crate::refine::{self, Candidate, MapIndex, OdomPose, QueryInput, RefineParams, Refiner, SessionState};
 use crate::sim::drive::manifest::DriveManifest;
 use anyhow::{bail, Context};
@@ -161,14 +161,7 @@ pub fn retrieve(
         let mut images = Vec::with_capacity(chunk.len());
         for q in chunk {
             let t0 = Instant::now();
-            let read = |rel: &str| {
-                let path = dir.join(rel);
-                std::fs::read(&path)
-                    .with_context(|| format!("query {}: cannot read {}", q.seq, path.display()))
-            };
-            let (bin, labels) = (read(&q.cloud)?, read(&q.labels)?);
-            let parsed = parse_kitti(&bin, &labels, &opts.parse)
-                .with_context(|| format!("query {}: {} is not a SemanticKITTI cloud", q.seq, q.cloud))?;
+            let parsed = q.read_cloud(dir, &opts.parse)?;
             let t1 = Instant::now();
             let (bev, stats) = bev_from_points(&parsed.cloud, q.mag_yaw, &opts.lut, &opts.bev)
                 .with_context(|| format!("query {}: BEV", q.seq))?;

@@ -137,20 +137,20 @@ pub async fn post_queries(
                 return Err(bad("bad_odometry", format!("query {i} (seq {}): {name} must be finite", q.seq)));
             }
         }
-        if let Some(cloud_part) = &q.cloud_part {
+        let t = Instant::now();
+        let bev = if let Some(cloud_part) = &q.cloud_part {
             let Some(parts) = parts.as_mut() else {
                 return Err(bad("missing_part", format!("query {i}: cloud_part needs a multipart body")));
             };
             if q.bev_png_base64.is_some() || q.bev_part.is_some() {
                 return Err(bad("ambiguous_query", format!("query {i}: give a BEV or a cloud, not both")));
             }
-            let t = Instant::now();
             let p = super::maps::CloudParams {
                 format: q.format.clone(),
                 label_field: q.label_field.clone(),
                 ..Default::default()
             };
-            let (bev, _) = super::maps::cloud_bev_from_parts(
+            super::maps::cloud_bev_from_parts(
                 &s,
                 parts,
                 cloud_part,
@@ -158,43 +158,11 @@ pub async fn post_queries(
                 &p,
                 heading.yaw(),
             )
-            .map_err(|e| e.context(format!("query {i} (seq {})", q.seq)))?;
-            prepared.push(PreparedQuery {
-                seq: q.seq,
-                timestamp: q.timestamp,
-                mag_yaw: heading.yaw(),
-                odom: crate::refine::OdomPose { x: q.odom.x, y: q.odom.y, yaw: q.odom.yaw },
-                bev,
-                bev_ms: t.elapsed().as_secs_f64() * 1e3,
-            });
-            continue;
-        }
-        let png = match (&q.bev_png_base64, &q.bev_part, parts.as_mut()) {
-            (Some(b64), None, _) => base64::engine::general_purpose::STANDARD
-                .decode(b64.trim())
-                .map_err(|e| bad("bad_image", format!("query {i}: bev_png_base64: {e}")))?
-                .into(),
-            (None, Some(name), Some(parts)) => parts
-                .take(name)
-                .ok_or_else(|| bad("missing_part", format!("query {i}: no multipart part named {name:?}")))?,
-            _ => {
-                return Err(bad(
-                    "missing_bev",
-                    format!("query {i}: give its BEV as bev_png_base64 (JSON) or bev_part (multipart)"),
-                ))
-            }
+            .map_err(|e| e.context(format!("query {i} (seq {})", q.seq)))?
+            .0
+        } else {
+            prepared_png_bev(&q, i, parts.as_mut(), heading, px, max_px)?
         };
-        let t = Instant::now();
-        let image =
-            decode_class_png(&png, max_px as u32).map_err(|e| bad("bad_image", format!("query {i}: {e}")))?;
-        if image.width != image.height || image.width < 8 {
-            return Err(bad(
-                "image_size",
-                format!("query {i}: a BEV must be square, got {}×{}", image.width, image.height),
-            ));
-        }
-        image.validate_classes().map_err(|e| bad("class_out_of_range", format!("query {i}: {e}")))?;
-        let bev = north_up_bev(&image, heading, px);
         prepared.push(PreparedQuery {
             seq: q.seq,
             timestamp: q.timestamp,
@@ -206,6 +174,42 @@ pub async fn post_queries(
     }
     let results = s.post_queries(&id, prepared).await?;
     Ok(Json(QueryBatchResult { session: id, results }))
+}
+
+/// The north-up BEV of a query that carries a class PNG (base64 in JSON, or a multipart part).
+fn prepared_png_bev(
+    q: &QueryItem,
+    i: usize,
+    parts: Option<&mut Parts>,
+    heading: Heading,
+    px: usize,
+    max_px: usize,
+) -> Result<crate::bev::SemanticImage, ApiError> {
+    let png = match (&q.bev_png_base64, &q.bev_part, parts) {
+        (Some(b64), None, _) => base64::engine::general_purpose::STANDARD
+            .decode(b64.trim())
+            .map_err(|e| bad("bad_image", format!("query {i}: bev_png_base64: {e}")))?
+            .into(),
+        (None, Some(name), Some(parts)) => parts
+            .take(name)
+            .ok_or_else(|| bad("missing_part", format!("query {i}: no multipart part named {name:?}")))?,
+        _ => {
+            return Err(bad(
+                "missing_bev",
+                format!("query {i}: give its BEV as bev_png_base64 (JSON) or bev_part (multipart)"),
+            ))
+        }
+    };
+    let image =
+        decode_class_png(&png, max_px as u32).map_err(|e| bad("bad_image", format!("query {i}: {e}")))?;
+    if image.width != image.height || image.width < 8 {
+        return Err(bad(
+            "image_size",
+            format!("query {i}: a BEV must be square, got {}×{}", image.width, image.height),
+        ));
+    }
+    image.validate_classes().map_err(|e| bad("class_out_of_range", format!("query {i}: {e}")))?;
+    Ok(north_up_bev(&image, heading, px))
 }
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
