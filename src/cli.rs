@@ -60,6 +60,13 @@ pub enum Command {
         #[command(subcommand)]
         command: DatasetCommand,
     },
+    /// API keys (stored as hashes; a secret is shown once).
+    Key {
+        #[command(subcommand)]
+        command: KeyCommand,
+    },
+    /// Replay a simulated drive through the HTTP API as a vehicle (for demos and the dashboard).
+    Replay(crate::replay::ReplayArgs),
     /// World and drive simulation from OpenStreetMap.
     Sim {
         #[command(subcommand)]
@@ -94,6 +101,26 @@ pub enum MapCommand {
     List,
     /// Delete a map and its submaps.
     Delete { name: String },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum KeyCommand {
+    /// Create a key and print its secret (shown only now).
+    Create {
+        /// Who or what uses it, e.g. `fleet-backend-eu`.
+        #[arg(long)]
+        name: String,
+        /// Scopes: admin, query, read (repeat or comma-separate).
+        #[arg(long = "scope", required = true, value_delimiter = ',')]
+        scopes: Vec<String>,
+        /// Print `{"key": …, "secret": …}` instead of the secret alone.
+        #[arg(long)]
+        json: bool,
+    },
+    /// List keys (never their secrets).
+    List,
+    /// Revoke a key by id; it is refused at once by every server on this database.
+    Revoke { id: String },
 }
 
 #[derive(Debug, Subcommand)]
@@ -366,6 +393,17 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Openapi => print!("{}", crate::http::openapi::yaml()),
         Command::Map { command } => map_command(config, command).await?,
+        Command::Key { command } => key_command(&config, command).await?,
+        Command::Replay(args) => {
+            let summary = crate::replay::run(&args, |id| eprintln!("session {id}")).await?;
+            if let Some(r) = summary.within_30m_after_100m {
+                eprintln!(
+                    "{} queries; estimate within 30 m of the truth for {:.1} % of them after the first 100 m",
+                    summary.queries,
+                    r * 100.0
+                );
+            }
+        }
         Command::Bev { command } => bev_command(&config, command)?,
         Command::Bench { command: BenchCommand::SessionStore { n, state_bytes } } => {
             print!("{}", crate::bench::run_session_store_bench(&config.database.url, n, state_bytes).await?);
@@ -589,6 +627,48 @@ async fn map_command(config: Config, command: MapCommand) -> anyhow::Result<()> 
                 bail!("no map named {name:?}");
             }
             println!("deleted map {name:?}");
+        }
+    }
+    Ok(())
+}
+
+async fn key_command(config: &Config, command: KeyCommand) -> anyhow::Result<()> {
+    use crate::app::keys;
+    let store = crate::storage::connect(&config.database.url, 1).await?;
+    store.migrate().await?;
+    match command {
+        KeyCommand::Create { name, scopes, json } => {
+            let scopes = crate::auth::parse_scopes(&scopes.join(",")).map_err(anyhow::Error::msg)?;
+            let created = keys::create_key(store.as_ref(), keys::CreateKey { name, scopes }).await?;
+            if json {
+                println!("{}", serde_json::to_string(&created)?);
+            } else {
+                eprintln!(
+                    "created key {} ({}); its secret is shown only now:",
+                    created.key.id,
+                    crate::auth::format_scopes(&created.key.scopes)
+                );
+                println!("{}", created.secret);
+            }
+        }
+        KeyCommand::List => {
+            let list = keys::list_keys(store.as_ref()).await?;
+            if list.is_empty() {
+                println!("no keys");
+            }
+            for k in list {
+                println!(
+                    "{}\t{}\t{}\t{}",
+                    k.id,
+                    k.name,
+                    crate::auth::format_scopes(&k.scopes),
+                    if k.revoked_at_ms.is_some() { "revoked" } else { "active" }
+                );
+            }
+        }
+        KeyCommand::Revoke { id } => {
+            keys::revoke_key(store.as_ref(), &id).await?;
+            println!("revoked key {id}");
         }
     }
     Ok(())

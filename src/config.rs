@@ -18,7 +18,26 @@ pub struct Config {
     pub localize: LocalizeConfig,
     pub sessions: SessionConfig,
     pub lidar: LidarConfig,
+    pub auth: AuthConfig,
     pub log: LogConfig,
+}
+
+/// API keys and the per-key request rate.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct AuthConfig {
+    /// Require `Authorization: Bearer <key>` on every route but /livez, /readyz, /metrics.
+    pub enabled: bool,
+    /// Sustained requests per second per key (token bucket); 0 = unlimited.
+    pub requests_per_s: u32,
+    /// Requests a key may send at once above the sustained rate.
+    pub burst: u32,
+}
+
+impl Default for AuthConfig {
+    fn default() -> Self {
+        Self { enabled: true, requests_per_s: 200, burst: 400 }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

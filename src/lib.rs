@@ -6,6 +6,7 @@
 //! both; `http` is the thin axum layer; `config` and `cli` wire it together.
 
 pub mod app;
+pub mod auth;
 pub mod bench;
 pub mod bev;
 pub mod cli;
@@ -17,8 +18,10 @@ pub mod geo;
 pub mod http;
 pub mod index;
 pub mod lidar;
+pub mod metrics;
 pub mod raster;
 pub mod refine;
+pub mod replay;
 pub mod semantics;
 pub mod sim;
 pub mod storage;

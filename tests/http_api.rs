@@ -44,7 +44,7 @@ async fn localisation(url: String, dir: PathBuf) {
     assert!(count > 800, "{count} submaps");
 
     let server = common::Server::start(&config, &dir);
-    let client = reqwest::Client::new();
+    let client = server.client();
     let loc = server.url("/v1/maps/city/localize");
 
     // Metadata.
@@ -185,7 +185,7 @@ async fn localisation(url: String, dir: PathBuf) {
     let big = vec![b'a'; 200 << 10];
     // The server answers 413 without reading the body and closes the connection: use a client
     // that does not pool it, so later requests do not land on the dead connection.
-    let once = reqwest::Client::builder().pool_max_idle_per_host(0).build().unwrap();
+    let once = common::client_builder_with_key(&server.key).pool_max_idle_per_host(0).build().unwrap();
     let r = once.post(&loc).header("content-type", "application/json").body(big).send().await.unwrap();
     let s = r.status().as_u16();
     assert_error(s, &r.json().await.unwrap(), 413, "payload_too_large");
@@ -231,7 +231,7 @@ async fn map_of_another_model_is_refused() {
     let server = common::Server::start(&config2, dir.path());
     let img = cut_submap(&raster, 500_100.0, 5_200_100.0, 60.0, 128);
     let (s, b) = post_json(
-        &reqwest::Client::new(),
+        &server.client(),
         &server.url("/v1/maps/city/localize"),
         json!({"image_png_base64": png_b64(&img), "yaw": 0.0}),
     )

@@ -47,7 +47,7 @@ async fn point_clouds_localise_and_render() {
     let raster = city(&CityParams { width_m: 600.0, height_m: 600.0, seed: 3, ..Default::default() });
     common::import_city(&config, &raster).await;
     let server = common::Server::start(&config, dir.path());
-    let client = reqwest::Client::new();
+    let client = server.client();
     let centres = grid_centres(&raster, &SubmapParams::default());
     let mut first = 0;
     let picks: Vec<_> = centres.iter().step_by(centres.len() / 10).take(10).collect();

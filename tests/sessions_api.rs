@@ -119,7 +119,7 @@ async fn drive_session(url: String, dir: PathBuf) {
     common::import_city(&config, &raster).await;
     let route = drive(&raster, 120, 5);
     let server = common::Server::start(&config, &dir);
-    let client = reqwest::Client::new();
+    let client = server.client();
 
     let mut recall = std::collections::BTreeMap::new();
     let mut stpe_results = Vec::new();
@@ -309,7 +309,7 @@ async fn two_replicas_serialise_one_session() {
     let route = drive(&raster, 30, 2);
     let a = common::Server::start(&config, dir.path());
     let b = common::Server::start(&config, dir.path());
-    let client = reqwest::Client::new();
+    let client = a.client();
     let id = new_session(&client, &a.base, "stpe").await;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     for k in 0..route.len() {

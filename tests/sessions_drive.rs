@@ -63,7 +63,7 @@ async fn stpe_beats_single_queries_on_a_simulated_lidar_drive() {
     let (manifest, drive_dir) = l2rsi::sim::drive::manifest::DriveManifest::load(&d.join("drive")).unwrap();
     assert!(manifest.queries.len() >= 100, "{} queries", manifest.queries.len());
     let server = common::Server::start(&config, d);
-    let client = reqwest::Client::new();
+    let client = server.client();
     let mut recall = std::collections::BTreeMap::new();
     for refiner in ["none", "stpe", "pf"] {
         let r = client

@@ -42,7 +42,7 @@ async fn maps_round_trip(url: String, _dir: PathBuf) {
     assert!(store.list_maps().await.unwrap().is_empty());
 
     // 2,345 submaps: more than one INSERT batch.
-    let rec = store.insert_map(&new_map("city", 8), &submaps(2345, 8, 0.0), false).await.unwrap();
+    let rec = store.insert_map(&new_map("city", 8), &submaps(2345, 8, 0.0), &[], false).await.unwrap();
     assert_eq!(rec.submap_count, 2345);
     let got = store.get_map("city").await.unwrap().unwrap();
     assert_eq!(got, rec);
@@ -53,20 +53,20 @@ async fn maps_round_trip(url: String, _dir: PathBuf) {
     assert_eq!(loaded.descriptors.row(2344), submaps(2345, 8, 0.0).descriptors.row(2344));
 
     // Same name without replace: conflict, and the stored map is untouched.
-    let err = store.insert_map(&new_map("city", 8), &submaps(3, 8, 9.0), false).await.unwrap_err();
+    let err = store.insert_map(&new_map("city", 8), &submaps(3, 8, 9.0), &[], false).await.unwrap_err();
     assert!(matches!(err, StorageError::Conflict(_)), "{err}");
     assert_eq!(store.get_map("city").await.unwrap().unwrap().submap_count, 2345);
 
     // Replace swaps the map atomically.
     let mut replacement = new_map("city", 8);
     replacement.import_id = "second".into();
-    let rec2 = store.insert_map(&replacement, &submaps(3, 8, 9.0), true).await.unwrap();
+    let rec2 = store.insert_map(&replacement, &submaps(3, 8, 9.0), &[], true).await.unwrap();
     assert_ne!(rec2.id, rec.id);
     let got = store.get_map("city").await.unwrap().unwrap();
     assert_eq!((got.submap_count, got.import_id.as_str()), (3, "second"));
     assert_eq!(store.load_submaps(&got).await.unwrap().descriptors.row(0)[0], 9.0);
 
-    store.insert_map(&new_map("another", 4), &submaps(2, 4, 1.0), false).await.unwrap();
+    store.insert_map(&new_map("another", 4), &submaps(2, 4, 1.0), &[], false).await.unwrap();
     let names: Vec<String> = store.list_maps().await.unwrap().into_iter().map(|m| m.name).collect();
     assert_eq!(names, vec!["another".to_string(), "city".to_string()]);
 
@@ -81,9 +81,9 @@ async fn inconsistent_input_is_refused(url: String, _dir: PathBuf) {
     store.migrate().await.unwrap();
     let mut bad = submaps(5, 8, 0.0);
     bad.centres.pop();
-    assert!(matches!(store.insert_map(&new_map("bad", 8), &bad, false).await, Err(StorageError::Corrupt(_))));
+    assert!(matches!(store.insert_map(&new_map("bad", 8), &bad, &[], false).await, Err(StorageError::Corrupt(_))));
     // Wrong dimension for the map.
-    assert!(store.insert_map(&new_map("bad", 4), &submaps(5, 8, 0.0), false).await.is_err());
+    assert!(store.insert_map(&new_map("bad", 4), &submaps(5, 8, 0.0), &[], false).await.is_err());
     assert!(store.get_map("bad").await.unwrap().is_none(), "nothing half-written");
 }
 

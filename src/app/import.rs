@@ -7,7 +7,7 @@ use crate::encoder::Encoder;
 use crate::index::DescriptorMatrix;
 use crate::raster::SemanticRaster;
 use crate::semantics::NUM_CLASSES;
-use crate::storage::{DynStore, MapRecord, MapSubmaps, NewMap, RasterMeta};
+use crate::storage::{DynStore, MapRecord, MapSubmaps, MapTile, NewMap, RasterMeta};
 use crate::submap::{cut_submap, grid_centres, SubmapParams};
 use rand::RngCore;
 use std::sync::Arc;
@@ -116,8 +116,19 @@ pub async fn import_raster(
         params: opts.params,
         import_id: new_import_id(),
     };
+    let tiles = {
+        let raster = raster.clone();
+        tokio::task::spawn_blocking(move || {
+            crate::raster::tiles::build_tiles(&raster)
+                .into_iter()
+                .map(|(z, x, y, png)| MapTile { z, x, y, png })
+                .collect::<Vec<_>>()
+        })
+        .await
+        .map_err(|e| AppError::internal(format!("tile task failed: {e}")))?
+    };
     let submaps = MapSubmaps { centres, descriptors };
-    let record = store.insert_map(&new, &submaps, opts.replace).await?;
+    let record = store.insert_map(&new, &submaps, &tiles, opts.replace).await?;
     if !submaps.descriptors.is_empty() {
         let (index, rec) = (index.clone(), record.clone());
         tokio::task::spawn_blocking(move || {

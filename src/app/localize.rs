@@ -181,11 +181,13 @@ impl Service {
             self.config.index.ef_search,
         );
         let search_ms = t2.elapsed().as_secs_f64() * 1e3;
+        let timings = StageTimings { bev_ms, embed_ms, search_ms, refine_ms: 0.0 };
+        self.metrics.observe_stages(&timings, false);
         Ok(LocalizeResult {
             map: map.record.name.clone(),
             model: map.record.model_name.clone(),
             candidates: rank_hits(map, &hits),
-            timings: StageTimings { bev_ms, embed_ms, search_ms, refine_ms: 0.0 },
+            timings,
         })
     }
 }

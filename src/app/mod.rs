@@ -5,9 +5,11 @@
 pub mod density;
 pub mod error;
 pub mod import;
+pub mod keys;
 pub mod localize;
 pub mod maps;
 pub mod sessions;
+pub mod tiles;
 
 pub use error::AppError;
 pub use maps::{LoadedMap, MapRegistry};
@@ -23,6 +25,8 @@ pub struct Service {
     pub store: DynStore,
     pub encoder: Arc<Encoder>,
     pub maps: MapRegistry,
+    pub metrics: crate::metrics::Metrics,
+    pub rate_limiter: Option<keys::KeyRateLimiter>,
 }
 
 impl Service {
@@ -32,7 +36,9 @@ impl Service {
         store.migrate().await?;
         let encoder = Arc::new(load_encoder(&config)?);
         let maps = MapRegistry::new(config.index.clone());
-        Ok(Arc::new(Self { config, store, encoder, maps }))
+        let metrics = crate::metrics::Metrics::new(&encoder.info().name);
+        let rate_limiter = keys::rate_limiter(&config.auth);
+        Ok(Arc::new(Self { config, store, encoder, maps, metrics, rate_limiter }))
     }
 
     /// Loads every stored map (and its index) now rather than on the first request.

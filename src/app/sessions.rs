@@ -66,6 +66,18 @@ pub struct PreparedQuery {
     pub odom: OdomPose,
     pub bev: SemanticImage,
     pub bev_ms: f64,
+    /// Ground truth in the map CRS, when the client knows it.
+    pub truth: Option<TruthIn>,
+}
+
+/// A ground-truth position a test vehicle may send (RTK-GNSS, a simulator): stored with the
+/// answer and shown on the dashboard with the error to the estimate; never used to localise.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TruthIn {
+    /// Map CRS, metres.
+    pub easting: f64,
+    pub northing: f64,
 }
 
 /// A refined submap in an answer.
@@ -119,9 +131,31 @@ pub struct QueryResult {
     pub used_queries: usize,
     pub particles: usize,
     pub timings: StageTimings,
+    /// The ground truth sent with the query, if any.
+    #[serde(default)]
+    pub truth: Option<TruthIn>,
+    /// Distance from the estimate to the truth (m), when both exist.
+    #[serde(default)]
+    pub error_m: Option<f64>,
     /// True when this answer is the stored one of a re-sent sequence number.
     #[serde(default)]
     pub replayed: bool,
+}
+
+/// A session as the dashboard's list shows it.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SessionSummary {
+    pub id: String,
+    pub map: String,
+    pub refiner: String,
+    pub query_count: u64,
+    pub last_seq: Option<u64>,
+    pub created_at_ms: i64,
+    pub updated_at_ms: i64,
+    pub trusted: bool,
+    pub estimate: Option<EstimateOut>,
+    /// Distance of the last estimate to the truth the vehicle sent, if it sent one.
+    pub error_m: Option<f64>,
 }
 
 fn rejected(e: AppError) -> Box<dyn std::error::Error + Send + Sync> {
@@ -242,6 +276,34 @@ impl Service {
             None
         };
         session_info(&rec, track)
+    }
+
+    /// Live sessions of a map, most recently updated first.
+    pub async fn map_sessions(&self, map: &str, limit: u32) -> Result<Vec<SessionSummary>, AppError> {
+        if self.store.get_map(map).await?.is_none() {
+            return Err(AppError::not_found("map_not_found", format!("no map {map:?}")));
+        }
+        let live_since = now_ms() - self.session_idle_ms();
+        let records = self.store.list_sessions(map, limit.clamp(1, 1000)).await?;
+        Ok(records
+            .into_iter()
+            .filter(|r| r.updated_at_ms >= live_since)
+            .map(|r| {
+                let last: Option<QueryResult> = r.last_result.as_deref().and_then(|s| serde_json::from_str(s).ok());
+                SessionSummary {
+                    id: r.id,
+                    map: r.map_name,
+                    refiner: r.refiner,
+                    query_count: r.query_count,
+                    last_seq: r.last_seq,
+                    created_at_ms: r.created_at_ms,
+                    updated_at_ms: r.updated_at_ms,
+                    trusted: last.as_ref().is_some_and(|l| l.trusted),
+                    error_m: last.as_ref().and_then(|l| l.error_m),
+                    estimate: last.and_then(|l| l.estimate),
+                }
+            })
+            .collect())
     }
 
     pub async fn delete_session(&self, id: &str) -> Result<(), AppError> {
@@ -370,6 +432,10 @@ impl Service {
                     used_queries: step.used_queries,
                     particles: step.particles,
                     timings: StageTimings { bev_ms: *bev_ms, embed_ms, search_ms: *search_ms, refine_ms },
+                    truth: q.truth,
+                    error_m: q.truth.zip(step.estimate.as_ref()).map(|(t, e)| {
+                        (t.easting - e.position[0]).hypot(t.northing - e.position[1])
+                    }),
                     replayed: false,
                 };
                 let json = serde_json::to_string(&result)
@@ -389,6 +455,9 @@ impl Service {
         });
         self.store.update_session(id, &seqs, update).await.map_err(from_storage)?;
         let results = out.lock().map(|mut o| std::mem::take(&mut *o)).unwrap_or_default();
+        for r in results.iter().filter(|r| !r.replayed) {
+            self.metrics.observe_stages(&r.timings, true);
+        }
         Ok(results)
     }
 }

@@ -9,7 +9,7 @@ use crate::bev::SemanticImage;
 use crate::config::SearchKind;
 use crate::storage::{MapRecord, RasterMeta};
 use axum::extract::{FromRequest, Path, Request, State};
-use axum::http::{header, HeaderMap};
+use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use base64::Engine;
@@ -157,6 +157,18 @@ pub async fn get_map(State(s): State<AppState>, Path(map): Path<String>) -> Resu
         ApiError::new(ErrorKind::NotFound, "map_not_found", format!("no map named {map:?}"))
     })?;
     Ok(Json(MapInfo::from(&record)))
+}
+
+/// Deletes a map with its submaps and tiles (admin). Its sessions end: their next query is a 404.
+#[utoipa::path(delete, path = "/v1/maps/{map}", tag = "maps",
+    params(("map" = String, Path, description = "map name")),
+    responses((status = 204), (status = 404, body = ErrorBody)))]
+pub async fn delete_map(State(s): State<AppState>, Path(map): Path<String>) -> Result<StatusCode, ApiError> {
+    if !s.store.delete_map(&map).await.map_err(crate::app::AppError::from)? {
+        return Err(ApiError::new(ErrorKind::NotFound, "map_not_found", format!("no map named {map:?}")));
+    }
+    s.maps.forget(&map);
+    Ok(StatusCode::NO_CONTENT)
 }
 
 /// Query parameters of a localisation, in the JSON body or the multipart `query` part.

@@ -2,14 +2,19 @@
 //! application layer, and shape the answer. Every error leaves as
 //! `{"error": {"code": "...", "message": "..."}}` with the matching status.
 
+pub mod auth;
+pub mod dashboard;
 pub mod error;
+pub mod keys;
 pub mod maps;
+pub mod metrics;
 pub mod openapi;
 pub mod sessions;
 
 use crate::app::Service;
 use axum::extract::DefaultBodyLimit;
-use axum::routing::{get, post};
+use axum::middleware::from_fn_with_state;
+use axum::routing::{delete, get, post};
 use axum::Router;
 use std::sync::Arc;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
@@ -24,23 +29,37 @@ pub fn router(service: Arc<Service>) -> Router {
     let max_body = service.config.server.max_body_bytes;
     let header = axum::http::HeaderName::from_static("x-request-id");
     Router::new()
+        .route("/", get(dashboard::index))
+        .route("/index.html", get(dashboard::index))
+        .route("/assets/{*path}", get(dashboard::assets))
         .route("/livez", get(maps::livez))
         .route("/readyz", get(maps::readyz))
+        .route("/metrics", get(metrics::metrics))
         .route("/openapi.json", get(openapi::serve_json))
+        .route("/v1/keys", get(keys::list).post(keys::create))
+        .route("/v1/keys/{id}", delete(keys::revoke))
         .route("/v1/maps", get(maps::list_maps))
-        .route("/v1/maps/{map}", get(maps::get_map))
+        .route("/v1/maps/{map}", get(maps::get_map).delete(maps::delete_map))
         .route("/v1/maps/{map}/localize", post(maps::localize))
+        .route("/v1/maps/{map}/tiles", get(dashboard::tile_meta))
+        .route("/v1/maps/{map}/tiles/{z}/{x}/{y}", get(dashboard::tile))
+        .route("/v1/maps/{map}/submaps", get(dashboard::submaps))
+        .route("/v1/maps/{map}/sessions", get(sessions::list_for_map))
         .route("/v1/bev", post(maps::render_bev))
         .route("/v1/sessions", post(sessions::create))
         .route("/v1/sessions/{id}", get(sessions::info).delete(sessions::delete))
         .route("/v1/sessions/{id}/queries", post(sessions::post_queries))
         .route("/v1/sessions/{id}/density", get(sessions::density))
+        // Route layers see the matched template; the first added runs last.
+        .route_layer(from_fn_with_state(service.clone(), auth::authorize))
+        .route_layer(from_fn_with_state(service.clone(), metrics::record))
         .fallback(error::not_found_fallback)
         .method_not_allowed_fallback(error::method_not_allowed)
         .layer(DefaultBodyLimit::max(max_body))
         .layer(TraceLayer::new_for_http().make_span_with(|req: &axum::http::Request<_>| {
             let id = req.headers().get("x-request-id").and_then(|v| v.to_str().ok()).unwrap_or("-");
-            tracing::info_span!("request", method = %req.method(), uri = %req.uri(), request_id = %id)
+            tracing::info_span!("request", method = %req.method(), uri = %req.uri().path(), request_id = %id,
+                key = tracing::field::Empty)
         }))
         .layer(PropagateRequestIdLayer::new(header.clone()))
         .layer(SetRequestIdLayer::new(header, MakeRequestUuid))

@@ -5,7 +5,7 @@ use super::maps::{body_bytes, content_type, parse_json, Parts};
 use super::AppState;
 use crate::app::error::ErrorKind;
 use crate::app::localize::{north_up_bev, Heading};
-use crate::app::sessions::{CreateSession, OdomIn, PreparedQuery, QueryResult, SessionInfo};
+use crate::app::sessions::{CreateSession, OdomIn, PreparedQuery, QueryResult, SessionInfo, SessionSummary, TruthIn};
 use crate::bev::png::decode_class_png;
 use axum::extract::{Path, Query, Request, State};
 use axum::http::{header, HeaderMap, StatusCode};
@@ -76,6 +76,8 @@ pub struct QueryItem {
     pub format: Option<String>,
     /// Per-point label field of PCD/PLY (default from the configuration).
     pub label_field: Option<String>,
+    /// Ground truth (map CRS), for field tests and demos: stored and shown, never used to localise.
+    pub truth: Option<TruthIn>,
 }
 
 #[derive(Debug, Deserialize, ToSchema)]
@@ -137,6 +139,11 @@ pub async fn post_queries(
                 return Err(bad("bad_odometry", format!("query {i} (seq {}): {name} must be finite", q.seq)));
             }
         }
+        if let Some(t) = q.truth {
+            if !t.easting.is_finite() || !t.northing.is_finite() {
+                return Err(bad("bad_truth", format!("query {i} (seq {}): truth must be finite", q.seq)));
+            }
+        }
         let t = Instant::now();
         let bev = if let Some(cloud_part) = &q.cloud_part {
             let Some(parts) = parts.as_mut() else {
@@ -170,6 +177,7 @@ pub async fn post_queries(
             odom: crate::refine::OdomPose { x: q.odom.x, y: q.odom.y, yaw: q.odom.yaw },
             bev,
             bev_ms: t.elapsed().as_secs_f64() * 1e3,
+            truth: q.truth,
         });
     }
     let results = s.post_queries(&id, prepared).await?;
@@ -210,6 +218,28 @@ fn prepared_png_bev(
     }
     image.validate_classes().map_err(|e| bad("class_out_of_range", format!("query {i}: {e}")))?;
     Ok(north_up_bev(&image, heading, px))
+}
+
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+pub struct MapSessionsQuery {
+    /// Most sessions to list (default 50, at most 1000).
+    pub limit: Option<u32>,
+}
+
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SessionList {
+    pub sessions: Vec<SessionSummary>,
+}
+
+/// Live sessions of a map, most recently updated first (for dashboards).
+#[utoipa::path(get, path = "/v1/maps/{map}/sessions", tag = "sessions", params(("map" = String, Path), MapSessionsQuery),
+    responses((status = 200, body = SessionList), (status = 404, body = ErrorBody)))]
+pub async fn list_for_map(
+    State(s): State<AppState>,
+    Path(map): Path<String>,
+    Query(q): Query<MapSessionsQuery>,
+) -> Result<Json<SessionList>, ApiError> {
+    Ok(Json(SessionList { sessions: s.map_sessions(&map, q.limit.unwrap_or(50)).await? }))
 }
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]

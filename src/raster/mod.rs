@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 pub mod geotiff;
 pub mod png;
 pub mod synthetic;
+pub mod tiles;
 
 /// North-up affine georeference: the outer corner of the top-left pixel and the pixel size.
 /// Rotated or sheared rasters are refused at read time.

@@ -111,6 +111,27 @@ pub struct QueryRow {
     pub result: String,
 }
 
+/// An API key as stored: never its secret, only the secret's SHA-256.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ApiKeyRecord {
+    pub id: String,
+    pub name: String,
+    /// Comma-separated scopes (see `crate::auth::parse_scopes`).
+    pub scopes: String,
+    pub secret_sha256: String,
+    pub created_at_ms: i64,
+    pub revoked_at_ms: Option<i64>,
+}
+
+/// One PNG tile of a map's display pyramid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapTile {
+    pub z: u8,
+    pub x: u32,
+    pub y: u32,
+    pub png: Vec<u8>,
+}
+
 /// The update run inside the session's locked transaction: it gets the session and the stored
 /// results of the batch's sequence numbers (`None` where not applied yet), may change the session
 /// and returns the new query rows. An `Err` rolls everything back.
@@ -127,10 +148,19 @@ pub trait Store: Send + Sync + 'static {
     fn backend(&self) -> &'static str;
     async fn migrate(&self) -> StorageResult<()>;
     async fn ping(&self) -> StorageResult<()>;
-    /// Writes a map and all its submaps in one transaction. With `replace`, an existing map of
-    /// the same name is deleted in that transaction; without, it is a conflict.
-    async fn insert_map(&self, map: &NewMap, submaps: &MapSubmaps, replace: bool)
-        -> StorageResult<MapRecord>;
+    /// Writes a map, all its submaps and its display tiles in one transaction. With `replace`,
+    /// an existing map of the same name is deleted in that transaction; without, it is a conflict.
+    async fn insert_map(
+        &self,
+        map: &NewMap,
+        submaps: &MapSubmaps,
+        tiles: &[MapTile],
+        replace: bool,
+    ) -> StorageResult<MapRecord>;
+    /// The PNG of tile `(z, x, y)` of map `map_id`.
+    async fn get_tile(&self, map_id: i64, z: u8, x: u32, y: u32) -> StorageResult<Option<Vec<u8>>>;
+    /// How many tiles map `map_id` has (0 for a map imported before tiles existed).
+    async fn tile_count(&self, map_id: i64) -> StorageResult<u64>;
     async fn list_maps(&self) -> StorageResult<Vec<MapRecord>>;
     async fn get_map(&self, name: &str) -> StorageResult<Option<MapRecord>>;
     async fn load_submaps(&self, map: &MapRecord) -> StorageResult<MapSubmaps>;
@@ -153,6 +183,16 @@ pub trait Store: Send + Sync + 'static {
     ) -> StorageResult<SessionRecord>;
     /// Deletes sessions not updated since `before_ms`; returns how many.
     async fn expire_sessions(&self, before_ms: i64) -> StorageResult<u64>;
+    /// `(map name, sessions updated since since_ms)` for every map with such sessions.
+    async fn count_sessions_since(&self, since_ms: i64) -> StorageResult<Vec<(String, u64)>>;
+
+    /// A new key; an id or hash already present is a conflict.
+    async fn create_key(&self, key: &ApiKeyRecord) -> StorageResult<()>;
+    /// Every key, revoked ones included, oldest first.
+    async fn list_keys(&self) -> StorageResult<Vec<ApiKeyRecord>>;
+    async fn key_by_hash(&self, secret_sha256: &str) -> StorageResult<Option<ApiKeyRecord>>;
+    /// Marks the key revoked (keeping the first revocation time); `false` if no such key.
+    async fn revoke_key(&self, id: &str, at_ms: i64) -> StorageResult<bool>;
 }
 
 pub type DynStore = Arc<dyn Store>;

@@ -140,7 +140,13 @@ macro_rules! impl_store {
                 Ok(())
             }
 
-            async fn insert_map(&self, map: &NewMap, submaps: &MapSubmaps, replace: bool) -> StorageResult<MapRecord> {
+            async fn insert_map(
+                &self,
+                map: &NewMap,
+                submaps: &MapSubmaps,
+                tiles: &[MapTile],
+                replace: bool,
+            ) -> StorageResult<MapRecord> {
                 let dim = submaps.descriptors.dim;
                 if submaps.centres.len() != submaps.descriptors.len() || dim != map.descriptor_dim {
                     return Err(StorageError::Corrupt(format!(
@@ -163,6 +169,7 @@ macro_rules! impl_store {
                         )));
                     }
                     sqlx::query("DELETE FROM submaps WHERE map_id = $1").bind(id).execute(&mut *tx).await?;
+                    sqlx::query("DELETE FROM map_tiles WHERE map_id = $1").bind(id).execute(&mut *tx).await?;
                     sqlx::query("DELETE FROM maps WHERE id = $1").bind(id).execute(&mut *tx).await?;
                 }
                 let created = now_ms();
@@ -200,6 +207,18 @@ macro_rules! impl_store {
                             .push_bind(c.e)
                             .push_bind(c.n)
                             .push_bind(encode_descriptor(submaps.descriptors.row(i)));
+                    });
+                    qb.build().execute(&mut *tx).await?;
+                }
+                // Tiles are up to ~50 KB each: small batches keep statements modest.
+                for chunk in tiles.chunks(64) {
+                    let mut qb = sqlx::QueryBuilder::<$db>::new("INSERT INTO map_tiles (map_id, z, x, y, png) ");
+                    qb.push_values(chunk, |mut b, t| {
+                        b.push_bind(id)
+                            .push_bind(t.z as i32)
+                            .push_bind(t.x as i32)
+                            .push_bind(t.y as i32)
+                            .push_bind(&t.png);
                     });
                     qb.build().execute(&mut *tx).await?;
                 }
@@ -272,6 +291,7 @@ macro_rules! impl_store {
                     .await?;
                 let Some(id) = id else { return Ok(false) };
                 sqlx::query("DELETE FROM submaps WHERE map_id = $1").bind(id).execute(&mut *tx).await?;
+                sqlx::query("DELETE FROM map_tiles WHERE map_id = $1").bind(id).execute(&mut *tx).await?;
                 sqlx::query("DELETE FROM maps WHERE id = $1").bind(id).execute(&mut *tx).await?;
                 tx.commit().await?;
                 Ok(true)
@@ -408,8 +428,108 @@ macro_rules! impl_store {
                 tx.commit().await?;
                 Ok(n.rows_affected())
             }
+
+            async fn count_sessions_since(&self, since_ms: i64) -> StorageResult<Vec<(String, u64)>> {
+                let rows = sqlx::query(
+                    "SELECT map_name, COUNT(*) AS n FROM sessions WHERE updated_at_ms >= $1 \
+                     GROUP BY map_name ORDER BY map_name",
+                )
+                .bind(since_ms)
+                .fetch_all(&self.pool)
+                .await?;
+                rows.iter()
+                    .map(|r| Ok((r.try_get("map_name")?, r.try_get::<i64, _>("n")? as u64)))
+                    .collect()
+            }
+
+            async fn get_tile(&self, map_id: i64, z: u8, x: u32, y: u32) -> StorageResult<Option<Vec<u8>>> {
+                Ok(sqlx::query_scalar(
+                    "SELECT png FROM map_tiles WHERE map_id = $1 AND z = $2 AND x = $3 AND y = $4",
+                )
+                .bind(map_id)
+                .bind(z as i32)
+                .bind(x as i32)
+                .bind(y as i32)
+                .fetch_optional(&self.pool)
+                .await?)
+            }
+
+            async fn tile_count(&self, map_id: i64) -> StorageResult<u64> {
+                let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM map_tiles WHERE map_id = $1")
+                    .bind(map_id)
+                    .fetch_one(&self.pool)
+                    .await?;
+                Ok(n as u64)
+            }
+
+            async fn create_key(&self, k: &ApiKeyRecord) -> StorageResult<()> {
+                let r = sqlx::query(
+                    "INSERT INTO api_keys (id, name, scopes, secret_sha256, created_at_ms, revoked_at_ms) \
+                     VALUES ($1, $2, $3, $4, $5, $6)",
+                )
+                .bind(&k.id)
+                .bind(&k.name)
+                .bind(&k.scopes)
+                .bind(&k.secret_sha256)
+                .bind(k.created_at_ms)
+                .bind(k.revoked_at_ms)
+                .execute(&self.pool)
+                .await;
+                match r {
+                    Ok(_) => Ok(()),
+                    Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
+                        Err(StorageError::Conflict(format!("key {:?} exists", k.id)))
+                    }
+                    Err(e) => Err(e.into()),
+                }
+            }
+
+            async fn list_keys(&self) -> StorageResult<Vec<ApiKeyRecord>> {
+                let rows = sqlx::query(&format!("SELECT {KEY_COLUMNS} FROM api_keys ORDER BY created_at_ms, id"))
+                    .fetch_all(&self.pool)
+                    .await?;
+                rows.iter().map(key_from_row).collect()
+            }
+
+            async fn key_by_hash(&self, secret_sha256: &str) -> StorageResult<Option<ApiKeyRecord>> {
+                let row = sqlx::query(&format!("SELECT {KEY_COLUMNS} FROM api_keys WHERE secret_sha256 = $1"))
+                    .bind(secret_sha256)
+                    .fetch_optional(&self.pool)
+                    .await?;
+                row.as_ref().map(key_from_row).transpose()
+            }
+
+            async fn revoke_key(&self, id: &str, at_ms: i64) -> StorageResult<bool> {
+                let n = sqlx::query(
+                    "UPDATE api_keys SET revoked_at_ms = COALESCE(revoked_at_ms, $1) WHERE id = $2",
+                )
+                .bind(at_ms)
+                .bind(id)
+                .execute(&self.pool)
+                .await?;
+                Ok(n.rows_affected() > 0)
+            }
         }
     };
+}
+
+const KEY_COLUMNS: &str = "id, name, scopes, secret_sha256, created_at_ms, revoked_at_ms";
+
+fn key_from_row<R: Row>(row: &R) -> StorageResult<ApiKeyRecord>
+where
+    for<'a> &'a str: sqlx::ColumnIndex<R>,
+    for<'a> i64: sqlx::Decode<'a, R::Database> + sqlx::Type<R::Database>,
+    for<'a> String: sqlx::Decode<'a, R::Database> + sqlx::Type<R::Database>,
+    for<'a> Option<i64>: sqlx::Decode<'a, R::Database> + sqlx::Type<R::Database>,
+{
+    Ok(ApiKeyRecord {
+        id: row.try_get("id")?,
+        name: row.try_get("name")?,
+        scopes: row.try_get("scopes")?,
+        secret_sha256: row.try_get("secret_sha256")?,
+        created_at_ms: row.try_get("created_at_ms")?,
+        revoked_at_ms: row.try_get("revoked_at_ms")?,
+    })
 }
 
 // SQLite: BEGIN IMMEDIATE takes the database write lock up front (a deferred transaction that

@@ -82,10 +82,39 @@ fn rand_suffix() -> String {
     format!("{t:x}{}", N.fetch_add(1, Ordering::Relaxed))
 }
 
-/// The real `l2rsi serve` process on port 0, killed on drop.
+/// Creates an API key with `l2rsi key create` against the config's database; returns its secret.
+pub fn create_key(config_file: &Path, scopes: &str) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_l2rsi"))
+        .arg("--config")
+        .arg(config_file)
+        .args(["key", "create", "--name", "test", "--scope", scopes])
+        .env("L2RSI_LOG", "warn")
+        .output()
+        .expect("run l2rsi key create");
+    assert!(out.status.success(), "key create failed: {}", String::from_utf8_lossy(&out.stderr));
+    let secret = String::from_utf8(out.stdout).unwrap().trim().to_string();
+    assert!(secret.starts_with("l2rsi_"), "{secret}");
+    secret
+}
+
+/// A client that sends `key` as its bearer token on every request.
+pub fn client_with_key(key: &str) -> reqwest::Client {
+    client_builder_with_key(key).build().unwrap()
+}
+
+pub fn client_builder_with_key(key: &str) -> reqwest::ClientBuilder {
+    let mut headers = reqwest::header::HeaderMap::new();
+    headers.insert(reqwest::header::AUTHORIZATION, format!("Bearer {key}").parse().unwrap());
+    reqwest::Client::builder().default_headers(headers)
+}
+
+/// The real `l2rsi serve` process on port 0, killed on drop. It holds an API key with every
+/// scope (`client()` sends it).
 pub struct Server {
     pub child: Child,
     pub base: String,
+    pub key: String,
+    pub config_file: PathBuf,
 }
 
 impl Server {
@@ -93,6 +122,7 @@ impl Server {
         let addr_file = dir.join(format!("addr-{}", rand_suffix()));
         let config_file = dir.join(format!("config-{}.toml", rand_suffix()));
         std::fs::write(&config_file, toml::to_string(config).unwrap()).unwrap();
+        let key = create_key(&config_file, "admin,query,read");
         let child = Command::new(env!("CARGO_BIN_EXE_l2rsi"))
             .args([
                 "--config",
@@ -107,7 +137,7 @@ impl Server {
             .spawn()
             .expect("spawn l2rsi serve");
         let deadline = Instant::now() + Duration::from_secs(120);
-        let mut server = Self { child, base: String::new() };
+        let mut server = Self { child, base: String::new(), key, config_file };
         loop {
             if let Ok(addr) = std::fs::read_to_string(&addr_file) {
                 if !addr.is_empty() {
@@ -125,6 +155,11 @@ impl Server {
 
     pub fn url(&self, path: &str) -> String {
         format!("{}{}", self.base, path)
+    }
+
+    /// A client sending this server's all-scope key.
+    pub fn client(&self) -> reqwest::Client {
+        client_with_key(&self.key)
     }
 }
 

@@ -1,0 +1,99 @@
+//! The dashboard: its static files (`web/`, built into the binary, so it works on a closed
+//! network) and the read routes of its map page (tiles, submap centres).
+
+use super::error::{ApiError, ErrorBody};
+use super::AppState;
+use crate::app::error::ErrorKind;
+use crate::app::tiles::{SubmapList, TileMeta};
+use crate::raster::Bounds;
+use axum::extract::{Path, Query, State};
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use include_dir::{include_dir, Dir};
+use serde::Deserialize;
+
+static WEB: Dir<'static> = include_dir!("$CARGO_MANIFEST_DIR/web");
+
+fn content_type(path: &str) -> &'static str {
+    match path.rsplit_once('.').map(|(_, ext)| ext) {
+        Some("html") => "text/html; charset=utf-8",
+        Some("js") => "text/javascript; charset=utf-8",
+        Some("css") => "text/css; charset=utf-8",
+        Some("png") => "image/png",
+        Some("svg") => "image/svg+xml",
+        Some("json") => "application/json",
+        _ => "text/plain; charset=utf-8",
+    }
+}
+
+fn asset(path: &str) -> Response {
+    match WEB.get_file(path) {
+        Some(f) => (
+            // Revalidate every time: the files change with the binary and are small.
+            [(header::CONTENT_TYPE, content_type(path)), (header::CACHE_CONTROL, "no-cache")],
+            f.contents(),
+        )
+            .into_response(),
+        None => ApiError::new(ErrorKind::NotFound, "asset_not_found", format!("no dashboard file {path:?}"))
+            .into_response(),
+    }
+}
+
+/// The dashboard's page.
+pub async fn index() -> Response {
+    asset("index.html")
+}
+
+/// Its scripts, styles and images.
+pub async fn assets(Path(path): Path<String>) -> Response {
+    if path.split('/').any(|p| p == ".." || p.is_empty()) {
+        return ApiError::new(ErrorKind::NotFound, "asset_not_found", "no such dashboard file").into_response();
+    }
+    asset(&path)
+}
+
+/// How the map's semantic raster is tiled, and the class colours.
+#[utoipa::path(get, path = "/v1/maps/{map}/tiles", tag = "maps", params(("map" = String, Path)),
+    responses((status = 200, body = TileMeta), (status = 404, body = ErrorBody)))]
+pub async fn tile_meta(State(s): State<AppState>, Path(map): Path<String>) -> Result<Json<TileMeta>, ApiError> {
+    Ok(Json(s.tile_meta(&map).await?))
+}
+
+/// One 256 px palette PNG tile of the map's semantic raster (unknown is transparent); `y` may
+/// carry a `.png` suffix.
+#[utoipa::path(get, path = "/v1/maps/{map}/tiles/{z}/{x}/{y}", tag = "maps",
+    params(("map" = String, Path), ("z" = u8, Path), ("x" = u32, Path), ("y" = String, Path)),
+    responses((status = 200, content_type = "image/png", body = Vec<u8>), (status = 404, body = ErrorBody)))]
+pub async fn tile(
+    State(s): State<AppState>,
+    Path((map, z, x, y)): Path<(String, String, String, String)>,
+) -> Result<Response, ApiError> {
+    let bad = || ApiError::new(ErrorKind::NotFound, "tile_not_found", format!("no tile {z}/{x}/{y}"));
+    let z: u8 = z.parse().map_err(|_| bad())?;
+    let x: u32 = x.parse().map_err(|_| bad())?;
+    let y: u32 = y.strip_suffix(".png").unwrap_or(&y).parse().map_err(|_| bad())?;
+    let png = s.tile(&map, z, x, y).await?;
+    Ok(([(header::CONTENT_TYPE, "image/png"), (header::CACHE_CONTROL, "private, max-age=300")], png).into_response())
+}
+
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+pub struct SubmapsQuery {
+    /// `min_e,min_n,max_e,max_n` in the map CRS (required).
+    pub bbox: String,
+    /// Most centres to return (default 5000, at most 50000).
+    pub limit: Option<usize>,
+}
+
+/// Submap centres within a box, for the map page's overlay.
+#[utoipa::path(get, path = "/v1/maps/{map}/submaps", tag = "maps", params(("map" = String, Path), SubmapsQuery),
+    responses((status = 200, body = SubmapList), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody)))]
+pub async fn submaps(
+    State(s): State<AppState>,
+    Path(map): Path<String>,
+    Query(q): Query<SubmapsQuery>,
+) -> Result<Json<SubmapList>, ApiError> {
+    let b = Bounds::parse_csv(&q.bbox).map_err(|e| ApiError::new(ErrorKind::Unprocessable, "bad_bbox", e))?;
+    let limit = q.limit.unwrap_or(5000).clamp(1, 50_000);
+    Ok(Json(s.submaps_in(&map, [b.min_e, b.min_n, b.max_e, b.max_n], limit).await?))
+}

@@ -1,0 +1,56 @@
+//! `/metrics` (Prometheus text format) and the layer that counts and times every request by
+//! its route template.
+
+use super::AppState;
+use axum::extract::{MatchedPath, Request, State};
+use axum::http::header;
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use std::time::Instant;
+
+/// Records method, route template and status of each routed request (404s of unknown paths
+/// are counted under the route `unmatched`, so raw paths never become labels).
+pub async fn record(State(s): State<AppState>, req: Request, next: Next) -> Response {
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|m| m.as_str().to_owned())
+        .unwrap_or_else(|| "unmatched".to_owned());
+    let method = req.method().as_str().to_owned();
+    let t = Instant::now();
+    let response = next.run(req).await;
+    let m = &s.metrics;
+    m.http_duration.with_label_values(&[&method, &route]).observe(t.elapsed().as_secs_f64());
+    m.http_requests.with_label_values(&[&method, &route, response.status().as_str()]).inc();
+    response
+}
+
+/// Prometheus metrics: request counts and latencies, stage latencies, active sessions and
+/// submaps per map (read from the database at scrape time, so every replica reports the same),
+/// build info.
+#[utoipa::path(get, path = "/metrics", tag = "metrics",
+    responses((status = 200, content_type = "text/plain", body = String)))]
+pub async fn metrics(State(s): State<AppState>) -> Response {
+    let m = &s.metrics;
+    match s.store.list_maps().await {
+        Ok(maps) => {
+            m.map_submaps.reset();
+            for map in maps {
+                m.map_submaps.with_label_values(&[&map.name]).set(map.submap_count as i64);
+            }
+        }
+        Err(e) => tracing::warn!(error = %e, "metrics: cannot list maps"),
+    }
+    let idle_ms = (s.config.sessions.idle_timeout_s as i64).saturating_mul(1000);
+    match s.store.count_sessions_since(crate::storage::now_ms() - idle_ms).await {
+        Ok(counts) => {
+            m.sessions_active.reset();
+            for (map, n) in counts {
+                m.sessions_active.with_label_values(&[&map]).set(n as i64);
+            }
+        }
+        Err(e) => tracing::warn!(error = %e, "metrics: cannot count sessions"),
+    }
+    m.maps_loaded.set(s.maps.loaded_count() as i64);
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], m.render()).into_response()
+}

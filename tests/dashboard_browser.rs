@@ -1,0 +1,225 @@
+//! The dashboard end to end in a real browser: headless Chromium (Debian's `chromium`, driven by
+//! `chromedriver` over WebDriver) opens the map page of the OpenStreetMap world of central
+//! Munich, then the sessions page while `l2rsi replay` drives a ray-cast LiDAR drive through the
+//! HTTP API, and must see the estimate move onto the truth, live, without reloading.
+//! Screenshots go to `target/browser-artifacts/` (CI keeps them).
+//!
+//! Skipped (loudly) without chromium/chromedriver unless `L2RSI_TEST_BROWSER=require` (CI).
+
+mod common;
+
+use fantoccini::{Client, ClientBuilder};
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn l2rsi(config_file: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_l2rsi"));
+    c.arg("--config").arg(config_file).env("L2RSI_LOG", "warn");
+    c
+}
+
+fn run(mut c: Command) {
+    let out = c.output().expect("run l2rsi");
+    assert!(out.status.success(), "{:?} failed: {}", c, String::from_utf8_lossy(&out.stderr));
+}
+
+fn artifacts_dir() -> PathBuf {
+    let dir = std::env::var_os("L2RSI_ARTIFACTS_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| common::root().join("target/browser-artifacts"));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+struct Driver(std::process::Child);
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+async fn browser() -> Option<(Driver, Client)> {
+    let required = std::env::var("L2RSI_TEST_BROWSER").is_ok_and(|v| v == "require");
+    let (chromium, chromedriver) = ("/usr/bin/chromium", "/usr/bin/chromedriver");
+    if !Path::new(chromium).exists() || !Path::new(chromedriver).exists() {
+        assert!(!required, "L2RSI_TEST_BROWSER=require but {chromium} or {chromedriver} is missing");
+        eprintln!("SKIPPED (browser): install Debian's chromium and chromium-driver (.ci/run does)");
+        return None;
+    }
+    let port = free_port();
+    let child = Command::new(chromedriver)
+        .arg(format!("--port={port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start chromedriver");
+    let driver = Driver(child);
+    let caps: serde_json::Map<String, Value> = serde_json::from_value(json!({
+        "goog:chromeOptions": {
+            "binary": chromium,
+            "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                     "--window-size=1280,800", "--force-device-scale-factor=1"]
+        }
+    }))
+    .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+        match ClientBuilder::new(connector).capabilities(caps.clone()).connect(&format!("http://127.0.0.1:{port}")).await {
+            Ok(c) => return Some((driver, c)),
+            Err(e) if Instant::now() < deadline => {
+                let _ = e;
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+            Err(e) => panic!("cannot start a WebDriver session: {e}"),
+        }
+    }
+}
+
+async fn js(c: &Client, script: &str) -> Value {
+    c.execute(script, vec![]).await.unwrap_or_else(|e| panic!("{script}: {e}"))
+}
+
+/// Polls `script` until it returns a truthy value.
+async fn wait_for(c: &Client, script: &str, timeout: Duration) -> Value {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let v = js(c, script).await;
+        if !(v.is_null() || v == json!(false) || v == json!(0) || v == json!("")) {
+            return v;
+        }
+        if Instant::now() > deadline {
+            let body = js(c, "return document.body.innerText.slice(0, 2000)").await;
+            panic!("timed out waiting for `{script}`; page says: {body}");
+        }
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+}
+
+async fn screenshot(c: &Client, name: &str) -> PathBuf {
+    let png = c.screenshot().await.unwrap();
+    let path = artifacts_dir().join(name);
+    std::fs::write(&path, png).unwrap();
+    eprintln!("screenshot: {}", path.display());
+    path
+}
+
+/// A script returning `#session-status`'s data attributes when `cond` (over `d`, the dataset) holds.
+fn status_when(cond: &str) -> String {
+    format!(
+        "const s = document.getElementById('session-status'); if (!s) return null; const d = s.dataset; \
+         return ({cond}) ? Object.assign({{}}, d) : null;"
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_shows_a_replayed_drive_converge_onto_the_truth() {
+    let osm = common::root().join("../shared/data/osm/munchen-2020.osm.pbf");
+    if !osm.exists() {
+        eprintln!("SKIPPED: {} is missing (the shared data folder sits beside the repository)", osm.display());
+        return;
+    }
+    let Some((_driver, browser)) = browser().await else { return };
+    let started = Instant::now();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let db = common::TestDb::sqlite(d);
+    let mut config = common::test_config(d, &db.url);
+    config.encoder.model = common::root().join("models/l2rsi-cnn-v2.onnx");
+    let config_file = d.join("config.toml");
+    std::fs::write(&config_file, toml::to_string(&config).unwrap()).unwrap();
+    let mut c = l2rsi(&config_file);
+    c.args(["sim", "world", "--osm"]).arg(&osm).arg("--out-dir").arg(d.join("world"));
+    run(c);
+    let mut c = l2rsi(&config_file);
+    c.args(["sim", "drive", "--world"]).arg(d.join("world/world_drive.json"));
+    c.arg("--out-dir").arg(d.join("drive")).args(["--length-m", "500", "--seed", "11"]);
+    run(c);
+    let mut c = l2rsi(&config_file);
+    c.args(["map", "import"]).arg(d.join("world/satellite.tif")).args(["--name", "munich"]);
+    run(c);
+    eprintln!("world, drive and import: {:.1} s", started.elapsed().as_secs_f64());
+    let server = common::Server::start(&config, d);
+    let read_key = common::create_key(&server.config_file, "read");
+    let query_key = common::create_key(&server.config_file, "query");
+    let browser_started = Instant::now();
+
+    // The map page: tiles through the bearer key, a coordinate read-out in UTM and lon/lat.
+    browser.goto(&server.url(&format!("/#/map/munich?key={read_key}"))).await.unwrap();
+    wait_for(&browser, "return parseInt(document.body.dataset.tilesLoaded) >= 4", Duration::from_secs(60)).await;
+    let url = browser.current_url().await.unwrap();
+    assert!(!url.as_str().contains(&read_key), "the key stays in the address bar: {url}");
+    let info: Value = server.client().get(server.url("/v1/maps/munich")).send().await.unwrap().json().await.unwrap();
+    let (e, n) = (
+        (info["bounds"]["min_e"].as_f64().unwrap() + info["bounds"]["max_e"].as_f64().unwrap()) / 2.0,
+        (info["bounds"]["min_n"].as_f64().unwrap() + info["bounds"]["max_n"].as_f64().unwrap()) / 2.0,
+    );
+    let shown = js(&browser, &format!("return window.l2rsi.showCoords({e}, {n})")).await;
+    let (lon, lat) = l2rsi::geo::UtmCrs::from_epsg(32632).unwrap().to_lon_lat(e, n).unwrap();
+    assert!((shown["lon"].as_f64().unwrap() - lon).abs() < 1e-6, "{shown} vs {lon}");
+    assert!((shown["lat"].as_f64().unwrap() - lat).abs() < 1e-6, "{shown} vs {lat}");
+    let readout = js(&browser, "return document.getElementById('coords').textContent").await;
+    assert!(readout.as_str().unwrap().contains("EPSG:32632"), "{readout}");
+    // Submap centres on demand, after zooming in.
+    js(&browser, &format!("window.l2rsi.map.setView(window.l2rsi.toLatLng({e}, {n}), window.l2rsi.map.getMaxZoom() - 3); return true")).await;
+    js(&browser, "document.getElementById('submaps-toggle').click(); return true").await;
+    wait_for(&browser, "return document.querySelectorAll('.leaflet-overlay-pane path, .leaflet-overlay-pane canvas').length", Duration::from_secs(20)).await;
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    screenshot(&browser, "dashboard-map.png").await;
+
+    // The sessions page, following the newest session, opened before the drive starts.
+    browser.goto(&server.url("/#/sessions/munich")).await.unwrap();
+    js(&browser, "window.__notReloaded = true; return true").await;
+    let replay = l2rsi::replay::ReplayArgs {
+        drive: d.join("drive"),
+        server: server.base.clone(),
+        map: "munich".into(),
+        key: query_key,
+        refiner: "stpe".into(),
+        rate_hz: 6.0,
+        batch: 1,
+        limit: None,
+        no_truth: false,
+    };
+    let replay = tokio::spawn(async move { l2rsi::replay::run(&replay, |_| {}).await });
+    // Early: the dashboard picks the session up and shows an estimate, not yet trusted.
+    let early = wait_for(&browser, &status_when("d.session && parseInt(d.updates) >= 3"), Duration::from_secs(60)).await;
+    screenshot(&browser, "dashboard-session-early.png").await;
+    eprintln!("early: {early}");
+    let early_seq: u64 = early["seq"].as_str().unwrap().parse().unwrap();
+    // Then: trusted, and within 30 m of the truth.
+    let converged = wait_for(
+        &browser,
+        &status_when(&format!(
+            "d.trusted === 'true' && d.errorM !== '' && parseFloat(d.errorM) <= 30 && parseInt(d.seq) >= {}",
+            early_seq + 10
+        )),
+        Duration::from_secs(120),
+    )
+    .await;
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    screenshot(&browser, "dashboard-session-converged.png").await;
+    eprintln!("converged: {converged}");
+    let summary = replay.await.unwrap().expect("replay");
+    let last = js(&browser, &status_when("true")).await;
+    eprintln!("last: {last}; replay: {summary:?}");
+    assert_eq!(js(&browser, "return window.__notReloaded === true").await, json!(true), "the page reloaded");
+    assert_eq!(converged["session"].as_str(), Some(summary.session.as_str()));
+    let updates: u64 = last["updates"].as_str().unwrap().parse().unwrap();
+    assert!(updates >= 20, "{updates} live updates");
+    // The overlays are drawn: the density image and the 2σ ellipse / track paths.
+    assert!(js(&browser, "return document.querySelectorAll('img.l2rsi-density').length").await.as_u64() >= Some(1));
+    assert_eq!(js(&browser, "return document.getElementById('trust-badge').textContent.trim()").await, json!("TRUSTED"));
+    // The replay's own figure: the estimate holds the truth after the first 100 m.
+    assert!(summary.within_30m_after_100m.unwrap() >= 0.6, "{summary:?}");
+    eprintln!("browser part: {:.1} s", browser_started.elapsed().as_secs_f64());
+    browser.close().await.unwrap();
+}
