@@ -19,6 +19,22 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Health'
+  /metrics:
+    get:
+      tags:
+      - metrics
+      summary: |-
+        Prometheus metrics: request counts and latencies, stage latencies, active sessions and
+        submaps per map (read from the database at scrape time, so every replica reports the same),
+        build info.
+      operationId: metrics
+      responses:
+        '200':
+          description: ''
+          content:
+            text/plain:
+              schema:
+                type: string
   /readyz:
     get:
       tags:
@@ -78,6 +94,106 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+  /v1/keys:
+    get:
+      tags:
+      - keys
+      summary: Every key, revoked ones included (never a secret).
+      operationId: list
+      responses:
+        '200':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/KeyList'
+        '401':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+      security:
+      - bearer: []
+    post:
+      tags:
+      - keys
+      summary: A new key; its secret is in this answer only.
+      operationId: create
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/CreateKey'
+        required: true
+      responses:
+        '201':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/CreatedKey'
+        '401':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '422':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+      security:
+      - bearer: []
+  /v1/keys/{id}:
+    delete:
+      tags:
+      - keys
+      summary: Revokes a key at once on every replica (each request reads the key's row).
+      operationId: revoke
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+      responses:
+        '204':
+          description: ''
+        '401':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '404':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+      security:
+      - bearer: []
   /v1/maps:
     get:
       tags:
@@ -109,6 +225,27 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/MapInfo'
+        '404':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+    delete:
+      tags:
+      - maps
+      summary: 'Deletes a map with its submaps and tiles (admin). Its sessions end: their next query is a 404.'
+      operationId: delete_map
+      parameters:
+      - name: map
+        in: path
+        description: map name
+        required: true
+        schema:
+          type: string
+      responses:
+        '204':
+          description: ''
         '404':
           description: ''
           content:
@@ -178,6 +315,162 @@ paths:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
         '422':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+  /v1/maps/{map}/sessions:
+    get:
+      tags:
+      - sessions
+      summary: Live sessions of a map, most recently updated first (for dashboards).
+      operationId: list_for_map
+      parameters:
+      - name: map
+        in: path
+        required: true
+        schema:
+          type: string
+      - name: limit
+        in: query
+        description: Most sessions to list (default 50, at most 1000).
+        required: false
+        schema:
+          type:
+          - integer
+          - 'null'
+          format: int32
+          minimum: 0
+      responses:
+        '200':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/SessionList'
+        '404':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+  /v1/maps/{map}/submaps:
+    get:
+      tags:
+      - maps
+      summary: Submap centres within a box, for the map page's overlay.
+      operationId: submaps
+      parameters:
+      - name: map
+        in: path
+        required: true
+        schema:
+          type: string
+      - name: bbox
+        in: query
+        description: '`min_e,min_n,max_e,max_n` in the map CRS (required).'
+        required: true
+        schema:
+          type: string
+      - name: limit
+        in: query
+        description: Most centres to return (default 5000, at most 50000).
+        required: false
+        schema:
+          type:
+          - integer
+          - 'null'
+          minimum: 0
+      responses:
+        '200':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/SubmapList'
+        '404':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '422':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+  /v1/maps/{map}/tiles:
+    get:
+      tags:
+      - maps
+      summary: How the map's semantic raster is tiled, and the class colours.
+      operationId: tile_meta
+      parameters:
+      - name: map
+        in: path
+        required: true
+        schema:
+          type: string
+      responses:
+        '200':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/TileMeta'
+        '404':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+  /v1/maps/{map}/tiles/{z}/{x}/{y}:
+    get:
+      tags:
+      - maps
+      summary: |-
+        One 256 px palette PNG tile of the map's semantic raster (unknown is transparent); `y` may
+        carry a `.png` suffix.
+      operationId: tile
+      parameters:
+      - name: map
+        in: path
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        required: true
+        schema:
+          type: string
+      responses:
+        '200':
+          description: ''
+          content:
+            image/png:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '404':
           description: ''
           content:
             application/json:
@@ -423,6 +716,22 @@ components:
         west:
           type: number
           format: double
+    ClassColour:
+      type: object
+      required:
+      - index
+      - name
+      - color
+      properties:
+        color:
+          type: string
+          description: '`#rrggbb`.'
+        index:
+          type: integer
+          format: int32
+          minimum: 0
+        name:
+          type: string
     CloudParams:
       type: object
       description: Point-cloud options of a multipart localisation or BEV request (`query` part).
@@ -462,6 +771,21 @@ components:
           - 'null'
           format: double
       additionalProperties: false
+    CreateKey:
+      type: object
+      description: Body of `POST /v1/keys`.
+      required:
+      - name
+      - scopes
+      properties:
+        name:
+          type: string
+          description: Who or what uses the key, e.g. `fleet-backend-eu`.
+        scopes:
+          type: array
+          items:
+            $ref: '#/components/schemas/Scope'
+      additionalProperties: false
     CreateSession:
       type: object
       description: Body of `POST /v1/sessions`.
@@ -482,6 +806,18 @@ components:
           - 'null'
           description: '`stpe` (default), `pf` or `none`.'
       additionalProperties: false
+    CreatedKey:
+      type: object
+      description: 'A new key: the secret appears here once and is stored only as its SHA-256.'
+      required:
+      - key
+      - secret
+      properties:
+        key:
+          $ref: '#/components/schemas/KeyInfo'
+        secret:
+          type: string
+          description: 'Send as `Authorization: Bearer <secret>`.'
     DensityGrid:
       type: object
       required:
@@ -583,6 +919,40 @@ components:
       properties:
         status:
           type: string
+    KeyInfo:
+      type: object
+      description: 'A key as listed: never its secret.'
+      required:
+      - id
+      - name
+      - scopes
+      - created_at_ms
+      properties:
+        created_at_ms:
+          type: integer
+          format: int64
+        id:
+          type: string
+        name:
+          type: string
+        revoked_at_ms:
+          type:
+          - integer
+          - 'null'
+          format: int64
+        scopes:
+          type: array
+          items:
+            $ref: '#/components/schemas/Scope'
+    KeyList:
+      type: object
+      required:
+      - keys
+      properties:
+        keys:
+          type: array
+          items:
+            $ref: '#/components/schemas/KeyInfo'
     LocalizeJson:
       type: object
       description: 'JSON form of a localisation: the BEV as a base64 class-index PNG plus the parameters.'
@@ -845,6 +1215,11 @@ components:
           - 'null'
           format: double
           description: Seconds (any epoch), echoed back.
+        truth:
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/TruthIn'
+            description: 'Ground truth (map CRS), for field tests and demos: stored and shown, never used to localise.'
         yaw:
           type:
           - number
@@ -867,6 +1242,12 @@ components:
       - particles
       - timings
       properties:
+        error_m:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Distance from the estimate to the truth (m), when both exist.
         estimate:
           oneOf:
           - type: 'null'
@@ -916,6 +1297,11 @@ components:
         trusted:
           type: boolean
           description: False while the estimate cannot be trusted yet (too few queries in the window, or no clear winner).
+        truth:
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/TruthIn'
+            description: The ground truth sent with the query, if any.
         used_queries:
           type: integer
           minimum: 0
@@ -1050,6 +1436,13 @@ components:
           type: integer
           format: int32
           minimum: 0
+    Scope:
+      type: string
+      description: 'What a key may do. Scopes are independent: `admin` does not imply `read`.'
+      enum:
+      - admin
+      - query
+      - read
     SessionInfo:
       type: object
       description: A session as the API shows it.
@@ -1102,6 +1495,61 @@ components:
         updated_at_ms:
           type: integer
           format: int64
+    SessionList:
+      type: object
+      required:
+      - sessions
+      properties:
+        sessions:
+          type: array
+          items:
+            $ref: '#/components/schemas/SessionSummary'
+    SessionSummary:
+      type: object
+      description: A session as the dashboard's list shows it.
+      required:
+      - id
+      - map
+      - refiner
+      - query_count
+      - created_at_ms
+      - updated_at_ms
+      - trusted
+      properties:
+        created_at_ms:
+          type: integer
+          format: int64
+        error_m:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Distance of the last estimate to the truth the vehicle sent, if it sent one.
+        estimate:
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/EstimateOut'
+        id:
+          type: string
+        last_seq:
+          type:
+          - integer
+          - 'null'
+          format: int64
+          minimum: 0
+        map:
+          type: string
+        query_count:
+          type: integer
+          format: int64
+          minimum: 0
+        refiner:
+          type: string
+        trusted:
+          type: boolean
+        updated_at_ms:
+          type: integer
+          format: int64
     StageTimings:
       type: object
       description: Per-stage wall time of one query in milliseconds.
@@ -1123,8 +1571,119 @@ components:
         search_ms:
           type: number
           format: double
+    SubmapList:
+      type: object
+      required:
+      - submaps
+      - truncated
+      properties:
+        submaps:
+          type: array
+          items:
+            $ref: '#/components/schemas/SubmapPoint'
+        truncated:
+          type: boolean
+          description: More submaps lie in the box than `limit`.
+    SubmapPoint:
+      type: object
+      required:
+      - submap
+      - easting
+      - northing
+      properties:
+        easting:
+          type: number
+          format: double
+        northing:
+          type: number
+          format: double
+        submap:
+          type: integer
+          format: int32
+          minimum: 0
+    TileMeta:
+      type: object
+      description: |-
+        Geometry of a map's tiles: zoom `max_zoom` is native (`pixel_m` m/px), each zoom below halves it;
+        tile `(z, x, y)` covers 256 px of zoom `z` from the raster's north-west corner `(min_e, max_n)`.
+      required:
+      - epsg
+      - min_e
+      - max_n
+      - pixel_m
+      - width
+      - height
+      - tile_px
+      - max_zoom
+      - tile_count
+      - classes
+      properties:
+        classes:
+          type: array
+          items:
+            $ref: '#/components/schemas/ClassColour'
+          description: Colours of the classes in the tiles (class 0 is transparent).
+        epsg:
+          type: integer
+          format: int32
+          minimum: 0
+        height:
+          type: integer
+          format: int64
+          minimum: 0
+        max_n:
+          type: number
+          format: double
+        max_zoom:
+          type: integer
+          format: int32
+          minimum: 0
+        min_e:
+          type: number
+          format: double
+        pixel_m:
+          type: number
+          format: double
+        tile_count:
+          type: integer
+          format: int64
+          minimum: 0
+        tile_px:
+          type: integer
+          minimum: 0
+        width:
+          type: integer
+          format: int64
+          minimum: 0
+    TruthIn:
+      type: object
+      description: |-
+        A ground-truth position a test vehicle may send (RTK-GNSS, a simulator): stored with the
+        answer and shown on the dashboard with the error to the estimate; never used to localise.
+      required:
+      - easting
+      - northing
+      properties:
+        easting:
+          type: number
+          format: double
+          description: Map CRS, metres.
+        northing:
+          type: number
+          format: double
+      additionalProperties: false
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+      description: An API key (`l2rsi key create`); scopes admin, query, read
+security:
+- bearer: []
 tags:
 - name: health
+- name: metrics
 - name: maps
 - name: localize
 - name: sessions
+- name: keys
+  description: API keys (scope admin)

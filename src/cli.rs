@@ -238,9 +238,13 @@ pub enum BenchCommand {
         /// World file for a PNG raster (default: beside it).
         #[arg(long)]
         world_file: Option<PathBuf>,
-        /// A running service (e.g. `http://127.0.0.1:8080`).
+        /// A running service (e.g. `http://127.0.0.1:8080`); default: one started in this
+        /// process on the configured database, without a rate limit, with a key of its own.
         #[arg(long)]
         url: Option<String>,
+        /// API key (scope query) for --url.
+        #[arg(long, env = "L2RSI_KEY", hide_env_values = true)]
+        key: Option<String>,
         #[arg(long, default_value_t = 32)]
         sessions: usize,
         /// Timed queries per session.
@@ -416,6 +420,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
                     epsg,
                     world_file,
                     url,
+                    key,
                     sessions,
                     queries,
                     refiner,
@@ -425,19 +430,28 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
                 },
         } => {
             let raster = read_raster(&raster, epsg, world_file.as_deref())?;
-            let (url, server) = match url {
-                Some(u) => (u, None),
+            let (url, key, server) = match url {
+                Some(u) => (u, key, None),
                 None => {
-                    let service = Service::open(config.clone()).await?;
+                    let mut config = config.clone();
+                    config.auth.requests_per_s = 0;
+                    let service = Service::open(config).await?;
                     service.warm_up().await?;
+                    let created = service
+                        .create_key(crate::app::keys::CreateKey {
+                            name: "bench sessions-load".into(),
+                            scopes: vec![crate::auth::Scope::Query],
+                        })
+                        .await?;
                     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
                     let addr = listener.local_addr()?;
-                    let server = tokio::spawn(crate::http::serve(listener, service));
-                    (format!("http://{addr}"), Some(server))
+                    let server = tokio::spawn(crate::http::serve(listener, service.clone()));
+                    (format!("http://{addr}"), Some(created.secret), Some((server, service, created.key.id)))
                 }
             };
             let opts = crate::bench::load::LoadOptions {
                 url,
+                key,
                 map,
                 sessions,
                 queries,
@@ -446,10 +460,12 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
                 step_m,
                 seed,
             };
-            print!("{}", crate::bench::load::run(&raster, &opts).await?);
-            if let Some(s) = server {
-                s.abort();
+            let report = crate::bench::load::run(&raster, &opts).await;
+            if let Some((server, service, key_id)) = server {
+                server.abort();
+                service.revoke_key(&key_id).await?;
             }
+            print!("{}", report?);
         }
         Command::Bench { command } => tokio::task::spawn_blocking(move || bench_command(command)).await??,
         Command::Eval(args) => crate::eval::cli::run(config, args).await?,

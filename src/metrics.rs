@@ -34,8 +34,11 @@ impl Metrics {
         )
         .expect("valid metric");
         let http_duration = HistogramVec::new(
-            HistogramOpts::new("l2rsi_http_request_duration_seconds", "HTTP request latency by route template")
-                .buckets(LATENCY_BUCKETS.to_vec()),
+            HistogramOpts::new(
+                "l2rsi_http_request_duration_seconds",
+                "HTTP request latency by route template",
+            )
+            .buckets(LATENCY_BUCKETS.to_vec()),
             &["method", "route"],
         )
         .expect("valid metric");
@@ -49,7 +52,10 @@ impl Metrics {
         )
         .expect("valid metric");
         let auth_failures = IntCounterVec::new(
-            Opts::new("l2rsi_auth_failures_total", "Refused requests by reason: missing, unknown, revoked, scope"),
+            Opts::new(
+                "l2rsi_auth_failures_total",
+                "Refused requests by reason: missing, unknown, revoked, scope",
+            ),
             &["reason"],
         )
         .expect("valid metric");
@@ -64,8 +70,8 @@ impl Metrics {
         let map_submaps =
             IntGaugeVec::new(Opts::new("l2rsi_map_submaps", "Submaps of each stored map"), &["map"])
                 .expect("valid metric");
-        let maps_loaded = IntGauge::new("l2rsi_maps_loaded", "Maps held in memory by this process")
-            .expect("valid metric");
+        let maps_loaded =
+            IntGauge::new("l2rsi_maps_loaded", "Maps held in memory by this process").expect("valid metric");
         let build_info = IntGaugeVec::new(
             Opts::new("l2rsi_build_info", "Always 1; the labels say what runs"),
             &["version", "model"],

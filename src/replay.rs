@@ -82,7 +82,11 @@ pub async fn run(args: &ReplayArgs, on_session: impl FnOnce(&str)) -> anyhow::Re
     let session = created["id"].as_str().context("no session id in the answer")?.to_string();
     on_session(&session);
     let queries = &manifest.queries[..args.limit.unwrap_or(usize::MAX).min(manifest.queries.len())];
-    let period = if args.rate_hz > 0.0 { Duration::from_secs_f64(args.batch as f64 / args.rate_hz) } else { Duration::ZERO };
+    let period = if args.rate_hz > 0.0 {
+        Duration::from_secs_f64(args.batch as f64 / args.rate_hz)
+    } else {
+        Duration::ZERO
+    };
     let (mut scored, mut hits, mut last_error) = (0usize, 0usize, None);
     let started = Instant::now();
     for (b, batch) in queries.chunks(args.batch).enumerate() {
@@ -104,7 +108,10 @@ pub async fn run(args: &ReplayArgs, on_session: impl FnOnce(&str)) -> anyhow::Re
                 std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))
             };
             form = form
-                .part(cp.clone(), reqwest::multipart::Part::bytes(read(&q.cloud)?).file_name(format!("{cp}.bin")))
+                .part(
+                    cp.clone(),
+                    reqwest::multipart::Part::bytes(read(&q.cloud)?).file_name(format!("{cp}.bin")),
+                )
                 .part(lp, reqwest::multipart::Part::bytes(read(&q.labels)?));
         }
         let form = form.text("queries", json!({"queries": items}).to_string());

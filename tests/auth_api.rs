@@ -31,8 +31,18 @@ fn operations(doc: &Value, session: &str) -> Vec<(reqwest::Method, String, Strin
     out
 }
 
-async fn status(client: &reqwest::Client, method: &reqwest::Method, url: &str) -> (u16, Value, reqwest::header::HeaderMap) {
-    let r = client.request(method.clone(), url).header("content-type", "application/json").body("{}").send().await.unwrap();
+async fn status(
+    client: &reqwest::Client,
+    method: &reqwest::Method,
+    url: &str,
+) -> (u16, Value, reqwest::header::HeaderMap) {
+    let r = client
+        .request(method.clone(), url)
+        .header("content-type", "application/json")
+        .body("{}")
+        .send()
+        .await
+        .unwrap();
     let s = r.status().as_u16();
     let headers = r.headers().clone();
     (s, r.json().await.unwrap_or(Value::Null), headers)
@@ -40,7 +50,8 @@ async fn status(client: &reqwest::Client, method: &reqwest::Method, url: &str) -
 
 async fn keys_and_scopes(url: String, dir: PathBuf) {
     let config = common::test_config(&dir, &url);
-    let raster = city(&CityParams { width_m: 600.0, height_m: 500.0, pixel_m: 0.5, seed: 3, ..Default::default() });
+    let raster =
+        city(&CityParams { width_m: 600.0, height_m: 500.0, pixel_m: 0.5, seed: 3, ..Default::default() });
     let submaps = common::import_city(&config, &raster).await;
     let server = common::Server::start(&config, &dir);
     let admin = server.client();
@@ -48,8 +59,12 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     // Keys by the admin route: the secret is shown once, listed keys never carry it.
     let mut keys = std::collections::BTreeMap::new();
     for scope in ["admin", "query", "read"] {
-        let r = admin.post(server.url("/v1/keys")).json(&json!({"name": format!("only-{scope}"), "scopes": [scope]}))
-            .send().await.unwrap();
+        let r = admin
+            .post(server.url("/v1/keys"))
+            .json(&json!({"name": format!("only-{scope}"), "scopes": [scope]}))
+            .send()
+            .await
+            .unwrap();
         assert_eq!(r.status(), 201);
         let b: Value = r.json().await.unwrap();
         assert_eq!(b["key"]["scopes"], json!([scope]));
@@ -76,7 +91,8 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     let png = base64::engine::general_purpose::STANDARD.encode(l2rsi::bev::png::encode_class_png(&img));
     let body = json!({"queries": [{"seq": 0, "yaw": 0.0, "odom": {"x": 0, "y": 0, "yaw": 0}, "bev_png_base64": png,
                                    "truth": {"easting": 500_300.0, "northing": 5_200_260.0}}]});
-    let r = query.post(server.url(&format!("/v1/sessions/{session}/queries"))).json(&body).send().await.unwrap();
+    let r =
+        query.post(server.url(&format!("/v1/sessions/{session}/queries"))).json(&body).send().await.unwrap();
     assert_eq!(r.status(), 200);
     let answer: Value = r.json().await.unwrap();
     assert!(answer["results"][0]["error_m"].as_f64().is_some(), "{answer}");
@@ -84,19 +100,23 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     let sess_url = server.url(&format!("/v1/sessions/{session}?track=true"));
     let (s, b, _) = status(&query, &reqwest::Method::GET, &sess_url).await;
     assert_eq!((s, b["error"]["code"].as_str()), (403, Some("forbidden")), "{b}");
-    let (s, _, _) = status(&query, &reqwest::Method::GET, &server.url(&format!("/v1/sessions/{session}/density"))).await;
+    let (s, _, _) =
+        status(&query, &reqwest::Method::GET, &server.url(&format!("/v1/sessions/{session}/density"))).await;
     assert_eq!(s, 403);
-    let (s, _, _) = status(&common::client_with_key(&keys["admin"].1), &reqwest::Method::GET, &sess_url).await;
+    let (s, _, _) =
+        status(&common::client_with_key(&keys["admin"].1), &reqwest::Method::GET, &sess_url).await;
     assert_eq!(s, 403, "admin does not imply read");
     // … and is with it.
     let r = read.get(&sess_url).send().await.unwrap();
     assert_eq!(r.status(), 200);
     let info: Value = r.json().await.unwrap();
     assert_eq!(info["last"]["truth"]["easting"], 500_300.0);
-    let list: Value = read.get(server.url("/v1/maps/city/sessions")).send().await.unwrap().json().await.unwrap();
+    let list: Value =
+        read.get(server.url("/v1/maps/city/sessions")).send().await.unwrap().json().await.unwrap();
     assert_eq!(list["sessions"][0]["id"], session.as_str(), "{list}");
     // A read key cannot post queries or create keys.
-    let (s, _, _) = status(&read, &reqwest::Method::POST, &server.url(&format!("/v1/sessions/{session}/queries"))).await;
+    let (s, _, _) =
+        status(&read, &reqwest::Method::POST, &server.url(&format!("/v1/sessions/{session}/queries"))).await;
     assert_eq!(s, 403);
 
     // Every route: no key → 401; wrong scope → 403; the right scope gets past authorisation.
@@ -141,23 +161,34 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     assert!(b["error"]["message"].as_str().unwrap().contains("revoked"), "{b}");
     assert_eq!(admin.delete(server.url("/v1/keys/knope")).send().await.unwrap().status(), 404);
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_l2rsi"))
-        .arg("--config").arg(&server.config_file).args(["key", "revoke", &keys["query"].0])
-        .output().unwrap();
+        .arg("--config")
+        .arg(&server.config_file)
+        .args(["key", "revoke", &keys["query"].0])
+        .output()
+        .unwrap();
     assert!(out.status.success());
     assert_eq!(status(&query, &reqwest::Method::GET, &server.url("/v1/maps")).await.0, 401);
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_l2rsi"))
-        .arg("--config").arg(&server.config_file).args(["key", "list"]).output().unwrap();
+        .arg("--config")
+        .arg(&server.config_file)
+        .args(["key", "list"])
+        .output()
+        .unwrap();
     let listing = String::from_utf8(out.stdout).unwrap();
     assert!(listing.lines().any(|l| l.starts_with(&keys["query"].0) && l.ends_with("revoked")), "{listing}");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_l2rsi"))
-        .arg("--config").arg(&server.config_file).args(["key", "create", "--name", "x", "--scope", "root"])
-        .output().unwrap();
+        .arg("--config")
+        .arg(&server.config_file)
+        .args(["key", "create", "--name", "x", "--scope", "root"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
 
     // Dashboard map routes: tile geometry, a tile, submap centres in a box.
-    let meta: Value = admin.get(server.url("/v1/maps/city/tiles")).send().await.unwrap().json().await.unwrap();
+    let meta: Value =
+        admin.get(server.url("/v1/maps/city/tiles")).send().await.unwrap().json().await.unwrap();
     assert_eq!(meta["max_zoom"], 3, "{meta}"); // 1200 px → 2048 ≥ 1200 > 1024
-    assert_eq!(meta["tile_count"], 5 * 4 + 3 * 2 + 1 + 1, "{meta}");
+    assert_eq!(meta["tile_count"], 5 * 4 + 3 * 2 + 2 + 1, "{meta}"); // 1200×1000, 600×500, 300×250, 150×125 px
     let r = admin.get(server.url("/v1/maps/city/tiles/3/4/3.png")).send().await.unwrap();
     assert_eq!(r.status(), 200);
     assert_eq!(r.headers()["content-type"], "image/png");
@@ -167,14 +198,27 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     assert_eq!((s, b["error"]["code"].as_str()), (404, Some("tile_not_found")));
     let (s, _, _) = status(&admin, &reqwest::Method::GET, &server.url("/v1/maps/city/tiles/x/0/0")).await;
     assert_eq!(s, 404);
-    let all: Value = admin.get(server.url("/v1/maps/city/submaps?bbox=0,0,1e7,1e7&limit=100000"))
-        .send().await.unwrap().json().await.unwrap();
+    let all: Value = admin
+        .get(server.url("/v1/maps/city/submaps?bbox=0,0,1e7,1e7&limit=100000"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
     assert_eq!(all["submaps"].as_array().unwrap().len(), submaps);
     assert_eq!(all["truncated"], false);
-    let few: Value = admin.get(server.url("/v1/maps/city/submaps?bbox=0,0,1e7,1e7&limit=3"))
-        .send().await.unwrap().json().await.unwrap();
+    let few: Value = admin
+        .get(server.url("/v1/maps/city/submaps?bbox=0,0,1e7,1e7&limit=3"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
     assert_eq!((few["submaps"].as_array().unwrap().len(), few["truncated"].as_bool()), (3, Some(true)));
-    let (s, _, _) = status(&admin, &reqwest::Method::GET, &server.url("/v1/maps/city/submaps?bbox=1,2,3")).await;
+    let (s, _, _) =
+        status(&admin, &reqwest::Method::GET, &server.url("/v1/maps/city/submaps?bbox=1,2,3")).await;
     assert_eq!(s, 422);
 
     // The dashboard's files are open and built in.
@@ -183,12 +227,23 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     assert!(page.headers()["content-type"].to_str().unwrap().starts_with("text/html"));
     assert!(page.text().await.unwrap().contains("/assets/app.js"));
     let js = anonymous.get(server.url("/assets/vendor/leaflet/leaflet.js")).send().await.unwrap();
-    assert_eq!((js.status().as_u16(), js.headers()["content-type"].to_str().unwrap()), (200, "text/javascript; charset=utf-8"));
+    assert_eq!(
+        (js.status().as_u16(), js.headers()["content-type"].to_str().unwrap()),
+        (200, "text/javascript; charset=utf-8")
+    );
     assert_eq!(anonymous.get(server.url("/assets/nope.js")).send().await.unwrap().status(), 404);
     assert_eq!(anonymous.get(server.url("/assets/../Cargo.toml")).send().await.unwrap().status(), 404);
 
     // Deleting a map is admin's.
-    assert_eq!(common::client_with_key(&keys["admin"].1).delete(server.url("/v1/maps/city")).send().await.unwrap().status(), 204);
+    assert_eq!(
+        common::client_with_key(&keys["admin"].1)
+            .delete(server.url("/v1/maps/city"))
+            .send()
+            .await
+            .unwrap()
+            .status(),
+        204
+    );
     assert_eq!(admin.get(server.url("/v1/maps/city")).send().await.unwrap().status(), 404);
 }
 
@@ -198,7 +253,8 @@ async fn limits_and_metrics(url: String, dir: PathBuf) {
     let mut config = common::test_config(&dir, &url);
     config.auth.requests_per_s = 1;
     config.auth.burst = 3;
-    let raster = city(&CityParams { width_m: 400.0, height_m: 400.0, pixel_m: 0.5, seed: 5, ..Default::default() });
+    let raster =
+        city(&CityParams { width_m: 400.0, height_m: 400.0, pixel_m: 0.5, seed: 5, ..Default::default() });
     let submaps = common::import_city(&config, &raster).await;
     let server = common::Server::start(&config, &dir);
     let client = server.client();
@@ -222,7 +278,8 @@ async fn limits_and_metrics(url: String, dir: PathBuf) {
     let img = cut_submap(&raster, 500_200.0, 5_200_200.0, 60.0, 128);
     let png = base64::engine::general_purpose::STANDARD.encode(l2rsi::bev::png::encode_class_png(&img));
     let body = json!({"queries": [{"seq": 0, "yaw": 0.0, "odom": {"x": 0, "y": 0, "yaw": 0}, "bev_png_base64": png}]});
-    let r = other.post(server.url(&format!("/v1/sessions/{session}/queries"))).json(&body).send().await.unwrap();
+    let r =
+        other.post(server.url(&format!("/v1/sessions/{session}/queries"))).json(&body).send().await.unwrap();
     assert_eq!(r.status(), 200);
     // Probes and metrics need no key and are not limited.
     let anonymous = reqwest::Client::new();
@@ -239,17 +296,29 @@ async fn limits_and_metrics(url: String, dir: PathBuf) {
     let lines = text.lines().map(|l| Ok(l.to_string()));
     let scrape = prometheus_parse::Scrape::parse(lines).expect("valid exposition");
     let value = |name: &str, labels: &[(&str, &str)]| -> Option<f64> {
-        scrape.samples.iter().find(|s| s.metric == name && labels.iter().all(|(k, v)| s.labels.get(k) == Some(*v))).map(
-            |s| match s.value {
-                prometheus_parse::Value::Counter(v) | prometheus_parse::Value::Gauge(v) | prometheus_parse::Value::Untyped(v) => v,
+        scrape
+            .samples
+            .iter()
+            .find(|s| s.metric == name && labels.iter().all(|(k, v)| s.labels.get(k) == Some(*v)))
+            .map(|s| match s.value {
+                prometheus_parse::Value::Counter(v)
+                | prometheus_parse::Value::Gauge(v)
+                | prometheus_parse::Value::Untyped(v) => v,
                 _ => f64::NAN,
-            },
-        )
+            })
     };
-    let requests = |route: &str, status: &str| value("l2rsi_http_requests_total", &[("route", route), ("status", status)]);
+    let requests = |route: &str, status: &str| {
+        value("l2rsi_http_requests_total", &[("route", route), ("status", status)])
+    };
     assert_eq!(requests("/v1/maps", "200"), Some(2.0));
     assert_eq!(requests("/v1/maps", "429"), Some(1.0));
-    assert_eq!(requests("/v1/sessions/{id}/queries", "200"), Some(1.0));
+    // prometheus-parse misreads braces inside label values: this one is checked on the text.
+    assert!(
+        text.contains(
+            r#"l2rsi_http_requests_total{method="POST",route="/v1/sessions/{id}/queries",status="200"} 1"#
+        ),
+        "{text}"
+    );
     assert_eq!(requests("unmatched", "404"), Some(1.0));
     assert_eq!(value("l2rsi_rate_limited_total", &[]), Some(1.0));
     assert_eq!(value("l2rsi_map_submaps", &[("map", "city")]), Some(submaps as f64));

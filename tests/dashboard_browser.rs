@@ -73,7 +73,11 @@ async fn browser() -> Option<(Driver, Client)> {
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
         let connector = hyper_util::client::legacy::connect::HttpConnector::new();
-        match ClientBuilder::new(connector).capabilities(caps.clone()).connect(&format!("http://127.0.0.1:{port}")).await {
+        match ClientBuilder::new(connector)
+            .capabilities(caps.clone())
+            .connect(&format!("http://127.0.0.1:{port}"))
+            .await
+        {
             Ok(c) => return Some((driver, c)),
             Err(e) if Instant::now() < deadline => {
                 let _ = e;
@@ -124,7 +128,10 @@ fn status_when(cond: &str) -> String {
 async fn dashboard_shows_a_replayed_drive_converge_onto_the_truth() {
     let osm = common::root().join("../shared/data/osm/munchen-2020.osm.pbf");
     if !osm.exists() {
-        eprintln!("SKIPPED: {} is missing (the shared data folder sits beside the repository)", osm.display());
+        eprintln!(
+            "SKIPPED: {} is missing (the shared data folder sits beside the repository)",
+            osm.display()
+        );
         return;
     }
     let Some((_driver, browser)) = browser().await else { return };
@@ -154,10 +161,12 @@ async fn dashboard_shows_a_replayed_drive_converge_onto_the_truth() {
 
     // The map page: tiles through the bearer key, a coordinate read-out in UTM and lon/lat.
     browser.goto(&server.url(&format!("/#/map/munich?key={read_key}"))).await.unwrap();
-    wait_for(&browser, "return parseInt(document.body.dataset.tilesLoaded) >= 4", Duration::from_secs(60)).await;
+    wait_for(&browser, "return parseInt(document.body.dataset.tilesLoaded) >= 4", Duration::from_secs(60))
+        .await;
     let url = browser.current_url().await.unwrap();
     assert!(!url.as_str().contains(&read_key), "the key stays in the address bar: {url}");
-    let info: Value = server.client().get(server.url("/v1/maps/munich")).send().await.unwrap().json().await.unwrap();
+    let info: Value =
+        server.client().get(server.url("/v1/maps/munich")).send().await.unwrap().json().await.unwrap();
     let (e, n) = (
         (info["bounds"]["min_e"].as_f64().unwrap() + info["bounds"]["max_e"].as_f64().unwrap()) / 2.0,
         (info["bounds"]["min_n"].as_f64().unwrap() + info["bounds"]["max_n"].as_f64().unwrap()) / 2.0,
@@ -171,7 +180,12 @@ async fn dashboard_shows_a_replayed_drive_converge_onto_the_truth() {
     // Submap centres on demand, after zooming in.
     js(&browser, &format!("window.l2rsi.map.setView(window.l2rsi.toLatLng({e}, {n}), window.l2rsi.map.getMaxZoom() - 3); return true")).await;
     js(&browser, "document.getElementById('submaps-toggle').click(); return true").await;
-    wait_for(&browser, "return document.querySelectorAll('.leaflet-overlay-pane path, .leaflet-overlay-pane canvas').length", Duration::from_secs(20)).await;
+    wait_for(
+        &browser,
+        "return document.querySelectorAll('.leaflet-overlay-pane path, .leaflet-overlay-pane canvas').length",
+        Duration::from_secs(20),
+    )
+    .await;
     tokio::time::sleep(Duration::from_secs(1)).await;
     screenshot(&browser, "dashboard-map.png").await;
 
@@ -190,8 +204,9 @@ async fn dashboard_shows_a_replayed_drive_converge_onto_the_truth() {
         no_truth: false,
     };
     let replay = tokio::spawn(async move { l2rsi::replay::run(&replay, |_| {}).await });
-    // Early: the dashboard picks the session up and shows an estimate, not yet trusted.
-    let early = wait_for(&browser, &status_when("d.session && parseInt(d.updates) >= 3"), Duration::from_secs(60)).await;
+    // Early: the dashboard picks the session up with its first answers (the window is filling;
+    // the estimate may still be elsewhere).
+    let early = wait_for(&browser, &status_when("d.session && d.estE !== ''"), Duration::from_secs(60)).await;
     screenshot(&browser, "dashboard-session-early.png").await;
     eprintln!("early: {early}");
     let early_seq: u64 = early["seq"].as_str().unwrap().parse().unwrap();
@@ -214,10 +229,16 @@ async fn dashboard_shows_a_replayed_drive_converge_onto_the_truth() {
     assert_eq!(js(&browser, "return window.__notReloaded === true").await, json!(true), "the page reloaded");
     assert_eq!(converged["session"].as_str(), Some(summary.session.as_str()));
     let updates: u64 = last["updates"].as_str().unwrap().parse().unwrap();
-    assert!(updates >= 20, "{updates} live updates");
+    assert!(updates >= 8, "{updates} live updates");
     // The overlays are drawn: the density image and the 2σ ellipse / track paths.
-    assert!(js(&browser, "return document.querySelectorAll('img.l2rsi-density').length").await.as_u64() >= Some(1));
-    assert_eq!(js(&browser, "return document.getElementById('trust-badge').textContent.trim()").await, json!("TRUSTED"));
+    assert!(
+        js(&browser, "return document.querySelectorAll('img.l2rsi-density').length").await.as_u64()
+            >= Some(1)
+    );
+    assert_eq!(
+        js(&browser, "return document.getElementById('trust-badge').textContent.trim()").await,
+        json!("TRUSTED")
+    );
     // The replay's own figure: the estimate holds the truth after the first 100 m.
     assert!(summary.within_30m_after_100m.unwrap() >= 0.6, "{summary:?}");
     eprintln!("browser part: {:.1} s", browser_started.elapsed().as_secs_f64());

@@ -81,7 +81,10 @@ async fn inconsistent_input_is_refused(url: String, _dir: PathBuf) {
     store.migrate().await.unwrap();
     let mut bad = submaps(5, 8, 0.0);
     bad.centres.pop();
-    assert!(matches!(store.insert_map(&new_map("bad", 8), &bad, &[], false).await, Err(StorageError::Corrupt(_))));
+    assert!(matches!(
+        store.insert_map(&new_map("bad", 8), &bad, &[], false).await,
+        Err(StorageError::Corrupt(_))
+    ));
     // Wrong dimension for the map.
     assert!(store.insert_map(&new_map("bad", 4), &submaps(5, 8, 0.0), &[], false).await.is_err());
     assert!(store.get_map("bad").await.unwrap().is_none(), "nothing half-written");

@@ -560,11 +560,12 @@
     const values = g.values || [];
     for (let i = 0; i < g.width * g.height; i++) {
       const t = clamp((values[i] || 0) * inv, 0, 1);
-      if (t < 0.01) continue; // ~0 stays transparent
+      // STPE's mixtures leave a broad low floor: keep it faint so the map stays readable.
+      if (t < 0.05) continue;
       img.data[4 * i] = 255;
       img.data[4 * i + 1] = Math.round(230 * (1 - t));
       img.data[4 * i + 2] = 0;
-      img.data[4 * i + 3] = Math.round(255 * (0.15 + 0.65 * t));
+      img.data[4 * i + 3] = Math.round(255 * 0.75 * Math.pow(t, 1.5));
     }
     ctx.putImageData(img, 0, 0);
     return canvas;

@@ -85,9 +85,9 @@ impl Service {
     pub fn check_rate(&self, key_id: &str) -> Result<(), std::time::Duration> {
         use governor::clock::Clock;
         let Some(limiter) = &self.rate_limiter else { return Ok(()) };
-        limiter.check_key(&key_id.to_string()).map_err(|not_until| {
-            not_until.wait_time_from(governor::clock::DefaultClock::default().now())
-        })
+        limiter
+            .check_key(&key_id.to_string())
+            .map_err(|not_until| not_until.wait_time_from(governor::clock::DefaultClock::default().now()))
     }
 
     pub async fn create_key(&self, req: CreateKey) -> Result<CreatedKey, AppError> {
@@ -128,7 +128,10 @@ pub async fn create_key(store: &dyn Store, req: CreateKey) -> Result<CreatedKey,
     scopes.sort();
     scopes.dedup();
     if scopes.is_empty() {
-        return Err(AppError::unprocessable("bad_scopes", "a key needs at least one scope (admin, query, read)"));
+        return Err(AppError::unprocessable(
+            "bad_scopes",
+            "a key needs at least one scope (admin, query, read)",
+        ));
     }
     let (id, secret) = auth::generate_key();
     let record = ApiKeyRecord {

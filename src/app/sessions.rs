@@ -289,7 +289,8 @@ impl Service {
             .into_iter()
             .filter(|r| r.updated_at_ms >= live_since)
             .map(|r| {
-                let last: Option<QueryResult> = r.last_result.as_deref().and_then(|s| serde_json::from_str(s).ok());
+                let last: Option<QueryResult> =
+                    r.last_result.as_deref().and_then(|s| serde_json::from_str(s).ok());
                 SessionSummary {
                     id: r.id,
                     map: r.map_name,
@@ -433,9 +434,10 @@ impl Service {
                     particles: step.particles,
                     timings: StageTimings { bev_ms: *bev_ms, embed_ms, search_ms: *search_ms, refine_ms },
                     truth: q.truth,
-                    error_m: q.truth.zip(step.estimate.as_ref()).map(|(t, e)| {
-                        (t.easting - e.position[0]).hypot(t.northing - e.position[1])
-                    }),
+                    error_m: q
+                        .truth
+                        .zip(step.estimate.as_ref())
+                        .map(|(t, e)| (t.easting - e.position[0]).hypot(t.northing - e.position[1])),
                     replayed: false,
                 };
                 let json = serde_json::to_string(&result)

@@ -79,7 +79,11 @@ impl Service {
                 .skip(1)
                 .map(|(i, name)| {
                     let [r, g, b] = PALETTE[i];
-                    ClassColour { index: i as u8, name: name.to_string(), color: format!("#{r:02x}{g:02x}{b:02x}") }
+                    ClassColour {
+                        index: i as u8,
+                        name: name.to_string(),
+                        color: format!("#{r:02x}{g:02x}{b:02x}"),
+                    }
                 })
                 .collect(),
         })
@@ -89,11 +93,17 @@ impl Service {
     pub async fn tile(&self, map: &str, z: u8, x: u32, y: u32) -> Result<Vec<u8>, AppError> {
         let record = self.map_record(map).await?;
         if !pyramid(&record).contains(z, x, y) {
-            return Err(AppError::not_found("tile_not_found", format!("map {map:?} has no tile {z}/{x}/{y}")));
+            return Err(AppError::not_found(
+                "tile_not_found",
+                format!("map {map:?} has no tile {z}/{x}/{y}"),
+            ));
         }
         // Every tile in range is stored at import, so a missing one means the map predates tiles.
         self.store.get_tile(record.id, z, x, y).await?.ok_or_else(|| {
-            AppError::not_found("tiles_missing", format!("map {map:?} was imported without tiles; import it again"))
+            AppError::not_found(
+                "tiles_missing",
+                format!("map {map:?} was imported without tiles; import it again"),
+            )
         })
     }
 

@@ -17,6 +17,8 @@ use std::time::{Duration, Instant};
 pub struct LoadOptions {
     /// Base URL of a running service, e.g. `http://127.0.0.1:8080`.
     pub url: String,
+    /// Bearer key (scope query), when the service requires one.
+    pub key: Option<String>,
     pub map: String,
     pub sessions: usize,
     /// Timed queries per session (after one untimed warm-up query each).
@@ -113,7 +115,13 @@ pub async fn run(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Str
     }
     let drives = make_drives(raster, o)?;
     let base = o.url.trim_end_matches('/').to_string();
+    let mut headers = reqwest::header::HeaderMap::new();
+    if let Some(key) = &o.key {
+        let value = format!("Bearer {key}").parse().context("--key is not a valid header value")?;
+        headers.insert(reqwest::header::AUTHORIZATION, value);
+    }
     let client = reqwest::Client::builder()
+        .default_headers(headers)
         .pool_max_idle_per_host(o.sessions)
         .timeout(Duration::from_secs(60))
         .build()?;

@@ -30,9 +30,10 @@ pub fn required_access(method: &Method, route: &str) -> Access {
     match (method.as_str(), route) {
         (_, "/livez" | "/readyz" | "/metrics" | "/" | "/index.html" | "/assets/{*path}") => Open,
         ("GET", "/openapi.json") => scope(Read),
-        ("GET", "/v1/maps" | "/v1/maps/{map}" | "/v1/maps/{map}/tiles" | "/v1/maps/{map}/tiles/{z}/{x}/{y}") => {
-            scope(Read)
-        }
+        (
+            "GET",
+            "/v1/maps" | "/v1/maps/{map}" | "/v1/maps/{map}/tiles" | "/v1/maps/{map}/tiles/{z}/{x}/{y}",
+        ) => scope(Read),
         ("GET", "/v1/maps/{map}/submaps" | "/v1/maps/{map}/sessions") => scope(Read),
         ("GET", "/v1/sessions/{id}" | "/v1/sessions/{id}/density") => scope(Read),
         ("POST", "/v1/maps/{map}/localize" | "/v1/bev" | "/v1/sessions" | "/v1/sessions/{id}/queries") => {
@@ -44,7 +45,13 @@ pub fn required_access(method: &Method, route: &str) -> Access {
     }
 }
 
-fn refuse(s: &AppState, status_kind: ErrorKind, code: &'static str, reason: &str, message: String) -> Response {
+fn refuse(
+    s: &AppState,
+    status_kind: ErrorKind,
+    code: &'static str,
+    reason: &str,
+    message: String,
+) -> Response {
     s.metrics.auth_failures.with_label_values(&[reason]).inc();
     let mut r = ApiError::new(status_kind, code, message).into_response();
     if status_kind == ErrorKind::Unauthorized {
@@ -136,7 +143,9 @@ mod tests {
                 match tag.as_deref() {
                     Some("health") | Some("metrics") => assert_eq!(access, Access::Open, "{method} {path}"),
                     Some("keys") => assert_eq!(access, Access::Scope(Scope::Admin), "{method} {path}"),
-                    _ if method == Method::GET => assert_eq!(access, Access::Scope(Scope::Read), "{method} {path}"),
+                    _ if method == Method::GET => {
+                        assert_eq!(access, Access::Scope(Scope::Read), "{method} {path}")
+                    }
                     _ if path == "/v1/maps/{map}" => assert_eq!(access, Access::Scope(Scope::Admin)),
                     _ => assert_eq!(access, Access::Scope(Scope::Query), "{method} {path}"),
                 }

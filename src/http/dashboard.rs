@@ -48,7 +48,8 @@ pub async fn index() -> Response {
 /// Its scripts, styles and images.
 pub async fn assets(Path(path): Path<String>) -> Response {
     if path.split('/').any(|p| p == ".." || p.is_empty()) {
-        return ApiError::new(ErrorKind::NotFound, "asset_not_found", "no such dashboard file").into_response();
+        return ApiError::new(ErrorKind::NotFound, "asset_not_found", "no such dashboard file")
+            .into_response();
     }
     asset(&path)
 }
@@ -56,7 +57,10 @@ pub async fn assets(Path(path): Path<String>) -> Response {
 /// How the map's semantic raster is tiled, and the class colours.
 #[utoipa::path(get, path = "/v1/maps/{map}/tiles", tag = "maps", params(("map" = String, Path)),
     responses((status = 200, body = TileMeta), (status = 404, body = ErrorBody)))]
-pub async fn tile_meta(State(s): State<AppState>, Path(map): Path<String>) -> Result<Json<TileMeta>, ApiError> {
+pub async fn tile_meta(
+    State(s): State<AppState>,
+    Path(map): Path<String>,
+) -> Result<Json<TileMeta>, ApiError> {
     Ok(Json(s.tile_meta(&map).await?))
 }
 
@@ -74,7 +78,8 @@ pub async fn tile(
     let x: u32 = x.parse().map_err(|_| bad())?;
     let y: u32 = y.strip_suffix(".png").unwrap_or(&y).parse().map_err(|_| bad())?;
     let png = s.tile(&map, z, x, y).await?;
-    Ok(([(header::CONTENT_TYPE, "image/png"), (header::CACHE_CONTROL, "private, max-age=300")], png).into_response())
+    Ok(([(header::CONTENT_TYPE, "image/png"), (header::CACHE_CONTROL, "private, max-age=300")], png)
+        .into_response())
 }
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]

@@ -66,7 +66,13 @@ impl IntoResponse for ApiError {
     }
 }
 
-pub async fn not_found_fallback() -> ApiError {
+/// Unknown paths: 404, counted in the metrics under the route `unmatched` (route layers, which
+/// count everything else, do not run for them).
+pub async fn not_found_fallback(
+    axum::extract::State(s): axum::extract::State<super::AppState>,
+    method: axum::http::Method,
+) -> ApiError {
+    s.metrics.http_requests.with_label_values(&[method.as_str(), "unmatched", "404"]).inc();
     ApiError::new(ErrorKind::NotFound, "route_not_found", "no such route")
 }
 

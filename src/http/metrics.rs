@@ -9,7 +9,7 @@ use axum::response::{IntoResponse, Response};
 use std::time::Instant;
 
 /// Records method, route template and status of each routed request (404s of unknown paths
-/// are counted under the route `unmatched`, so raw paths never become labels).
+/// are counted by the fallback under the route `unmatched`, so raw paths never become labels).
 pub async fn record(State(s): State<AppState>, req: Request, next: Next) -> Response {
     let route = req
         .extensions()

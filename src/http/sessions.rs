@@ -5,7 +5,9 @@ use super::maps::{body_bytes, content_type, parse_json, Parts};
 use super::AppState;
 use crate::app::error::ErrorKind;
 use crate::app::localize::{north_up_bev, Heading};
-use crate::app::sessions::{CreateSession, OdomIn, PreparedQuery, QueryResult, SessionInfo, SessionSummary, TruthIn};
+use crate::app::sessions::{
+    CreateSession, OdomIn, PreparedQuery, QueryResult, SessionInfo, SessionSummary, TruthIn,
+};
 use crate::bev::png::decode_class_png;
 use axum::extract::{Path, Query, Request, State};
 use axum::http::{header, HeaderMap, StatusCode};
