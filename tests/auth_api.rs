@@ -346,3 +346,57 @@ async fn limits_and_metrics(url: String, dir: PathBuf) {
 }
 
 both_backends!(limits, limits_and_metrics);
+
+/// `log.format = "json"`: one JSON line per request, carrying its request id and key id.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn json_logs_carry_the_request_id() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = common::TestDb::sqlite(dir.path());
+    let mut config = common::test_config(dir.path(), &db.url);
+    config.log.format = l2rsi::config::LogFormat::Json;
+    let config_file = dir.path().join("config.toml");
+    std::fs::write(&config_file, toml::to_string(&config).unwrap()).unwrap();
+    let key = common::create_key(&config_file, "read");
+    let addr_file = dir.path().join("addr");
+    let log_file = dir.path().join("server.log");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_l2rsi"))
+        .arg("--config")
+        .arg(&config_file)
+        .args(["serve", "--addr-file"])
+        .arg(&addr_file)
+        .env("L2RSI_LOG", "info")
+        .stderr(std::fs::File::create(&log_file).unwrap())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let addr = loop {
+        match std::fs::read_to_string(&addr_file) {
+            Ok(a) if !a.is_empty() => break a,
+            _ if std::time::Instant::now() < deadline => {
+                std::thread::sleep(std::time::Duration::from_millis(50))
+            }
+            _ => panic!("server did not start"),
+        }
+    };
+    let r = common::client_with_key(&key)
+        .get(format!("http://{addr}/v1/maps"))
+        .header("x-request-id", "log-me-7")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    let _ = child.kill();
+    let _ = child.wait();
+    let text = std::fs::read_to_string(&log_file).unwrap();
+    let lines: Vec<Value> =
+        text.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}"))).collect();
+    let line = lines
+        .iter()
+        .find(|l| l["span"]["request_id"] == "log-me-7")
+        .unwrap_or_else(|| panic!("no log line of request log-me-7 in:\n{text}"));
+    assert_eq!(line["level"], "INFO");
+    assert_eq!(line["span"]["uri"], "/v1/maps");
+    assert!(line["span"]["key"].as_str().is_some_and(|k| k.starts_with('k')), "{line}");
+    assert!(!text.contains(&key), "a secret reached the log");
+}
