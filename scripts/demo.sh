@@ -44,7 +44,7 @@ echo "ground truth: $TRUTH"
 YAW=$(python3 -c 'import json,sys; print(json.loads(sys.argv[1])["yaw"])' "$TRUTH")
 
 echo "== 6/6 serving on http://$BIND"
-"$BIN" serve --bind "$BIND" --addr-file var/demo/addr &
+"$BIN" serve --bind "$BIND" --addr-file var/demo/addr 2> var/demo/server.log &
 SERVER=$!
 trap 'kill $SERVER 2>/dev/null || true' EXIT
 for _ in $(seq 600); do [ -s var/demo/addr ] && break; sleep 0.1; done
@@ -70,7 +70,7 @@ echo
 echo "Dashboard (open it now, then watch the drive):"
 echo "  http://$ADDR/#/sessions/$NAME?key=$READ_KEY"
 echo "  http://$ADDR/#/map/$NAME?key=$READ_KEY"
-echo "Metrics: http://$ADDR/metrics"
+echo "Metrics: http://$ADDR/metrics    Server log (one line per request): var/demo/server.log"
 echo
 echo "== replaying the drive through the HTTP API (one point-cloud submap every 5 m)"
 "$BIN" replay "$OUT/drive" --server "http://$ADDR" --map "$NAME" --key "$QUERY_KEY" \
