@@ -47,7 +47,16 @@ echo "== 6/6 serving on http://$BIND"
 "$BIN" serve --bind "$BIND" --addr-file var/demo/addr 2> var/demo/server.log &
 SERVER=$!
 trap 'kill $SERVER 2>/dev/null || true' EXIT
-for _ in $(seq 600); do [ -s var/demo/addr ] && break; sleep 0.1; done
+for _ in $(seq 600); do
+  [ -s var/demo/addr ] && break
+  kill -0 $SERVER 2>/dev/null || break
+  sleep 0.1
+done
+if [ ! -s var/demo/addr ]; then
+  echo "demo: the server did not start; its log:" >&2
+  cat var/demo/server.log >&2
+  exit 1
+fi
 ADDR=$(cat var/demo/addr)
 rm -f var/demo/addr
 CURL="curl -s -H 'authorization: Bearer $QUERY_KEY' -F image=@var/demo/query.png -F 'query={\"yaw\": $YAW, \"top_n\": 5}' http://$ADDR/v1/maps/$NAME/localize"
