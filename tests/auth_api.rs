@@ -48,6 +48,10 @@ async fn status(
     (s, r.json().await.unwrap_or(Value::Null), headers)
 }
 
+async fn get_json(client: &reqwest::Client, url: &str) -> Value {
+    client.get(url).send().await.unwrap().json().await.unwrap()
+}
+
 async fn keys_and_scopes(url: String, dir: PathBuf) {
     let config = common::test_config(&dir, &url);
     let raster =
@@ -71,7 +75,7 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
         let secret = b["secret"].as_str().unwrap().to_string();
         keys.insert(scope, (b["key"]["id"].as_str().unwrap().to_string(), secret));
     }
-    let listed: Value = admin.get(server.url("/v1/keys")).send().await.unwrap().json().await.unwrap();
+    let listed = get_json(&admin, &server.url("/v1/keys")).await;
     let text = listed.to_string();
     assert_eq!(listed["keys"].as_array().unwrap().len(), 4, "{listed}");
     for (_, secret) in keys.values() {
@@ -111,8 +115,7 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     assert_eq!(r.status(), 200);
     let info: Value = r.json().await.unwrap();
     assert_eq!(info["last"]["truth"]["easting"], 500_300.0);
-    let list: Value =
-        read.get(server.url("/v1/maps/city/sessions")).send().await.unwrap().json().await.unwrap();
+    let list: Value = get_json(&read, &server.url("/v1/maps/city/sessions")).await;
     assert_eq!(list["sessions"][0]["id"], session.as_str(), "{list}");
     // A read key cannot post queries or create keys.
     let (s, _, _) =
@@ -120,7 +123,7 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     assert_eq!(s, 403);
 
     // Every route: no key → 401; wrong scope → 403; the right scope gets past authorisation.
-    let doc: Value = admin.get(server.url("/openapi.json")).send().await.unwrap().json().await.unwrap();
+    let doc = get_json(&admin, &server.url("/openapi.json")).await;
     let anonymous = reqwest::Client::new();
     let ops = operations(&doc, &session);
     assert!(ops.len() >= 18, "{} operations", ops.len());
@@ -185,8 +188,7 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     assert!(!out.status.success());
 
     // Dashboard map routes: tile geometry, a tile, submap centres in a box.
-    let meta: Value =
-        admin.get(server.url("/v1/maps/city/tiles")).send().await.unwrap().json().await.unwrap();
+    let meta: Value = get_json(&admin, &server.url("/v1/maps/city/tiles")).await;
     assert_eq!(meta["max_zoom"], 3, "{meta}"); // 1200 px → 2048 ≥ 1200 > 1024
     assert_eq!(meta["tile_count"], 5 * 4 + 3 * 2 + 2 + 1, "{meta}"); // 1200×1000, 600×500, 300×250, 150×125 px
     let r = admin.get(server.url("/v1/maps/city/tiles/3/4/3.png")).send().await.unwrap();
@@ -198,24 +200,11 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     assert_eq!((s, b["error"]["code"].as_str()), (404, Some("tile_not_found")));
     let (s, _, _) = status(&admin, &reqwest::Method::GET, &server.url("/v1/maps/city/tiles/x/0/0")).await;
     assert_eq!(s, 404);
-    let all: Value = admin
-        .get(server.url("/v1/maps/city/submaps?bbox=0,0,1e7,1e7&limit=100000"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let all: Value =
+        get_json(&admin, &server.url("/v1/maps/city/submaps?bbox=0,0,1e7,1e7&limit=100000")).await;
     assert_eq!(all["submaps"].as_array().unwrap().len(), submaps);
     assert_eq!(all["truncated"], false);
-    let few: Value = admin
-        .get(server.url("/v1/maps/city/submaps?bbox=0,0,1e7,1e7&limit=3"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let few: Value = get_json(&admin, &server.url("/v1/maps/city/submaps?bbox=0,0,1e7,1e7&limit=3")).await;
     assert_eq!((few["submaps"].as_array().unwrap().len(), few["truncated"].as_bool()), (3, Some(true)));
     let (s, _, _) =
         status(&admin, &reqwest::Method::GET, &server.url("/v1/maps/city/submaps?bbox=1,2,3")).await;
@@ -293,51 +282,47 @@ async fn limits_and_metrics(url: String, dir: PathBuf) {
     assert!(r.headers()["content-type"].to_str().unwrap().starts_with("text/plain; version=0.0.4"));
     let text = r.text().await.unwrap();
     assert!(!text.contains(&session), "a session id leaked into the metrics");
-    let lines = text.lines().map(|l| Ok(l.to_string()));
-    let scrape = prometheus_parse::Scrape::parse(lines).expect("valid exposition");
+    let samples = parse_exposition(&text);
     let value = |name: &str, labels: &[(&str, &str)]| -> Option<f64> {
-        scrape
-            .samples
+        samples
             .iter()
-            .find(|s| s.metric == name && labels.iter().all(|(k, v)| s.labels.get(k) == Some(*v)))
-            .map(|s| match s.value {
-                prometheus_parse::Value::Counter(v)
-                | prometheus_parse::Value::Gauge(v)
-                | prometheus_parse::Value::Untyped(v) => v,
-                _ => f64::NAN,
+            .find(|s| {
+                s.name == name && labels.iter().all(|(k, v)| s.labels.get(*k).map(String::as_str) == Some(*v))
             })
+            .map(|s| s.value)
     };
     let requests = |route: &str, status: &str| {
         value("l2rsi_http_requests_total", &[("route", route), ("status", status)])
     };
     assert_eq!(requests("/v1/maps", "200"), Some(2.0));
     assert_eq!(requests("/v1/maps", "429"), Some(1.0));
-    // prometheus-parse misreads braces inside label values: this one is checked on the text.
-    assert!(
-        text.contains(
-            r#"l2rsi_http_requests_total{method="POST",route="/v1/sessions/{id}/queries",status="200"} 1"#
-        ),
-        "{text}"
-    );
+    assert_eq!(requests("/v1/sessions/{id}/queries", "200"), Some(1.0));
     assert_eq!(requests("unmatched", "404"), Some(1.0));
     assert_eq!(value("l2rsi_rate_limited_total", &[]), Some(1.0));
     assert_eq!(value("l2rsi_map_submaps", &[("map", "city")]), Some(submaps as f64));
     assert_eq!(value("l2rsi_sessions_active", &[("map", "city")]), Some(1.0));
     assert_eq!(value("l2rsi_build_info", &[("version", env!("CARGO_PKG_VERSION"))]), Some(1.0));
     for stage in ["bev", "encoder", "search", "refine"] {
-        let count = scrape.samples.iter().find(|s| {
-            s.metric == "l2rsi_query_stage_duration_seconds" && s.labels.get("stage") == Some(stage)
-        });
-        match count.map(|s| &s.value) {
-            Some(prometheus_parse::Value::Histogram(buckets)) => {
-                assert_eq!(buckets.last().map(|b| b.count), Some(1.0), "{stage}");
-            }
-            other => panic!("stage {stage}: {other:?}"),
-        }
+        assert_eq!(
+            value("l2rsi_query_stage_duration_seconds_count", &[("stage", stage)]),
+            Some(1.0),
+            "{stage}"
+        );
+        assert_eq!(
+            value("l2rsi_query_stage_duration_seconds_bucket", &[("stage", stage), ("le", "+Inf")]),
+            Some(1.0),
+            "{stage}"
+        );
     }
-    assert!(scrape.samples.iter().any(|s| s.metric == "l2rsi_http_request_duration_seconds"));
+    // Every family is declared with HELP and TYPE, as the format requires.
+    for family in ["l2rsi_http_requests_total", "l2rsi_query_stage_duration_seconds", "l2rsi_sessions_active"]
+    {
+        assert!(text.contains(&format!("# HELP {family} ")), "{family}");
+        assert!(text.contains(&format!("# TYPE {family} ")), "{family}");
+    }
+    assert!(samples.iter().any(|s| s.name == "l2rsi_http_request_duration_seconds_sum"));
     // No label value looks like an id: every route label is a template or `unmatched`.
-    for s in &scrape.samples {
+    for s in &samples {
         if let Some(route) = s.labels.get("route") {
             assert!(route == "unmatched" || route.starts_with('/'), "{route}");
             assert!(!route.contains(&session));
@@ -346,6 +331,65 @@ async fn limits_and_metrics(url: String, dir: PathBuf) {
 }
 
 both_backends!(limits, limits_and_metrics);
+
+struct Sample {
+    name: String,
+    labels: std::collections::BTreeMap<String, String>,
+    value: f64,
+}
+
+/// Parses the Prometheus text format's sample lines (`name{k="v",…} value`), with escapes in
+/// label values; panics on a malformed line. (prometheus-parse cannot read the braces of route
+/// templates such as `/v1/sessions/{id}` inside label values.)
+fn parse_exposition(text: &str) -> Vec<Sample> {
+    let mut out = Vec::new();
+    for line in text.lines().filter(|l| !l.is_empty() && !l.starts_with('#')) {
+        let name_end = line.find(['{', ' ']).unwrap_or_else(|| panic!("bad line {line:?}"));
+        let name = line[..name_end].to_string();
+        assert!(name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == ':'), "{line}");
+        let mut labels = std::collections::BTreeMap::new();
+        let mut rest = &line[name_end..];
+        if let Some(inner) = rest.strip_prefix('{') {
+            let mut chars = inner.char_indices();
+            let (mut key, mut val, mut in_value, mut escaped) = (String::new(), String::new(), false, false);
+            let mut end = None;
+            while let Some((i, c)) = chars.next() {
+                match (in_value, escaped, c) {
+                    (false, _, '}') => {
+                        end = Some(i);
+                        break;
+                    }
+                    (false, _, '=') => {
+                        assert_eq!(chars.next().map(|(_, c)| c), Some('"'), "{line}");
+                        in_value = true;
+                    }
+                    (false, _, ',') => {}
+                    (false, _, c) => key.push(c),
+                    (true, true, c) => {
+                        val.push(if c == 'n' { '\n' } else { c });
+                        escaped = false;
+                    }
+                    (true, false, '\\') => escaped = true,
+                    (true, false, '"') => {
+                        labels.insert(std::mem::take(&mut key), std::mem::take(&mut val));
+                        in_value = false;
+                    }
+                    (true, false, c) => val.push(c),
+                }
+            }
+            let end = end.unwrap_or_else(|| panic!("unclosed labels in {line:?}"));
+            rest = &inner[end + 1..];
+        }
+        let value = rest.trim().split(' ').next().unwrap_or_default();
+        let value = match value {
+            "+Inf" => f64::INFINITY,
+            "-Inf" => f64::NEG_INFINITY,
+            v => v.parse().unwrap_or_else(|_| panic!("bad value in {line:?}")),
+        };
+        out.push(Sample { name, labels, value });
+    }
+    out
+}
 
 /// `log.format = "json"`: one JSON line per request, carrying its request id and key id.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -5,25 +5,18 @@
 //! Screenshots go to `target/browser-artifacts/` (CI keeps them).
 //!
 //! Skipped (loudly) without chromium/chromedriver unless `L2RSI_TEST_BROWSER=require` (CI).
+//!
+//! The W3C WebDriver calls it needs (new session, navigate, execute script, screenshot) are a
+//! few JSON requests, sent with `reqwest`: a WebDriver client crate (fantoccini) would add ~50
+//! crates to every CI build for them.
 
 mod common;
 
-use fantoccini::{Client, ClientBuilder};
+use base64::Engine;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn l2rsi(config_file: &Path) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_l2rsi"));
-    c.arg("--config").arg(config_file).env("L2RSI_LOG", "warn");
-    c
-}
-
-fn run(mut c: Command) {
-    let out = c.output().expect("run l2rsi");
-    assert!(out.status.success(), "{:?} failed: {}", c, String::from_utf8_lossy(&out.stderr));
-}
 
 fn artifacts_dir() -> PathBuf {
     let dir = std::env::var_os("L2RSI_ARTIFACTS_DIR")
@@ -33,10 +26,14 @@ fn artifacts_dir() -> PathBuf {
     dir
 }
 
+/// chromedriver in a process group of its own: dropping it (also when the test panics before
+/// closing the session) ends the group, so no Chromium it started outlives the test.
 struct Driver(std::process::Child);
 
 impl Drop for Driver {
     fn drop(&mut self) {
+        let group = format!("-{}", self.0.id());
+        let _ = Command::new("kill").args(["-KILL", "--", &group]).status();
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
@@ -55,41 +52,96 @@ async fn browser() -> Option<(Driver, Client)> {
         return None;
     }
     let port = free_port();
+    use std::os::unix::process::CommandExt;
     let child = Command::new(chromedriver)
         .arg(format!("--port={port}"))
+        .process_group(0)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
         .expect("start chromedriver");
     let driver = Driver(child);
-    let caps: serde_json::Map<String, Value> = serde_json::from_value(json!({
+    let caps = json!({
         "goog:chromeOptions": {
             "binary": chromium,
             "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
                      "--window-size=1280,800", "--force-device-scale-factor=1"]
         }
-    }))
-    .unwrap();
+    });
+    let http = reqwest::Client::new();
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
-        let connector = hyper_util::client::legacy::connect::HttpConnector::new();
-        match ClientBuilder::new(connector)
-            .capabilities(caps.clone())
-            .connect(&format!("http://127.0.0.1:{port}"))
-            .await
-        {
-            Ok(c) => return Some((driver, c)),
-            Err(e) if Instant::now() < deadline => {
-                let _ = e;
-                tokio::time::sleep(Duration::from_millis(200)).await;
+        let r = http
+            .post(format!("http://127.0.0.1:{port}/session"))
+            .json(&json!({"capabilities": {"alwaysMatch": caps}}))
+            .send()
+            .await;
+        match r {
+            Ok(r) => {
+                let v: Value = r.json().await.expect("WebDriver answers JSON");
+                let id =
+                    v["value"]["sessionId"].as_str().unwrap_or_else(|| panic!("no WebDriver session: {v}"));
+                let base = format!("http://127.0.0.1:{port}/session/{id}");
+                return Some((driver, Client { http, base }));
             }
-            Err(e) => panic!("cannot start a WebDriver session: {e}"),
+            Err(_) if Instant::now() < deadline => tokio::time::sleep(Duration::from_millis(200)).await,
+            Err(e) => panic!("chromedriver does not answer: {e}"),
         }
     }
 }
 
+/// A W3C WebDriver session.
+struct Client {
+    http: reqwest::Client,
+    base: String,
+}
+
+impl Client {
+    async fn command(
+        &self,
+        method: reqwest::Method,
+        path: &str,
+        body: Option<Value>,
+    ) -> Result<Value, String> {
+        let mut req = self.http.request(method, format!("{}{path}", self.base));
+        if let Some(b) = body {
+            req = req.json(&b);
+        }
+        let v: Value =
+            req.send().await.map_err(|e| e.to_string())?.json().await.map_err(|e| e.to_string())?;
+        match v["value"].get("error") {
+            Some(e) => Err(format!("{e}: {}", v["value"]["message"])),
+            None => Ok(v["value"].clone()),
+        }
+    }
+
+    async fn goto(&self, url: &str) -> Result<(), String> {
+        self.command(reqwest::Method::POST, "/url", Some(json!({"url": url}))).await.map(|_| ())
+    }
+
+    async fn current_url(&self) -> Result<String, String> {
+        Ok(self.command(reqwest::Method::GET, "/url", None).await?.as_str().unwrap_or_default().to_string())
+    }
+
+    async fn execute(&self, script: &str) -> Result<Value, String> {
+        self.command(reqwest::Method::POST, "/execute/sync", Some(json!({"script": script, "args": []})))
+            .await
+    }
+
+    async fn screenshot(&self) -> Result<Vec<u8>, String> {
+        let b64 = self.command(reqwest::Method::GET, "/screenshot", None).await?;
+        base64::engine::general_purpose::STANDARD
+            .decode(b64.as_str().unwrap_or_default())
+            .map_err(|e| e.to_string())
+    }
+
+    async fn close(&self) -> Result<(), String> {
+        self.command(reqwest::Method::DELETE, "", None).await.map(|_| ())
+    }
+}
+
 async fn js(c: &Client, script: &str) -> Value {
-    c.execute(script, vec![]).await.unwrap_or_else(|e| panic!("{script}: {e}"))
+    c.execute(script).await.unwrap_or_else(|e| panic!("{script}: {e}"))
 }
 
 /// Polls `script` until it returns a truthy value.
@@ -126,14 +178,7 @@ fn status_when(cond: &str) -> String {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_shows_a_replayed_drive_converge_onto_the_truth() {
-    let osm = common::root().join("../shared/data/osm/munchen-2020.osm.pbf");
-    if !osm.exists() {
-        eprintln!(
-            "SKIPPED: {} is missing (the shared data folder sits beside the repository)",
-            osm.display()
-        );
-        return;
-    }
+    let Some(osm) = common::munich_osm() else { return };
     let Some((_driver, browser)) = browser().await else { return };
     let started = Instant::now();
     let dir = tempfile::tempdir().unwrap();
@@ -141,18 +186,7 @@ async fn dashboard_shows_a_replayed_drive_converge_onto_the_truth() {
     let db = common::TestDb::sqlite(d);
     let mut config = common::test_config(d, &db.url);
     config.encoder.model = common::root().join("models/l2rsi-cnn-v2.onnx");
-    let config_file = d.join("config.toml");
-    std::fs::write(&config_file, toml::to_string(&config).unwrap()).unwrap();
-    let mut c = l2rsi(&config_file);
-    c.args(["sim", "world", "--osm"]).arg(&osm).arg("--out-dir").arg(d.join("world"));
-    run(c);
-    let mut c = l2rsi(&config_file);
-    c.args(["sim", "drive", "--world"]).arg(d.join("world/world_drive.json"));
-    c.arg("--out-dir").arg(d.join("drive")).args(["--length-m", "500", "--seed", "11"]);
-    run(c);
-    let mut c = l2rsi(&config_file);
-    c.args(["map", "import"]).arg(d.join("world/satellite.tif")).args(["--name", "munich"]);
-    run(c);
+    common::munich_world_drive_and_map(&osm, &config, d, 500, 11);
     eprintln!("world, drive and import: {:.1} s", started.elapsed().as_secs_f64());
     let server = common::Server::start(&config, d);
     let read_key = common::create_key(&server.config_file, "read");
@@ -164,7 +198,7 @@ async fn dashboard_shows_a_replayed_drive_converge_onto_the_truth() {
     wait_for(&browser, "return parseInt(document.body.dataset.tilesLoaded) >= 4", Duration::from_secs(60))
         .await;
     let url = browser.current_url().await.unwrap();
-    assert!(!url.as_str().contains(&read_key), "the key stays in the address bar: {url}");
+    assert!(!url.contains(&read_key), "the key stays in the address bar: {url}");
     let info: Value =
         server.client().get(server.url("/v1/maps/munich")).send().await.unwrap().json().await.unwrap();
     let (e, n) = (

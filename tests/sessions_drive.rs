@@ -6,19 +6,6 @@
 mod common;
 
 use serde_json::{json, Value};
-use std::path::Path;
-use std::process::Command;
-
-fn l2rsi(config_file: &Path) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_l2rsi"));
-    c.arg("--config").arg(config_file).env("L2RSI_LOG", "warn");
-    c
-}
-
-fn run(mut c: Command) {
-    let out = c.output().expect("run l2rsi");
-    assert!(out.status.success(), "{:?} failed: {}", c, String::from_utf8_lossy(&out.stderr));
-}
 
 fn within_30m(result: &Value, key: &str, truth: [f64; 2]) -> bool {
     result[key][0]["easting"]
@@ -29,14 +16,7 @@ fn within_30m(result: &Value, key: &str, truth: [f64; 2]) -> bool {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stpe_beats_single_queries_on_a_simulated_lidar_drive() {
-    let osm = common::root().join("../shared/data/osm/munchen-2020.osm.pbf");
-    if !osm.exists() {
-        eprintln!(
-            "SKIPPED: {} is missing (the shared data folder sits beside the repository)",
-            osm.display()
-        );
-        return;
-    }
+    let Some(osm) = common::munich_osm() else { return };
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let db = common::TestDb::sqlite(d);
@@ -45,20 +25,8 @@ async fn stpe_beats_single_queries_on_a_simulated_lidar_drive() {
     // (single-query R@1 ≈ 50 % here), which is the regime STPE is for. With v2 `none` already
     // finds ≈ 80 % of these places and the margin left for STPE is smaller.
     config.encoder.model = common::root().join("models/l2rsi-cnn-v1.onnx");
-    let config_file = d.join("config.toml");
-    std::fs::write(&config_file, toml::to_string(&config).unwrap()).unwrap();
-
-    let mut c = l2rsi(&config_file);
-    c.args(["sim", "world", "--osm"]).arg(&osm).arg("--out-dir").arg(d.join("world"));
-    run(c);
-    // 600 m in the drive-time world (temporal gap, label noise, ±10° magnetometer, odometry drift).
-    let mut c = l2rsi(&config_file);
-    c.args(["sim", "drive", "--world"]).arg(d.join("world/world_drive.json"));
-    c.arg("--out-dir").arg(d.join("drive")).args(["--length-m", "600", "--seed", "11"]);
-    run(c);
-    let mut c = l2rsi(&config_file);
-    c.args(["map", "import"]).arg(d.join("world/satellite.tif")).args(["--name", "munich"]);
-    run(c);
+    // 600 m of driving.
+    common::munich_world_drive_and_map(&osm, &config, d, 600, 11);
 
     let (manifest, drive_dir) = l2rsi::sim::drive::manifest::DriveManifest::load(&d.join("drive")).unwrap();
     assert!(manifest.queries.len() >= 100, "{} queries", manifest.queries.len());

@@ -265,13 +265,8 @@ pub async fn density(
 ) -> Result<Response, ApiError> {
     let bbox = match &q.bbox {
         Some(b) => {
-            let v: Vec<f64> = b
-                .split(',')
-                .map(|p| p.trim().parse::<f64>())
-                .collect::<Result<_, _>>()
-                .map_err(|_| bad("bad_bbox", "bbox is min_e,min_n,max_e,max_n"))?;
-            let [a, b, c, d] = v[..] else { return Err(bad("bad_bbox", "bbox is min_e,min_n,max_e,max_n")) };
-            Some([a, b, c, d])
+            let b = crate::raster::Bounds::parse_csv(b).map_err(|e| bad("bad_bbox", e))?;
+            Some([b.min_e, b.min_n, b.max_e, b.max_n])
         }
         None => None,
     };

@@ -223,3 +223,57 @@ pub async fn import_city(config: &Config, raster: &l2rsi::raster::SemanticRaster
     .unwrap();
     rec.submap_count
 }
+
+/// `l2rsi --config FILE`, quiet.
+pub fn l2rsi_cmd(config_file: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_l2rsi"));
+    c.arg("--config").arg(config_file).env("L2RSI_LOG", "warn");
+    c
+}
+
+/// Runs `c` and fails the test with its stderr unless it succeeds.
+pub fn run_ok(mut c: Command) {
+    let out = c.output().expect("run l2rsi");
+    assert!(out.status.success(), "{:?} failed: {}", c, String::from_utf8_lossy(&out.stderr));
+}
+
+/// The OpenStreetMap extract of central Munich, or `None` (loudly) when the shared data folder
+/// is not beside the repository.
+pub fn munich_osm() -> Option<PathBuf> {
+    let osm = root().join("../shared/data/osm/munchen-2020.osm.pbf");
+    if !osm.exists() {
+        eprintln!(
+            "SKIPPED: {} is missing (the shared data folder sits beside the repository)",
+            osm.display()
+        );
+        return None;
+    }
+    Some(osm)
+}
+
+/// Writes `config` to `dir/config.toml`, builds the Munich world (`dir/world`), ray-casts a
+/// drive of `length_m` through its drive-time version (`dir/drive`: temporal gap, label noise,
+/// ±10° magnetometer, odometry drift) and imports the satellite raster as map `munich`.
+/// Returns the config file.
+pub fn munich_world_drive_and_map(
+    osm: &Path,
+    config: &Config,
+    dir: &Path,
+    length_m: u32,
+    seed: u64,
+) -> PathBuf {
+    let config_file = dir.join("config.toml");
+    std::fs::write(&config_file, toml::to_string(config).unwrap()).unwrap();
+    let mut c = l2rsi_cmd(&config_file);
+    c.args(["sim", "world", "--osm"]).arg(osm).arg("--out-dir").arg(dir.join("world"));
+    run_ok(c);
+    let mut c = l2rsi_cmd(&config_file);
+    c.args(["sim", "drive", "--world"]).arg(dir.join("world/world_drive.json"));
+    c.arg("--out-dir").arg(dir.join("drive"));
+    c.args(["--length-m", &length_m.to_string(), "--seed", &seed.to_string()]);
+    run_ok(c);
+    let mut c = l2rsi_cmd(&config_file);
+    c.args(["map", "import"]).arg(dir.join("world/satellite.tif")).args(["--name", "munich"]);
+    run_ok(c);
+    config_file
+}
