@@ -56,14 +56,17 @@ impl std::str::FromStr for Scope {
 
 /// Parses `admin,read` (as stored, or as typed); sorted, without repeats, never empty.
 pub fn parse_scopes(s: &str) -> Result<Vec<Scope>, String> {
-    let mut out: Vec<Scope> =
-        s.split(',').filter(|p| !p.trim().is_empty()).map(str::parse).collect::<Result<_, _>>()?;
-    out.sort();
-    out.dedup();
-    if out.is_empty() {
+    normalize_scopes(s.split(',').filter(|p| !p.trim().is_empty()).map(str::parse).collect::<Result<_, _>>()?)
+}
+
+/// Sorts and de-duplicates scopes; an empty set is an error.
+pub fn normalize_scopes(mut scopes: Vec<Scope>) -> Result<Vec<Scope>, String> {
+    scopes.sort();
+    scopes.dedup();
+    if scopes.is_empty() {
         return Err("a key needs at least one scope (admin, query, read)".into());
     }
-    Ok(out)
+    Ok(scopes)
 }
 
 pub fn format_scopes(scopes: &[Scope]) -> String {
