@@ -124,15 +124,7 @@ pub async fn create_key(store: &dyn Store, req: CreateKey) -> Result<CreatedKey,
     if name.is_empty() || name.len() > 128 {
         return Err(AppError::unprocessable("bad_key_name", "a key name must be 1–128 characters"));
     }
-    let mut scopes = req.scopes;
-    scopes.sort();
-    scopes.dedup();
-    if scopes.is_empty() {
-        return Err(AppError::unprocessable(
-            "bad_scopes",
-            "a key needs at least one scope (admin, query, read)",
-        ));
-    }
+    let scopes = auth::normalize_scopes(req.scopes).map_err(|e| AppError::unprocessable("bad_scopes", e))?;
     let (id, secret) = auth::generate_key();
     let record = ApiKeyRecord {
         id,

@@ -280,9 +280,7 @@ impl Service {
 
     /// Live sessions of a map, most recently updated first.
     pub async fn map_sessions(&self, map: &str, limit: u32) -> Result<Vec<SessionSummary>, AppError> {
-        if self.store.get_map(map).await?.is_none() {
-            return Err(AppError::not_found("map_not_found", format!("no map {map:?}")));
-        }
+        self.map_record(map).await?;
         let live_since = now_ms() - self.session_idle_ms();
         let records = self.store.list_sessions(map, limit.clamp(1, 1000)).await?;
         Ok(records

@@ -53,7 +53,8 @@ fn pyramid(record: &MapRecord) -> TilePyramid {
 }
 
 impl Service {
-    async fn map_record(&self, name: &str) -> Result<MapRecord, AppError> {
+    /// The stored map `name`, or 404 `map_not_found`.
+    pub async fn map_record(&self, name: &str) -> Result<MapRecord, AppError> {
         self.store
             .get_map(name)
             .await?
