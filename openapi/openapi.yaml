@@ -11,7 +11,7 @@ paths:
     get:
       tags:
       - health
-      operationId: livez
+      operationId: getLiveness
       responses:
         '200':
           description: ''
@@ -27,7 +27,7 @@ paths:
         Prometheus metrics: request counts and latencies, stage latencies, active sessions and
         submaps per map (read from the database at scrape time, so every replica reports the same),
         build info.
-      operationId: metrics
+      operationId: getMetrics
       responses:
         '200':
           description: ''
@@ -40,7 +40,7 @@ paths:
       tags:
       - health
       summary: Ready when the database answers; the model and maps were loaded at start-up.
-      operationId: readyz
+      operationId: getReadiness
       responses:
         '200':
           description: ''
@@ -61,12 +61,12 @@ paths:
       summary: |-
         The north-up BEV of an uploaded point-cloud submap, as a PNG (multipart: `cloud`, optional
         `labels`, and a `query` JSON part with the heading and format).
-      operationId: render_bev
+      operationId: renderBev
       parameters:
       - name: render
-        in: query
+        in: path
         description: '`index` (default: 8-bit class indices) or `color` (palette in the README).'
-        required: false
+        required: true
         schema:
           type:
           - string
@@ -99,7 +99,7 @@ paths:
       tags:
       - keys
       summary: Every key, revoked ones included (never a secret).
-      operationId: list
+      operationId: listKeys
       responses:
         '200':
           description: ''
@@ -125,7 +125,7 @@ paths:
       tags:
       - keys
       summary: A new key; its secret is in this answer only.
-      operationId: create
+      operationId: createKey
       requestBody:
         content:
           application/json:
@@ -151,6 +151,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '415':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '422':
           description: ''
           content:
@@ -163,8 +169,10 @@ paths:
     delete:
       tags:
       - keys
-      summary: Revokes a key at once on every replica (each request reads the key's row).
-      operationId: revoke
+      summary: |-
+        Revokes a key at once on every replica (each request reads the key's row). The last active
+        admin key cannot be revoked (409 `last_admin_key`): create another one first.
+      operationId: revokeKey
       parameters:
       - name: id
         in: path
@@ -192,13 +200,19 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '409':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
       security:
       - bearer: []
   /v1/maps:
     get:
       tags:
       - maps
-      operationId: list_maps
+      operationId: listMaps
       responses:
         '200':
           description: ''
@@ -210,7 +224,7 @@ paths:
     get:
       tags:
       - maps
-      operationId: get_map
+      operationId: getMap
       parameters:
       - name: map
         in: path
@@ -235,7 +249,7 @@ paths:
       tags:
       - maps
       summary: 'Deletes a map with its submaps and tiles (admin). Its sessions end: their next query is a 404.'
-      operationId: delete_map
+      operationId: deleteMap
       parameters:
       - name: map
         in: path
@@ -325,7 +339,7 @@ paths:
       tags:
       - sessions
       summary: Live sessions of a map, most recently updated first (for dashboards).
-      operationId: list_for_map
+      operationId: listMapSessions
       parameters:
       - name: map
         in: path
@@ -333,9 +347,9 @@ paths:
         schema:
           type: string
       - name: limit
-        in: query
+        in: path
         description: Most sessions to list (default 50, at most 1000).
-        required: false
+        required: true
         schema:
           type:
           - integer
@@ -360,7 +374,7 @@ paths:
       tags:
       - maps
       summary: Submap centres within a box, for the map page's overlay.
-      operationId: submaps
+      operationId: listSubmaps
       parameters:
       - name: map
         in: path
@@ -368,15 +382,15 @@ paths:
         schema:
           type: string
       - name: bbox
-        in: query
+        in: path
         description: '`min_e,min_n,max_e,max_n` in the map CRS (required).'
         required: true
         schema:
           type: string
       - name: limit
-        in: query
+        in: path
         description: Most centres to return (default 5000, at most 50000).
-        required: false
+        required: true
         schema:
           type:
           - integer
@@ -406,7 +420,7 @@ paths:
       tags:
       - maps
       summary: How the map's semantic raster is tiled, and the class colours.
-      operationId: tile_meta
+      operationId: getTileMeta
       parameters:
       - name: map
         in: path
@@ -433,7 +447,7 @@ paths:
       summary: |-
         One 256 px palette PNG tile of the map's semantic raster (unknown is transparent); `y` may
         carry a `.png` suffix.
-      operationId: tile
+      operationId: getTile
       parameters:
       - name: map
         in: path
@@ -480,7 +494,7 @@ paths:
     post:
       tags:
       - sessions
-      operationId: create
+      operationId: createSession
       requestBody:
         content:
           application/json:
@@ -500,6 +514,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '415':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '422':
           description: ''
           content:
@@ -510,7 +530,7 @@ paths:
     get:
       tags:
       - sessions
-      operationId: info
+      operationId: getSession
       parameters:
       - name: id
         in: path
@@ -518,9 +538,9 @@ paths:
         schema:
           type: string
       - name: track
-        in: query
+        in: path
         description: Include the dead-reckoned track.
-        required: false
+        required: true
         schema:
           type:
           - boolean
@@ -541,7 +561,7 @@ paths:
     delete:
       tags:
       - sessions
-      operationId: delete
+      operationId: deleteSession
       parameters:
       - name: id
         in: path
@@ -562,7 +582,7 @@ paths:
       tags:
       - sessions
       summary: The current STPE density on a grid, for dashboards.
-      operationId: density
+      operationId: getSessionDensity
       parameters:
       - name: id
         in: path
@@ -570,26 +590,26 @@ paths:
         schema:
           type: string
       - name: bbox
-        in: query
+        in: path
         description: '`min_e,min_n,max_e,max_n` in the map CRS; default: 600 m around the estimate.'
-        required: false
+        required: true
         schema:
           type:
           - string
           - 'null'
       - name: cell_m
-        in: query
+        in: path
         description: Grid cell in metres (default 10).
-        required: false
+        required: true
         schema:
           type:
           - number
           - 'null'
           format: double
       - name: format
-        in: query
+        in: path
         description: '`json` (default) or `png` (grayscale, brightest = densest).'
-        required: false
+        required: true
         schema:
           type:
           - string
@@ -622,7 +642,7 @@ paths:
         part whose items name their BEV part in `bev_part`, or their point cloud in `cloud_part`
         (+ `labels_part` for KITTI). A re-sent sequence number returns its
         stored answer; a gap or a number never applied → 409 naming the expected number.
-      operationId: post_queries
+      operationId: postQueries
       parameters:
       - name: id
         in: path
@@ -663,7 +683,19 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '415':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '422':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
           description: ''
           content:
             application/json:
@@ -1185,7 +1217,7 @@ components:
           - number
           - 'null'
           format: double
-          description: Magnetometer heading in compass degrees (0 = north, clockwise).
+          description: Magnetometer heading in compass degrees (0 = north, clockwise; |compass_deg| ≤ 720).
         format:
           type:
           - string
@@ -1207,7 +1239,7 @@ components:
         seq:
           type: integer
           format: int64
-          description: 'Sequence number: consecutive within the session (the first query''s number is free).'
+          description: 'Sequence number (0..=2^53): consecutive within the session (the first query''s number is free).'
           minimum: 0
         timestamp:
           type:
@@ -1225,7 +1257,7 @@ components:
           - number
           - 'null'
           format: double
-          description: Magnetometer heading as ENU yaw (radians). Exactly one of `yaw`, `compass_deg`.
+          description: Magnetometer heading as ENU yaw (radians, |yaw| ≤ 4π). Exactly one of `yaw`, `compass_deg`.
       additionalProperties: false
     QueryResult:
       type: object

@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # The test command of the README: installs what is missing, checks formatting and lints, runs
-# every test. PostgreSQL tests run when L2RSI_TEST_POSTGRES_URL is set (CI sets it), and say
-# loudly that they were skipped otherwise.
+# every test, then Schemathesis against a real server. PostgreSQL tests run when
+# L2RSI_TEST_POSTGRES_URL is set (CI sets it), and say loudly that they were skipped otherwise.
+# Benchmarks are compiled and linted by clippy, not run: their figures come from `cargo bench`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 cargo fmt --all -- --check
 cargo clippy --all-targets --locked -- -D warnings
-cargo test --locked --all-targets
+cargo test --locked --lib --bins --tests
+scripts/schemathesis.sh

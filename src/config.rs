@@ -74,7 +74,26 @@ pub struct ServerConfig {
     pub bind: String,
     pub max_body_bytes: usize,
     pub max_image_px: usize,
+    /// Sum of the declared pixels of every BEV image in one request (checked before decoding).
+    pub max_request_pixels: u64,
+    /// Most multipart parts in one request.
+    pub max_parts: usize,
     pub shutdown_grace_s: u64,
+    /// A request not answered within this many seconds gets 503 `request_timeout`.
+    pub request_timeout_s: u64,
+    /// A connection whose request headers are not complete within this many seconds is closed.
+    pub header_read_timeout_s: u64,
+    /// A connection that moves no byte for this many seconds is closed.
+    pub idle_timeout_s: u64,
+    /// Open connections at most; further ones are closed at once.
+    pub max_connections: usize,
+    /// Threads running CPU-bound request work (decoding, BEV, encoder, search, refinement);
+    /// 0 = one per CPU core.
+    pub compute_workers: usize,
+    /// Jobs that may wait for a compute worker; beyond that requests get 503 `overloaded`.
+    pub compute_queue: usize,
+    /// `/readyz` answers 503 when the database does not answer within this many milliseconds.
+    pub readiness_timeout_ms: u64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -82,6 +101,8 @@ pub struct ServerConfig {
 pub struct DatabaseConfig {
     pub url: String,
     pub max_connections: u32,
+    /// Longest wait for a pooled connection (milliseconds) before 503 `storage_unavailable`.
+    pub acquire_timeout_ms: u64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -150,13 +171,22 @@ impl Default for ServerConfig {
             bind: "127.0.0.1:8080".into(),
             max_body_bytes: 64 << 20,
             max_image_px: 2048,
+            max_request_pixels: 16 << 20,
+            max_parts: 200,
             shutdown_grace_s: 10,
+            request_timeout_s: 30,
+            header_read_timeout_s: 10,
+            idle_timeout_s: 60,
+            max_connections: 4096,
+            compute_workers: 0,
+            compute_queue: 64,
+            readiness_timeout_ms: 1000,
         }
     }
 }
 impl Default for DatabaseConfig {
     fn default() -> Self {
-        Self { url: "sqlite://var/l2rsi.db".into(), max_connections: 8 }
+        Self { url: "sqlite://var/l2rsi.db".into(), max_connections: 8, acquire_timeout_ms: 2000 }
     }
 }
 impl Default for OrtConfig {

@@ -23,6 +23,11 @@ pub struct Metrics {
     pub sessions_active: IntGaugeVec,
     pub map_submaps: IntGaugeVec,
     pub maps_loaded: IntGauge,
+    /// CPU-bound jobs waiting for a compute worker.
+    pub compute_queue_depth: IntGauge,
+    /// Jobs refused because the compute queue was full (503 `overloaded`).
+    pub compute_shed: IntCounter,
+    pub panics: IntCounter,
 }
 
 impl Metrics {
@@ -72,6 +77,18 @@ impl Metrics {
                 .expect("valid metric");
         let maps_loaded =
             IntGauge::new("l2rsi_maps_loaded", "Maps held in memory by this process").expect("valid metric");
+        let compute_queue_depth = IntGauge::new(
+            "l2rsi_compute_queue_depth",
+            "CPU-bound request jobs waiting for a compute worker (at most server.compute_queue)",
+        )
+        .expect("valid metric");
+        let compute_shed = IntCounter::new(
+            "l2rsi_compute_shed_total",
+            "Requests refused with 503 overloaded because the compute queue was full",
+        )
+        .expect("valid metric");
+        let panics = IntCounter::new("l2rsi_panics_total", "Requests whose handler panicked (answered 500)")
+            .expect("valid metric");
         let build_info = IntGaugeVec::new(
             Opts::new("l2rsi_build_info", "Always 1; the labels say what runs"),
             &["version", "model"],
@@ -87,6 +104,9 @@ impl Metrics {
             Box::new(sessions_active.clone()),
             Box::new(map_submaps.clone()),
             Box::new(maps_loaded.clone()),
+            Box::new(compute_queue_depth.clone()),
+            Box::new(compute_shed.clone()),
+            Box::new(panics.clone()),
             Box::new(build_info),
         ] {
             registry.register(c).expect("metric names are unique");
@@ -101,6 +121,9 @@ impl Metrics {
             sessions_active,
             map_submaps,
             maps_loaded,
+            compute_queue_depth,
+            compute_shed,
+            panics,
         }
     }
 

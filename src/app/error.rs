@@ -47,6 +47,27 @@ impl AppError {
     pub fn internal(m: impl Into<String>) -> Self {
         Self::new(ErrorKind::Internal, "internal", m)
     }
+    /// Prefixes the message (e.g. with which query of a batch failed); kind and code stay.
+    pub fn context(mut self, prefix: impl std::fmt::Display) -> Self {
+        self.message = format!("{prefix}: {}", self.message);
+        self
+    }
+    /// 413 with code `payload_too_large`.
+    pub fn too_large(m: impl Into<String>) -> Self {
+        Self::new(ErrorKind::PayloadTooLarge, "payload_too_large", m)
+    }
+    /// The compute pool's queue is full: 503, to be retried shortly.
+    pub fn overloaded() -> Self {
+        Self::new(
+            ErrorKind::Unavailable,
+            "overloaded",
+            "the service is at capacity; retry after the number of seconds in Retry-After",
+        )
+    }
+    /// The database did not answer in time.
+    pub fn storage_unavailable() -> Self {
+        Self::new(ErrorKind::Unavailable, "storage_unavailable", "the database is unavailable")
+    }
 }
 
 impl From<StorageError> for AppError {
@@ -56,7 +77,7 @@ impl From<StorageError> for AppError {
             StorageError::Conflict(m) => Self::conflict("conflict", m),
             other => {
                 tracing::error!(error = %other, "storage failure");
-                Self::new(ErrorKind::Unavailable, "storage_unavailable", "the database is unavailable")
+                Self::storage_unavailable()
             }
         }
     }

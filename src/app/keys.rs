@@ -4,7 +4,7 @@
 
 use super::{AppError, Service};
 use crate::auth::{self, Scope};
-use crate::storage::{now_ms, ApiKeyRecord, Store};
+use crate::storage::{now_ms, ApiKeyRecord, RevokeOutcome, Store};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
@@ -143,10 +143,21 @@ pub async fn list_keys(store: &dyn Store) -> Result<Vec<KeyInfo>, AppError> {
     store.list_keys().await?.iter().map(key_info).collect()
 }
 
-/// Revokes a key; revoking a revoked key again is not an error.
+/// Revokes a key; revoking a revoked key again is not an error. The last active admin key is
+/// kept (409 `last_admin_key`), so the service can always be administered over HTTP; a key may
+/// revoke itself only while another admin key remains.
 pub async fn revoke_key(store: &dyn Store, id: &str) -> Result<(), AppError> {
-    if !store.revoke_key(id, now_ms()).await? {
-        return Err(AppError::not_found("key_not_found", format!("no key {id:?}")));
+    match store.revoke_key(id, now_ms(), true).await? {
+        RevokeOutcome::Revoked => {}
+        RevokeOutcome::NotFound => {
+            return Err(AppError::not_found("key_not_found", format!("no key {id:?}")))
+        }
+        RevokeOutcome::LastAdmin => {
+            return Err(AppError::conflict(
+                "last_admin_key",
+                format!("{id} is the last active admin key; create another admin key before revoking it"),
+            ))
+        }
     }
     tracing::info!(key = %id, "API key revoked");
     Ok(())

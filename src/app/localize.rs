@@ -1,11 +1,11 @@
 //! Single-query localisation: north-up BEV → descriptor → top-N submaps with coordinates.
 
+use super::query::{CloudParams, Part, PixelBudget};
 use super::{AppError, LoadedMap, Service};
 use crate::bev::SemanticImage;
 use crate::config::SearchKind;
 use crate::index::Hit;
 use serde::Serialize;
-use std::sync::Arc;
 use std::time::Instant;
 
 /// The vehicle heading of a query: exactly one of the two conventions (SPEC §2).
@@ -121,74 +121,104 @@ impl Service {
         Ok(n)
     }
 
-    /// Embeds north-up BEVs (already `input_px` square) in one encoder call.
-    pub async fn embed(&self, images: Vec<SemanticImage>) -> Result<Vec<f32>, AppError> {
-        let encoder = self.encoder.clone();
-        tokio::task::spawn_blocking(move || encoder.embed(&images))
-            .await
-            .map_err(|e| AppError::internal(format!("encoder task failed: {e}")))?
-            .map_err(AppError::from)
-    }
-
-    /// Localises one heading-up BEV image on `map_name`.
-    pub async fn localize_image(
+    /// Localises one uploaded submap on `map_name`: the upload is checked, made north-up,
+    /// embedded and searched on the compute pool.
+    pub async fn localize(
         &self,
         map_name: &str,
-        image: SemanticImage,
-        heading: Heading,
+        upload: LocalizeUpload,
         top_n: Option<usize>,
         search: Option<SearchKind>,
     ) -> Result<LocalizeResult, AppError> {
         let top_n = self.top_n(top_n)?;
-        if image.width != image.height {
-            return Err(AppError::unprocessable(
-                "image_size",
-                format!(
-                    "a BEV covers d × d metres and must be square; got {}×{} px",
-                    image.width, image.height
-                ),
-            ));
-        }
-        let max = self.config.server.max_image_px;
-        if image.width < 8 || image.width > max {
-            return Err(AppError::unprocessable("image_size", format!("a BEV must be 8..={max} px square")));
-        }
-        image.validate_classes().map_err(|e| AppError::unprocessable("class_out_of_range", e.to_string()))?;
+        upload.check_limits(&self.config)?;
         let map = self.maps.get(&self.store, &self.encoder, map_name).await?;
-        let t0 = Instant::now();
-        let bev = north_up_bev(&image, heading, self.encoder.input_px());
-        let bev_ms = t0.elapsed().as_secs_f64() * 1e3;
-        self.localize_north_up(&map, bev, top_n, search, bev_ms).await
-    }
-
-    /// Embeds and searches a north-up BEV already at the encoder's input size.
-    pub async fn localize_north_up(
-        &self,
-        map: &Arc<LoadedMap>,
-        bev: SemanticImage,
-        top_n: usize,
-        search: Option<SearchKind>,
-        bev_ms: f64,
-    ) -> Result<LocalizeResult, AppError> {
-        let t1 = Instant::now();
-        let descriptor = self.embed(vec![bev]).await?;
-        let embed_ms = t1.elapsed().as_secs_f64() * 1e3;
-        let t2 = Instant::now();
-        let hits = map.search(
-            &descriptor,
-            top_n,
-            search.unwrap_or(self.config.index.search),
-            self.config.index.ef_search,
-        );
-        let search_ms = t2.elapsed().as_secs_f64() * 1e3;
-        let timings = StageTimings { bev_ms, embed_ms, search_ms, refine_ms: 0.0 };
+        let (config, bev_params, encoder, map2) =
+            (self.config.clone(), self.bev_params(), self.encoder.clone(), map.clone());
+        let search = search.unwrap_or(self.config.index.search);
+        let ef = self.config.index.ef_search;
+        let (hits, timings) = self
+            .compute
+            .run(move || -> Result<_, AppError> {
+                let t0 = Instant::now();
+                let bev = upload.north_up(&config, &bev_params)?;
+                let bev_ms = t0.elapsed().as_secs_f64() * 1e3;
+                let t1 = Instant::now();
+                let descriptor = encoder.embed(std::slice::from_ref(&bev))?;
+                let embed_ms = t1.elapsed().as_secs_f64() * 1e3;
+                let t2 = Instant::now();
+                let hits = map2.search(&descriptor, top_n, search, ef);
+                let search_ms = t2.elapsed().as_secs_f64() * 1e3;
+                Ok((hits, StageTimings { bev_ms, embed_ms, search_ms, refine_ms: 0.0 }))
+            })
+            .await??;
         self.metrics.observe_stages(&timings, false);
         Ok(LocalizeResult {
             map: map.record.name.clone(),
             model: map.record.model_name.clone(),
-            candidates: rank_hits(map, &hits),
+            candidates: rank_hits(&map, &hits),
             timings,
         })
+    }
+}
+
+impl Service {
+    /// The north-up BEV of an uploaded point-cloud submap with what its points became
+    /// (`POST /v1/bev`), on the compute pool.
+    pub async fn cloud_bev(
+        &self,
+        cloud: Part,
+        labels: Option<Part>,
+        params: CloudParams,
+        heading: Heading,
+    ) -> Result<(SemanticImage, crate::lidar::BevStats), AppError> {
+        let (config, bev) = (self.config.clone(), self.bev_params());
+        self.compute
+            .run(move || {
+                super::query::north_up_from_cloud(
+                    &config,
+                    bev,
+                    &cloud,
+                    labels.as_ref(),
+                    &params,
+                    heading.yaw(),
+                )
+            })
+            .await?
+    }
+}
+
+/// What a localisation uploads: a heading-up BEV PNG, or a point-cloud submap.
+pub enum LocalizeUpload {
+    Png { png: Vec<u8>, heading: Heading },
+    Cloud { cloud: Part, labels: Option<Part>, params: Box<CloudParams>, heading: Heading },
+}
+
+impl LocalizeUpload {
+    /// Cheap checks of the upload (the PNG's declared size) before any decoding.
+    pub fn check_limits(&self, config: &crate::config::Config) -> Result<(), AppError> {
+        match self {
+            LocalizeUpload::Png { png, .. } => PixelBudget::new(config).charge_png(png),
+            LocalizeUpload::Cloud { .. } => Ok(()),
+        }
+    }
+
+    /// The north-up BEV at the encoder's size (CPU work).
+    pub fn north_up(
+        &self,
+        config: &crate::config::Config,
+        bev: &crate::lidar::BevParams,
+    ) -> Result<SemanticImage, AppError> {
+        self.check_limits(config)?;
+        match self {
+            LocalizeUpload::Png { png, heading } => {
+                super::query::north_up_from_png(png, *heading, config.server.max_image_px, bev.input_px)
+            }
+            LocalizeUpload::Cloud { cloud, labels, params, heading } => {
+                super::query::north_up_from_cloud(config, *bev, cloud, labels.as_ref(), params, heading.yaw())
+                    .map(|(image, _)| image)
+            }
+        }
     }
 }
 

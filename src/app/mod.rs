@@ -2,12 +2,14 @@
 //! (encoder, index, BEV, refinement) with storage, and owns the in-memory cache of loaded maps.
 //! No HTTP types here.
 
+pub mod compute;
 pub mod density;
 pub mod error;
 pub mod import;
 pub mod keys;
 pub mod localize;
 pub mod maps;
+pub mod query;
 pub mod sessions;
 pub mod tiles;
 
@@ -27,18 +29,41 @@ pub struct Service {
     pub maps: MapRegistry,
     pub metrics: crate::metrics::Metrics,
     pub rate_limiter: Option<keys::KeyRateLimiter>,
+    /// Where every CPU-bound step of a request runs (bounded; sheds load when full).
+    pub compute: compute::ComputePool,
 }
 
 impl Service {
     /// Connects to the database, applies migrations and loads the encoder.
     pub async fn open(config: Config) -> anyhow::Result<Arc<Self>> {
-        let store = crate::storage::connect(&config.database.url, config.database.max_connections).await?;
+        let pool = crate::storage::PoolSettings {
+            max_connections: config.database.max_connections,
+            acquire_timeout: std::time::Duration::from_millis(config.database.acquire_timeout_ms.max(1)),
+        };
+        let store = crate::storage::connect_with(&config.database.url, &pool).await?;
         store.migrate().await?;
         let encoder = Arc::new(load_encoder(&config)?);
         let maps = MapRegistry::new(config.index.clone());
         let metrics = crate::metrics::Metrics::new(&encoder.info().name);
         let rate_limiter = keys::rate_limiter(&config.auth);
-        Ok(Arc::new(Self { config, store, encoder, maps, metrics, rate_limiter }))
+        let compute = compute::ComputePool::new(
+            config.server.compute_workers,
+            config.server.compute_queue,
+            metrics.compute_queue_depth.clone(),
+            metrics.compute_shed.clone(),
+        );
+        Ok(Arc::new(Self { config, store, encoder, maps, metrics, rate_limiter, compute }))
+    }
+
+    /// How point clouds become BEVs for this service's encoder (SPEC §3).
+    pub fn bev_params(&self) -> crate::lidar::BevParams {
+        let lidar = &self.config.lidar;
+        crate::lidar::BevParams {
+            submap_m: self.encoder.info().submap_m,
+            input_px: self.encoder.input_px(),
+            min_z: lidar.min_z,
+            max_z: lidar.max_z,
+        }
     }
 
     /// Loads every stored map (and its index) now rather than on the first request.

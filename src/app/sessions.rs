@@ -4,13 +4,13 @@
 //! PostgreSQL database — are serialised with no lost update.
 
 use super::localize::{rank_hits, RankedSubmap, StageTimings};
+use super::query::{self, Parts};
 use super::{AppError, LoadedMap, Service};
 use crate::bev::SemanticImage;
 use crate::refine::{self, Candidate, OdomPose, QueryInput, RefineParams, Refiner, SessionState};
 use crate::storage::{now_ms, QueryRow, SessionRecord, StorageError};
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
-use std::sync::{Arc, Mutex};
 use std::time::Instant;
 use utoipa::ToSchema;
 
@@ -312,30 +312,11 @@ impl Service {
         Ok(())
     }
 
-    /// Applies a batch of queries in driving order; see the module documentation.
-    pub async fn post_queries(
-        &self,
-        id: &str,
-        batch: Vec<PreparedQuery>,
-    ) -> Result<Vec<QueryResult>, AppError> {
-        if batch.is_empty() {
-            return Err(AppError::unprocessable("empty_batch", "a batch holds at least one query"));
-        }
-        if batch.len() > self.config.sessions.max_batch {
-            return Err(AppError::unprocessable(
-                "batch_too_large",
-                format!("at most {} queries per batch", self.config.sessions.max_batch),
-            ));
-        }
-        if let Some(w) = batch.windows(2).find(|w| w[1].seq != w[0].seq + 1) {
-            return Err(AppError::unprocessable(
-                "bad_sequence",
-                format!(
-                    "a batch holds consecutive sequence numbers in driving order; {} follows {}",
-                    w[1].seq, w[0].seq
-                ),
-            ));
-        }
+    /// Applies a posted batch in driving order (see the module documentation): the session and
+    /// its map are looked up first, then one compute job parses, checks and decodes the batch,
+    /// embeds it and searches each query; the refinement runs in a second job inside the
+    /// session's locked transaction.
+    pub async fn post_query_batch(&self, id: &str, body: BatchBody) -> Result<Vec<QueryResult>, AppError> {
         let rec = self.session(id).await?;
         let params: RefineParams = serde_json::from_str(&rec.params)
             .map_err(|e| AppError::internal(format!("stored session parameters are unreadable: {e}")))?;
@@ -349,117 +330,328 @@ impl Service {
                 ),
             ));
         }
-        let refiner: Refiner = serde_json::from_value(serde_json::Value::String(rec.refiner.clone()))
-            .map_err(|e| AppError::internal(format!("stored refiner is unreadable: {e}")))?;
-        // Fail fast on an obvious gap before paying for the encoder; the locked transaction
-        // below re-checks against the then-current state.
-        let first = batch[0].seq;
-        if let Some(last) = rec.last_seq {
-            if first > last + 1 {
-                return Err(seq_conflict(last + 1, first));
-            }
-        }
-        let n = batch.len();
-        let t = Instant::now();
-        let images: Vec<SemanticImage> = batch.iter().map(|q| q.bev.clone()).collect();
-        let descriptors = self.embed(images).await?;
-        let embed_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
-        let dim = self.encoder.dim();
+        let refiner: Refiner =
+            rec.refiner.parse().map_err(|e| AppError::internal(format!("stored refiner: {e}")))?;
         let c = params.candidates_needed(refiner);
-        let (search, ef) = (self.config.index.search, self.config.index.ef_search.max(c));
-        let mut searched = Vec::with_capacity(n);
-        for (i, q) in batch.iter().enumerate() {
-            let t = Instant::now();
-            let hits = map.search(&descriptors[i * dim..(i + 1) * dim], c, search, ef);
-            searched.push((hits, t.elapsed().as_secs_f64() * 1e3, q.bev_ms));
-        }
-        let top_n = params.top_n;
-        let seqs: Vec<u64> = batch.iter().map(|q| q.seq).collect();
-        let out: Arc<Mutex<Vec<QueryResult>>> = Arc::new(Mutex::new(Vec::with_capacity(n)));
-        let (out2, map2) = (out.clone(), map.clone());
-        let update: crate::storage::SessionUpdate = Box::new(move |rec, stored| {
-            let mut state: SessionState = serde_json::from_slice(&rec.state).map_err(|e| {
-                rejected(AppError::internal(format!("stored session state is unreadable: {e}")))
-            })?;
-            let index = map2.refine_index().map_err(rejected)?;
-            let mut rows = Vec::new();
-            let mut results = Vec::with_capacity(batch.len());
-            for (i, q) in batch.iter().enumerate() {
-                if let Some(json) = &stored[i] {
-                    let mut r: QueryResult = serde_json::from_str(json).map_err(|e| {
-                        rejected(AppError::internal(format!("stored answer is unreadable: {e}")))
-                    })?;
-                    r.replayed = true;
-                    results.push(r);
-                    continue;
-                }
-                let expected = rec.last_seq.map(|l| l + 1);
-                if let Some(e) = expected {
-                    if q.seq != e {
-                        return Err(rejected(seq_conflict(e, q.seq)));
+        let (config, bev, encoder, map2) =
+            (self.config.clone(), self.bev_params(), self.encoder.clone(), map.clone());
+        let last_seq = rec.last_seq;
+        let (batch, searched) = self
+            .compute
+            .run(move || -> Result<_, AppError> {
+                let batch = prepare_batch(&config, &bev, body)?;
+                // Fail fast on an obvious gap before paying for the encoder; the locked
+                // transaction re-checks against the then-current state.
+                if let Some(last) = last_seq {
+                    let expected = last.saturating_add(1);
+                    if batch[0].seq > expected {
+                        return Err(seq_conflict(expected, batch[0].seq));
                     }
                 }
-                let (hits, search_ms, bev_ms) = &searched[i];
-                let candidates: Vec<Candidate> = hits
-                    .iter()
-                    .filter_map(|h| {
-                        let c = map2.centres.get(h.submap as usize)?;
-                        Some(Candidate { submap: h.submap, centre: [c.e, c.n], similarity: h.similarity })
-                    })
-                    .collect();
-                let t = Instant::now();
-                let input =
-                    QueryInput { seq: q.seq, mag_yaw: q.mag_yaw, odom: q.odom, candidates: &candidates };
-                let step = refine::step(&mut state, index, &params, &input)
-                    .map_err(|e| rejected(AppError::unprocessable("bad_query", e.to_string())))?;
-                let refine_ms = t.elapsed().as_secs_f64() * 1e3;
-                let raw: Vec<serde_json::Value> = rank_hits(&map2, &hits[..hits.len().min(top_n)])
-                    .into_iter()
-                    .map(|r: RankedSubmap| serde_json::to_value(r).unwrap_or_default())
-                    .collect();
-                let result = QueryResult {
-                    seq: q.seq,
-                    timestamp: q.timestamp,
-                    raw,
-                    refined: to_refined(&map2, &step.ranking),
-                    estimate: step.estimate.as_ref().map(|e| to_estimate(&map2, e)),
-                    trusted: step.trusted,
-                    margin: step.margin,
-                    track: step.track,
-                    theta_align: step.theta_align,
-                    window_queries: step.window_queries,
-                    used_queries: step.used_queries,
-                    particles: step.particles,
-                    timings: StageTimings { bev_ms: *bev_ms, embed_ms, search_ms: *search_ms, refine_ms },
-                    truth: q.truth,
-                    error_m: q
-                        .truth
-                        .zip(step.estimate.as_ref())
-                        .map(|(t, e)| (t.easting - e.position[0]).hypot(t.northing - e.position[1])),
-                    replayed: false,
-                };
-                let json = serde_json::to_string(&result)
-                    .map_err(|e| rejected(AppError::internal(e.to_string())))?;
-                rows.push(QueryRow { seq: q.seq, track: step.track, result: json.clone() });
-                rec.last_seq = Some(q.seq);
-                rec.query_count += 1;
-                rec.last_result = Some(json);
-                results.push(result);
-            }
-            rec.state =
-                serde_json::to_vec(&state).map_err(|e| rejected(AppError::internal(e.to_string())))?;
-            if let Ok(mut o) = out2.lock() {
-                *o = results;
-            }
-            Ok(rows)
+                let searched = embed_and_search(&encoder, &map2, &config.index, &batch, c)?;
+                Ok((batch, searched))
+            })
+            .await??;
+        let seqs: Vec<u64> = batch.iter().map(|q| q.seq).collect();
+        let (tx, rx) = tokio::sync::oneshot::channel::<Vec<QueryResult>>();
+        let compute = self.compute.clone();
+        let update: crate::storage::SessionUpdate = Box::new(move |rec, stored| {
+            Box::pin(async move {
+                let applied = compute
+                    .run(move || apply_batch(rec, &stored, &batch, &searched, &map, &params))
+                    .await
+                    .map_err(rejected)?;
+                let (rec, rows, results) = applied.map_err(rejected)?;
+                // The receiver is only gone if the request was abandoned; nothing to tell then.
+                let _ = tx.send(results);
+                Ok((rec, rows))
+            })
         });
         self.store.update_session(id, &seqs, update).await.map_err(from_storage)?;
-        let results = out.lock().map(|mut o| std::mem::take(&mut *o)).unwrap_or_default();
+        let results = rx.await.map_err(|_| AppError::internal("the session update gave no answer"))?;
         for r in results.iter().filter(|r| !r.replayed) {
             self.metrics.observe_stages(&r.timings, true);
         }
         Ok(results)
     }
+}
+
+/// Embeds the batch's BEVs and searches each descriptor's top `c` (CPU work).
+fn embed_and_search(
+    encoder: &crate::encoder::Encoder,
+    map: &LoadedMap,
+    index: &crate::config::IndexConfig,
+    batch: &[PreparedQuery],
+    c: usize,
+) -> Result<Vec<Searched>, AppError> {
+    let images: Vec<SemanticImage> = batch.iter().map(|q| q.bev.clone()).collect();
+    let t = Instant::now();
+    let descriptors = encoder.embed(&images)?;
+    let embed_ms = t.elapsed().as_secs_f64() * 1e3 / batch.len().max(1) as f64;
+    let ef = index.ef_search.max(c);
+    Ok(descriptors
+        .chunks_exact(encoder.dim())
+        .zip(batch)
+        .map(|(d, q)| {
+            let t = Instant::now();
+            let hits = map.search(d, c, index.search, ef);
+            Searched { hits, search_ms: t.elapsed().as_secs_f64() * 1e3, bev_ms: q.bev_ms, embed_ms }
+        })
+        .collect())
+}
+
+/// One query's search output, before refinement.
+struct Searched {
+    hits: Vec<crate::index::Hit>,
+    search_ms: f64,
+    bev_ms: f64,
+    embed_ms: f64,
+}
+
+fn check_batch_size(n: usize, max_batch: usize) -> Result<(), AppError> {
+    if n == 0 {
+        return Err(AppError::unprocessable("empty_batch", "a batch holds at least one query"));
+    }
+    if n > max_batch {
+        return Err(AppError::unprocessable(
+            "batch_too_large",
+            format!("{n} queries; at most {max_batch} per batch (sessions.max_batch)"),
+        ));
+    }
+    Ok(())
+}
+
+/// Advances the session through the batch inside its locked transaction (CPU work: refinement
+/// and serialisation). Re-sent sequence numbers return their stored answers.
+#[allow(clippy::type_complexity)]
+fn apply_batch(
+    mut rec: SessionRecord,
+    stored: &[Option<String>],
+    batch: &[PreparedQuery],
+    searched: &[Searched],
+    map: &LoadedMap,
+    params: &RefineParams,
+) -> Result<(SessionRecord, Vec<QueryRow>, Vec<QueryResult>), AppError> {
+    let mut state: SessionState = serde_json::from_slice(&rec.state)
+        .map_err(|e| AppError::internal(format!("stored session state is unreadable: {e}")))?;
+    let index = map.refine_index()?;
+    let mut rows = Vec::new();
+    let mut results = Vec::with_capacity(batch.len());
+    for (i, q) in batch.iter().enumerate() {
+        if let Some(json) = stored.get(i).and_then(|s| s.as_ref()) {
+            let mut r: QueryResult = serde_json::from_str(json)
+                .map_err(|e| AppError::internal(format!("stored answer is unreadable: {e}")))?;
+            r.replayed = true;
+            results.push(r);
+            continue;
+        }
+        if let Some(last) = rec.last_seq {
+            let expected = last.saturating_add(1);
+            if q.seq != expected {
+                return Err(seq_conflict(expected, q.seq));
+            }
+        }
+        let s = &searched[i];
+        let candidates: Vec<Candidate> = s
+            .hits
+            .iter()
+            .filter_map(|h| {
+                let c = map.centres.get(h.submap as usize)?;
+                Some(Candidate { submap: h.submap, centre: [c.e, c.n], similarity: h.similarity })
+            })
+            .collect();
+        let t = Instant::now();
+        let input = QueryInput { seq: q.seq, mag_yaw: q.mag_yaw, odom: q.odom, candidates: &candidates };
+        let step = refine::step(&mut state, index, params, &input)
+            .map_err(|e| AppError::unprocessable("bad_query", e.to_string()))?;
+        let refine_ms = t.elapsed().as_secs_f64() * 1e3;
+        let raw: Vec<serde_json::Value> = rank_hits(map, &s.hits[..s.hits.len().min(params.top_n)])
+            .into_iter()
+            .map(|r: RankedSubmap| serde_json::to_value(r))
+            .collect::<Result<_, _>>()
+            .map_err(|e| AppError::internal(e.to_string()))?;
+        let result = QueryResult {
+            seq: q.seq,
+            timestamp: q.timestamp,
+            raw,
+            refined: to_refined(map, &step.ranking),
+            estimate: step.estimate.as_ref().map(|e| to_estimate(map, e)),
+            trusted: step.trusted,
+            margin: step.margin,
+            track: step.track,
+            theta_align: step.theta_align,
+            window_queries: step.window_queries,
+            used_queries: step.used_queries,
+            particles: step.particles,
+            timings: StageTimings {
+                bev_ms: s.bev_ms,
+                embed_ms: s.embed_ms,
+                search_ms: s.search_ms,
+                refine_ms,
+            },
+            truth: q.truth,
+            error_m: q
+                .truth
+                .zip(step.estimate.as_ref())
+                .map(|(t, e)| (t.easting - e.position[0]).hypot(t.northing - e.position[1])),
+            replayed: false,
+        };
+        let json = serde_json::to_string(&result).map_err(|e| AppError::internal(e.to_string()))?;
+        rows.push(QueryRow { seq: q.seq, track: step.track, result: json.clone() });
+        rec.last_seq = Some(q.seq);
+        rec.query_count += 1;
+        rec.last_result = Some(json);
+        results.push(result);
+    }
+    rec.state = serde_json::to_vec(&state).map_err(|e| AppError::internal(e.to_string()))?;
+    Ok((rec, rows, results))
+}
+
+/// One query of a batch.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct QueryItem {
+    /// Sequence number (0..=2^53): consecutive within the session (the first query's number is free).
+    pub seq: u64,
+    /// Seconds (any epoch), echoed back.
+    pub timestamp: Option<f64>,
+    /// Magnetometer heading as ENU yaw (radians, |yaw| ≤ 4π). Exactly one of `yaw`, `compass_deg`.
+    pub yaw: Option<f64>,
+    /// Magnetometer heading in compass degrees (0 = north, clockwise; |compass_deg| ≤ 720).
+    pub compass_deg: Option<f64>,
+    /// Odometry pose of the submap's reference scan in the vehicle's odom frame.
+    pub odom: OdomIn,
+    /// Heading-up BEV as a base64 class-index PNG (JSON body).
+    pub bev_png_base64: Option<String>,
+    /// Name of the multipart part holding the BEV PNG (multipart body).
+    pub bev_part: Option<String>,
+    /// Instead of a BEV: the multipart part holding a point-cloud submap in base_link
+    /// (PCD, PLY or KITTI `.bin`), made into a north-up BEV with the heading (SPEC §3).
+    pub cloud_part: Option<String>,
+    /// The part holding the KITTI `.label` file of `cloud_part`.
+    pub labels_part: Option<String>,
+    /// `pcd`, `kitti` or `ply` (default: from the cloud part's file name).
+    pub format: Option<String>,
+    /// Per-point label field of PCD/PLY (default from the configuration).
+    pub label_field: Option<String>,
+    /// Ground truth (map CRS), for field tests and demos: stored and shown, never used to localise.
+    pub truth: Option<TruthIn>,
+}
+
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct QueryBatch {
+    /// Queries in driving order.
+    pub queries: Vec<QueryItem>,
+}
+
+/// A posted batch as it arrived: a JSON body, or the parts of a multipart one (with its
+/// `queries` JSON part).
+pub enum BatchBody {
+    Json(bytes::Bytes),
+    Multipart(Parts),
+}
+
+fn bad(code: &'static str, m: impl Into<String>) -> AppError {
+    AppError::unprocessable(code, m)
+}
+
+/// Parses and checks a batch, cheap checks first (count, sequence numbers, motion data, the
+/// declared size of every image), then decodes each query into a north-up BEV. CPU work: run it
+/// on the compute pool.
+pub fn prepare_batch(
+    config: &crate::config::Config,
+    bev: &crate::lidar::BevParams,
+    body: BatchBody,
+) -> Result<Vec<PreparedQuery>, AppError> {
+    let (batch, mut parts): (QueryBatch, Option<Parts>) = match body {
+        BatchBody::Json(bytes) => (query::parse_json(&bytes)?, None),
+        BatchBody::Multipart(mut parts) => {
+            let q = parts
+                .take("queries")
+                .ok_or_else(|| bad("missing_part", "multipart needs a `queries` JSON part"))?;
+            (query::parse_json(&q.data)?, Some(parts))
+        }
+    };
+    check_batch_size(batch.queries.len(), config.sessions.max_batch)?;
+    let seqs: Vec<u64> = batch.queries.iter().map(|q| q.seq).collect();
+    query::check_sequence(&seqs)?;
+    let mut headings = Vec::with_capacity(batch.queries.len());
+    let mut budget = query::PixelBudget::new(config);
+    for (i, q) in batch.queries.iter().enumerate() {
+        let at = |e: AppError| e.context(format!("query {i} (seq {})", q.seq));
+        headings.push(query::checked_heading(q.yaw, q.compass_deg).map_err(at)?);
+        query::check_odometry(q.odom.x, q.odom.y, q.odom.yaw).map_err(at)?;
+        if let Some(t) = q.truth {
+            query::check_position("truth", t.easting, t.northing).map_err(at)?;
+        }
+        let image_sources = [q.bev_png_base64.is_some(), q.bev_part.is_some(), q.cloud_part.is_some()];
+        if image_sources.iter().filter(|&&b| b).count() > 1 {
+            return Err(at(bad("ambiguous_query", "give one of bev_png_base64, bev_part and cloud_part")));
+        }
+        if let Some(b64) = &q.bev_png_base64 {
+            budget.charge_base64_png(b64).map_err(at)?;
+        } else if let Some(name) = q.bev_part.as_ref().or(q.cloud_part.as_ref()) {
+            let Some(parts) = parts.as_ref() else {
+                return Err(at(bad("missing_part", "bev_part and cloud_part need a multipart body")));
+            };
+            let part = parts
+                .parts
+                .iter()
+                .find(|p| &p.name == name)
+                .ok_or_else(|| at(bad("missing_part", format!("no multipart part named {name:?}"))))?;
+            if q.bev_part.is_some() {
+                budget.charge_png(&part.data).map_err(at)?;
+            }
+        } else {
+            return Err(at(bad(
+                "missing_bev",
+                "give its BEV as bev_png_base64 (JSON) or bev_part (multipart), or a cloud_part",
+            )));
+        }
+    }
+    let (max_px, px) = (config.server.max_image_px, bev.input_px);
+    let mut prepared = Vec::with_capacity(batch.queries.len());
+    for (i, (q, heading)) in batch.queries.into_iter().zip(headings).enumerate() {
+        let at = |e: AppError| e.context(format!("query {i} (seq {})", q.seq));
+        let t = Instant::now();
+        let image = if let Some(cloud_part) = &q.cloud_part {
+            let parts =
+                parts.as_mut().ok_or_else(|| at(bad("missing_part", "cloud_part needs a multipart body")))?;
+            let cloud = parts
+                .take(cloud_part)
+                .ok_or_else(|| at(bad("missing_part", format!("no multipart part named {cloud_part:?}"))))?;
+            let labels = q.labels_part.as_deref().and_then(|l| parts.take(l));
+            let p = query::CloudParams {
+                format: q.format.clone(),
+                label_field: q.label_field.clone(),
+                ..Default::default()
+            };
+            query::north_up_from_cloud(config, *bev, &cloud, labels.as_ref(), &p, heading.yaw())
+                .map_err(at)?
+                .0
+        } else if let Some(b64) = &q.bev_png_base64 {
+            let png = query::decode_base64(b64).map_err(at)?;
+            query::north_up_from_png(&png, heading, max_px, px).map_err(at)?
+        } else {
+            let name = q.bev_part.as_deref().unwrap_or_default();
+            let part = parts
+                .as_mut()
+                .and_then(|p| p.take(name))
+                .ok_or_else(|| at(bad("missing_part", format!("no multipart part named {name:?}"))))?;
+            query::north_up_from_png(&part.data, heading, max_px, px).map_err(at)?
+        };
+        prepared.push(PreparedQuery {
+            seq: q.seq,
+            timestamp: q.timestamp,
+            mag_yaw: heading.yaw(),
+            odom: OdomPose { x: q.odom.x, y: q.odom.y, yaw: q.odom.yaw },
+            bev: image,
+            bev_ms: t.elapsed().as_secs_f64() * 1e3,
+            truth: q.truth,
+        });
+    }
+    Ok(prepared)
 }
 
 fn seq_conflict(expected: u64, got: u64) -> AppError {
@@ -473,8 +665,10 @@ fn session_info(rec: &SessionRecord, track: Option<Vec<[f64; 3]>>) -> Result<Ses
     Ok(SessionInfo {
         id: rec.id.clone(),
         map: rec.map_name.clone(),
-        refiner: serde_json::from_value(serde_json::Value::String(rec.refiner.clone()))
-            .map_err(|e| AppError::internal(e.to_string()))?,
+        refiner: rec
+            .refiner
+            .parse()
+            .map_err(|e: String| AppError::internal(format!("stored refiner: {e}")))?,
         params: serde_json::from_str(&rec.params).map_err(|e| AppError::internal(e.to_string()))?,
         query_count: rec.query_count,
         last_seq: rec.last_seq,

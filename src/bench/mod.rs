@@ -143,12 +143,14 @@ pub async fn run_session_store_bench(db_url: &str, n: usize, state_bytes: usize)
             .update_session(
                 &id,
                 &[seq],
-                Box::new(move |rec, _stored| {
-                    rec.state[0] = rec.state[0].wrapping_add(1);
-                    rec.last_seq = Some(seq);
-                    rec.query_count += 1;
-                    rec.last_result = Some(result.clone());
-                    Ok(vec![QueryRow { seq, track: [seq as f64, 0.0], result }])
+                Box::new(move |mut rec, _stored| {
+                    Box::pin(async move {
+                        rec.state[0] = rec.state[0].wrapping_add(1);
+                        rec.last_seq = Some(seq);
+                        rec.query_count += 1;
+                        rec.last_result = Some(result.clone());
+                        Ok((rec, vec![QueryRow { seq, track: [seq as f64, 0.0], result }]))
+                    })
                 }),
             )
             .await?;

@@ -13,6 +13,19 @@ pub enum PngError {
     TooLarge { width: u32, height: u32, max: u32 },
 }
 
+const PNG_SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];
+
+/// Width and height as a PNG's header declares them, from its first 24 bytes (signature, then
+/// the IHDR chunk, which the format requires first), without decompressing anything: limits on
+/// the declared size are checked before any work is spent on an upload.
+pub fn declared_size(head: &[u8]) -> Result<(u32, u32), PngError> {
+    if head.len() < 24 || head[..8] != PNG_SIGNATURE || &head[12..16] != b"IHDR" {
+        return Err(PngError::Decode("no PNG signature and IHDR header".into()));
+    }
+    let be = |i: usize| u32::from_be_bytes([head[i], head[i + 1], head[i + 2], head[i + 3]]);
+    Ok((be(16), be(20)))
+}
+
 /// Decodes a class-index PNG, refusing images larger than `max_px` per side before allocating.
 pub fn decode_class_png(bytes: &[u8], max_px: u32) -> Result<SemanticImage, PngError> {
     let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
@@ -68,6 +81,9 @@ mod tests {
         assert!(matches!(decode_class_png(&bytes, 10), Err(PngError::TooLarge { .. })));
         assert!(matches!(decode_class_png(b"not a png", 64), Err(PngError::Decode(_))));
         assert!(matches!(decode_class_png(&bytes[..bytes.len() / 2], 64), Err(PngError::Decode(_))));
+        assert_eq!(declared_size(&bytes), Ok((16, 8)));
+        assert!(declared_size(&bytes[..20]).is_err());
+        assert!(declared_size(b"not a png at all, really not").is_err());
     }
 
     #[test]

@@ -59,8 +59,7 @@ pub struct EvalArgs {
 pub fn parse_refiners(names: &[String]) -> anyhow::Result<Vec<Refiner>> {
     let mut out = Vec::new();
     for n in names.iter().map(|n| n.trim()).filter(|n| !n.is_empty()) {
-        let r: Refiner = serde_json::from_value(serde_json::Value::String(n.to_ascii_lowercase()))
-            .map_err(|_| anyhow::anyhow!("unknown refiner {n:?}: use none, pf or stpe"))?;
+        let r: Refiner = n.parse().map_err(|e: String| anyhow::anyhow!(e))?;
         if out.contains(&r) {
             bail!("refiner {r} is named twice");
         }

@@ -2,11 +2,12 @@
 //! network) and the read routes of its map page (tiles, submap centres).
 
 use super::error::{ApiError, ErrorBody};
+use super::extract::{ApiPath, ApiQuery};
 use super::AppState;
 use crate::app::error::ErrorKind;
 use crate::app::tiles::{SubmapList, TileMeta};
 use crate::raster::Bounds;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -46,7 +47,7 @@ pub async fn index() -> Response {
 }
 
 /// Its scripts, styles and images.
-pub async fn assets(Path(path): Path<String>) -> Response {
+pub async fn assets(ApiPath(path): ApiPath<String>) -> Response {
     if path.split('/').any(|p| p == ".." || p.is_empty()) {
         return ApiError::new(ErrorKind::NotFound, "asset_not_found", "no such dashboard file")
             .into_response();
@@ -55,23 +56,23 @@ pub async fn assets(Path(path): Path<String>) -> Response {
 }
 
 /// How the map's semantic raster is tiled, and the class colours.
-#[utoipa::path(get, path = "/v1/maps/{map}/tiles", tag = "maps", params(("map" = String, Path)),
+#[utoipa::path(get, operation_id = "getTileMeta", path = "/v1/maps/{map}/tiles", tag = "maps", params(("map" = String, Path)),
     responses((status = 200, body = TileMeta), (status = 404, body = ErrorBody)))]
 pub async fn tile_meta(
     State(s): State<AppState>,
-    Path(map): Path<String>,
+    ApiPath(map): ApiPath<String>,
 ) -> Result<Json<TileMeta>, ApiError> {
     Ok(Json(s.tile_meta(&map).await?))
 }
 
 /// One 256 px palette PNG tile of the map's semantic raster (unknown is transparent); `y` may
 /// carry a `.png` suffix.
-#[utoipa::path(get, path = "/v1/maps/{map}/tiles/{z}/{x}/{y}", tag = "maps",
+#[utoipa::path(get, operation_id = "getTile", path = "/v1/maps/{map}/tiles/{z}/{x}/{y}", tag = "maps",
     params(("map" = String, Path), ("z" = u8, Path), ("x" = u32, Path), ("y" = String, Path)),
     responses((status = 200, content_type = "image/png", body = Vec<u8>), (status = 404, body = ErrorBody)))]
 pub async fn tile(
     State(s): State<AppState>,
-    Path((map, z, x, y)): Path<(String, String, String, String)>,
+    ApiPath((map, z, x, y)): ApiPath<(String, String, String, String)>,
 ) -> Result<Response, ApiError> {
     let bad = || ApiError::new(ErrorKind::NotFound, "tile_not_found", format!("no tile {z}/{x}/{y}"));
     let z: u8 = z.parse().map_err(|_| bad())?;
@@ -91,12 +92,12 @@ pub struct SubmapsQuery {
 }
 
 /// Submap centres within a box, for the map page's overlay.
-#[utoipa::path(get, path = "/v1/maps/{map}/submaps", tag = "maps", params(("map" = String, Path), SubmapsQuery),
+#[utoipa::path(get, operation_id = "listSubmaps", path = "/v1/maps/{map}/submaps", tag = "maps", params(("map" = String, Path), SubmapsQuery),
     responses((status = 200, body = SubmapList), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody)))]
 pub async fn submaps(
     State(s): State<AppState>,
-    Path(map): Path<String>,
-    Query(q): Query<SubmapsQuery>,
+    ApiPath(map): ApiPath<String>,
+    ApiQuery(q): ApiQuery<SubmapsQuery>,
 ) -> Result<Json<SubmapList>, ApiError> {
     let b = Bounds::parse_csv(&q.bbox).map_err(|e| ApiError::new(ErrorKind::Unprocessable, "bad_bbox", e))?;
     let limit = q.limit.unwrap_or(5000).clamp(1, 50_000);

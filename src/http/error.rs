@@ -2,7 +2,7 @@
 
 use crate::app::error::ErrorKind;
 use crate::app::AppError;
-use axum::http::StatusCode;
+use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use serde::Serialize;
@@ -57,13 +57,47 @@ pub fn status_of(kind: ErrorKind) -> StatusCode {
     }
 }
 
+/// Seconds a client should wait before retrying a 503 (overload, storage outage, timeout).
+const RETRY_AFTER_S: &str = "1";
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let status = status_of(self.0.kind);
-        let body =
-            ErrorBody { error: ErrorDetail { code: self.0.code.to_string(), message: self.0.message } };
-        (status, Json(body)).into_response()
+        let message = if self.0.kind == ErrorKind::Internal {
+            // What failed inside is for the log (which carries the request id), not the client.
+            tracing::error!(code = self.0.code, error = %self.0.message, "internal error");
+            "internal error; the server log has the details under this request's x-request-id".to_string()
+        } else {
+            self.0.message
+        };
+        let body = ErrorBody { error: ErrorDetail { code: self.0.code.to_string(), message } };
+        let mut response = (status, Json(body)).into_response();
+        if status == StatusCode::SERVICE_UNAVAILABLE {
+            response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from_static(RETRY_AFTER_S));
+        }
+        response
     }
+}
+
+/// A handler that panicked: a JSON 500, logged (inside the request's span, so with its id).
+pub fn panic_response(s: &super::AppState, panic: Box<dyn std::any::Any + Send + 'static>) -> Response {
+    let what = panic
+        .downcast_ref::<String>()
+        .map(String::as_str)
+        .or_else(|| panic.downcast_ref::<&str>().copied())
+        .unwrap_or("a panic without a message");
+    tracing::error!(panic = what, "request handler panicked");
+    s.metrics.panics.inc();
+    ApiError::new(ErrorKind::Internal, "internal", what.to_string()).into_response()
+}
+
+/// A request that was not answered within `server.request_timeout_s`: 503 `request_timeout`.
+pub fn timeout_error(limit_s: u64) -> ApiError {
+    ApiError::new(
+        ErrorKind::Unavailable,
+        "request_timeout",
+        format!("the request was not answered within {limit_s} s (server.request_timeout_s); retry it"),
+    )
 }
 
 /// Unknown paths: 404, counted in the metrics under the route `unmatched` (route layers, which

@@ -1,18 +1,17 @@
 //! Map routes, single-query localisation and health checks.
 
-use super::error::{body_error, body_error_too_large, ApiError, ErrorBody};
+use super::error::{ApiError, ErrorBody};
+use super::extract::{ApiPath, ApiQuery, JsonOrMultipart, MultipartBody};
 use super::AppState;
 use crate::app::error::ErrorKind;
-use crate::app::localize::{Heading, LocalizeResult, RankedSubmap};
-use crate::bev::png::decode_class_png;
-use crate::bev::SemanticImage;
+use crate::app::localize::{LocalizeResult, LocalizeUpload, RankedSubmap};
+use crate::app::query::{checked_heading, decode_base64, Part, Parts, PixelBudget};
 use crate::config::SearchKind;
 use crate::storage::{MapRecord, RasterMeta};
-use axum::extract::{FromRequest, Path, Request, State};
+use axum::extract::State;
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use base64::Engine;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
@@ -21,7 +20,7 @@ pub struct Health {
     pub status: &'static str,
 }
 
-#[utoipa::path(get, path = "/livez", tag = "health", responses((status = 200, body = Health)))]
+#[utoipa::path(get, operation_id = "getLiveness", path = "/livez", tag = "health", responses((status = 200, body = Health)))]
 pub async fn livez() -> Json<Health> {
     Json(Health { status: "alive" })
 }
@@ -44,10 +43,15 @@ pub struct ModelSummary {
 }
 
 /// Ready when the database answers; the model and maps were loaded at start-up.
-#[utoipa::path(get, path = "/readyz", tag = "health",
+#[utoipa::path(get, operation_id = "getReadiness", path = "/readyz", tag = "health",
     responses((status = 200, body = Readiness), (status = 503, body = ErrorBody)))]
 pub async fn readyz(State(s): State<AppState>) -> Result<Json<Readiness>, ApiError> {
-    s.store.ping().await.map_err(crate::app::AppError::from)?;
+    // Probes have short timeouts: answer 503 within readiness_timeout_ms whatever the database does.
+    let limit = std::time::Duration::from_millis(s.config.server.readiness_timeout_ms.max(1));
+    match tokio::time::timeout(limit, s.store.ping()).await {
+        Ok(r) => r.map_err(crate::app::AppError::from)?,
+        Err(_) => return Err(crate::app::AppError::storage_unavailable().into()),
+    }
     let info = s.encoder.info();
     Ok(Json(Readiness {
         status: "ready",
@@ -143,16 +147,19 @@ pub struct MapList {
     pub maps: Vec<MapInfo>,
 }
 
-#[utoipa::path(get, path = "/v1/maps", tag = "maps", responses((status = 200, body = MapList)))]
+#[utoipa::path(get, operation_id = "listMaps", path = "/v1/maps", tag = "maps", responses((status = 200, body = MapList)))]
 pub async fn list_maps(State(s): State<AppState>) -> Result<Json<MapList>, ApiError> {
     let maps = s.store.list_maps().await.map_err(crate::app::AppError::from)?;
     Ok(Json(MapList { maps: maps.iter().map(MapInfo::from).collect() }))
 }
 
-#[utoipa::path(get, path = "/v1/maps/{map}", tag = "maps",
+#[utoipa::path(get, operation_id = "getMap", path = "/v1/maps/{map}", tag = "maps",
     params(("map" = String, Path, description = "map name")),
     responses((status = 200, body = MapInfo), (status = 404, body = ErrorBody)))]
-pub async fn get_map(State(s): State<AppState>, Path(map): Path<String>) -> Result<Json<MapInfo>, ApiError> {
+pub async fn get_map(
+    State(s): State<AppState>,
+    ApiPath(map): ApiPath<String>,
+) -> Result<Json<MapInfo>, ApiError> {
     let record = s.store.get_map(&map).await.map_err(crate::app::AppError::from)?.ok_or_else(|| {
         ApiError::new(ErrorKind::NotFound, "map_not_found", format!("no map named {map:?}"))
     })?;
@@ -160,10 +167,13 @@ pub async fn get_map(State(s): State<AppState>, Path(map): Path<String>) -> Resu
 }
 
 /// Deletes a map with its submaps and tiles (admin). Its sessions end: their next query is a 404.
-#[utoipa::path(delete, path = "/v1/maps/{map}", tag = "maps",
+#[utoipa::path(delete, operation_id = "deleteMap", path = "/v1/maps/{map}", tag = "maps",
     params(("map" = String, Path, description = "map name")),
     responses((status = 204), (status = 404, body = ErrorBody)))]
-pub async fn delete_map(State(s): State<AppState>, Path(map): Path<String>) -> Result<StatusCode, ApiError> {
+pub async fn delete_map(
+    State(s): State<AppState>,
+    ApiPath(map): ApiPath<String>,
+) -> Result<StatusCode, ApiError> {
     if !s.store.delete_map(&map).await.map_err(crate::app::AppError::from)? {
         return Err(ApiError::new(ErrorKind::NotFound, "map_not_found", format!("no map named {map:?}")));
     }
@@ -186,117 +196,7 @@ pub struct LocalizeParams {
     pub search: Option<SearchKind>,
 }
 
-/// Point-cloud options of a multipart localisation or BEV request (`query` part).
-#[derive(Debug, Default, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct CloudParams {
-    pub yaw: Option<f64>,
-    pub compass_deg: Option<f64>,
-    pub top_n: Option<usize>,
-    #[schema(value_type = Option<String>)]
-    pub search: Option<SearchKind>,
-    /// `pcd`, `kitti` or `ply` (default: from the `cloud` part's file name).
-    pub format: Option<String>,
-    /// Per-point label field of PCD/PLY (default from the configuration).
-    pub label_field: Option<String>,
-    /// Raw label id → class (1 road, 2 sidewalk, 3 vegetation, 4 building); default SemanticKITTI.
-    #[schema(value_type = Option<Object>)]
-    pub label_map: Option<std::collections::BTreeMap<String, u8>>,
-}
-
-/// Parses an uploaded point-cloud submap (`cloud` part, plus `labels` for KITTI) into a north-up
-/// BEV at the encoder's input size.
-pub fn cloud_bev(
-    s: &AppState,
-    parts: &mut Parts,
-    p: &CloudParams,
-    yaw: f64,
-) -> Result<(SemanticImage, crate::lidar::BevStats), ApiError> {
-    cloud_bev_from_parts(s, parts, "cloud", Some("labels"), p, yaw)
-}
-
-/// [`cloud_bev`] with the cloud and label parts named by the caller (session batches name one
-/// pair of parts per query).
-pub fn cloud_bev_from_parts(
-    s: &AppState,
-    parts: &mut Parts,
-    cloud_part: &str,
-    labels_part: Option<&str>,
-    p: &CloudParams,
-    yaw: f64,
-) -> Result<(SemanticImage, crate::lidar::BevStats), ApiError> {
-    use crate::lidar::{bev_from_upload, BevParams, CloudFormat, LabelLut, ParseOptions};
-    let file_name = parts.parts.iter().find(|x| x.0 == cloud_part).and_then(|x| x.1.clone());
-    let cloud = parts.take(cloud_part).ok_or_else(|| {
-        ApiError::new(
-            ErrorKind::Unprocessable,
-            "missing_part",
-            format!("multipart needs a `{cloud_part}` part (PCD, PLY or KITTI .bin)"),
-        )
-    })?;
-    let labels = labels_part.and_then(|l| parts.take(l));
-    let format = match (&p.format, file_name.as_deref().and_then(CloudFormat::from_file_name)) {
-        (Some(f), _) => f.parse::<CloudFormat>().map_err(|_| {
-            ApiError::new(
-                ErrorKind::Unprocessable,
-                "unknown_format",
-                format!("unknown point-cloud format {f:?}; use pcd, kitti or ply"),
-            )
-        })?,
-        (None, Some(f)) => f,
-        (None, None) => {
-            return Err(ApiError::new(
-                ErrorKind::Unprocessable,
-                "unknown_format",
-                "name the point-cloud `format` (pcd, kitti, ply)",
-            ))
-        }
-    };
-    let label_map = match &p.label_map {
-        Some(m) => {
-            let pairs: Result<Vec<(u16, u8)>, _> =
-                m.iter().map(|(k, v)| k.trim().parse::<u16>().map(|k| (k, *v))).collect();
-            let pairs = pairs.map_err(|_| {
-                ApiError::new(
-                    ErrorKind::Unprocessable,
-                    "bad_label_map",
-                    "label_map keys are label ids 0..=65535",
-                )
-            })?;
-            crate::semantics::LabelMap::from_pairs(pairs)
-                .map_err(|e| ApiError::new(ErrorKind::Unprocessable, "bad_label_map", e))?
-        }
-        None => crate::semantics::LabelMap::default(),
-    };
-    let cfg = &s.config.lidar;
-    let opts = ParseOptions {
-        label_field: p.label_field.clone().unwrap_or_else(|| cfg.label_field.clone()),
-        max_points: cfg.max_points,
-        ..Default::default()
-    };
-    let params = BevParams {
-        submap_m: s.encoder.info().submap_m,
-        input_px: s.encoder.input_px(),
-        min_z: cfg.min_z,
-        max_z: cfg.max_z,
-    };
-    let upload =
-        bev_from_upload(format, &cloud, labels.as_deref(), &opts, yaw, &LabelLut::new(&label_map), &params)
-            .map_err(|e| {
-            let kind = if matches!(
-                e,
-                crate::lidar::LidarError::TooManyPoints { .. } | crate::lidar::LidarError::TooLarge { .. }
-            ) {
-                ErrorKind::PayloadTooLarge
-            } else if e.is_client_error() {
-                ErrorKind::Unprocessable
-            } else {
-                ErrorKind::Internal
-            };
-            ApiError::new(kind, e.code(), e.to_string())
-        })?;
-    Ok((upload.image, upload.stats))
-}
+pub use crate::app::query::CloudParams;
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 pub struct RenderQuery {
@@ -306,28 +206,23 @@ pub struct RenderQuery {
 
 /// The north-up BEV of an uploaded point-cloud submap, as a PNG (multipart: `cloud`, optional
 /// `labels`, and a `query` JSON part with the heading and format).
-#[utoipa::path(post, path = "/v1/bev", tag = "localize", params(RenderQuery),
+#[utoipa::path(post, operation_id = "renderBev", path = "/v1/bev", tag = "localize", params(RenderQuery),
     request_body(content((CloudParams = "multipart/form-data"))),
     responses((status = 200, content_type = "image/png", description = "class-index or coloured PNG"),
               (status = 413, body = ErrorBody), (status = 422, body = ErrorBody)))]
 pub async fn render_bev(
     State(s): State<AppState>,
-    axum::extract::Query(q): axum::extract::Query<RenderQuery>,
-    headers: HeaderMap,
-    req: Request,
+    ApiQuery(q): ApiQuery<RenderQuery>,
+    MultipartBody(mut parts): MultipartBody,
 ) -> Result<Response, ApiError> {
-    if !content_type(&headers).starts_with("multipart/form-data") {
-        return Err(ApiError::new(
-            ErrorKind::UnsupportedMediaType,
-            "unsupported_media_type",
-            "send multipart/form-data",
-        ));
-    }
-    let mut parts = Parts::read(req, &s).await?;
-    let query = parts.take("query").unwrap_or_else(|| bytes::Bytes::from_static(b"{}"));
-    let p: CloudParams = parse_json(&query)?;
-    let heading = Heading::from_fields(p.yaw, p.compass_deg)?;
-    let (image, stats) = cloud_bev(&s, &mut parts, &p, heading.yaw())?;
+    let p: CloudParams = match parts.take("query") {
+        Some(part) => parse_json(&part.data)?,
+        None => CloudParams::default(),
+    };
+    let heading = checked_heading(p.yaw, p.compass_deg)?;
+    let cloud = take_cloud(&mut parts)?;
+    let labels = parts.take("labels");
+    let (image, stats) = s.cloud_bev(cloud, labels, p, heading).await?;
     let png = match q.render.as_deref() {
         None | Some("index") => crate::lidar::encode_index_png(&image),
         Some("color") => crate::lidar::render_color_png(&image),
@@ -372,81 +267,17 @@ pub struct LocalizeJson {
     pub search: Option<SearchKind>,
 }
 
-/// Reads a request body fully, as bytes, within the configured limit.
-pub async fn body_bytes(req: Request, limit: usize) -> Result<bytes::Bytes, ApiError> {
-    // Refuse a declared oversize body before reading any of it.
-    let declared =
-        req.headers().get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
-    if declared.is_some_and(|n| n > limit as u64) {
-        return Err(body_error_too_large());
-    }
-    axum::body::to_bytes(req.into_body(), limit).await.map_err(body_error)
-}
-
 pub fn parse_json<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
-    serde_json::from_slice(bytes).map_err(|e| {
-        let kind = if e.is_data() { ErrorKind::Unprocessable } else { ErrorKind::BadRequest };
-        ApiError::new(kind, "invalid_json", format!("invalid JSON body: {e}"))
-    })
+    Ok(crate::app::query::parse_json(bytes)?)
 }
 
-fn multipart_error(e: axum::extract::multipart::MultipartError) -> ApiError {
-    if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
+fn take_cloud(parts: &mut Parts) -> Result<Part, ApiError> {
+    parts.take("cloud").ok_or_else(|| {
         ApiError::new(
-            ErrorKind::PayloadTooLarge,
-            "payload_too_large",
-            "the request body exceeds the size limit",
+            ErrorKind::Unprocessable,
+            "missing_part",
+            "multipart needs a `cloud` part (PCD, PLY or KITTI .bin)",
         )
-    } else {
-        ApiError::new(
-            ErrorKind::BadRequest,
-            "bad_multipart",
-            format!("malformed multipart body: {}", e.body_text()),
-        )
-    }
-}
-
-/// The parts of a multipart upload, by name (files keep their file name).
-pub struct Parts {
-    pub parts: Vec<(String, Option<String>, bytes::Bytes)>,
-}
-
-impl Parts {
-    pub async fn read(req: Request, state: &AppState) -> Result<Self, ApiError> {
-        let mut mp = axum::extract::Multipart::from_request(req, state).await.map_err(|e| {
-            ApiError::new(
-                ErrorKind::BadRequest,
-                "bad_multipart",
-                format!("malformed multipart body: {}", e.body_text()),
-            )
-        })?;
-        let mut parts = Vec::new();
-        while let Some(field) = mp.next_field().await.map_err(multipart_error)? {
-            let name = field.name().unwrap_or("").to_string();
-            let file = field.file_name().map(str::to_string);
-            let data = field.bytes().await.map_err(multipart_error)?;
-            parts.push((name, file, data));
-        }
-        Ok(Self { parts })
-    }
-
-    pub fn take(&mut self, name: &str) -> Option<bytes::Bytes> {
-        let i = self.parts.iter().position(|p| p.0 == name)?;
-        Some(self.parts.remove(i).2)
-    }
-}
-
-pub fn content_type(headers: &HeaderMap) -> String {
-    headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("").to_ascii_lowercase()
-}
-
-fn decode_image(png: &[u8], max_px: usize) -> Result<SemanticImage, ApiError> {
-    decode_class_png(png, max_px as u32).map_err(|e| {
-        let kind = match e {
-            crate::bev::png::PngError::TooLarge { .. } => ErrorKind::PayloadTooLarge,
-            _ => ErrorKind::Unprocessable,
-        };
-        ApiError::new(kind, "bad_image", e.to_string())
     })
 }
 
@@ -475,7 +306,7 @@ pub fn geojson(candidates: &[RankedSubmap], extra: serde_json::Value) -> serde_j
 }
 
 /// Localise one BEV: JSON (`image_png_base64` + heading) or multipart (`image` PNG part + `query` JSON part).
-#[utoipa::path(post, path = "/v1/maps/{map}/localize", tag = "localize",
+#[utoipa::path(post, operation_id = "localize", path = "/v1/maps/{map}/localize", tag = "localize",
     params(("map" = String, Path, description = "map name")),
     request_body(content(
         (LocalizeJson = "application/json"),
@@ -487,60 +318,58 @@ pub fn geojson(candidates: &[RankedSubmap], extra: serde_json::Value) -> serde_j
         (status = 413, body = ErrorBody), (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
 pub async fn localize(
     State(s): State<AppState>,
-    Path(map): Path<String>,
+    ApiPath(map): ApiPath<String>,
     headers: HeaderMap,
-    req: Request,
+    body: JsonOrMultipart,
 ) -> Result<Response, ApiError> {
-    let ct = content_type(&headers);
-    let max_px = s.config.server.max_image_px;
-    let (image, params) = if ct.starts_with("application/json") {
-        let body = body_bytes(req, s.config.server.max_body_bytes).await?;
-        let j: LocalizeJson = parse_json(&body)?;
-        let png =
-            base64::engine::general_purpose::STANDARD.decode(j.image_png_base64.trim()).map_err(|e| {
-                ApiError::new(ErrorKind::Unprocessable, "bad_image", format!("image_png_base64: {e}"))
-            })?;
-        let p = LocalizeParams { yaw: j.yaw, compass_deg: j.compass_deg, top_n: j.top_n, search: j.search };
-        (decode_image(&png, max_px)?, p)
-    } else if ct.starts_with("multipart/form-data") {
-        let mut parts = Parts::read(req, &s).await?;
-        let query = parts.take("query").ok_or_else(|| {
-            ApiError::new(
-                ErrorKind::Unprocessable,
-                "missing_part",
-                "multipart needs a `query` part (JSON with the heading)",
-            )
-        })?;
-        if parts.parts.iter().any(|p| p.0 == "cloud") {
-            // A point-cloud submap: the BEV is made north-up from the points directly.
-            let p: CloudParams = parse_json(&query)?;
-            let heading = Heading::from_fields(p.yaw, p.compass_deg)?;
-            let top_n = s.top_n(p.top_n)?;
-            let t = std::time::Instant::now();
-            let (bev, _) = cloud_bev(&s, &mut parts, &p, heading.yaw())?;
-            let bev_ms = t.elapsed().as_secs_f64() * 1e3;
-            let loaded = s.maps.get(&s.store, &s.encoder, &map).await?;
-            let result = s.localize_north_up(&loaded, bev, top_n, p.search, bev_ms).await?;
-            return Ok(respond(&headers, result));
+    let (upload, top_n, search) = match body {
+        JsonOrMultipart::Json(bytes) => {
+            // A JSON body may be as large as an upload: parse and decode it off the runtime,
+            // charging the PNG's declared size before decoding it.
+            let config = s.config.clone();
+            let (j, png) = s
+                .compute
+                .run(move || -> Result<_, ApiError> {
+                    let j: LocalizeJson = parse_json(&bytes)?;
+                    PixelBudget::new(&config).charge_base64_png(&j.image_png_base64)?;
+                    let png = decode_base64(&j.image_png_base64)?;
+                    Ok((j, png))
+                })
+                .await??;
+            let heading = checked_heading(j.yaw, j.compass_deg)?;
+            (LocalizeUpload::Png { png, heading }, j.top_n, j.search)
         }
-        let p: LocalizeParams = parse_json(&query)?;
-        let png = parts.take("image").ok_or_else(|| {
-            ApiError::new(
-                ErrorKind::Unprocessable,
-                "missing_part",
-                "multipart needs an `image` part (class-index PNG)",
-            )
-        })?;
-        (decode_image(&png, max_px)?, p)
-    } else {
-        return Err(ApiError::new(
-            ErrorKind::UnsupportedMediaType,
-            "unsupported_media_type",
-            format!("send application/json or multipart/form-data, not {ct:?}"),
-        ));
+        JsonOrMultipart::Multipart(mut parts) => {
+            let query = parts.take("query").ok_or_else(|| {
+                ApiError::new(
+                    ErrorKind::Unprocessable,
+                    "missing_part",
+                    "multipart needs a `query` part (JSON with the heading)",
+                )
+            })?;
+            if parts.has("cloud") {
+                // A point-cloud submap: the BEV is made north-up from the points directly.
+                let p: CloudParams = parse_json(&query.data)?;
+                let heading = checked_heading(p.yaw, p.compass_deg)?;
+                let (top_n, search) = (p.top_n, p.search);
+                let cloud = take_cloud(&mut parts)?;
+                let labels = parts.take("labels");
+                (LocalizeUpload::Cloud { cloud, labels, params: Box::new(p), heading }, top_n, search)
+            } else {
+                let p: LocalizeParams = parse_json(&query.data)?;
+                let heading = checked_heading(p.yaw, p.compass_deg)?;
+                let png = parts.take("image").ok_or_else(|| {
+                    ApiError::new(
+                        ErrorKind::Unprocessable,
+                        "missing_part",
+                        "multipart needs an `image` part (class-index PNG)",
+                    )
+                })?;
+                (LocalizeUpload::Png { png: png.data.to_vec(), heading }, p.top_n, p.search)
+            }
+        }
     };
-    let heading = Heading::from_fields(params.yaw, params.compass_deg)?;
-    let result = s.localize_image(&map, image, heading, params.top_n, params.search).await?;
+    let result = s.localize(&map, upload, top_n, search).await?;
     Ok(respond(&headers, result))
 }
 

@@ -28,7 +28,7 @@ pub async fn record(State(s): State<AppState>, req: Request, next: Next) -> Resp
 /// Prometheus metrics: request counts and latencies, stage latencies, active sessions and
 /// submaps per map (read from the database at scrape time, so every replica reports the same),
 /// build info.
-#[utoipa::path(get, path = "/metrics", tag = "metrics",
+#[utoipa::path(get, operation_id = "getMetrics", path = "/metrics", tag = "metrics",
     responses((status = 200, content_type = "text/plain", body = String)))]
 pub async fn metrics(State(s): State<AppState>) -> Response {
     let m = &s.metrics;

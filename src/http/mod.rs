@@ -5,10 +5,12 @@
 pub mod auth;
 pub mod dashboard;
 pub mod error;
+pub mod extract;
 pub mod keys;
 pub mod maps;
 pub mod metrics;
 pub mod openapi;
+pub mod server;
 pub mod sessions;
 
 use crate::app::Service;
@@ -17,6 +19,7 @@ use axum::middleware::from_fn_with_state;
 use axum::routing::{delete, get, post};
 use axum::Router;
 use std::sync::Arc;
+use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::{DefaultOnResponse, TraceLayer};
 
@@ -51,11 +54,18 @@ pub fn router(service: Arc<Service>) -> Router {
         .route("/v1/sessions/{id}/queries", post(sessions::post_queries))
         .route("/v1/sessions/{id}/density", get(sessions::density))
         // Route layers see the matched template; the first added runs last.
+        .route_layer(from_fn_with_state(service.clone(), request_timeout))
         .route_layer(from_fn_with_state(service.clone(), auth::authorize))
         .route_layer(from_fn_with_state(service.clone(), metrics::record))
         .fallback(error::not_found_fallback)
         .method_not_allowed_fallback(error::method_not_allowed)
         .layer(DefaultBodyLimit::max(max_body))
+        // A panicking handler answers a JSON 500 (logged in the request's span) instead of an
+        // empty reply.
+        .layer(CatchPanicLayer::custom({
+            let s = service.clone();
+            move |panic| error::panic_response(&s, panic)
+        }))
         // One info line per request (status, latency) inside a span with its request id and key id.
         .layer(
             TraceLayer::new_for_http()
@@ -74,8 +84,9 @@ pub fn router(service: Arc<Service>) -> Router {
 /// Serves until ctrl-c / SIGTERM, then drains for the configured grace period.
 pub async fn serve(listener: tokio::net::TcpListener, service: Arc<Service>) -> std::io::Result<()> {
     tokio::spawn(expire_sessions_forever(service.clone()));
+    let limits = server::ConnectionLimits::from_config(&service.config.server);
     let app = router(service);
-    axum::serve(listener, app).with_graceful_shutdown(shutdown_signal()).await
+    server::serve(listener, app, limits, shutdown_signal()).await
 }
 
 async fn shutdown_signal() {
@@ -92,6 +103,22 @@ async fn shutdown_signal() {
     let term = std::future::pending::<()>();
     tokio::select! { _ = ctrl_c => {}, _ = term => {} }
     tracing::info!("shutting down");
+}
+
+/// Answers 503 `request_timeout` when the route has not answered within
+/// `server.request_timeout_s` (its work on the compute pool still finishes, holding its place
+/// there, so the pool's bound stays true).
+async fn request_timeout(
+    axum::extract::State(s): axum::extract::State<AppState>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> axum::response::Response {
+    use axum::response::IntoResponse;
+    let limit_s = s.config.server.request_timeout_s.max(1);
+    match tokio::time::timeout(std::time::Duration::from_secs(limit_s), next.run(req)).await {
+        Ok(response) => response,
+        Err(_) => error::timeout_error(limit_s).into_response(),
+    }
 }
 
 /// Deletes idle sessions once a minute (every replica may do it; deletes are idempotent).

@@ -63,6 +63,9 @@ impl Bounds {
         let [min_e, min_n, max_e, max_n] = v[..] else {
             return Err(format!("{s:?}: expected four numbers, got {}", v.len()));
         };
+        if ![min_e, min_n, max_e, max_n].iter().all(|v| v.is_finite()) {
+            return Err(format!("{s:?}: every number must be finite"));
+        }
         if !(min_e < max_e && min_n < max_n) {
             return Err(format!("{s:?}: each minimum must be below its maximum"));
         }

@@ -58,6 +58,9 @@ pub use spatial::MapIndex;
 pub use stpe::{StpeState, WindowQuery};
 pub use track::{Alignment, Track};
 
+/// Most mixture components an STPE step may sum: ⌈λ·L⌉ × K (see [`RefineParams::validate`]).
+pub const MAX_WINDOW_COMPONENTS: usize = 20_000;
+
 /// Which refinement a session runs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -78,6 +81,20 @@ impl std::fmt::Display for Refiner {
             Refiner::Stpe => "stpe",
             Refiner::Pf => "pf",
         })
+    }
+}
+
+impl std::str::FromStr for Refiner {
+    type Err = String;
+
+    /// `none`, `stpe` or `pf` (any case).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "none" => Ok(Refiner::None),
+            "stpe" => Ok(Refiner::Stpe),
+            "pf" => Ok(Refiner::Pf),
+            other => Err(format!("unknown refiner {other:?}; use none, stpe or pf")),
+        }
     }
 }
 
@@ -201,6 +218,19 @@ impl RefineParams {
         real("pf_r_m", self.pf_r_m, 0.0, true, 200.0)?;
         real("pf_noise_m", self.pf_noise_m, 0.0, false, 100.0)?;
         real("trust_min_ratio", self.trust_min_ratio, 1.0, false, 1e6)?;
+        // A query's STPE cost grows with the mixture components it sums: at most ⌈λ·L⌉ used
+        // queries × K components each. Bounding the product bounds every session's CPU per query
+        // (defaults: 15 × 30 = 450).
+        let used = (self.lambda * self.window_len as f64).ceil();
+        if used * self.k as f64 > MAX_WINDOW_COMPONENTS as f64 {
+            return Err(RefineError::InvalidParam {
+                name: "k",
+                reason: format!(
+                    "⌈lambda·window_len⌉ × k = {used} × {} exceeds {MAX_WINDOW_COMPONENTS} mixture components",
+                    self.k
+                ),
+            });
+        }
         Ok(())
     }
 

@@ -547,3 +547,16 @@ fn state_stays_compact() {
     let (_, s) = run(Refiner::Pf, &p, &d.map, &d.route, &d.sens, &d.cands, 42);
     assert!(serde_json::to_string(&s).unwrap().len() < 6_000);
 }
+
+#[test]
+fn window_components_are_bounded() {
+    // ⌈λ·L⌉ × K bounds an STPE step's work: 300 × 100 = 30,000 components are refused, while the
+    // defaults (15 × 30) and the largest allowed K with the default window pass.
+    let mut p = RefineParams { lambda: 1.0, window_len: 300, k: 100, ..Default::default() };
+    let e = p.validate().unwrap_err();
+    assert!(matches!(e, RefineError::InvalidParam { name: "k", .. }), "{e}");
+    p.window_len = 200;
+    assert!(p.validate().is_ok());
+    assert!(RefineParams::default().validate().is_ok());
+    assert!(RefineParams { k: 500, ..Default::default() }.validate().is_ok());
+}

@@ -132,15 +132,20 @@ pub struct MapTile {
     pub png: Vec<u8>,
 }
 
+/// What an update refuses a change with (the transaction is then rolled back).
+pub type UpdateError = Box<dyn std::error::Error + Send + Sync>;
+
 /// The update run inside the session's locked transaction: it gets the session and the stored
-/// results of the batch's sequence numbers (`None` where not applied yet), may change the session
-/// and returns the new query rows. An `Err` rolls everything back.
+/// results of the batch's sequence numbers (`None` where not applied yet) and gives back the
+/// session to write with the new query rows. It is asynchronous so that its CPU work can run on
+/// the service's compute pool while the lock is held. An `Err` rolls everything back.
 pub type SessionUpdate = Box<
     dyn FnOnce(
-            &mut SessionRecord,
-            &[Option<String>],
-        ) -> Result<Vec<QueryRow>, Box<dyn std::error::Error + Send + Sync>>
-        + Send,
+            SessionRecord,
+            Vec<Option<String>>,
+        ) -> std::pin::Pin<
+            Box<dyn std::future::Future<Output = Result<(SessionRecord, Vec<QueryRow>), UpdateError>> + Send>,
+        > + Send,
 >;
 
 #[async_trait]
@@ -191,18 +196,47 @@ pub trait Store: Send + Sync + 'static {
     /// Every key, revoked ones included, oldest first.
     async fn list_keys(&self) -> StorageResult<Vec<ApiKeyRecord>>;
     async fn key_by_hash(&self, secret_sha256: &str) -> StorageResult<Option<ApiKeyRecord>>;
-    /// Marks the key revoked (keeping the first revocation time); `false` if no such key.
-    async fn revoke_key(&self, id: &str, at_ms: i64) -> StorageResult<bool>;
+    /// Marks the key revoked (keeping the first revocation time). With `keep_an_admin`, the
+    /// last active key with scope `admin` is not revoked ([`RevokeOutcome::LastAdmin`]).
+    async fn revoke_key(&self, id: &str, at_ms: i64, keep_an_admin: bool) -> StorageResult<RevokeOutcome>;
 }
 
 pub type DynStore = Arc<dyn Store>;
 
+/// What [`Store::revoke_key`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RevokeOutcome {
+    Revoked,
+    NotFound,
+    /// Refused: it is the only active admin key.
+    LastAdmin,
+}
+
+/// Connection-pool settings of a store.
+#[derive(Debug, Clone)]
+pub struct PoolSettings {
+    pub max_connections: u32,
+    /// Longest wait for a connection; past it a call fails (→ 503 `storage_unavailable`).
+    pub acquire_timeout: std::time::Duration,
+}
+
+impl PoolSettings {
+    pub fn new(max_connections: u32) -> Self {
+        Self { max_connections, acquire_timeout: std::time::Duration::from_secs(2) }
+    }
+}
+
 /// Opens (creating a SQLite file and its folder if needed) the database named by `url`.
 pub async fn connect(url: &str, max_connections: u32) -> StorageResult<DynStore> {
+    connect_with(url, &PoolSettings::new(max_connections)).await
+}
+
+/// [`connect`] with every pool setting.
+pub async fn connect_with(url: &str, pool: &PoolSettings) -> StorageResult<DynStore> {
     if url.starts_with("sqlite:") {
-        Ok(Arc::new(SqliteStore::connect(url, max_connections).await?))
+        Ok(Arc::new(SqliteStore::connect(url, pool).await?))
     } else if url.starts_with("postgres://") || url.starts_with("postgresql://") {
-        Ok(Arc::new(PgStore::connect(url, max_connections).await?))
+        Ok(Arc::new(PgStore::connect(url, pool).await?))
     } else {
         Err(StorageError::BadUrl(url.to_string()))
     }

@@ -9,6 +9,8 @@ use sqlx::sqlite::{
 use sqlx::Row;
 use std::str::FromStr;
 
+use super::PoolSettings;
+
 /// Rows per multi-row INSERT: 5 bound values each, well under both backends' parameter limits.
 const INSERT_BATCH: usize = 1000;
 
@@ -21,7 +23,7 @@ pub struct PgStore {
 }
 
 impl SqliteStore {
-    pub async fn connect(url: &str, max_connections: u32) -> StorageResult<Self> {
+    pub async fn connect(url: &str, pool: &PoolSettings) -> StorageResult<Self> {
         let opts = SqliteConnectOptions::from_str(url)?
             .create_if_missing(true)
             .journal_mode(SqliteJournalMode::Wal)
@@ -33,8 +35,11 @@ impl SqliteStore {
                 std::fs::create_dir_all(dir).map_err(|e| StorageError::Backend(sqlx::Error::Io(e)))?;
             }
         }
-        let pool =
-            SqlitePoolOptions::new().max_connections(max_connections.max(1)).connect_with(opts).await?;
+        let pool = SqlitePoolOptions::new()
+            .max_connections(pool.max_connections.max(1))
+            .acquire_timeout(pool.acquire_timeout)
+            .connect_with(opts)
+            .await?;
         Ok(Self { pool })
     }
 
@@ -44,10 +49,11 @@ impl SqliteStore {
 }
 
 impl PgStore {
-    pub async fn connect(url: &str, max_connections: u32) -> StorageResult<Self> {
+    pub async fn connect(url: &str, pool: &PoolSettings) -> StorageResult<Self> {
         let pool = PgPoolOptions::new()
-            .max_connections(max_connections.max(1))
-            .acquire_timeout(std::time::Duration::from_secs(10))
+            .max_connections(pool.max_connections.max(1))
+            // Short, so that an outage answers 503 quickly instead of piling requests up.
+            .acquire_timeout(pool.acquire_timeout)
             .connect(url)
             .await?;
         Ok(Self { pool })
@@ -372,7 +378,7 @@ macro_rules! impl_store {
                 let Some(row) = row else {
                     return Err(StorageError::NotFound(format!("no session {id:?}")));
                 };
-                let mut session = session_from_row(&row)?;
+                let session = session_from_row(&row)?;
                 let mut stored = Vec::with_capacity(seqs.len());
                 for &seq in seqs {
                     let r: Option<String> =
@@ -383,7 +389,7 @@ macro_rules! impl_store {
                             .await?;
                     stored.push(r);
                 }
-                let rows = update(&mut session, &stored).map_err(StorageError::Rejected)?;
+                let (mut session, rows) = update(session, stored).await.map_err(StorageError::Rejected)?;
                 let now = now_ms();
                 for q in &rows {
                     sqlx::query(
@@ -499,15 +505,28 @@ macro_rules! impl_store {
                 row.as_ref().map(key_from_row).transpose()
             }
 
-            async fn revoke_key(&self, id: &str, at_ms: i64) -> StorageResult<bool> {
+            async fn revoke_key(&self, id: &str, at_ms: i64, keep_an_admin: bool) -> StorageResult<RevokeOutcome> {
+                // Locks the active admin keys (PostgreSQL) or the database (SQLite) so that two
+                // concurrent revocations cannot both take the last two admin keys.
+                let mut tx = self.pool.begin_with($begin_locked).await?;
+                let admins: Vec<String> = sqlx::query_scalar(&format!(
+                    "SELECT id FROM api_keys WHERE revoked_at_ms IS NULL AND ',' || scopes || ',' LIKE '%,admin,%'{}",
+                    $lock_clause
+                ))
+                .fetch_all(&mut *tx)
+                .await?;
+                if keep_an_admin && admins.len() == 1 && admins[0] == id {
+                    return Ok(RevokeOutcome::LastAdmin);
+                }
                 let n = sqlx::query(
                     "UPDATE api_keys SET revoked_at_ms = COALESCE(revoked_at_ms, $1) WHERE id = $2",
                 )
                 .bind(at_ms)
                 .bind(id)
-                .execute(&self.pool)
+                .execute(&mut *tx)
                 .await?;
-                Ok(n.rows_affected() > 0)
+                tx.commit().await?;
+                Ok(if n.rows_affected() > 0 { RevokeOutcome::Revoked } else { RevokeOutcome::NotFound })
             }
         }
     };
