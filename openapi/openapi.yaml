@@ -6,6 +6,9 @@ info:
     name: Apache-2.0
     identifier: Apache-2.0
   version: 0.1.0
+servers:
+- url: /
+  description: this server
 paths:
   /livez:
     get:
@@ -19,6 +22,13 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Health'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+      security: []
   /metrics:
     get:
       tags:
@@ -35,6 +45,25 @@ paths:
             text/plain:
               schema:
                 type: string
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+      security: []
   /readyz:
     get:
       tags:
@@ -48,12 +77,19 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Readiness'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '503':
           description: ''
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+      security: []
   /v1/bev:
     post:
       tags:
@@ -64,32 +100,95 @@ paths:
       operationId: renderBev
       parameters:
       - name: render
-        in: path
+        in: query
         description: '`index` (default: 8-bit class indices) or `color` (palette in the README).'
-        required: true
+        required: false
         schema:
-          type:
-          - string
-          - 'null'
+          type: string
       requestBody:
         content:
           multipart/form-data:
             schema:
-              $ref: '#/components/schemas/CloudParams'
+              $ref: '#/components/schemas/BevForm'
+            encoding:
+              query:
+                contentType: application/json
         required: true
       responses:
         '200':
           description: class-index or coloured PNG
+          headers:
+            x-l2rsi-bev-stats:
+              schema:
+                type: string
+              description: what became of the points
           content:
-            image/png: {}
+            image/png:
+              schema:
+                type: string
+                format: binary
+        '400':
+          description: Malformed body (not JSON, not multipart)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '413':
-          description: ''
+          description: The body, an image or a point cloud exceeds its limit
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '415':
+          description: Unsupported content type
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
         '422':
-          description: ''
+          description: A parameter or the body is well-formed but invalid
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -119,6 +218,36 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
       security:
       - bearer: []
     post:
@@ -131,14 +260,30 @@ paths:
           application/json:
             schema:
               $ref: '#/components/schemas/CreateKey'
+            example:
+              name: fleet-eu
+              scopes:
+              - query
+              - read
         required: true
       responses:
         '201':
           description: ''
+          headers:
+            Location:
+              schema:
+                type: string
+              description: /v1/keys/{id}
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/CreatedKey'
+        '400':
+          description: Malformed body (not JSON, not multipart)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '401':
           description: ''
           content:
@@ -151,6 +296,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '413':
+          description: The body, an image or a point cloud exceeds its limit
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '415':
           description: ''
           content:
@@ -159,6 +310,36 @@ paths:
                 $ref: '#/components/schemas/ErrorBody'
         '422':
           description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -182,6 +363,12 @@ paths:
       responses:
         '204':
           description: ''
+        '400':
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '401':
           description: ''
           content:
@@ -206,6 +393,36 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
       security:
       - bearer: []
   /v1/maps:
@@ -220,6 +437,48 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/MapList'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
   /v1/maps/{map}:
     get:
       tags:
@@ -232,15 +491,78 @@ paths:
         required: true
         schema:
           type: string
+      - name: If-None-Match
+        in: header
+        description: an ETag of an earlier answer
+        required: false
+        schema:
+          type:
+          - string
+          - 'null'
       responses:
         '200':
           description: ''
+          headers:
+            ETag:
+              schema:
+                type: string
+              description: changes when the map is imported again
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/MapInfo'
+        '304':
+          description: not modified since the ETag in If-None-Match
+        '400':
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '404':
           description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -260,8 +582,56 @@ paths:
       responses:
         '204':
           description: ''
+        '400':
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '404':
           description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -284,52 +654,101 @@ paths:
           application/json:
             schema:
               $ref: '#/components/schemas/LocalizeJson'
+            example:
+              compass_deg: 90.0
+              image_png_base64: iVBORw0KGgo…
+              top_n: 5
           multipart/form-data:
             schema:
-              $ref: '#/components/schemas/LocalizeParams'
-            example:
-              image: (PNG file)
-              query: '{"compass_deg": 90}'
+              $ref: '#/components/schemas/LocalizeForm'
+            encoding:
+              query:
+                contentType: application/json
         required: true
       responses:
         '200':
-          description: 'top-N submaps; GeoJSON FeatureCollection with `Accept: application/geo+json`'
+          description: the top-N submaps, best first
           content:
+            application/geo+json:
+              schema:
+                $ref: '#/components/schemas/LocalizeFeatureCollection'
             application/json:
               schema:
                 $ref: '#/components/schemas/LocalizeResult'
         '400':
-          description: ''
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
         '404':
-          description: ''
+          description: No such map, session, key or tile
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
         '409':
-          description: ''
+          description: the map was embedded with another model
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
         '413':
-          description: ''
+          description: The body, an image or a point cloud exceeds its limit
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
         '415':
-          description: ''
+          description: Unsupported content type
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
         '422':
-          description: ''
+          description: A parameter or the body is well-formed but invalid
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -347,13 +766,11 @@ paths:
         schema:
           type: string
       - name: limit
-        in: path
+        in: query
         description: Most sessions to list (default 50, at most 1000).
-        required: true
+        required: false
         schema:
-          type:
-          - integer
-          - 'null'
+          type: integer
           format: int32
           minimum: 0
       responses:
@@ -363,8 +780,62 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/SessionList'
+        '400':
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '404':
           description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '422':
+          description: A parameter or the body is well-formed but invalid
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -382,19 +853,17 @@ paths:
         schema:
           type: string
       - name: bbox
-        in: path
+        in: query
         description: '`min_e,min_n,max_e,max_n` in the map CRS (required).'
         required: true
         schema:
           type: string
       - name: limit
-        in: path
+        in: query
         description: Most centres to return (default 5000, at most 50000).
-        required: true
+        required: false
         schema:
-          type:
-          - integer
-          - 'null'
+          type: integer
           minimum: 0
       responses:
         '200':
@@ -403,6 +872,24 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/SubmapList'
+        '400':
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '404':
           description: ''
           content:
@@ -411,6 +898,36 @@ paths:
                 $ref: '#/components/schemas/ErrorBody'
         '422':
           description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -430,12 +947,67 @@ paths:
       responses:
         '200':
           description: ''
+          headers:
+            ETag:
+              schema:
+                type: string
+              description: changes when the map is imported again
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/TileMeta'
+        '304':
+          description: not modified since the ETag in If-None-Match
+        '400':
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '404':
           description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -476,16 +1048,68 @@ paths:
       responses:
         '200':
           description: ''
+          headers:
+            ETag:
+              schema:
+                type: string
+              description: changes when the map is imported again
           content:
             image/png:
               schema:
-                type: array
-                items:
-                  type: integer
-                  format: int32
-                  minimum: 0
+                type: string
+                format: binary
+        '304':
+          description: not modified since the ETag in If-None-Match
+        '400':
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '404':
           description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -500,16 +1124,50 @@ paths:
           application/json:
             schema:
               $ref: '#/components/schemas/CreateSession'
+            example:
+              map: munich
+              params:
+                k: 30
+              refiner: stpe
         required: true
       responses:
         '201':
           description: ''
+          headers:
+            Location:
+              schema:
+                type: string
+              description: /v1/sessions/{id}
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/SessionInfo'
+        '400':
+          description: Malformed body (not JSON, not multipart)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '404':
           description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '413':
+          description: The body, an image or a point cloud exceeds its limit
           content:
             application/json:
               schema:
@@ -526,6 +1184,36 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
   /v1/sessions/{id}:
     get:
       tags:
@@ -538,13 +1226,11 @@ paths:
         schema:
           type: string
       - name: track
-        in: path
+        in: query
         description: Include the dead-reckoned track.
-        required: true
+        required: false
         schema:
-          type:
-          - boolean
-          - 'null'
+          type: boolean
       responses:
         '200':
           description: ''
@@ -552,8 +1238,62 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/SessionInfo'
+        '400':
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '404':
           description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '422':
+          description: A parameter or the body is well-formed but invalid
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -571,8 +1311,56 @@ paths:
       responses:
         '204':
           description: ''
+        '400':
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '404':
           description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -590,37 +1378,53 @@ paths:
         schema:
           type: string
       - name: bbox
-        in: path
+        in: query
         description: '`min_e,min_n,max_e,max_n` in the map CRS; default: 600 m around the estimate.'
-        required: true
+        required: false
         schema:
-          type:
-          - string
-          - 'null'
+          type: string
       - name: cell_m
-        in: path
+        in: query
         description: Grid cell in metres (default 10).
-        required: true
+        required: false
         schema:
-          type:
-          - number
-          - 'null'
+          type: number
           format: double
       - name: format
-        in: path
+        in: query
         description: '`json` (default) or `png` (grayscale, brightest = densest).'
-        required: true
+        required: false
         schema:
-          type:
-          - string
-          - 'null'
+          type: string
       responses:
         '200':
-          description: ''
+          description: 'the density grid (JSON), or a grayscale PNG (`format=png` or `Accept: image/png`)'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/DensityGrid'
+            image/png:
+              schema:
+                type: string
+                format: binary
+        '400':
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '404':
           description: ''
           content:
@@ -629,6 +1433,36 @@ paths:
                 $ref: '#/components/schemas/ErrorBody'
         '422':
           description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -654,17 +1488,50 @@ paths:
           application/json:
             schema:
               $ref: '#/components/schemas/QueryBatch'
+            example:
+              queries:
+              - bev_png_base64: iVBORw0KGgo…
+                odom:
+                  x: 0.0
+                  y: 0.0
+                  yaw: 0.1
+                seq: 0
+                yaw: 0.7
           multipart/form-data:
             schema:
-              $ref: '#/components/schemas/QueryBatch'
+              $ref: '#/components/schemas/QueryBatchForm'
+            encoding:
+              queries:
+                contentType: application/json
         required: true
       responses:
         '200':
-          description: ''
+          description: one answer per query, in order
           content:
+            application/geo+json:
+              schema:
+                $ref: '#/components/schemas/EstimateFeatureCollection'
             application/json:
               schema:
                 $ref: '#/components/schemas/QueryBatchResult'
+        '400':
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '404':
           description: ''
           content:
@@ -695,14 +1562,107 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '503':
           description: ''
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+  /v1/version:
+    get:
+      tags:
+      - service
+      operationId: getVersion
+      responses:
+        '200':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/VersionInfo'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
 components:
   schemas:
+    BevForm:
+      type: object
+      description: 'Multipart form of `POST /v1/bev`: a point-cloud submap and its heading.'
+      required:
+      - cloud
+      properties:
+        cloud:
+          type: string
+          format: binary
+          description: 'Point-cloud submap in base_link: PCD, PLY or KITTI `.bin`.'
+        labels:
+          type:
+          - string
+          - 'null'
+          format: binary
+          description: KITTI `.label` file of `cloud`.
+        query:
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/CloudParams'
+            description: The heading and cloud options (JSON).
     BoundsProjected:
       type: object
       required:
@@ -789,9 +1749,9 @@ components:
           - 'null'
           description: Raw label id → class (1 road, 2 sidewalk, 3 vegetation, 4 building); default SemanticKITTI.
         search:
-          type:
-          - string
-          - 'null'
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/SearchKind'
         top_n:
           type:
           - integer
@@ -828,15 +1788,15 @@ components:
           type: string
           description: Map to localise on.
         params:
-          type:
-          - object
-          - 'null'
-          description: Refinement parameters (SPEC §5); missing ones take their defaults, unknown ones are refused.
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/RefineParams'
+            description: Refinement parameters (SPEC §5); missing ones take their defaults, unknown ones are refused.
         refiner:
-          type:
-          - string
-          - 'null'
-          description: '`stpe` (default), `pf` or `none`.'
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/Refiner'
+            description: '`stpe` (default), `pf` or `none`.'
       additionalProperties: false
     CreatedKey:
       type: object
@@ -910,6 +1870,39 @@ components:
         message:
           type: string
           description: What went wrong, for a person.
+    EstimateFeature:
+      type: object
+      description: One estimate of a session answer.
+      required:
+      - type
+      - geometry
+      - properties
+      properties:
+        geometry:
+          $ref: '#/components/schemas/PointGeometry'
+        properties:
+          $ref: '#/components/schemas/EstimateProperties'
+        type:
+          type: string
+          description: Always `Feature`.
+          example: Feature
+    EstimateFeatureCollection:
+      type: object
+      description: |-
+        A session batch's answers as a FeatureCollection: one Point per answer that has an estimate,
+        in sequence order.
+      required:
+      - type
+      - features
+      properties:
+        features:
+          type: array
+          items:
+            $ref: '#/components/schemas/EstimateFeature'
+        type:
+          type: string
+          description: Always `FeatureCollection`.
+          example: FeatureCollection
     EstimateOut:
       type: object
       required:
@@ -944,6 +1937,45 @@ components:
           type: number
           format: double
           description: '√ of the covariance''s largest eigenvalue (m): the spread along the worst axis.'
+    EstimateProperties:
+      type: object
+      description: Properties of a session answer's estimate feature.
+      required:
+      - seq
+      - trusted
+      - easting
+      - northing
+      - sigma_major_m
+      - replayed
+      properties:
+        easting:
+          type: number
+          format: double
+        error_m:
+          type:
+          - number
+          - 'null'
+          format: double
+        northing:
+          type: number
+          format: double
+        replayed:
+          type: boolean
+        seq:
+          type: integer
+          format: int64
+          minimum: 0
+        sigma_major_m:
+          type: number
+          format: double
+          description: √ of the covariance's largest eigenvalue (m).
+        timestamp:
+          type:
+          - number
+          - 'null'
+          format: double
+        trusted:
+          type: boolean
     Health:
       type: object
       required:
@@ -985,6 +2017,53 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/KeyInfo'
+    LocalizeFeatureCollection:
+      type: object
+      description: The top-N submaps of a localisation as a FeatureCollection, best first.
+      required:
+      - type
+      - features
+      - properties
+      properties:
+        features:
+          type: array
+          items:
+            $ref: '#/components/schemas/SubmapFeature'
+        properties:
+          $ref: '#/components/schemas/LocalizeSummary'
+        type:
+          type: string
+          description: Always `FeatureCollection`.
+          example: FeatureCollection
+    LocalizeForm:
+      type: object
+      description: |-
+        Multipart form of `POST /v1/maps/{map}/localize`: a `query` JSON part and either an `image`
+        (heading-up class-index BEV PNG) or a `cloud` point-cloud submap (+ `labels` for KITTI).
+      required:
+      - query
+      properties:
+        cloud:
+          type:
+          - string
+          - 'null'
+          format: binary
+          description: 'Point-cloud submap in base_link: PCD, PLY or KITTI `.bin`.'
+        image:
+          type:
+          - string
+          - 'null'
+          format: binary
+          description: Heading-up BEV, 8-bit class-index PNG (row 0 = ahead, column 0 = the vehicle's left).
+        labels:
+          type:
+          - string
+          - 'null'
+          format: binary
+          description: KITTI `.label` file of `cloud`.
+        query:
+          $ref: '#/components/schemas/CloudParams'
+          description: The heading and options (JSON). `format`, `label_field`, `label_map` apply to a cloud only.
     LocalizeJson:
       type: object
       description: 'JSON form of a localisation: the BEV as a base64 class-index PNG plus the parameters.'
@@ -1000,9 +2079,9 @@ components:
           type: string
           description: Heading-up BEV (row 0 = ahead, column 0 = the vehicle's left), 8-bit class-index PNG, base64.
         search:
-          type:
-          - string
-          - 'null'
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/SearchKind'
         top_n:
           type:
           - integer
@@ -1025,10 +2104,10 @@ components:
           format: double
           description: Compass heading in degrees (0 = north, clockwise). Exactly one of `yaw`, `compass_deg`.
         search:
-          type:
-          - string
-          - 'null'
-          description: '`hnsw` (default) or `exact`.'
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/SearchKind'
+            description: '`hnsw` (default) or `exact`.'
         top_n:
           type:
           - integer
@@ -1054,6 +2133,20 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/RankedSubmap'
+        map:
+          type: string
+        model:
+          type: string
+        timings:
+          $ref: '#/components/schemas/StageTimings'
+    LocalizeSummary:
+      type: object
+      description: What a localisation's FeatureCollection says besides its features.
+      required:
+      - map
+      - model
+      - timings
+      properties:
         map:
           type: string
         model:
@@ -1165,6 +2258,23 @@ components:
           type: number
           format: double
       additionalProperties: false
+    PointGeometry:
+      type: object
+      description: A GeoJSON Point (`[lon, lat]`).
+      required:
+      - type
+      - coordinates
+      properties:
+        coordinates:
+          type: array
+          items:
+            type: number
+            format: double
+          description: '`[lon, lat]`, WGS84 degrees.'
+        type:
+          type: string
+          description: Always `Point`.
+          example: Point
     QueryBatch:
       type: object
       required:
@@ -1176,6 +2286,20 @@ components:
             $ref: '#/components/schemas/QueryItem'
           description: Queries in driving order.
       additionalProperties: false
+    QueryBatchForm:
+      type: object
+      description: |-
+        Multipart form of `POST /v1/sessions/{id}/queries`: the `queries` JSON part, whose items name
+        their BEV PNG (`bev_part`) or point cloud (`cloud_part`, `labels_part`); every other part is
+        one of those named files.
+      required:
+      - queries
+      properties:
+        queries:
+          $ref: '#/components/schemas/QueryBatch'
+      additionalProperties:
+        type: string
+        format: binary
     QueryBatchResult:
       type: object
       required:
@@ -1296,7 +2420,7 @@ components:
         raw:
           type: array
           items:
-            type: object
+            $ref: '#/components/schemas/RankedSubmap'
           description: Top-N by descriptor similarity.
         refined:
           type: array
@@ -1421,6 +2545,104 @@ components:
           $ref: '#/components/schemas/ModelSummary'
         status:
           type: string
+    RefineParams:
+      type: object
+      description: |-
+        Refinement parameters, settable per session. Missing fields take the SPEC defaults; unknown
+        fields are refused (a misspelt parameter should not silently fall back to its default).
+      properties:
+        align_segment_m:
+          type: number
+          format: double
+          description: Alignment segment length (m) for `θ_align`.
+          default: 20.0
+        eps_m:
+          type: number
+          format: double
+          description: DBSCAN eps (m); the paper uses r for both.
+          default: 30.0
+        k:
+          type: integer
+          description: 'STPE K: candidates clustered per query.'
+          default: 30
+          minimum: 0
+        lambda:
+          type: number
+          format: double
+          description: 'λ: fraction of the window used.'
+          default: 0.3
+        pf_k:
+          type: integer
+          description: 'PF K: particles at a (re)start and candidates used per query.'
+          default: 120
+          minimum: 0
+        pf_noise_m:
+          type: number
+          format: double
+          description: 'PF motion noise: standard deviation (m) per axis per query (provisional).'
+          default: 1.0
+        pf_r_m:
+          type: number
+          format: double
+          description: 'PF R (m): survival and counting radius.'
+          default: 30.0
+        r_m:
+          type: number
+          format: double
+          description: 'r (m): half-side of the scoring square (eq. 10).'
+          default: 30.0
+        reach_sigmas:
+          type: number
+          format: double
+          description: A component reaches submaps within `r + reach_sigmas·σ` of its mean on each axis.
+          default: 5.0
+        scope:
+          oneOf:
+          - $ref: '#/components/schemas/StpeScope'
+            description: STPE scope.
+          default: database
+        sigma_min_m:
+          type: number
+          format: double
+          description: |-
+            σ_min (m): floor of each component's standard deviations. 20 m by ablation on the
+            development drive (Schaan, 400 queries; `reports/ablation/`): R@1 5 m 10.0 %, 10 m 10.5 %,
+            20 m 18.8 %, 25 m 18.8 %, 40 m 17.0 % with the baseline encoder.
+          default: 20.0
+        top_c:
+          type: integer
+          description: |-
+            C: candidates per query asked of the index. With scope `database` only `max(C, K)`
+            matters; with scope `candidates` R@1 rose slowly with C on the development drive
+            (30: 23.3 %, 50: 24.0 %, 100: 25.8 %, 200: 27.8 %), so 100 balances it against search time.
+          default: 100
+          minimum: 0
+        top_n:
+          type: integer
+          description: Entries in the returned ranking.
+          default: 10
+          minimum: 0
+        trust_min_ratio:
+          type: number
+          format: double
+          description: 'Trust rule: minimum ratio of the top score to the best rival''s.'
+          default: 2.0
+        trust_min_used:
+          type: integer
+          description: 'Trust rule: minimum STPE used queries / PF queries survived.'
+          default: 5
+          minimum: 0
+        window_len:
+          type: integer
+          description: 'L: window length in queries.'
+          default: 50
+          minimum: 0
+        window_m:
+          type: number
+          format: double
+          description: Window length in travelled metres.
+          default: 250.0
+      additionalProperties: false
     RefinedSubmap:
       type: object
       description: A refined submap in an answer.
@@ -1468,6 +2690,13 @@ components:
           type: integer
           format: int32
           minimum: 0
+    Refiner:
+      type: string
+      description: Which refinement a session runs.
+      enum:
+      - none
+      - stpe
+      - pf
     Scope:
       type: string
       description: 'What a key may do. Scopes are independent: `admin` does not imply `read`.'
@@ -1475,6 +2704,12 @@ components:
       - admin
       - query
       - read
+    SearchKind:
+      type: string
+      description: '`hnsw` (approximate, fast) or `exact` (brute force).'
+      enum:
+      - hnsw
+      - exact
     SessionInfo:
       type: object
       description: A session as the API shows it.
@@ -1493,10 +2728,10 @@ components:
         id:
           type: string
         last:
-          type:
-          - object
-          - 'null'
-          description: Answer to the last query.
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/QueryResult'
+            description: Answer to the last query.
         last_seq:
           type:
           - integer
@@ -1506,14 +2741,14 @@ components:
         map:
           type: string
         params:
-          type: object
+          $ref: '#/components/schemas/RefineParams'
           description: The effective parameters (defaults filled in).
         query_count:
           type: integer
           format: int64
           minimum: 0
         refiner:
-          type: string
+          $ref: '#/components/schemas/Refiner'
         track:
           type:
           - array
@@ -1603,6 +2838,28 @@ components:
         search_ms:
           type: number
           format: double
+    StpeScope:
+      type: string
+      description: Which submaps STPE scores.
+      enum:
+      - database
+      - candidates
+    SubmapFeature:
+      type: object
+      description: One ranked submap centre.
+      required:
+      - type
+      - geometry
+      - properties
+      properties:
+        geometry:
+          $ref: '#/components/schemas/PointGeometry'
+        properties:
+          $ref: '#/components/schemas/RankedSubmap'
+        type:
+          type: string
+          description: Always `Feature`.
+          example: Feature
     SubmapList:
       type: object
       required:
@@ -1704,6 +2961,24 @@ components:
           type: number
           format: double
       additionalProperties: false
+    VersionInfo:
+      type: object
+      description: |-
+        What runs: the service version, the encoder (name and SHA-256 of its file) and the database
+        schema version.
+      required:
+      - service
+      - model
+      - schema_version
+      properties:
+        model:
+          $ref: '#/components/schemas/ModelSummary'
+        schema_version:
+          type: integer
+          format: int64
+          description: The newest database migration applied by this build.
+        service:
+          type: string
   securitySchemes:
     bearer:
       type: http
@@ -1713,6 +2988,8 @@ security:
 - bearer: []
 tags:
 - name: health
+- name: service
+  description: what runs (scope read)
 - name: metrics
 - name: maps
 - name: localize

@@ -55,7 +55,7 @@ status=0
 NO_COLOR=1 "$VENV/bin/st" run openapi/openapi.yaml \
   --url "http://$ADDR" \
   -H "Authorization: Bearer $KEY" \
-  --checks not_a_server_error,response_schema_conformance,content_type_conformance \
+  --checks not_a_server_error,status_code_conformance,response_schema_conformance,content_type_conformance,response_headers_conformance \
   --max-examples "$EXAMPLES" \
   --exclude-operation-id revokeKey --exclude-operation-id deleteMap \
   --request-timeout 60 \

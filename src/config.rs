@@ -94,6 +94,9 @@ pub struct ServerConfig {
     pub compute_queue: usize,
     /// `/readyz` answers 503 when the database does not answer within this many milliseconds.
     pub readiness_timeout_ms: u64,
+    /// Origins allowed to call the API from a browser (CORS), e.g. `https://dash.example.com`;
+    /// `*` allows any; empty (default): CORS off.
+    pub cors_allowed_origins: Vec<String>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -119,7 +122,8 @@ pub struct EncoderConfig {
     pub batch_size: usize,
 }
 
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+/// `hnsw` (approximate, fast) or `exact` (brute force).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum SearchKind {
     Hnsw,
@@ -181,6 +185,7 @@ impl Default for ServerConfig {
             compute_workers: 0,
             compute_queue: 64,
             readiness_timeout_ms: 1000,
+            cors_allowed_origins: Vec::new(),
         }
     }
 }

@@ -249,3 +249,108 @@ fn committed_openapi_matches_the_code() {
         "openapi/openapi.yaml is stale: run `cargo run -- openapi > openapi/openapi.yaml`"
     );
 }
+
+/// HTTP conventions: HEAD, Location, 406, compression, ETag / If-None-Match, CORS, the version,
+/// the open document and its viewer, GeoJSON session answers, no server paths in answers.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn http_conventions() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = common::TestDb::sqlite(dir.path());
+    let mut config = common::test_config(dir.path(), &db.url);
+    config.server.cors_allowed_origins = vec!["https://dash.example".into()];
+    let raster = city(&CityParams { width_m: 400.0, height_m: 400.0, seed: 4, ..Default::default() });
+    common::import_city(&config, &raster).await;
+    let server = common::Server::start(&config, dir.path());
+    let client = server.client();
+    let anonymous = reqwest::Client::new();
+
+    // HEAD wherever GET, with the same scope.
+    let r = client.head(server.url("/v1/maps/city")).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.bytes().await.unwrap().len(), 0);
+    assert_eq!(anonymous.head(server.url("/v1/maps/city")).send().await.unwrap().status(), 401);
+
+    // 201 with Location.
+    let r = client.post(server.url("/v1/sessions")).json(&json!({"map": "city"})).send().await.unwrap();
+    assert_eq!(r.status(), 201);
+    let location = r.headers()["location"].to_str().unwrap().to_string();
+    let body: Value = r.json().await.unwrap();
+    assert_eq!(location, format!("/v1/sessions/{}", body["id"].as_str().unwrap()));
+    assert_eq!(client.get(server.url(&location)).send().await.unwrap().status(), 200);
+
+    // 406 when Accept allows nothing the route produces; */* and ranges are fine.
+    let r = client.get(server.url("/v1/maps")).header("accept", "text/html").send().await.unwrap();
+    assert_eq!(r.status(), 406);
+    let b: Value = r.json().await.unwrap();
+    assert_eq!(b["error"]["code"], "not_acceptable");
+    for accept in ["*/*", "application/*", "text/html, application/json;q=0.5"] {
+        let r = client.get(server.url("/v1/maps")).header("accept", accept).send().await.unwrap();
+        assert_eq!(r.status(), 200, "{accept}");
+    }
+
+    // Compression by Accept-Encoding.
+    let r = client.get(server.url("/openapi.json")).header("accept-encoding", "gzip").send().await.unwrap();
+    assert_eq!(r.headers()["content-encoding"], "gzip");
+    let r = client.get(server.url("/openapi.json")).header("accept-encoding", "br").send().await.unwrap();
+    assert_eq!(r.headers()["content-encoding"], "br");
+
+    // ETag and If-None-Match on map metadata, tile geometry and tiles.
+    for path in ["/v1/maps/city", "/v1/maps/city/tiles", "/v1/maps/city/tiles/0/0/0"] {
+        let r = client.get(server.url(path)).send().await.unwrap();
+        assert_eq!(r.status(), 200, "{path}");
+        let tag = r.headers()["etag"].clone();
+        let r = client.get(server.url(path)).header("if-none-match", tag.clone()).send().await.unwrap();
+        assert_eq!(r.status(), 304, "{path}");
+        assert_eq!(r.headers()["etag"], tag);
+        let r = client.get(server.url(path)).header("if-none-match", "\"stale\"").send().await.unwrap();
+        assert_eq!(r.status(), 200, "{path}");
+    }
+
+    // CORS for the configured origin only.
+    let pre = |origin: &'static str| {
+        anonymous
+            .request(reqwest::Method::OPTIONS, server.url("/v1/maps"))
+            .header("origin", origin)
+            .header("access-control-request-method", "GET")
+            .header("access-control-request-headers", "authorization")
+            .send()
+    };
+    let r = pre("https://dash.example").await.unwrap();
+    assert_eq!(r.headers()["access-control-allow-origin"], "https://dash.example");
+    let r = pre("https://evil.example").await.unwrap();
+    assert!(r.headers().get("access-control-allow-origin").is_none());
+
+    // The version; the document and its viewer need no key.
+    let v: Value = client.get(server.url("/v1/version")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(v["service"], env!("CARGO_PKG_VERSION"));
+    assert_eq!(v["schema_version"], l2rsi::storage::SCHEMA_VERSION);
+    assert_eq!(v["model"]["sha256"].as_str().unwrap().len(), 64);
+    let doc: Value = anonymous.get(server.url("/openapi.json")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(doc["paths"]["/livez"]["get"]["security"], json!([]));
+    let docs = anonymous.get(server.url("/docs")).send().await.unwrap();
+    assert_eq!(docs.status(), 200);
+    assert!(docs.text().await.unwrap().contains("swagger-ui-bundle.js"));
+    let js =
+        anonymous.get(server.url("/assets/vendor/swagger-ui/swagger-ui-bundle.js")).send().await.unwrap();
+    assert_eq!(js.status(), 200);
+
+    // No server file paths in answers.
+    let info: Value = client.get(server.url("/v1/maps/city")).send().await.unwrap().json().await.unwrap();
+    assert!(!info["raster"]["source"].as_str().unwrap().contains('/'), "{info}");
+
+    // A session answer as GeoJSON: Points at [lon, lat] rounded to 1e-7°.
+    let img = cut_submap(&raster, 500_200.0, 5_200_200.0, 60.0, 128);
+    let q = json!({"queries": [{"seq": 0, "yaw": 1.5707963, "odom": {"x": 0.0, "y": 0.0, "yaw": 0.0},
+                                "bev_png_base64": png_b64(&img)}]});
+    let r = client.post(server.url(&format!("{location}/queries"))).header("accept", "application/geo+json");
+    let r = r.json(&q).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["content-type"], "application/geo+json");
+    let fc: Value = r.json().await.unwrap();
+    assert_eq!(fc["type"], "FeatureCollection");
+    let point = &fc["features"][0]["geometry"];
+    assert_eq!(point["type"], "Point");
+    let lon = point["coordinates"][0].as_f64().unwrap();
+    assert!((8.9..9.1).contains(&lon), "{fc}");
+    assert_eq!((lon * 1e7).round() / 1e7, lon);
+}

@@ -13,6 +13,7 @@ pub enum ErrorKind {
     Conflict,
     PayloadTooLarge,
     UnsupportedMediaType,
+    NotAcceptable,
     Unprocessable,
     TooManyRequests,
     Unavailable,

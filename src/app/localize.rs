@@ -63,7 +63,7 @@ pub struct StageTimings {
 }
 
 /// One ranked submap with its centre in the map CRS and in WGS84.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct RankedSubmap {
     pub rank: usize,
     pub submap: u32,

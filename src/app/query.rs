@@ -61,7 +61,6 @@ pub struct CloudParams {
     pub yaw: Option<f64>,
     pub compass_deg: Option<f64>,
     pub top_n: Option<usize>,
-    #[schema(value_type = Option<String>)]
     pub search: Option<SearchKind>,
     /// `pcd`, `kitti` or `ply` (default: from the `cloud` part's file name).
     pub format: Option<String>,

@@ -21,10 +21,9 @@ pub struct CreateSession {
     /// Map to localise on.
     pub map: String,
     /// `stpe` (default), `pf` or `none`.
-    #[schema(value_type = Option<String>)]
     pub refiner: Option<Refiner>,
     /// Refinement parameters (SPEC §5); missing ones take their defaults, unknown ones are refused.
-    #[schema(value_type = Option<Object>)]
+    #[schema(value_type = Option<RefineParams>)]
     pub params: Option<serde_json::Value>,
 }
 
@@ -33,10 +32,8 @@ pub struct CreateSession {
 pub struct SessionInfo {
     pub id: String,
     pub map: String,
-    #[schema(value_type = String)]
     pub refiner: Refiner,
     /// The effective parameters (defaults filled in).
-    #[schema(value_type = Object)]
     pub params: RefineParams,
     pub query_count: u64,
     pub last_seq: Option<u64>,
@@ -45,8 +42,7 @@ pub struct SessionInfo {
     /// Dead-reckoned track `[seq, x, y]` (metres, ENU, origin at the first query); with `?track=true`.
     pub track: Option<Vec<[f64; 3]>>,
     /// Answer to the last query.
-    #[schema(value_type = Option<Object>)]
-    pub last: Option<serde_json::Value>,
+    pub last: Option<QueryResult>,
 }
 
 /// Odometry pose of `base_link` in the vehicle's `odom` frame (REP-105): metres, radians.
@@ -115,8 +111,7 @@ pub struct QueryResult {
     pub seq: u64,
     pub timestamp: Option<f64>,
     /// Top-N by descriptor similarity.
-    #[schema(value_type = Vec<Object>)]
-    pub raw: Vec<serde_json::Value>,
+    pub raw: Vec<RankedSubmap>,
     /// Top-N after refinement.
     pub refined: Vec<RefinedSubmap>,
     pub estimate: Option<EstimateOut>,
@@ -465,11 +460,7 @@ fn apply_batch(
         let step = refine::step(&mut state, index, params, &input)
             .map_err(|e| AppError::unprocessable("bad_query", e.to_string()))?;
         let refine_ms = t.elapsed().as_secs_f64() * 1e3;
-        let raw: Vec<serde_json::Value> = rank_hits(map, &s.hits[..s.hits.len().min(params.top_n)])
-            .into_iter()
-            .map(|r: RankedSubmap| serde_json::to_value(r))
-            .collect::<Result<_, _>>()
-            .map_err(|e| AppError::internal(e.to_string()))?;
+        let raw = rank_hits(map, &s.hits[..s.hits.len().min(params.top_n)]);
         let result = QueryResult {
             seq: q.seq,
             timestamp: q.timestamp,

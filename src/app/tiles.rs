@@ -61,10 +61,11 @@ impl Service {
             .ok_or_else(|| AppError::not_found("map_not_found", format!("no map {name:?}")))
     }
 
-    pub async fn tile_meta(&self, map: &str) -> Result<TileMeta, AppError> {
+    /// The tile geometry of `map`, with the import id it belongs to.
+    pub async fn tile_meta(&self, map: &str) -> Result<(TileMeta, String), AppError> {
         let record = self.map_record(map).await?;
         let p = pyramid(&record);
-        Ok(TileMeta {
+        let meta = TileMeta {
             epsg: record.epsg,
             min_e: record.bounds.min_e,
             max_n: record.bounds.max_n,
@@ -87,11 +88,12 @@ impl Service {
                     }
                 })
                 .collect(),
-        })
+        };
+        Ok((meta, record.import_id))
     }
 
-    /// The PNG of one tile.
-    pub async fn tile(&self, map: &str, z: u8, x: u32, y: u32) -> Result<Vec<u8>, AppError> {
+    /// The PNG of one tile, with the import id it belongs to.
+    pub async fn tile(&self, map: &str, z: u8, x: u32, y: u32) -> Result<(Vec<u8>, String), AppError> {
         let record = self.map_record(map).await?;
         if !pyramid(&record).contains(z, x, y) {
             return Err(AppError::not_found(
@@ -100,12 +102,13 @@ impl Service {
             ));
         }
         // Every tile in range is stored at import, so a missing one means the map predates tiles.
-        self.store.get_tile(record.id, z, x, y).await?.ok_or_else(|| {
+        let png = self.store.get_tile(record.id, z, x, y).await?.ok_or_else(|| {
             AppError::not_found(
                 "tiles_missing",
                 format!("map {map:?} was imported without tiles; import it again"),
             )
-        })
+        })?;
+        Ok((png, record.import_id))
     }
 
     /// Submap centres inside `[min_e, min_n, max_e, max_n]`, at most `limit`, in index order.

@@ -27,9 +27,13 @@ pub fn required_access(method: &Method, route: &str) -> Access {
     use Access::Open;
     use Scope::{Admin, Query, Read};
     let scope = Access::Scope;
-    match (method.as_str(), route) {
+    // HEAD is answered wherever GET is, with the same scope.
+    let method = if method == Method::HEAD { "GET" } else { method.as_str() };
+    match (method, route) {
         (_, "/livez" | "/readyz" | "/metrics" | "/" | "/index.html" | "/assets/{*path}") => Open,
-        ("GET", "/openapi.json") => scope(Read),
+        // The document and its viewer hold no data.
+        ("GET", "/openapi.json" | "/docs") => Open,
+        ("GET", "/v1/version") => scope(Read),
         (
             "GET",
             "/v1/maps" | "/v1/maps/{map}" | "/v1/maps/{map}/tiles" | "/v1/maps/{map}/tiles/{z}/{x}/{y}",

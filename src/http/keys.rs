@@ -24,14 +24,17 @@ pub async fn list(State(s): State<AppState>) -> Result<Json<KeyList>, ApiError> 
 }
 
 /// A new key; its secret is in this answer only.
-#[utoipa::path(post, operation_id = "createKey", path = "/v1/keys", tag = "keys", request_body = CreateKey, security(("bearer" = [])),
-    responses((status = 201, body = CreatedKey), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+#[utoipa::path(post, operation_id = "createKey", path = "/v1/keys", tag = "keys", security(("bearer" = [])),
+    request_body(content((CreateKey = "application/json", example = json!({"name": "fleet-eu", "scopes": ["query", "read"]})))),
+    responses((status = 201, body = CreatedKey, headers(("Location" = String, description = "/v1/keys/{id}"))), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
               (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
 pub async fn create(
     State(s): State<AppState>,
     JsonBody(create): JsonBody<CreateKey>,
 ) -> Result<Response, ApiError> {
-    Ok((StatusCode::CREATED, Json(s.create_key(create).await?)).into_response())
+    let created = s.create_key(create).await?;
+    let location = format!("/v1/keys/{}", created.key.id);
+    Ok((StatusCode::CREATED, [(axum::http::header::LOCATION, location)], Json(created)).into_response())
 }
 
 /// Revokes a key at once on every replica (each request reads the key's row). The last active

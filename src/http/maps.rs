@@ -4,7 +4,7 @@ use super::error::{ApiError, ErrorBody};
 use super::extract::{ApiPath, ApiQuery, JsonOrMultipart, MultipartBody};
 use super::AppState;
 use crate::app::error::ErrorKind;
-use crate::app::localize::{LocalizeResult, LocalizeUpload, RankedSubmap};
+use crate::app::localize::{LocalizeResult, LocalizeUpload};
 use crate::app::query::{checked_heading, decode_base64, Part, Parts, PixelBudget};
 use crate::config::SearchKind;
 use crate::storage::{MapRecord, RasterMeta};
@@ -136,7 +136,14 @@ impl From<&MapRecord> for MapInfo {
             submap_m: r.params.submap_m,
             stride_m: r.params.stride_m,
             road_core_m: r.params.road_core_m,
-            raster: r.raster.clone(),
+            // The file name only: a server's paths are not the client's business.
+            raster: RasterMeta {
+                source: std::path::Path::new(&r.raster.source)
+                    .file_name()
+                    .map(|f| f.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                ..r.raster.clone()
+            },
             created_at_ms: r.created_at_ms,
         }
     }
@@ -154,16 +161,50 @@ pub async fn list_maps(State(s): State<AppState>) -> Result<Json<MapList>, ApiEr
 }
 
 #[utoipa::path(get, operation_id = "getMap", path = "/v1/maps/{map}", tag = "maps",
-    params(("map" = String, Path, description = "map name")),
-    responses((status = 200, body = MapInfo), (status = 404, body = ErrorBody)))]
+    params(("map" = String, Path, description = "map name"),
+           ("If-None-Match" = Option<String>, Header, description = "an ETag of an earlier answer")),
+    responses((status = 200, body = MapInfo, headers(("ETag" = String, description = "changes when the map is imported again"))),
+              (status = 304, description = "not modified since the ETag in If-None-Match"),
+              (status = 404, body = ErrorBody)))]
 pub async fn get_map(
     State(s): State<AppState>,
     ApiPath(map): ApiPath<String>,
-) -> Result<Json<MapInfo>, ApiError> {
-    let record = s.store.get_map(&map).await.map_err(crate::app::AppError::from)?.ok_or_else(|| {
-        ApiError::new(ErrorKind::NotFound, "map_not_found", format!("no map named {map:?}"))
-    })?;
-    Ok(Json(MapInfo::from(&record)))
+    headers: HeaderMap,
+) -> Result<Response, ApiError> {
+    let record = s.map_record(&map).await?;
+    // The metadata changes only when the map is imported again.
+    let tag = super::conventions::etag(&["map", &record.name, &record.import_id]);
+    if let Some(r) = super::conventions::not_modified(&headers, &tag) {
+        return Ok(r);
+    }
+    Ok(([(header::ETAG, tag)], Json(MapInfo::from(&record))).into_response())
+}
+
+/// What runs: the service version, the encoder (name and SHA-256 of its file) and the database
+/// schema version.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct VersionInfo {
+    pub service: String,
+    pub model: ModelSummary,
+    /// The newest database migration applied by this build.
+    pub schema_version: i64,
+}
+
+#[utoipa::path(get, operation_id = "getVersion", path = "/v1/version", tag = "service",
+    responses((status = 200, body = VersionInfo)))]
+pub async fn version(State(s): State<AppState>) -> Json<VersionInfo> {
+    let info = s.encoder.info();
+    Json(VersionInfo {
+        service: env!("CARGO_PKG_VERSION").to_string(),
+        model: ModelSummary {
+            name: info.name.clone(),
+            sha256: info.sha256.clone(),
+            input_px: info.input_px,
+            submap_m: info.submap_m,
+            descriptor_dim: info.descriptor_dim,
+        },
+        schema_version: crate::storage::SCHEMA_VERSION,
+    })
 }
 
 /// Deletes a map with its submaps and tiles (admin). Its sessions end: their next query is a 404.
@@ -192,13 +233,13 @@ pub struct LocalizeParams {
     /// Number of results (default from the configuration).
     pub top_n: Option<usize>,
     /// `hnsw` (default) or `exact`.
-    #[schema(value_type = Option<String>)]
     pub search: Option<SearchKind>,
 }
 
 pub use crate::app::query::CloudParams;
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 pub struct RenderQuery {
     /// `index` (default: 8-bit class indices) or `color` (palette in the README).
     pub render: Option<String>,
@@ -207,9 +248,9 @@ pub struct RenderQuery {
 /// The north-up BEV of an uploaded point-cloud submap, as a PNG (multipart: `cloud`, optional
 /// `labels`, and a `query` JSON part with the heading and format).
 #[utoipa::path(post, operation_id = "renderBev", path = "/v1/bev", tag = "localize", params(RenderQuery),
-    request_body(content((CloudParams = "multipart/form-data"))),
-    responses((status = 200, content_type = "image/png", description = "class-index or coloured PNG"),
-              (status = 413, body = ErrorBody), (status = 422, body = ErrorBody)))]
+    request_body(content((crate::http::openapi::BevForm = "multipart/form-data"))),
+    responses((status = 200, content_type = "image/png", description = "class-index or coloured PNG",
+               headers(("x-l2rsi-bev-stats" = String, description = "what became of the points")))))]
 pub async fn render_bev(
     State(s): State<AppState>,
     ApiQuery(q): ApiQuery<RenderQuery>,
@@ -263,7 +304,6 @@ pub struct LocalizeJson {
     pub yaw: Option<f64>,
     pub compass_deg: Option<f64>,
     pub top_n: Option<usize>,
-    #[schema(value_type = Option<String>)]
     pub search: Option<SearchKind>,
 }
 
@@ -281,7 +321,7 @@ fn take_cloud(parts: &mut Parts) -> Result<Part, ApiError> {
     })
 }
 
-fn wants_geojson(headers: &HeaderMap) -> bool {
+pub fn wants_geojson(headers: &HeaderMap) -> bool {
     headers
         .get(header::ACCEPT)
         .and_then(|v| v.to_str().ok())
@@ -289,33 +329,18 @@ fn wants_geojson(headers: &HeaderMap) -> bool {
         .unwrap_or(false)
 }
 
-/// RFC 7946 FeatureCollection of the ranked submap centres (`[lon, lat]`).
-pub fn geojson(candidates: &[RankedSubmap], extra: serde_json::Value) -> serde_json::Value {
-    let features: Vec<_> = candidates
-        .iter()
-        .map(|c| {
-            serde_json::json!({
-                "type": "Feature",
-                "geometry": {"type": "Point", "coordinates": [c.lon, c.lat]},
-                "properties": {"rank": c.rank, "submap": c.submap, "similarity": c.similarity,
-                               "easting": c.easting, "northing": c.northing, "epsg": c.epsg},
-            })
-        })
-        .collect();
-    serde_json::json!({"type": "FeatureCollection", "features": features, "properties": extra})
-}
-
 /// Localise one BEV: JSON (`image_png_base64` + heading) or multipart (`image` PNG part + `query` JSON part).
 #[utoipa::path(post, operation_id = "localize", path = "/v1/maps/{map}/localize", tag = "localize",
     params(("map" = String, Path, description = "map name")),
     request_body(content(
-        (LocalizeJson = "application/json"),
-        (LocalizeParams = "multipart/form-data", example = json!({"query": "{\"compass_deg\": 90}", "image": "(PNG file)"}))
+        (LocalizeJson = "application/json", example = json!({"image_png_base64": "iVBORw0KGgo…", "compass_deg": 90.0, "top_n": 5})),
+        (crate::http::openapi::LocalizeForm = "multipart/form-data")
     )),
     responses(
-        (status = 200, description = "top-N submaps; GeoJSON FeatureCollection with `Accept: application/geo+json`", body = LocalizeResult),
-        (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody),
-        (status = 413, body = ErrorBody), (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
+        (status = 200, description = "the top-N submaps, best first",
+         content((LocalizeResult = "application/json"),
+                 (crate::http::geojson::LocalizeFeatureCollection = "application/geo+json"))),
+        (status = 409, body = ErrorBody, description = "the map was embedded with another model")))]
 pub async fn localize(
     State(s): State<AppState>,
     ApiPath(map): ApiPath<String>,
@@ -375,8 +400,7 @@ pub async fn localize(
 
 fn respond(headers: &HeaderMap, result: LocalizeResult) -> Response {
     if wants_geojson(headers) {
-        let extra = serde_json::json!({"map": result.map, "model": result.model, "timings": result.timings});
-        let body = geojson(&result.candidates, extra);
+        let body = crate::http::geojson::LocalizeFeatureCollection::from(result);
         return ([(header::CONTENT_TYPE, "application/geo+json")], Json(body)).into_response();
     }
     Json(result).into_response()

@@ -3,9 +3,11 @@
 //! `{"error": {"code": "...", "message": "..."}}` with the matching status.
 
 pub mod auth;
+pub mod conventions;
 pub mod dashboard;
 pub mod error;
 pub mod extract;
+pub mod geojson;
 pub mod keys;
 pub mod maps;
 pub mod metrics;
@@ -20,6 +22,7 @@ use axum::routing::{delete, get, post};
 use axum::Router;
 use std::sync::Arc;
 use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::compression::CompressionLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::{DefaultOnResponse, TraceLayer};
 
@@ -31,7 +34,8 @@ pub type AppState = Arc<Service>;
 pub fn router(service: Arc<Service>) -> Router {
     let max_body = service.config.server.max_body_bytes;
     let header = axum::http::HeaderName::from_static("x-request-id");
-    Router::new()
+    let cors = conventions::cors(&service.config.server.cors_allowed_origins);
+    let router = Router::new()
         .route("/", get(dashboard::index))
         .route("/index.html", get(dashboard::index))
         .route("/assets/{*path}", get(dashboard::assets))
@@ -39,6 +43,8 @@ pub fn router(service: Arc<Service>) -> Router {
         .route("/readyz", get(maps::readyz))
         .route("/metrics", get(metrics::metrics))
         .route("/openapi.json", get(openapi::serve_json))
+        .route("/docs", get(dashboard::docs))
+        .route("/v1/version", get(maps::version))
         .route("/v1/keys", get(keys::list).post(keys::create))
         .route("/v1/keys/{id}", delete(keys::revoke))
         .route("/v1/maps", get(maps::list_maps))
@@ -54,12 +60,15 @@ pub fn router(service: Arc<Service>) -> Router {
         .route("/v1/sessions/{id}/queries", post(sessions::post_queries))
         .route("/v1/sessions/{id}/density", get(sessions::density))
         // Route layers see the matched template; the first added runs last.
+        .route_layer(axum::middleware::from_fn(conventions::negotiate))
         .route_layer(from_fn_with_state(service.clone(), request_timeout))
         .route_layer(from_fn_with_state(service.clone(), auth::authorize))
         .route_layer(from_fn_with_state(service.clone(), metrics::record))
         .fallback(error::not_found_fallback)
         .method_not_allowed_fallback(error::method_not_allowed)
         .layer(DefaultBodyLimit::max(max_body))
+        // gzip or brotli by Accept-Encoding (PNGs and tiny bodies stay as they are).
+        .layer(CompressionLayer::new())
         // A panicking handler answers a JSON 500 (logged in the request's span) instead of an
         // empty reply.
         .layer(CatchPanicLayer::custom({
@@ -71,14 +80,20 @@ pub fn router(service: Arc<Service>) -> Router {
             TraceLayer::new_for_http()
                 .make_span_with(|req: &axum::http::Request<_>| {
                     let id = req.headers().get("x-request-id").and_then(|v| v.to_str().ok()).unwrap_or("-");
+                    let trace = conventions::trace_id(req.headers()).unwrap_or_default();
                     tracing::info_span!("request", method = %req.method(), uri = %req.uri().path(),
-                        request_id = %id, key = tracing::field::Empty)
+                        request_id = %id, trace_id = %trace, key = tracing::field::Empty)
                 })
                 .on_response(DefaultOnResponse::new().level(tracing::Level::INFO)),
         )
         .layer(PropagateRequestIdLayer::new(header.clone()))
         .layer(SetRequestIdLayer::new(header, MakeRequestUuid))
-        .with_state(service)
+        .with_state(service);
+    // CORS outermost, so that preflights are answered before authentication.
+    match cors {
+        Some(cors) => router.layer(cors),
+        None => router,
+    }
 }
 
 /// Serves until ctrl-c / SIGTERM, then drains for the configured grace period.

@@ -6,13 +6,14 @@ use super::maps::*;
 use crate::app::localize::{LocalizeResult, RankedSubmap, StageTimings};
 use crate::storage::RasterMeta;
 use axum::Json;
-use utoipa::OpenApi;
+use serde_json::{json, Value};
+use utoipa::{OpenApi, ToSchema};
 
 #[derive(OpenApi)]
 #[openapi(
     info(title = "l2rsi", description = "LiDAR place recognition against remote-sensing semantic maps (L2RSI)."),
     paths(
-        livez, readyz, super::metrics::metrics, list_maps, get_map, delete_map, localize, render_bev,
+        livez, readyz, version, super::metrics::metrics, list_maps, get_map, delete_map, localize, render_bev,
         super::dashboard::tile_meta, super::dashboard::tile, super::dashboard::submaps,
         super::sessions::list_for_map,
         super::sessions::create, super::sessions::info, super::sessions::delete,
@@ -20,19 +21,23 @@ use utoipa::OpenApi;
         super::keys::list, super::keys::create, super::keys::revoke
     ),
     components(schemas(
-        ErrorBody, ErrorDetail, Health, Readiness, ModelSummary, MapList, MapInfo, BoundsProjected, BoundsWgs84,
+        ErrorBody, ErrorDetail, Health, Readiness, ModelSummary, VersionInfo, MapList, MapInfo, BoundsProjected, BoundsWgs84,
         RasterMeta, LocalizeJson, LocalizeParams, CloudParams, LocalizeResult, RankedSubmap, StageTimings,
         crate::app::sessions::CreateSession, crate::app::sessions::SessionInfo, crate::app::sessions::OdomIn,
         crate::app::sessions::QueryResult, crate::app::sessions::RefinedSubmap, crate::app::sessions::EstimateOut,
         crate::app::density::DensityGrid, super::sessions::QueryItem, super::sessions::QueryBatch,
         super::sessions::QueryBatchResult, super::sessions::SessionList, crate::app::sessions::SessionSummary,
+        LocalizeForm, BevForm, QueryBatchForm, crate::refine::RefineParams, crate::refine::Refiner, crate::refine::Scope,
+        crate::config::SearchKind, super::geojson::LocalizeFeatureCollection, super::geojson::SubmapFeature,
+        super::geojson::PointGeometry, super::geojson::LocalizeSummary, super::geojson::EstimateFeatureCollection,
+        super::geojson::EstimateFeature, super::geojson::EstimateProperties,
         crate::app::sessions::TruthIn, crate::app::tiles::TileMeta, crate::app::tiles::ClassColour,
         crate::app::tiles::SubmapList, crate::app::tiles::SubmapPoint, crate::app::keys::KeyInfo,
         crate::app::keys::CreateKey, crate::app::keys::CreatedKey, super::keys::KeyList, crate::auth::Scope
     )),
     modifiers(&BearerAuth),
     security(("bearer" = [])),
-    tags((name = "health"), (name = "metrics"), (name = "maps"), (name = "localize"), (name = "sessions"),
+    tags((name = "health"), (name = "service", description = "what runs (scope read)"), (name = "metrics"), (name = "maps"), (name = "localize"), (name = "sessions"),
          (name = "keys", description = "API keys (scope admin)"))
 )]
 pub struct ApiDoc;
@@ -57,8 +62,110 @@ impl utoipa::Modify for BearerAuth {
     }
 }
 
+/// Routes that need no key.
+const OPEN_PATHS: &[&str] = &["/livez", "/readyz", "/metrics"];
+
+/// Multipart bodies whose JSON part is declared `application/json` (generators then send it as
+/// one JSON part instead of one form field per property).
+const JSON_PARTS: &[(&str, &str)] =
+    &[("LocalizeForm", "query"), ("BevForm", "query"), ("QueryBatchForm", "queries")];
+
+fn error_response(description: &str, retry_after: bool) -> Value {
+    let mut r = json!({
+        "description": description,
+        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorBody"}}},
+    });
+    if retry_after {
+        r["headers"] = json!({"Retry-After": {
+            "description": "Seconds to wait before retrying",
+            "schema": {"type": "integer", "minimum": 0},
+        }});
+    }
+    r
+}
+
+/// What every operation of the document has in common, applied after generation: the error
+/// responses each route can give (with the one error schema), `security: []` on the open routes,
+/// binary schemas for PNG answers, the JSON parts of multipart bodies, `servers`.
+fn apply_conventions(doc: &mut Value) {
+    doc["servers"] = json!([{"url": "/", "description": "this server"}]);
+    let Some(paths) = doc.get_mut("paths").and_then(Value::as_object_mut) else { return };
+    for (path, item) in paths.iter_mut() {
+        let open = OPEN_PATHS.contains(&path.as_str());
+        let Some(item) = item.as_object_mut() else { continue };
+        for (method, op) in item.iter_mut() {
+            let has_path_params = path.contains('{');
+            let has_query =
+                op["parameters"].as_array().is_some_and(|ps| ps.iter().any(|p| p["in"] == "query"));
+            let has_body = op.get("requestBody").is_some();
+            if open {
+                op["security"] = json!([]);
+            }
+            let responses = op["responses"].as_object_mut();
+            let Some(responses) = responses else { continue };
+            let mut add = |status: &str, description: &str, retry: bool| {
+                responses.entry(status.to_string()).or_insert_with(|| error_response(description, retry));
+            };
+            if path != "/livez" {
+                add(
+                    "503",
+                    "The database is unavailable, the service is at capacity, or the request timed out",
+                    true,
+                );
+            }
+            add("500", "Internal error (details in the server log under the request's x-request-id)", false);
+            if !open {
+                add("401", "No API key, or an unknown or revoked one", false);
+                add("403", "The key lacks the scope this route needs", false);
+                add("429", "The key's request rate is exceeded", true);
+            }
+            if has_path_params {
+                add("404", "No such map, session, key or tile", false);
+                add("400", "Malformed path parameter", false);
+            }
+            if has_query || has_body {
+                add("422", "A parameter or the body is well-formed but invalid", false);
+            }
+            if has_body || method == "post" {
+                add("400", "Malformed body (not JSON, not multipart)", false);
+                add("413", "The body, an image or a point cloud exceeds its limit", false);
+                add("415", "Unsupported content type", false);
+            }
+            // PNG and text answers are bytes and text, not JSON.
+            for (_, response) in responses.iter_mut() {
+                if let Some(content) = response.get_mut("content").and_then(Value::as_object_mut) {
+                    if let Some(png) = content.get_mut("image/png") {
+                        png["schema"] = json!({"type": "string", "format": "binary"});
+                    }
+                    if let Some(text) = content.get_mut("text/plain") {
+                        text["schema"] = json!({"type": "string"});
+                    }
+                }
+            }
+            if let Some(form) = op.pointer_mut("/requestBody/content/multipart~1form-data") {
+                let reference = form["schema"]["$ref"].as_str().unwrap_or_default();
+                let schema = reference.rsplit('/').next().unwrap_or_default().to_string();
+                if let Some((_, part)) = JSON_PARTS.iter().find(|(n, _)| *n == schema) {
+                    // (`headers` is required by utoipa's model when it reads the document back.)
+                    form["encoding"] = json!({ *part: {"contentType": "application/json", "headers": {}} });
+                }
+            }
+        }
+    }
+    // The named parts of a session batch: any other property is a binary part.
+    if let Some(form) = doc.pointer_mut("/components/schemas/QueryBatchForm") {
+        form["additionalProperties"] = json!({"type": "string", "format": "binary"});
+    }
+}
+
 pub fn document() -> utoipa::openapi::OpenApi {
-    ApiDoc::openapi()
+    let mut doc = serde_json::to_value(ApiDoc::openapi()).unwrap_or(Value::Null);
+    apply_conventions(&mut doc);
+    // The edits above are plain OpenAPI, which utoipa's model reads back (a test checks it).
+    serde_json::from_value(doc).unwrap_or_else(|e| {
+        tracing::error!(error = %e, "the OpenAPI conventions do not read back; serving the plain document");
+        ApiDoc::openapi()
+    })
 }
 
 pub fn yaml() -> String {
@@ -67,4 +174,68 @@ pub fn yaml() -> String {
 
 pub async fn serve_json() -> Json<utoipa::openapi::OpenApi> {
     Json(document())
+}
+
+/// Multipart form of `POST /v1/maps/{map}/localize`: a `query` JSON part and either an `image`
+/// (heading-up class-index BEV PNG) or a `cloud` point-cloud submap (+ `labels` for KITTI).
+#[derive(ToSchema)]
+#[allow(dead_code)]
+pub struct LocalizeForm {
+    /// The heading and options (JSON). `format`, `label_field`, `label_map` apply to a cloud only.
+    query: CloudParams,
+    /// Heading-up BEV, 8-bit class-index PNG (row 0 = ahead, column 0 = the vehicle's left).
+    #[schema(value_type = Option<String>, format = Binary)]
+    image: Option<Vec<u8>>,
+    /// Point-cloud submap in base_link: PCD, PLY or KITTI `.bin`.
+    #[schema(value_type = Option<String>, format = Binary)]
+    cloud: Option<Vec<u8>>,
+    /// KITTI `.label` file of `cloud`.
+    #[schema(value_type = Option<String>, format = Binary)]
+    labels: Option<Vec<u8>>,
+}
+
+/// Multipart form of `POST /v1/bev`: a point-cloud submap and its heading.
+#[derive(ToSchema)]
+#[allow(dead_code)]
+pub struct BevForm {
+    /// The heading and cloud options (JSON).
+    query: Option<CloudParams>,
+    /// Point-cloud submap in base_link: PCD, PLY or KITTI `.bin`.
+    #[schema(value_type = String, format = Binary)]
+    cloud: Vec<u8>,
+    /// KITTI `.label` file of `cloud`.
+    #[schema(value_type = Option<String>, format = Binary)]
+    labels: Option<Vec<u8>>,
+}
+
+/// Multipart form of `POST /v1/sessions/{id}/queries`: the `queries` JSON part, whose items name
+/// their BEV PNG (`bev_part`) or point cloud (`cloud_part`, `labels_part`); every other part is
+/// one of those named files.
+#[derive(ToSchema)]
+#[allow(dead_code)]
+pub struct QueryBatchForm {
+    queries: super::sessions::QueryBatch,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn conventions_survive_the_round_trip() {
+        let mut doc = serde_json::to_value(ApiDoc::openapi()).unwrap();
+        apply_conventions(&mut doc);
+        let back: utoipa::openapi::OpenApi = serde_json::from_value(doc).unwrap();
+        let back = serde_json::to_value(back).unwrap();
+        assert_eq!(back["servers"][0]["url"], "/");
+        let form = &back["paths"]["/v1/maps/{map}/localize"]["post"]["requestBody"]["content"]
+            ["multipart/form-data"];
+        assert_eq!(form["encoding"]["query"]["contentType"], "application/json");
+        let png = &back["paths"]["/v1/maps/{map}/tiles/{z}/{x}/{y}"]["get"]["responses"]["200"]["content"]
+            ["image/png"];
+        assert_eq!(png["schema"]["format"], "binary");
+        assert_eq!(back["paths"]["/livez"]["get"]["security"], json!([]));
+        assert!(back["paths"]["/v1/sessions"]["post"]["responses"]["401"].is_object());
+        assert_eq!(back, serde_json::to_value(document()).unwrap());
+    }
 }

@@ -17,18 +17,22 @@ fn bad(code: &'static str, m: impl Into<String>) -> ApiError {
     ApiError::new(ErrorKind::Unprocessable, code, m)
 }
 
-#[utoipa::path(post, operation_id = "createSession", path = "/v1/sessions", tag = "sessions", request_body = CreateSession,
-    responses((status = 201, body = SessionInfo), (status = 404, body = ErrorBody), (status = 415, body = ErrorBody),
-              (status = 422, body = ErrorBody)))]
+#[utoipa::path(post, operation_id = "createSession", path = "/v1/sessions", tag = "sessions",
+    request_body(content((CreateSession = "application/json",
+        example = json!({"map": "munich", "refiner": "stpe", "params": {"k": 30}})))),
+    responses((status = 201, body = SessionInfo, headers(("Location" = String, description = "/v1/sessions/{id}"))),
+              (status = 404, body = ErrorBody), (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
 pub async fn create(
     State(s): State<AppState>,
     JsonBody(create): JsonBody<CreateSession>,
 ) -> Result<Response, ApiError> {
     let info = s.create_session(create).await?;
-    Ok((StatusCode::CREATED, Json(info)).into_response())
+    let location = format!("/v1/sessions/{}", info.id);
+    Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(info)).into_response())
 }
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 pub struct InfoQuery {
     /// Include the dead-reckoned track.
     pub track: Option<bool>,
@@ -63,24 +67,36 @@ pub struct QueryBatchResult {
 /// (+ `labels_part` for KITTI). A re-sent sequence number returns its
 /// stored answer; a gap or a number never applied → 409 naming the expected number.
 #[utoipa::path(post, operation_id = "postQueries", path = "/v1/sessions/{id}/queries", tag = "sessions", params(("id" = String, Path)),
-    request_body(content((QueryBatch = "application/json"), (QueryBatch = "multipart/form-data"))),
-    responses((status = 200, body = QueryBatchResult), (status = 404, body = ErrorBody),
+    request_body(content(
+        (QueryBatch = "application/json", example = json!({"queries": [{"seq": 0, "yaw": 0.7,
+            "odom": {"x": 0.0, "y": 0.0, "yaw": 0.1}, "bev_png_base64": "iVBORw0KGgo…"}]})),
+        (crate::http::openapi::QueryBatchForm = "multipart/form-data"))),
+    responses((status = 200, description = "one answer per query, in order",
+               content((QueryBatchResult = "application/json"),
+                       (crate::http::geojson::EstimateFeatureCollection = "application/geo+json"))),
+              (status = 404, body = ErrorBody),
               (status = 409, body = ErrorBody), (status = 413, body = ErrorBody), (status = 415, body = ErrorBody),
               (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
 pub async fn post_queries(
     State(s): State<AppState>,
     ApiPath(id): ApiPath<String>,
+    headers: HeaderMap,
     body: JsonOrMultipart,
-) -> Result<Json<QueryBatchResult>, ApiError> {
+) -> Result<Response, ApiError> {
     let body = match body {
         JsonOrMultipart::Json(bytes) => BatchBody::Json(bytes),
         JsonOrMultipart::Multipart(parts) => BatchBody::Multipart(parts),
     };
     let results = s.post_query_batch(&id, body).await?;
-    Ok(Json(QueryBatchResult { session: id, results }))
+    if super::maps::wants_geojson(&headers) {
+        let body = crate::http::geojson::EstimateFeatureCollection::from_results(&results);
+        return Ok(([(header::CONTENT_TYPE, "application/geo+json")], Json(body)).into_response());
+    }
+    Ok(Json(QueryBatchResult { session: id, results }).into_response())
 }
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 pub struct MapSessionsQuery {
     /// Most sessions to list (default 50, at most 1000).
     pub limit: Option<u32>,
@@ -103,6 +119,7 @@ pub async fn list_for_map(
 }
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 pub struct DensityQuery {
     /// `min_e,min_n,max_e,max_n` in the map CRS; default: 600 m around the estimate.
     pub bbox: Option<String>,
@@ -114,7 +131,9 @@ pub struct DensityQuery {
 
 /// The current STPE density on a grid, for dashboards.
 #[utoipa::path(get, operation_id = "getSessionDensity", path = "/v1/sessions/{id}/density", tag = "sessions", params(("id" = String, Path), DensityQuery),
-    responses((status = 200, body = crate::app::density::DensityGrid), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody)))]
+    responses((status = 200, description = "the density grid (JSON), or a grayscale PNG (`format=png` or `Accept: image/png`)",
+               content((crate::app::density::DensityGrid = "application/json"), (String = "image/png"))),
+              (status = 404, body = ErrorBody), (status = 422, body = ErrorBody)))]
 pub async fn density(
     State(s): State<AppState>,
     ApiPath(id): ApiPath<String>,

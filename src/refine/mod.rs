@@ -62,7 +62,7 @@ pub use track::{Alignment, Track};
 pub const MAX_WINDOW_COMPONENTS: usize = 20_000;
 
 /// Which refinement a session runs.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Refiner {
     /// The similarity ranking as it is.
@@ -99,7 +99,8 @@ impl std::str::FromStr for Refiner {
 }
 
 /// Which submaps STPE scores.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
+#[schema(as = StpeScope)]
 #[serde(rename_all = "lowercase")]
 pub enum Scope {
     /// Every map submap within reach of a component.
@@ -111,7 +112,7 @@ pub enum Scope {
 
 /// Refinement parameters, settable per session. Missing fields take the SPEC defaults; unknown
 /// fields are refused (a misspelt parameter should not silently fall back to its default).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RefineParams {
     /// STPE scope.

@@ -212,6 +212,9 @@ pub enum RevokeOutcome {
     LastAdmin,
 }
 
+/// The newest migration of `migrations/{sqlite,postgres}/` (a test keeps it in step).
+pub const SCHEMA_VERSION: i64 = 3;
+
 /// Connection-pool settings of a store.
 #[derive(Debug, Clone)]
 pub struct PoolSettings {
@@ -268,4 +271,19 @@ pub fn now_ms() -> i64 {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_millis() as i64)
         .unwrap_or(0)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn schema_version_is_the_newest_migration() {
+        for backend in ["sqlite", "postgres"] {
+            let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("migrations").join(backend);
+            let newest = std::fs::read_dir(&dir)
+                .unwrap()
+                .filter_map(|e| e.ok()?.file_name().to_str()?.split('_').next()?.parse::<i64>().ok())
+                .max();
+            assert_eq!(newest, Some(super::SCHEMA_VERSION), "{backend}");
+        }
+    }
 }
