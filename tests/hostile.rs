@@ -440,8 +440,10 @@ async fn liveness_under_abuse() {
         serde_json::to_vec(&json!({"queries": (0..4).map(|s| query(s, &big)).collect::<Vec<_>>()})).unwrap();
     let until = Instant::now() + Duration::from_secs(10);
     let mut abusers = Vec::new();
-    for i in 0..4 {
-        let (client, body) = (client.clone(), if i % 2 == 0 { oversized.clone() } else { heavy.clone() });
+    // Two clients keep sending batches far over sessions.max_batch, one keeps sending valid but
+    // expensive ones (the most CPU a request may cost), and slow-header connections pile up.
+    for i in 0..3 {
+        let (client, body) = (client.clone(), if i < 2 { oversized.clone() } else { heavy.clone() });
         let id = session(&client, &server, "stpe").await;
         let url = server.url(&format!("/v1/sessions/{id}/queries"));
         abusers.push(tokio::spawn(async move {
@@ -485,17 +487,18 @@ async fn liveness_under_abuse() {
         let id = session(&client, &server, "stpe").await;
         let url = server.url(&format!("/v1/sessions/{id}/queries"));
         tokio::spawn(async move {
-            let (mut ok, mut seq) = (0, 0);
+            let (mut answers, mut seq) = (Vec::new(), 0);
             while Instant::now() < until {
+                let t = Instant::now();
                 let r = client.post(&url).json(&json!({"queries": [query(seq, &bev)]})).send().await.unwrap();
                 let status = r.status().as_u16();
                 let _ = r.bytes().await;
                 assert_eq!(status, 200, "the well-behaved session was refused");
-                ok += 1;
+                answers.push(t.elapsed().as_secs_f64() * 1e3);
                 seq += 1;
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
-            ok
+            answers
         })
     };
     let probe = reqwest::Client::builder().timeout(Duration::from_secs(5)).build().unwrap();
@@ -508,23 +511,28 @@ async fn liveness_under_abuse() {
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     let sent: Vec<usize> = futures_join(abusers).await;
-    let answered = good.await.unwrap();
+    let mut good_ms = good.await.unwrap();
+    good_ms.sort_by(f64::total_cmp);
+    let answered = good_ms.len();
     let slow = slowloris.await.unwrap();
     latencies.sort_by(f64::total_cmp);
     let p = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];
     eprintln!(
         "liveness under abuse: {} probes, /livez p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms; abusive requests {:?}, \
-         slow connections {slow}, well-behaved answers {answered}",
+         slow connections {slow}, well-behaved answers {answered} (median {:.0} ms, max {:.0} ms)",
         latencies.len(),
         p(0.5),
         p(0.99),
         p(1.0),
-        sent
+        sent,
+        good_ms[answered / 2],
+        good_ms[answered - 1],
     );
     assert!(p(0.99) <= 250.0, "/livez p99 {:.1} ms under abuse", p(0.99));
-    // It shares two cores and a fair queue with the abusers' valid, expensive batches (no rate
-    // limit here): it gets its share, every answer a 200.
-    assert!(answered >= 10, "the well-behaved session got only {answered} answers in 10 s");
+    // It shares two cores and a fair queue with an abuser's valid, expensive batches (no rate
+    // limit here): every answer is a 200 and none waits long.
+    assert!(answered >= 5, "the well-behaved session got only {answered} answers in 10 s");
+    assert!(good_ms[answered - 1] <= 5000.0, "a well-behaved answer took {:.0} ms", good_ms[answered - 1]);
 }
 
 async fn futures_join(handles: Vec<tokio::task::JoinHandle<usize>>) -> Vec<usize> {

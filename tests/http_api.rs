@@ -340,7 +340,7 @@ async fn http_conventions() {
 
     // A session answer as GeoJSON: Points at [lon, lat] rounded to 1e-7°.
     let img = cut_submap(&raster, 500_200.0, 5_200_200.0, 60.0, 128);
-    let q = json!({"queries": [{"seq": 0, "yaw": 1.5707963, "odom": {"x": 0.0, "y": 0.0, "yaw": 0.0},
+    let q = json!({"queries": [{"seq": 0, "yaw": 1.25, "odom": {"x": 0.0, "y": 0.0, "yaw": 0.0},
                                 "bev_png_base64": png_b64(&img)}]});
     let r = client.post(server.url(&format!("{location}/queries"))).header("accept", "application/geo+json");
     let r = r.json(&q).send().await.unwrap();
