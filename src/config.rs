@@ -94,6 +94,9 @@ pub struct ServerConfig {
     pub compute_queue: usize,
     /// `/readyz` answers 503 when the database does not answer within this many milliseconds.
     pub readiness_timeout_ms: u64,
+    /// Request bodies held in memory at once, in bytes (by their declared length; a chunked body
+    /// counts as `max_body_bytes`); beyond it requests get 503 `overloaded`.
+    pub max_inflight_body_bytes: u64,
     /// Origins allowed to call the API from a browser (CORS), e.g. `https://dash.example.com`;
     /// `*` allows any; empty (default): CORS off.
     pub cors_allowed_origins: Vec<String>,
@@ -185,6 +188,7 @@ impl Default for ServerConfig {
             compute_workers: 0,
             compute_queue: 64,
             readiness_timeout_ms: 1000,
+            max_inflight_body_bytes: 1 << 30,
             cors_allowed_origins: Vec::new(),
         }
     }

@@ -542,3 +542,47 @@ async fn futures_join(handles: Vec<tokio::task::JoinHandle<usize>>) -> Vec<usize
     }
     out
 }
+
+/// Bodies held in memory at once are bounded by `server.max_inflight_body_bytes`: while one
+/// client stalls a declared 4 MiB upload, another upload is refused with 503 `overloaded`
+/// (reads are not), and admitted again once the first is gone.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn upload_memory_is_bounded() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = common::TestDb::sqlite(dir.path());
+    let mut config = common::test_config(dir.path(), &db.url);
+    config.server.max_inflight_body_bytes = 4 << 20;
+    common::import_city(&config, &small_city()).await;
+    let server = common::Server::start(&config, dir.path());
+    let client = server.client();
+    let addr = server.base.trim_start_matches("http://").to_string();
+    let mut stalled = std::net::TcpStream::connect(&addr).unwrap();
+    let head = format!(
+        "POST /v1/maps/city/localize HTTP/1.1\r\nhost: x\r\nauthorization: Bearer {}\r\n\
+         content-type: application/json\r\ncontent-length: {}\r\n\r\n{{",
+        server.key,
+        4 << 20
+    );
+    stalled.write_all(head.as_bytes()).unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let upload = || {
+        client
+            .post(server.url("/v1/maps/city/localize"))
+            .json(&json!({"image_png_base64": "x".repeat(1 << 20), "yaw": 0.0}))
+            .send()
+    };
+    let r = answer(upload().await.unwrap()).await;
+    assert_error(&r, 503, "overloaded");
+    assert_eq!(client.get(server.url("/v1/maps/city")).send().await.unwrap().status(), 200);
+    drop(stalled);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let r = answer(upload().await.unwrap()).await;
+        if r.0 != 503 {
+            assert_error(&r, 422, "bad_image");
+            break;
+        }
+        assert!(Instant::now() < deadline, "the budget was not given back");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}

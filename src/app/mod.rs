@@ -31,7 +31,12 @@ pub struct Service {
     pub rate_limiter: Option<keys::KeyRateLimiter>,
     /// Where every CPU-bound step of a request runs (bounded; sheds load when full).
     pub compute: compute::ComputePool,
+    /// Request-body bytes that may be held at once, in units of [`BODY_UNIT`] bytes.
+    pub body_budget: Arc<tokio::sync::Semaphore>,
 }
+
+/// The unit of [`Service::body_budget`].
+pub const BODY_UNIT: u64 = 64 << 10;
 
 impl Service {
     /// Connects to the database, applies migrations and loads the encoder.
@@ -52,7 +57,10 @@ impl Service {
             metrics.compute_queue_depth.clone(),
             metrics.compute_shed.clone(),
         );
-        Ok(Arc::new(Self { config, store, encoder, maps, metrics, rate_limiter, compute }))
+        let units =
+            (config.server.max_inflight_body_bytes / BODY_UNIT).clamp(1, u32::MAX as u64 >> 4) as usize;
+        let body_budget = Arc::new(tokio::sync::Semaphore::new(units));
+        Ok(Arc::new(Self { config, store, encoder, maps, metrics, rate_limiter, compute, body_budget }))
     }
 
     /// How point clouds become BEVs for this service's encoder (SPEC §3).

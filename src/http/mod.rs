@@ -62,6 +62,7 @@ pub fn router(service: Arc<Service>) -> Router {
         // Route layers see the matched template; the first added runs last.
         .route_layer(axum::middleware::from_fn(conventions::negotiate))
         .route_layer(from_fn_with_state(service.clone(), request_timeout))
+        .route_layer(from_fn_with_state(service.clone(), body_budget))
         .route_layer(from_fn_with_state(service.clone(), auth::authorize))
         .route_layer(from_fn_with_state(service.clone(), metrics::record))
         .fallback(error::not_found_fallback)
@@ -133,6 +134,38 @@ async fn request_timeout(
     match tokio::time::timeout(std::time::Duration::from_secs(limit_s), next.run(req)).await {
         Ok(response) => response,
         Err(_) => error::timeout_error(limit_s).into_response(),
+    }
+}
+
+/// Holds a request's share of `server.max_inflight_body_bytes` while it runs (by its declared
+/// length, or the whole body limit when chunked); 503 `overloaded` when the budget is spent, so
+/// concurrent uploads cannot exhaust memory.
+async fn body_budget(
+    axum::extract::State(s): axum::extract::State<AppState>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> axum::response::Response {
+    use axum::http::header;
+    use axum::response::IntoResponse;
+    let headers = req.headers();
+    let declared = headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
+    let chunked = headers.contains_key(header::TRANSFER_ENCODING);
+    let bytes = match (declared, chunked) {
+        (_, true) => s.config.server.max_body_bytes as u64,
+        (Some(n), false) => n.min(s.config.server.max_body_bytes as u64 + 1),
+        (None, false) => 0,
+    };
+    if bytes == 0 {
+        return next.run(req).await;
+    }
+    let total = s.config.server.max_inflight_body_bytes / crate::app::BODY_UNIT;
+    let units = bytes.div_ceil(crate::app::BODY_UNIT).clamp(1, total.max(1)) as u32;
+    match s.body_budget.clone().try_acquire_many_owned(units) {
+        Ok(_held) => next.run(req).await,
+        Err(_) => {
+            s.metrics.compute_shed.inc();
+            ApiError(crate::app::AppError::overloaded()).into_response()
+        }
     }
 }
 
