@@ -98,7 +98,11 @@ pub enum MapCommand {
         crop_utm: Option<String>,
     },
     /// List the imported maps.
-    List,
+    List {
+        /// Print the maps as JSON (as `GET /v1/maps` answers).
+        #[arg(long)]
+        json: bool,
+    },
     /// Delete a map and its submaps.
     Delete { name: String },
 }
@@ -118,7 +122,11 @@ pub enum KeyCommand {
         json: bool,
     },
     /// List keys (never their secrets).
-    List,
+    List {
+        /// Print the keys as JSON (as `GET /v1/keys` answers).
+        #[arg(long)]
+        json: bool,
+    },
     /// Revoke a key by id; it is refused at once by every server on this database.
     Revoke { id: String },
 }
@@ -363,7 +371,10 @@ pub fn load_config(cli: &Cli) -> anyhow::Result<Config> {
 pub fn init_tracing(config: &Config) {
     let filter = tracing_subscriber::EnvFilter::try_from_env("L2RSI_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&config.log.level));
-    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    // Colour codes only on a terminal: logs piped to a file or a collector stay plain text.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let builder =
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi);
     let _ = match config.log.format {
         LogFormat::Json => builder.json().try_init(),
         LogFormat::Text => builder.try_init(),
@@ -615,10 +626,15 @@ async fn map_command(config: Config, command: MapCommand) -> anyhow::Result<()> 
                 started.elapsed().as_secs_f64()
             );
         }
-        MapCommand::List => {
+        MapCommand::List { json } => {
             let store = crate::storage::connect(&config.database.url, 1).await?;
             store.migrate().await?;
             let maps = store.list_maps().await?;
+            if json {
+                let maps: Vec<crate::http::maps::MapInfo> = maps.iter().map(Into::into).collect();
+                println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "maps": maps }))?);
+                return Ok(());
+            }
             if maps.is_empty() {
                 println!("no maps");
             }
@@ -667,8 +683,12 @@ async fn key_command(config: &Config, command: KeyCommand) -> anyhow::Result<()>
                 println!("{}", created.secret);
             }
         }
-        KeyCommand::List => {
+        KeyCommand::List { json } => {
             let list = keys::list_keys(store.as_ref()).await?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "keys": list }))?);
+                return Ok(());
+            }
             if list.is_empty() {
                 println!("no keys");
             }

@@ -182,6 +182,25 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_l2rsi"))
         .arg("--config")
         .arg(&server.config_file)
+        .args(["key", "list", "--json"])
+        .output()
+        .unwrap();
+    let listed: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let revoked =
+        listed["keys"].as_array().unwrap().iter().find(|k| k["id"] == keys["query"].0.as_str()).unwrap();
+    assert!(revoked["revoked_at_ms"].is_i64(), "{listed}");
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("l2rsi_"), "no secret in the listing");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_l2rsi"))
+        .arg("--config")
+        .arg(&server.config_file)
+        .args(["map", "list", "--json"])
+        .output()
+        .unwrap();
+    let maps: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(maps["maps"][0]["name"], "city", "{maps}");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_l2rsi"))
+        .arg("--config")
+        .arg(&server.config_file)
         .args(["key", "create", "--name", "x", "--scope", "root"])
         .output()
         .unwrap();
