@@ -52,6 +52,8 @@ for _ in $(seq 600); do [ -s "$WORK/addr" ] && break; sleep 0.1; done
 ADDR="$(cat "$WORK/addr")"
 echo "schemathesis: $EXAMPLES examples per operation against http://$ADDR" >&2
 status=0
+# One worker: with two, Hypothesis' concurrent ast.parse of lambda sources trips a CPython 3.11
+# bug ("SystemError: AST constructor recursion depth mismatch") and the run errors out.
 NO_COLOR=1 "$VENV/bin/st" run openapi/openapi.yaml \
   --url "http://$ADDR" \
   -H "Authorization: Bearer $KEY" \
@@ -59,7 +61,7 @@ NO_COLOR=1 "$VENV/bin/st" run openapi/openapi.yaml \
   --max-examples "$EXAMPLES" \
   --exclude-operation-id revokeKey --exclude-operation-id deleteMap \
   --request-timeout 60 \
-  --workers 2 \
+  --workers 1 \
   --seed "${L2RSI_ST_SEED:-1}" \
   --generation-database none || status=$?
 if ! kill -0 "$SERVER_PID" 2>/dev/null; then
