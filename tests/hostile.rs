@@ -418,7 +418,9 @@ async fn slow_headers_are_cut_off() {
     .unwrap();
     assert_eq!(closed, 300, "every slow connection is closed");
     assert!(started.elapsed() < Duration::from_secs(9), "closed after {:?}", started.elapsed());
-    assert_alive(&client, &server).await;
+    // A fresh connection: the header-read timeout also closed the client's idle pooled one.
+    let fresh = common::client_builder_with_key(&server.key).pool_max_idle_per_host(0).build().unwrap();
+    assert_alive(&fresh, &server).await;
 }
 
 /// While clients send oversized and expensive batches and slow-header connections for ~10 s,
