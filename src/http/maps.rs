@@ -42,6 +42,18 @@ pub struct ModelSummary {
     pub descriptor_dim: usize,
 }
 
+impl From<&crate::encoder::ModelInfo> for ModelSummary {
+    fn from(info: &crate::encoder::ModelInfo) -> Self {
+        Self {
+            name: info.name.clone(),
+            sha256: info.sha256.clone(),
+            input_px: info.input_px,
+            submap_m: info.submap_m,
+            descriptor_dim: info.descriptor_dim,
+        }
+    }
+}
+
 /// Ready when the database answers; the model and maps were loaded at start-up.
 #[utoipa::path(get, operation_id = "getReadiness", path = "/readyz", tag = "health",
     responses((status = 200, body = Readiness), (status = 503, body = ErrorBody)))]
@@ -52,17 +64,10 @@ pub async fn readyz(State(s): State<AppState>) -> Result<Json<Readiness>, ApiErr
         Ok(r) => r.map_err(crate::app::AppError::from)?,
         Err(_) => return Err(crate::app::AppError::storage_unavailable().into()),
     }
-    let info = s.encoder.info();
     Ok(Json(Readiness {
         status: "ready",
         database: s.store.backend().to_string(),
-        model: ModelSummary {
-            name: info.name.clone(),
-            sha256: info.sha256.clone(),
-            input_px: info.input_px,
-            submap_m: info.submap_m,
-            descriptor_dim: info.descriptor_dim,
-        },
+        model: ModelSummary::from(s.encoder.info()),
         maps_loaded: s.maps.loaded_count(),
     }))
 }
@@ -193,16 +198,9 @@ pub struct VersionInfo {
 #[utoipa::path(get, operation_id = "getVersion", path = "/v1/version", tag = "service",
     responses((status = 200, body = VersionInfo)))]
 pub async fn version(State(s): State<AppState>) -> Json<VersionInfo> {
-    let info = s.encoder.info();
     Json(VersionInfo {
         service: env!("CARGO_PKG_VERSION").to_string(),
-        model: ModelSummary {
-            name: info.name.clone(),
-            sha256: info.sha256.clone(),
-            input_px: info.input_px,
-            submap_m: info.submap_m,
-            descriptor_dim: info.descriptor_dim,
-        },
+        model: ModelSummary::from(s.encoder.info()),
         schema_version: crate::storage::SCHEMA_VERSION,
     })
 }
