@@ -193,6 +193,154 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+  /v1/jobs:
+    get:
+      tags:
+      - maps
+      summary: The newest import jobs (running ones and those that ended), newest first.
+      operationId: listJobs
+      parameters:
+      - name: limit
+        in: query
+        description: Most jobs to list (1–200), newest first.
+        required: false
+        schema:
+          type: integer
+          format: int32
+          maximum: 200
+          minimum: 1
+      responses:
+        '200':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobList'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '422':
+          description: A parameter or the body is well-formed but invalid
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+      security:
+      - bearer: []
+  /v1/jobs/{id}:
+    get:
+      tags:
+      - maps
+      summary: 'One import job: state, progress (submaps embedded / total) and, if it failed, why.'
+      operationId: getJob
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+      responses:
+        '200':
+          description: ''
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ImportJob'
+        '400':
+          description: Malformed path parameter
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '404':
+          description: No such map, session, key or tile
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+      security:
+      - bearer: []
   /v1/keys:
     get:
       tags:
@@ -479,6 +627,111 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+    post:
+      tags:
+      - maps
+      summary: |-
+        Starts importing a semantic raster as a map: the answer (202) is the queued job, polled at
+        its `Location`. The map appears, with all its submaps, in one transaction when the job
+        succeeds, exactly as after `l2rsi map import`; until then an existing map of the name stays
+        as it was. One job per map name at a time (409 `import_running`); a job does not survive its
+        server (a restart ends it as `import_interrupted`).
+      operationId: importMap
+      requestBody:
+        content:
+          multipart/form-data:
+            schema:
+              $ref: '#/components/schemas/ImportForm'
+            encoding:
+              import:
+                contentType: application/json
+        required: true
+      responses:
+        '202':
+          description: The job, queued
+          headers:
+            Location:
+              schema:
+                type: string
+              description: /v1/jobs/{id}
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ImportJob'
+        '400':
+          description: Malformed body (not JSON, not multipart)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: No API key, or an unknown or revoked one
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '403':
+          description: The key lacks the scope this route needs
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '409':
+          description: The map exists (no `replace`), or an import of it is running
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '413':
+          description: The body, an image or a point cloud exceeds its limit
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '415':
+          description: Unsupported content type
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '422':
+          description: A parameter or the body is well-formed but invalid
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '429':
+          description: The key's request rate is exceeded
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '500':
+          description: Internal error (details in the server log under the request's x-request-id)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '503':
+          description: The database is unavailable, the service is at capacity, or the request timed out
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                minimum: 0
+              description: Seconds to wait before retrying
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+      security:
+      - bearer: []
   /v1/maps/{map}:
     get:
       tags:
@@ -669,12 +922,12 @@ paths:
         '200':
           description: the top-N submaps, best first
           content:
-            application/geo+json:
-              schema:
-                $ref: '#/components/schemas/LocalizeFeatureCollection'
             application/json:
               schema:
                 $ref: '#/components/schemas/LocalizeResult'
+            application/geo+json:
+              schema:
+                $ref: '#/components/schemas/LocalizeFeatureCollection'
         '400':
           description: Malformed path parameter
           content:
@@ -1508,12 +1761,12 @@ paths:
         '200':
           description: one answer per query, in order
           content:
-            application/geo+json:
-              schema:
-                $ref: '#/components/schemas/EstimateFeatureCollection'
             application/json:
               schema:
                 $ref: '#/components/schemas/QueryBatchResult'
+            application/geo+json:
+              schema:
+                $ref: '#/components/schemas/EstimateFeatureCollection'
         '400':
           description: Malformed path parameter
           content:
@@ -1983,6 +2236,155 @@ components:
       properties:
         status:
           type: string
+    ImportForm:
+      type: object
+      description: Multipart form of `POST /v1/maps`.
+      required:
+      - import
+      - raster
+      properties:
+        import:
+          $ref: '#/components/schemas/ImportRequest'
+          description: What to import the raster as (JSON).
+        raster:
+          type: string
+          format: binary
+          description: |-
+            The semantic raster: a single-band uint8 GeoTIFF in a UTM CRS, or an 8-bit grayscale or
+            palette PNG of class indices (then with `world_file` and `epsg`). Told by its first bytes.
+        world_file:
+          type:
+          - string
+          - 'null'
+          description: The PNG's ESRI world file (six lines of text).
+    ImportJob:
+      type: object
+      description: An import job as the API shows it.
+      required:
+      - id
+      - map
+      - state
+      - phase
+      - done
+      - source
+      - created_at_ms
+      - updated_at_ms
+      properties:
+        created_at_ms:
+          type: integer
+          format: int64
+        done:
+          type: integer
+          format: int64
+          description: Submaps embedded so far.
+          minimum: 0
+        error:
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/JobError'
+            description: Why a failed job failed.
+        finished_at_ms:
+          type:
+          - integer
+          - 'null'
+          format: int64
+        id:
+          type: string
+          description: The job's id; also the `import_id` of the map it writes.
+        map:
+          type: string
+          description: The map being imported.
+        phase:
+          type: string
+          description: '`waiting` (queued), `reading`, `embedding`, `writing`, then `done` or `failed`.'
+        source:
+          type: string
+          description: The uploaded file's name.
+        state:
+          $ref: '#/components/schemas/JobState'
+        total:
+          type:
+          - integer
+          - 'null'
+          format: int64
+          description: Submaps to embed (known once the raster is read).
+          minimum: 0
+        updated_at_ms:
+          type: integer
+          format: int64
+          description: Last heartbeat or change.
+      example:
+        created_at_ms: 1765843200000
+        done: 2048
+        error: null
+        finished_at_ms: null
+        id: 5f0c3a9e1b2d4c6f
+        map: munich
+        phase: embedding
+        source: munich.tif
+        state: running
+        total: 9120
+        updated_at_ms: 1765843212000
+    ImportRequest:
+      type: object
+      description: 'The JSON part `import` of `POST /v1/maps`: what to import the uploaded raster as.'
+      required:
+      - name
+      properties:
+        crop_utm:
+          type:
+          - array
+          - 'null'
+          items:
+            type: number
+            format: double
+          description: 'Import only this box of the raster, in its CRS: `[min_e, min_n, max_e, max_n]`.'
+        epsg:
+          type:
+          - integer
+          - 'null'
+          format: int32
+          description: UTM CRS of a PNG raster (e.g. 32632 for zone 32N); a GeoTIFF carries its own.
+          minimum: 0
+        name:
+          type: string
+          description: The map's name (1–128 bytes).
+        replace:
+          type: boolean
+          description: Replace a map of the same name (in the transaction that writes the new one).
+      additionalProperties: false
+      example:
+        epsg: 32632
+        name: munich
+        replace: false
+    JobError:
+      type: object
+      description: The error a failed job ended with (the codes of the API's errors).
+      required:
+      - code
+      - message
+      properties:
+        code:
+          type: string
+        message:
+          type: string
+    JobList:
+      type: object
+      required:
+      - jobs
+      properties:
+        jobs:
+          type: array
+          items:
+            $ref: '#/components/schemas/ImportJob'
+    JobState:
+      type: string
+      description: 'Where an import job is. `Queued` and `Running` are active: at most one active job per map name.'
+      enum:
+      - queued
+      - running
+      - succeeded
+      - failed
     KeyInfo:
       type: object
       description: 'A key as listed: never its secret.'

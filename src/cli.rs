@@ -48,6 +48,11 @@ pub enum Command {
         #[command(subcommand)]
         command: BevCommand,
     },
+    /// Point-cloud files: convert between the formats the API accepts.
+    Cloud {
+        #[command(subcommand)]
+        command: CloudCommand,
+    },
     /// Benchmarks that print figures.
     Bench {
         #[command(subcommand)]
@@ -194,6 +199,23 @@ pub enum BevCommand {
         #[arg(long, default_value_t = 128)]
         px: usize,
         /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum CloudCommand {
+    /// Convert a labelled point cloud (SemanticKITTI .bin + .label, PCD, PLY) into another of
+    /// these formats, told by the output's extension (.pcd binary with a `label` field, .ply
+    /// binary with a `label` property, .bin + .label beside it). Points keep their labels.
+    Convert {
+        /// The input cloud (.bin, .pcd or .ply).
+        input: PathBuf,
+        /// The SemanticKITTI .label file of a .bin input (default: beside it, same stem).
+        #[arg(long)]
+        labels: Option<PathBuf>,
+        /// The output file (.pcd, .ply or .bin).
         #[arg(long)]
         out: PathBuf,
     },
@@ -356,6 +378,58 @@ fn bev_command(config: &Config, command: BevCommand) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn cloud_command(config: &Config, command: CloudCommand) -> anyhow::Result<()> {
+    use crate::lidar::CloudFormat;
+    let CloudCommand::Convert { input, labels, out } = command;
+    let format_of = |p: &Path| {
+        CloudFormat::from_file_name(&p.to_string_lossy())
+            .with_context(|| format!("{}: use a .bin (KITTI), .pcd or .ply file", p.display()))
+    };
+    let (from, to) = (format_of(&input)?, format_of(&out)?);
+    let data = std::fs::read(&input).with_context(|| format!("reading {}", input.display()))?;
+    let label_bytes = match from {
+        CloudFormat::Kitti => {
+            let path = labels.unwrap_or_else(|| input.with_extension("label"));
+            Some(std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?)
+        }
+        _ if labels.is_some() => {
+            bail!("--labels applies to a KITTI .bin input; PCD and PLY carry labels inline")
+        }
+        _ => None,
+    };
+    let opts = crate::lidar::ParseOptions {
+        label_field: config.lidar.label_field.clone(),
+        max_points: usize::MAX,
+        ..Default::default()
+    };
+    let parsed = crate::lidar::parse_cloud(from, &data, label_bytes.as_deref(), &opts)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+    let write = |path: &Path, bytes: &[u8]| {
+        std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+    };
+    match to {
+        CloudFormat::Pcd => {
+            write(&out, &crate::lidar::pcd::write_pcd(&parsed.cloud, crate::lidar::pcd::PcdEncoding::Binary))?
+        }
+        CloudFormat::Ply => write(
+            &out,
+            &crate::lidar::ply::write_ply(&parsed.cloud, crate::lidar::ply::PlyEncoding::BinaryLittleEndian),
+        )?,
+        CloudFormat::Kitti => {
+            let (bin, label) = crate::lidar::kitti::write_kitti(&parsed.cloud);
+            write(&out, &bin)?;
+            write(&out.with_extension("label"), &label)?;
+        }
+    }
+    eprintln!(
+        "{} points ({} non-finite skipped) → {} ({to})",
+        parsed.cloud.len(),
+        parsed.skipped_non_finite,
+        out.display()
+    );
+    Ok(())
+}
+
 pub fn load_config(cli: &Cli) -> anyhow::Result<Config> {
     let (path, explicit) = match &cli.config {
         Some(p) => (p.clone(), true),
@@ -420,6 +494,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Bev { command } => bev_command(&config, command)?,
+        Command::Cloud { command } => cloud_command(&config, command)?,
         Command::Bench { command: BenchCommand::SessionStore { n, state_bytes } } => {
             print!("{}", crate::bench::run_session_store_bench(&config.database.url, n, state_bytes).await?);
         }
@@ -604,7 +679,12 @@ async fn map_command(config: Config, command: MapCommand) -> anyhow::Result<()> 
                 pb.set_length(total as u64);
                 pb.set_position(done as u64);
             });
-            let opts = ImportOptions { name, replace, params: config.submap_params() };
+            let opts = ImportOptions {
+                name,
+                replace,
+                params: config.submap_params(),
+                import_id: crate::app::import::new_import_id(),
+            };
             let record = import_raster(
                 &service.store,
                 &service.encoder,

@@ -17,6 +17,7 @@ pub struct Config {
     pub submaps: SubmapConfig,
     pub localize: LocalizeConfig,
     pub sessions: SessionConfig,
+    pub import: ImportConfig,
     pub lidar: LidarConfig,
     pub auth: AuthConfig,
     pub log: LogConfig,
@@ -65,6 +66,39 @@ pub struct SessionConfig {
 impl Default for SessionConfig {
     fn default() -> Self {
         Self { idle_timeout_s: 3600, max_batch: 64 }
+    }
+}
+
+/// Map imports over HTTP (`POST /v1/maps`, admin).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct ImportConfig {
+    /// Largest uploaded raster in bytes; it is streamed to `spool_dir`, never held in memory.
+    pub max_upload_bytes: u64,
+    /// Largest raster in pixels (width × height, read from the file's header before decoding;
+    /// decoding holds one byte per pixel). 2 Gi: a whole small country at 0.5 m/px.
+    pub max_raster_pixels: u64,
+    /// Longest upload in seconds (instead of `server.request_timeout_s`).
+    pub upload_timeout_s: u64,
+    /// Folder for uploads while their job runs; "" = the system's temporary folder.
+    pub spool_dir: PathBuf,
+    /// Imports that run at once on this server; further jobs wait in state `queued`.
+    pub max_running: usize,
+    /// An active job whose server wrote no heartbeat for this many seconds is ended
+    /// (`import_interrupted`): its server stopped. Heartbeats are written 4× as often.
+    pub heartbeat_timeout_s: u64,
+}
+
+impl Default for ImportConfig {
+    fn default() -> Self {
+        Self {
+            max_upload_bytes: 4 << 30,
+            max_raster_pixels: 2 << 30,
+            upload_timeout_s: 600,
+            spool_dir: PathBuf::new(),
+            max_running: 1,
+            heartbeat_timeout_s: 30,
+        }
     }
 }
 

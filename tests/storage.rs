@@ -4,7 +4,9 @@ mod common;
 
 use l2rsi::index::DescriptorMatrix;
 use l2rsi::raster::Bounds;
-use l2rsi::storage::{self, MapSubmaps, NewMap, RasterMeta, StorageError};
+use l2rsi::storage::{
+    self, ImportJobRecord, JobProgress, JobState, MapSubmaps, NewMap, RasterMeta, StorageError,
+};
 use l2rsi::submap::{SubmapCentre, SubmapParams};
 use std::path::PathBuf;
 
@@ -90,7 +92,82 @@ async fn inconsistent_input_is_refused(url: String, _dir: PathBuf) {
     assert!(store.get_map("bad").await.unwrap().is_none(), "nothing half-written");
 }
 
+fn job(id: &str, map: &str, at_ms: i64) -> ImportJobRecord {
+    ImportJobRecord {
+        id: id.into(),
+        map_name: map.into(),
+        state: JobState::Queued,
+        phase: "waiting".into(),
+        done: 0,
+        total: None,
+        source: "city.tif".into(),
+        error: None,
+        created_at_ms: at_ms,
+        heartbeat_at_ms: at_ms,
+        finished_at_ms: None,
+    }
+}
+
+/// Import jobs: one active job per map name, progress only while active, the runner's last
+/// word, and stale jobs ended as failed — or as succeeded when their map was written.
+async fn import_jobs_lifecycle(url: String, _dir: PathBuf) {
+    let store = storage::connect(&url, 2).await.unwrap();
+    store.migrate().await.unwrap();
+    store.create_import_job(&job("j1", "city", 1_000)).await.unwrap();
+    let err = store.create_import_job(&job("j2", "city", 1_001)).await.unwrap_err();
+    assert!(matches!(err, StorageError::Conflict(_)), "{err:?}");
+    store.create_import_job(&job("j3", "town", 1_002)).await.unwrap();
+
+    let running =
+        JobProgress { state: JobState::Running, phase: "embedding".into(), done: 256, total: Some(900) };
+    assert!(store.update_import_job("j1", &running, 2_000).await.unwrap());
+    assert!(!store.update_import_job("nope", &running, 2_000).await.unwrap());
+    let j1 = store.get_import_job("j1").await.unwrap().unwrap();
+    assert_eq!(
+        (j1.state, j1.phase.as_str(), j1.done, j1.total, j1.heartbeat_at_ms),
+        (JobState::Running, "embedding", 256, Some(900), 2_000)
+    );
+
+    // A failed job frees the name; its error is kept; progress no longer applies to it.
+    let failed = JobProgress { state: JobState::Failed, phase: "failed".into(), ..running.clone() };
+    assert!(store
+        .finish_import_job("j1", &failed, Some(("class_out_of_range", "pixel (2, 3)")), 3_000)
+        .await
+        .unwrap());
+    assert!(!store.update_import_job("j1", &running, 3_500).await.unwrap());
+    let j1 = store.get_import_job("j1").await.unwrap().unwrap();
+    assert_eq!(j1.state, JobState::Failed);
+    assert_eq!(j1.error, Some(("class_out_of_range".into(), "pixel (2, 3)".into())));
+    assert_eq!(j1.finished_at_ms, Some(3_000));
+    store.create_import_job(&job("j2", "city", 4_000)).await.unwrap();
+
+    // Stale: j2 wrote its map (import_id = job id) before its server died, j3 did not.
+    let mut m = new_map("city", 4);
+    m.import_id = "j2".into();
+    store.insert_map(&m, &submaps(3, 4, 0.0), &[], false).await.unwrap();
+    assert_eq!(store.end_stale_import_jobs(1_500, 5_000).await.unwrap(), 1, "only j3 is older than 1.5 s");
+    let j3 = store.get_import_job("j3").await.unwrap().unwrap();
+    assert_eq!(j3.state, JobState::Failed);
+    assert_eq!(j3.error.as_ref().map(|e| e.0.as_str()), Some("import_interrupted"));
+    assert_eq!(store.end_stale_import_jobs(4_500, 5_000).await.unwrap(), 1);
+    let j2 = store.get_import_job("j2").await.unwrap().unwrap();
+    assert_eq!((j2.state, j2.error.clone(), j2.finished_at_ms), (JobState::Succeeded, None, Some(5_000)));
+    assert_eq!(store.end_stale_import_jobs(i64::MAX, 6_000).await.unwrap(), 0, "ended jobs stay ended");
+    // The runner has the last word even after a stale verdict.
+    let succeeded =
+        JobProgress { state: JobState::Succeeded, phase: "done".into(), done: 900, total: Some(900) };
+    assert!(store.finish_import_job("j3", &succeeded, None, 7_000).await.unwrap());
+    let j3 = store.get_import_job("j3").await.unwrap().unwrap();
+    assert_eq!((j3.state, j3.done, j3.total, j3.error), (JobState::Succeeded, 900, Some(900), None));
+
+    let ids: Vec<String> = store.list_import_jobs(10).await.unwrap().into_iter().map(|j| j.id).collect();
+    assert_eq!(ids, ["j2", "j3", "j1"], "newest first");
+    assert_eq!(store.list_import_jobs(1).await.unwrap().len(), 1);
+    assert!(store.get_import_job("nope").await.unwrap().is_none());
+}
+
 both_backends!(maps, maps_round_trip);
+both_backends!(import_jobs, import_jobs_lifecycle);
 both_backends!(refusals, inconsistent_input_is_refused);
 
 #[tokio::test]

@@ -446,10 +446,42 @@
 
   // ---------------------------------------------------------------- home: list of maps
 
+  /** Rows of the home page's import table: running imports with their progress, then ended ones. */
+  function jobRow(j) {
+    const pct = j.total ? Math.floor((100 * j.done) / j.total) : 0;
+    const progress = j.state === 'running' && j.total
+      ? [h('progress', { max: j.total, value: j.done }), ` ${j.done}/${j.total} submaps (${pct} %)`]
+      : [j.total != null ? `${j.done}/${j.total} submaps` : '—'];
+    return h('tr', {},
+      h('td', { class: 'name' }, j.map),
+      h('td', { class: `state-${j.state}` }, j.state === 'running' ? `running (${j.phase})` : j.state),
+      h('td', {}, ...progress),
+      h('td', {}, j.source),
+      h('td', {}, new Date(j.created_at_ms).toLocaleString()),
+      h('td', {}, j.error ? `${j.error.code}: ${j.error.message}` : ''));
+  }
+
   function homeView() {
     const view = newView('tpl-home');
-    loadMaps()
-      .then((maps) => {
+    let active = new Set();
+    // Imports (GET /v1/jobs): polled every 2 s; the map list reloads when one of them ends.
+    poller(view, async () => {
+      try {
+        const { jobs } = await getJson('/v1/jobs?limit=20', view.signal);
+        if (!view.alive) return;
+        $('.home .imports').hidden = jobs.length === 0;
+        $('.home .jobs tbody').replaceChildren(...jobs.map(jobRow));
+        const now = new Set(jobs.filter((j) => j.state === 'queued' || j.state === 'running').map((j) => j.id));
+        if ([...active].some((id) => !now.has(id))) showMaps(true); // a job ended: its map is new
+        active = now;
+        clearError('jobs');
+      } catch (e) {
+        if (e.name !== 'AbortError') report(e, 'jobs');
+      }
+    }, 2000);
+    function showMaps(fresh) {
+      if (fresh) mapsPromise = null;
+      loadMaps().then((maps) => {
         if (!view.alive) return;
         $('.home .empty').hidden = maps.length > 0;
         const row = (m) => [
@@ -462,9 +494,10 @@
           h('td', { class: 'links' }, h('a', { href: `#/map/${enc(m.name)}` }, 'Map'), ' ',
             h('a', { href: `#/sessions/${enc(m.name)}` }, 'Sessions')),
         ];
-        $('.home tbody').replaceChildren(...maps.map((m) => h('tr', {}, row(m))));
-      })
-      .catch((e) => report(e, 'maps'));
+        $('.home .maps tbody').replaceChildren(...maps.map((m) => h('tr', {}, row(m))));
+      }).catch((e) => report(e, 'maps'));
+    }
+    showMaps(false);
     return view;
   }
 

@@ -19,6 +19,19 @@ pub struct ImportOptions {
     pub name: String,
     pub replace: bool,
     pub params: SubmapParams,
+    /// The new map's `import_id` ([`new_import_id`]; an HTTP import uses its job's id).
+    pub import_id: String,
+}
+
+/// Refuses a map name that is empty, blank or longer than 128 bytes.
+pub fn check_map_name(name: &str) -> Result<(), AppError> {
+    if name.trim().is_empty() || name.len() > 128 || name.chars().any(char::is_control) {
+        return Err(AppError::bad_request(
+            "bad_map_name",
+            "a map name must be 1–128 bytes, not blank, without control characters",
+        ));
+    }
+    Ok(())
 }
 
 /// Refuses a raster holding values that are not classes, naming the first offending pixel.
@@ -74,9 +87,7 @@ pub async fn import_raster(
     opts: &ImportOptions,
     progress: Progress,
 ) -> Result<MapRecord, AppError> {
-    if opts.name.trim().is_empty() || opts.name.len() > 128 {
-        return Err(AppError::bad_request("bad_map_name", "a map name must be 1–128 characters"));
-    }
+    check_map_name(&opts.name)?;
     let info = encoder.info();
     if (info.submap_m - opts.params.submap_m).abs() > 1e-9 {
         return Err(AppError::unprocessable(
@@ -114,7 +125,7 @@ pub async fn import_raster(
         descriptor_dim: info.descriptor_dim,
         input_px: info.input_px,
         params: opts.params,
-        import_id: new_import_id(),
+        import_id: opts.import_id.clone(),
     };
     let tiles = {
         let raster = raster.clone();

@@ -2,10 +2,12 @@
 //! (encoder, index, BEV, refinement) with storage, and owns the in-memory cache of loaded maps.
 //! No HTTP types here.
 
+pub mod background;
 pub mod compute;
 pub mod density;
 pub mod error;
 pub mod import;
+pub mod import_jobs;
 pub mod keys;
 pub mod localize;
 pub mod maps;
@@ -33,6 +35,8 @@ pub struct Service {
     pub compute: compute::ComputePool,
     /// Request-body bytes that may be held at once, in units of [`BODY_UNIT`] bytes.
     pub body_budget: Arc<tokio::sync::Semaphore>,
+    /// Import jobs that may run at once (`import.max_running`); the rest wait, queued.
+    pub import_slots: Arc<tokio::sync::Semaphore>,
 }
 
 /// The unit of [`Service::body_budget`].
@@ -60,7 +64,18 @@ impl Service {
         let units =
             (config.server.max_inflight_body_bytes / BODY_UNIT).clamp(1, u32::MAX as u64 >> 4) as usize;
         let body_budget = Arc::new(tokio::sync::Semaphore::new(units));
-        Ok(Arc::new(Self { config, store, encoder, maps, metrics, rate_limiter, compute, body_budget }))
+        let import_slots = Arc::new(tokio::sync::Semaphore::new(config.import.max_running.max(1)));
+        Ok(Arc::new(Self {
+            config,
+            store,
+            encoder,
+            maps,
+            metrics,
+            rate_limiter,
+            compute,
+            body_budget,
+            import_slots,
+        }))
     }
 
     /// How point clouds become BEVs for this service's encoder (SPEC §3).

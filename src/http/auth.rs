@@ -40,11 +40,14 @@ pub fn required_access(method: &Method, route: &str) -> Access {
         ) => scope(Read),
         ("GET", "/v1/maps/{map}/submaps" | "/v1/maps/{map}/sessions") => scope(Read),
         ("GET", "/v1/sessions/{id}" | "/v1/sessions/{id}/density") => scope(Read),
+        ("GET", "/v1/jobs" | "/v1/jobs/{id}") => scope(Read),
         ("POST", "/v1/maps/{map}/localize" | "/v1/bev" | "/v1/sessions" | "/v1/sessions/{id}/queries") => {
             scope(Query)
         }
         ("DELETE", "/v1/sessions/{id}") => scope(Query),
-        ("GET" | "POST", "/v1/keys") | ("DELETE", "/v1/keys/{id}" | "/v1/maps/{map}") => scope(Admin),
+        ("GET" | "POST", "/v1/keys")
+        | ("POST", "/v1/maps")
+        | ("DELETE", "/v1/keys/{id}" | "/v1/maps/{map}") => scope(Admin),
         _ => scope(Admin),
     }
 }
@@ -150,7 +153,10 @@ mod tests {
                     _ if method == Method::GET => {
                         assert_eq!(access, Access::Scope(Scope::Read), "{method} {path}")
                     }
-                    _ if path == "/v1/maps/{map}" => assert_eq!(access, Access::Scope(Scope::Admin)),
+                    // Deleting and importing maps.
+                    _ if path == "/v1/maps/{map}" || path == "/v1/maps" => {
+                        assert_eq!(access, Access::Scope(Scope::Admin), "{method} {path}")
+                    }
                     _ => assert_eq!(access, Access::Scope(Scope::Query), "{method} {path}"),
                 }
             }

@@ -52,7 +52,7 @@ pub fn media_type(headers: &HeaderMap) -> String {
     ct.split(';').next().unwrap_or("").trim().to_ascii_lowercase()
 }
 
-fn unsupported(accepted: &str, got: &str) -> ApiError {
+pub fn unsupported(accepted: &str, got: &str) -> ApiError {
     let got = if got.is_empty() { "no content type".to_string() } else { format!("{got:?}") };
     ApiError::new(
         ErrorKind::UnsupportedMediaType,
@@ -121,7 +121,7 @@ impl FromRequest<AppState> for MultipartBody {
     }
 }
 
-fn multipart_error(e: axum::extract::multipart::MultipartError) -> ApiError {
+pub fn multipart_error(e: axum::extract::multipart::MultipartError) -> ApiError {
     if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
         body_error_too_large()
     } else {

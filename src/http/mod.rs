@@ -8,6 +8,7 @@ pub mod dashboard;
 pub mod error;
 pub mod extract;
 pub mod geojson;
+pub mod jobs;
 pub mod keys;
 pub mod maps;
 pub mod metrics;
@@ -17,6 +18,7 @@ pub mod sessions;
 
 use crate::app::Service;
 use axum::extract::DefaultBodyLimit;
+use axum::handler::Handler;
 use axum::middleware::from_fn_with_state;
 use axum::routing::{delete, get, post};
 use axum::Router;
@@ -33,6 +35,9 @@ pub type AppState = Arc<Service>;
 /// The whole router, with body limits, request ids and tracing.
 pub fn router(service: Arc<Service>) -> Router {
     let max_body = service.config.server.max_body_bytes;
+    // The raster plus its small parts and the multipart framing.
+    let import_body_limit =
+        usize::try_from(service.config.import.max_upload_bytes).unwrap_or(usize::MAX).saturating_add(1 << 20);
     let header = axum::http::HeaderName::from_static("x-request-id");
     let cors = conventions::cors(&service.config.server.cors_allowed_origins);
     let router = Router::new()
@@ -47,7 +52,13 @@ pub fn router(service: Arc<Service>) -> Router {
         .route("/v1/version", get(maps::version))
         .route("/v1/keys", get(keys::list).post(keys::create))
         .route("/v1/keys/{id}", delete(keys::revoke))
-        .route("/v1/maps", get(maps::list_maps))
+        .route(
+            "/v1/maps",
+            // An import streams to disk: its own body limit, none of the in-memory ones.
+            get(maps::list_maps).post(jobs::import_map.layer(DefaultBodyLimit::max(import_body_limit))),
+        )
+        .route("/v1/jobs", get(jobs::list_jobs))
+        .route("/v1/jobs/{id}", get(jobs::get_job))
         .route("/v1/maps/{map}", get(maps::get_map).delete(maps::delete_map))
         .route("/v1/maps/{map}/localize", post(maps::localize))
         .route("/v1/maps/{map}/tiles", get(dashboard::tile_meta))
@@ -99,7 +110,7 @@ pub fn router(service: Arc<Service>) -> Router {
 
 /// Serves until ctrl-c / SIGTERM, then drains for the configured grace period.
 pub async fn serve(listener: tokio::net::TcpListener, service: Arc<Service>) -> std::io::Result<()> {
-    tokio::spawn(expire_sessions_forever(service.clone()));
+    crate::app::background::start(service.clone()).await;
     let limits = server::ConnectionLimits::from_config(&service.config.server);
     let app = router(service);
     server::serve(listener, app, limits, shutdown_signal()).await
@@ -130,7 +141,9 @@ async fn request_timeout(
     next: axum::middleware::Next,
 ) -> axum::response::Response {
     use axum::response::IntoResponse;
-    let limit_s = s.config.server.request_timeout_s.max(1);
+    let limit_s =
+        if is_import(&req) { s.config.import.upload_timeout_s } else { s.config.server.request_timeout_s };
+    let limit_s = limit_s.max(1);
     match tokio::time::timeout(std::time::Duration::from_secs(limit_s), next.run(req)).await {
         Ok(response) => response,
         Err(_) => error::timeout_error(limit_s).into_response(),
@@ -147,6 +160,10 @@ async fn body_budget(
 ) -> axum::response::Response {
     use axum::http::header;
     use axum::response::IntoResponse;
+    if is_import(&req) {
+        // Streamed to disk within import.max_upload_bytes; it holds no body in memory.
+        return next.run(req).await;
+    }
     let headers = req.headers();
     let declared = headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
     let chunked = headers.contains_key(header::TRANSFER_ENCODING);
@@ -169,16 +186,8 @@ async fn body_budget(
     }
 }
 
-/// Deletes idle sessions once a minute (every replica may do it; deletes are idempotent).
-async fn expire_sessions_forever(service: Arc<Service>) {
-    let idle_ms = (service.config.sessions.idle_timeout_s as i64).saturating_mul(1000);
-    let mut tick = tokio::time::interval(std::time::Duration::from_secs(60));
-    loop {
-        tick.tick().await;
-        match service.store.expire_sessions(crate::storage::now_ms() - idle_ms).await {
-            Ok(0) => {}
-            Ok(n) => tracing::info!(sessions = n, "expired idle sessions"),
-            Err(e) => tracing::warn!(error = %e, "session expiry failed"),
-        }
-    }
+/// `POST /v1/maps`: a map import, whose upload streams to disk.
+fn is_import(req: &axum::extract::Request) -> bool {
+    req.method() == axum::http::Method::POST
+        && req.extensions().get::<axum::extract::MatchedPath>().is_some_and(|p| p.as_str() == "/v1/maps")
 }

@@ -18,7 +18,8 @@ use utoipa::{OpenApi, ToSchema};
         super::sessions::list_for_map,
         super::sessions::create, super::sessions::info, super::sessions::delete,
         super::sessions::post_queries, super::sessions::density,
-        super::keys::list, super::keys::create, super::keys::revoke
+        super::keys::list, super::keys::create, super::keys::revoke,
+        super::jobs::import_map, super::jobs::list_jobs, super::jobs::get_job
     ),
     components(schemas(
         ErrorBody, ErrorDetail, Health, Readiness, ModelSummary, VersionInfo, MapList, MapInfo, BoundsProjected, BoundsWgs84,
@@ -33,7 +34,9 @@ use utoipa::{OpenApi, ToSchema};
         super::geojson::EstimateFeature, super::geojson::EstimateProperties,
         crate::app::sessions::TruthIn, crate::app::tiles::TileMeta, crate::app::tiles::ClassColour,
         crate::app::tiles::SubmapList, crate::app::tiles::SubmapPoint, crate::app::keys::KeyInfo,
-        crate::app::keys::CreateKey, crate::app::keys::CreatedKey, super::keys::KeyList, crate::auth::Scope
+        crate::app::keys::CreateKey, crate::app::keys::CreatedKey, super::keys::KeyList, crate::auth::Scope,
+        super::jobs::ImportForm, super::jobs::JobList, crate::app::import_jobs::ImportRequest,
+        crate::app::import_jobs::ImportJob, crate::app::import_jobs::JobError, crate::storage::JobState
     )),
     modifiers(&BearerAuth),
     security(("bearer" = [])),
@@ -67,8 +70,12 @@ const OPEN_PATHS: &[&str] = &["/livez", "/readyz", "/metrics"];
 
 /// Multipart bodies whose JSON part is declared `application/json` (generators then send it as
 /// one JSON part instead of one form field per property).
-const JSON_PARTS: &[(&str, &str)] =
-    &[("LocalizeForm", "query"), ("BevForm", "query"), ("QueryBatchForm", "queries")];
+const JSON_PARTS: &[(&str, &str)] = &[
+    ("LocalizeForm", "query"),
+    ("BevForm", "query"),
+    ("QueryBatchForm", "queries"),
+    ("ImportForm", "import"),
+];
 
 fn error_response(description: &str, retry_after: bool) -> Value {
     let mut r = json!({
@@ -162,10 +169,32 @@ pub fn document() -> utoipa::openapi::OpenApi {
     let mut doc = serde_json::to_value(ApiDoc::openapi()).unwrap_or(Value::Null);
     apply_conventions(&mut doc);
     // The edits above are plain OpenAPI, which utoipa's model reads back (a test checks it).
-    serde_json::from_value(doc).unwrap_or_else(|e| {
+    let mut doc = serde_json::from_value(doc).unwrap_or_else(|e| {
         tracing::error!(error = %e, "the OpenAPI conventions do not read back; serving the plain document");
         ApiDoc::openapi()
-    })
+    });
+    json_answer_first(&mut doc);
+    doc
+}
+
+/// An answer in several media types lists `application/json`, the default, first. The round
+/// trip through `serde_json::Value` sorts them (`application/geo+json` came first), and
+/// generators that read one media type per answer take the first one (openapi-python-client)
+/// or the first JSON-like one (@hey-api/openapi-ts): they typed the JSON answers of `localize`
+/// and `postQueries` as FeatureCollections.
+fn json_answer_first(doc: &mut utoipa::openapi::OpenApi) {
+    for item in doc.paths.paths.values_mut() {
+        let ops = [&mut item.get, &mut item.put, &mut item.post, &mut item.delete, &mut item.patch];
+        for op in ops.into_iter().flatten() {
+            for response in op.responses.responses.values_mut() {
+                if let utoipa::openapi::RefOr::T(r) = response {
+                    if let Some(i) = r.content.get_index_of("application/json") {
+                        r.content.move_index(i, 0);
+                    }
+                }
+            }
+        }
+    }
 }
 
 pub fn yaml() -> String {
@@ -237,5 +266,25 @@ mod tests {
         assert_eq!(back["paths"]["/livez"]["get"]["security"], json!([]));
         assert!(back["paths"]["/v1/sessions"]["post"]["responses"]["401"].is_object());
         assert_eq!(back, serde_json::to_value(document()).unwrap());
+    }
+
+    #[test]
+    fn json_answers_come_first() {
+        let doc = document();
+        let mut several = 0;
+        for (path, item) in &doc.paths.paths {
+            let ops = [&item.get, &item.put, &item.post, &item.delete, &item.patch];
+            for op in ops.into_iter().flatten() {
+                for (status, response) in &op.responses.responses {
+                    let utoipa::openapi::RefOr::T(r) = response else { continue };
+                    if r.content.len() > 1 && r.content.contains_key("application/json") {
+                        several += 1;
+                        let first = r.content.keys().next().unwrap();
+                        assert_eq!(first, "application/json", "{path} {status}");
+                    }
+                }
+            }
+        }
+        assert!(several >= 3, "localize, postQueries and the density answer in two media types");
     }
 }

@@ -52,6 +52,17 @@ fn tiff_err(path: &Path, e: tiff::TiffError) -> RasterError {
     }
 }
 
+/// `(width, height)` of a TIFF from its first image directory, without decoding any pixel
+/// (to refuse an oversized upload before allocating for it).
+pub fn dimensions(path: impl AsRef<Path>) -> Result<(usize, usize), RasterError> {
+    let path = path.as_ref();
+    let file =
+        File::open(path).map_err(|source| RasterError::Io { path: path.display().to_string(), source })?;
+    let mut dec = Decoder::new(BufReader::new(file)).map_err(|e| tiff_err(path, e))?;
+    let (w, h) = dec.dimensions().map_err(|e| tiff_err(path, e))?;
+    Ok((w as usize, h as usize))
+}
+
 /// Reads a single-band uint8 GeoTIFF in a UTM CRS. The pixels are decoded straight into the
 /// raster's buffer (one copy of the image in memory).
 pub fn read(path: impl AsRef<Path>) -> Result<SemanticRaster, RasterError> {

@@ -132,6 +132,63 @@ pub struct MapTile {
     pub png: Vec<u8>,
 }
 
+/// Where an import job is. `Queued` and `Running` are active: at most one active job per map name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum JobState {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+}
+
+impl JobState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Queued => "queued",
+            Self::Running => "running",
+            Self::Succeeded => "succeeded",
+            Self::Failed => "failed",
+        }
+    }
+    pub fn parse(s: &str) -> Option<Self> {
+        [Self::Queued, Self::Running, Self::Succeeded, Self::Failed].into_iter().find(|v| v.as_str() == s)
+    }
+    pub fn is_active(self) -> bool {
+        matches!(self, Self::Queued | Self::Running)
+    }
+}
+
+/// A map import started over HTTP, as stored. Its id is also the `import_id` of the map it writes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImportJobRecord {
+    pub id: String,
+    pub map_name: String,
+    pub state: JobState,
+    /// What the job is doing: `waiting`, `reading`, `embedding`, `writing`, `done`.
+    pub phase: String,
+    /// Submaps embedded so far.
+    pub done: u64,
+    /// Submaps to embed, once the raster is read.
+    pub total: Option<u64>,
+    /// The uploaded file's name.
+    pub source: String,
+    /// `(code, message)` of the error a failed job ended with.
+    pub error: Option<(String, String)>,
+    pub created_at_ms: i64,
+    pub heartbeat_at_ms: i64,
+    pub finished_at_ms: Option<i64>,
+}
+
+/// Progress of an active import job, written with its heartbeat.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobProgress {
+    pub state: JobState,
+    pub phase: String,
+    pub done: u64,
+    pub total: Option<u64>,
+}
+
 /// What an update refuses a change with (the transaction is then rolled back).
 pub type UpdateError = Box<dyn std::error::Error + Send + Sync>;
 
@@ -199,6 +256,29 @@ pub trait Store: Send + Sync + 'static {
     /// Marks the key revoked (keeping the first revocation time). With `keep_an_admin`, the
     /// last active key with scope `admin` is not revoked ([`RevokeOutcome::LastAdmin`]).
     async fn revoke_key(&self, id: &str, at_ms: i64, keep_an_admin: bool) -> StorageResult<RevokeOutcome>;
+
+    /// A new import job; a conflict when another job for the same map name is active.
+    async fn create_import_job(&self, job: &ImportJobRecord) -> StorageResult<()>;
+    async fn get_import_job(&self, id: &str) -> StorageResult<Option<ImportJobRecord>>;
+    /// The newest `limit` jobs, newest first.
+    async fn list_import_jobs(&self, limit: u32) -> StorageResult<Vec<ImportJobRecord>>;
+    /// Writes the progress and heartbeat of an active job; `false` when the job is no longer
+    /// active (it was ended, e.g. as stale) or does not exist.
+    async fn update_import_job(&self, id: &str, progress: &JobProgress, at_ms: i64) -> StorageResult<bool>;
+    /// Ends a job with its final progress (`progress.state` `Succeeded` or `Failed`, then with
+    /// `error`); the one that ran it has the last word, even over a stale-heartbeat verdict.
+    /// `false` when there is no such job.
+    async fn finish_import_job(
+        &self,
+        id: &str,
+        progress: &JobProgress,
+        error: Option<(&str, &str)>,
+        at_ms: i64,
+    ) -> StorageResult<bool>;
+    /// Ends every active job whose heartbeat is older than `before_ms` (its server stopped):
+    /// `Succeeded` when its map was written (the map's import_id is the job's id), `Failed`
+    /// with code `import_interrupted` otherwise. Returns how many it ended.
+    async fn end_stale_import_jobs(&self, before_ms: i64, at_ms: i64) -> StorageResult<u64>;
 }
 
 pub type DynStore = Arc<dyn Store>;
@@ -213,7 +293,7 @@ pub enum RevokeOutcome {
 }
 
 /// The newest migration of `migrations/{sqlite,postgres}/` (a test keeps it in step).
-pub const SCHEMA_VERSION: i64 = 3;
+pub const SCHEMA_VERSION: i64 = 4;
 
 /// Connection-pool settings of a store.
 #[derive(Debug, Clone)]

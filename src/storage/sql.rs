@@ -528,8 +528,148 @@ macro_rules! impl_store {
                 tx.commit().await?;
                 Ok(if n.rows_affected() > 0 { RevokeOutcome::Revoked } else { RevokeOutcome::NotFound })
             }
+
+            async fn create_import_job(&self, j: &ImportJobRecord) -> StorageResult<()> {
+                let (code, message) = j.error.clone().unzip();
+                let r = sqlx::query(&format!(
+                    "INSERT INTO import_jobs ({JOB_COLUMNS}) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12)"
+                ))
+                .bind(&j.id)
+                .bind(&j.map_name)
+                .bind(j.state.as_str())
+                .bind(&j.phase)
+                .bind(j.done as i64)
+                .bind(j.total.map(|t| t as i64))
+                .bind(&j.source)
+                .bind(code)
+                .bind(message)
+                .bind(j.created_at_ms)
+                .bind(j.heartbeat_at_ms)
+                .bind(j.finished_at_ms)
+                .execute(&self.pool)
+                .await;
+                match r {
+                    Ok(_) => Ok(()),
+                    Err(sqlx::Error::Database(e)) if e.is_unique_violation() => Err(StorageError::Conflict(
+                        format!("an import of map {:?} is already queued or running", j.map_name),
+                    )),
+                    Err(e) => Err(e.into()),
+                }
+            }
+
+            async fn get_import_job(&self, id: &str) -> StorageResult<Option<ImportJobRecord>> {
+                let row = sqlx::query(&format!("SELECT {JOB_COLUMNS} FROM import_jobs WHERE id = $1"))
+                    .bind(id)
+                    .fetch_optional(&self.pool)
+                    .await?;
+                row.as_ref().map(job_from_row).transpose()
+            }
+
+            async fn list_import_jobs(&self, limit: u32) -> StorageResult<Vec<ImportJobRecord>> {
+                let rows = sqlx::query(&format!(
+                    "SELECT {JOB_COLUMNS} FROM import_jobs ORDER BY created_at_ms DESC, id DESC LIMIT $1"
+                ))
+                .bind(limit as i64)
+                .fetch_all(&self.pool)
+                .await?;
+                rows.iter().map(job_from_row).collect()
+            }
+
+            async fn update_import_job(&self, id: &str, p: &JobProgress, at_ms: i64) -> StorageResult<bool> {
+                let n = sqlx::query(
+                    "UPDATE import_jobs SET state = $1, phase = $2, done = $3, total = $4, heartbeat_at_ms = $5 \
+                     WHERE id = $6 AND state IN ('queued', 'running')",
+                )
+                .bind(p.state.as_str())
+                .bind(&p.phase)
+                .bind(p.done as i64)
+                .bind(p.total.map(|t| t as i64))
+                .bind(at_ms)
+                .bind(id)
+                .execute(&self.pool)
+                .await?;
+                Ok(n.rows_affected() > 0)
+            }
+
+            async fn finish_import_job(
+                &self,
+                id: &str,
+                p: &JobProgress,
+                error: Option<(&str, &str)>,
+                at_ms: i64,
+            ) -> StorageResult<bool> {
+                let (code, message) = error.unzip();
+                let n = sqlx::query(
+                    "UPDATE import_jobs SET state = $1, phase = $2, done = $3, total = $4, error_code = $5, \
+                     error_message = $6, heartbeat_at_ms = $7, finished_at_ms = $7 WHERE id = $8",
+                )
+                .bind(p.state.as_str())
+                .bind(&p.phase)
+                .bind(p.done as i64)
+                .bind(p.total.map(|t| t as i64))
+                .bind(code)
+                .bind(message)
+                .bind(at_ms)
+                .bind(id)
+                .execute(&self.pool)
+                .await?;
+                Ok(n.rows_affected() > 0)
+            }
+
+            async fn end_stale_import_jobs(&self, before_ms: i64, at_ms: i64) -> StorageResult<u64> {
+                // A map whose import_id is the job's id was written by it: the job got that far.
+                let written = "EXISTS (SELECT 1 FROM maps WHERE maps.import_id = import_jobs.id)";
+                let n = sqlx::query(&format!(
+                    "UPDATE import_jobs SET \
+                       state = CASE WHEN {written} THEN 'succeeded' ELSE 'failed' END, \
+                       phase = CASE WHEN {written} THEN 'done' ELSE 'failed' END, \
+                       error_code = CASE WHEN {written} THEN NULL ELSE 'import_interrupted' END, \
+                       error_message = CASE WHEN {written} THEN NULL ELSE $1 END, \
+                       finished_at_ms = $2 \
+                     WHERE state IN ('queued', 'running') AND heartbeat_at_ms < $3"
+                ))
+                .bind(INTERRUPTED_MESSAGE)
+                .bind(at_ms)
+                .bind(before_ms)
+                .execute(&self.pool)
+                .await?;
+                Ok(n.rows_affected())
+            }
         }
     };
+}
+
+const INTERRUPTED_MESSAGE: &str =
+    "the server running this import stopped before it finished; the map is as it was — start the import again";
+
+const JOB_COLUMNS: &str = "id, map_name, state, phase, done, total, source, error_code, error_message, \
+     created_at_ms, heartbeat_at_ms, finished_at_ms";
+
+fn job_from_row<R: Row>(row: &R) -> StorageResult<ImportJobRecord>
+where
+    for<'a> &'a str: sqlx::ColumnIndex<R>,
+    for<'a> i64: sqlx::Decode<'a, R::Database> + sqlx::Type<R::Database>,
+    for<'a> String: sqlx::Decode<'a, R::Database> + sqlx::Type<R::Database>,
+    for<'a> Option<i64>: sqlx::Decode<'a, R::Database> + sqlx::Type<R::Database>,
+    for<'a> Option<String>: sqlx::Decode<'a, R::Database> + sqlx::Type<R::Database>,
+{
+    let state: String = row.try_get("state")?;
+    let code: Option<String> = row.try_get("error_code")?;
+    let message: Option<String> = row.try_get("error_message")?;
+    Ok(ImportJobRecord {
+        id: row.try_get("id")?,
+        map_name: row.try_get("map_name")?,
+        state: JobState::parse(&state)
+            .ok_or_else(|| StorageError::Corrupt(format!("import job state {state:?}")))?,
+        phase: row.try_get("phase")?,
+        done: row.try_get::<i64, _>("done")?.max(0) as u64,
+        total: row.try_get::<Option<i64>, _>("total")?.map(|t| t.max(0) as u64),
+        source: row.try_get("source")?,
+        error: code.map(|c| (c, message.unwrap_or_default())),
+        created_at_ms: row.try_get("created_at_ms")?,
+        heartbeat_at_ms: row.try_get("heartbeat_at_ms")?,
+        finished_at_ms: row.try_get("finished_at_ms")?,
+    })
 }
 
 const KEY_COLUMNS: &str = "id, name, scopes, secret_sha256, created_at_ms, revoked_at_ms";

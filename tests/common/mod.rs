@@ -209,6 +209,7 @@ pub async fn import_city(config: &Config, raster: &l2rsi::raster::SemanticRaster
         name: "city".into(),
         replace: false,
         params: l2rsi::submap::SubmapParams::default(),
+        import_id: l2rsi::app::import::new_import_id(),
     };
     let rec = l2rsi::app::import::import_raster(
         &service.store,
