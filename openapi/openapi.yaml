@@ -1486,11 +1486,14 @@ paths:
           type: boolean
       responses:
         '200':
-          description: ''
+          description: 'the session; as GeoJSON (`Accept: application/geo+json`) its last estimate and, with `track=true`, its track placed at that estimate'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/SessionInfo'
+            application/geo+json:
+              schema:
+                $ref: '#/components/schemas/SessionFeatureCollection'
         '400':
           description: Malformed path parameter
           content:
@@ -2257,6 +2260,7 @@ components:
           - string
           - 'null'
           description: The PNG's ESRI world file (six lines of text).
+      additionalProperties: false
     ImportJob:
       type: object
       description: An import job as the API shows it.
@@ -2419,6 +2423,25 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/KeyInfo'
+    LineStringGeometry:
+      type: object
+      description: A GeoJSON LineString (`[[lon, lat], …]`).
+      required:
+      - type
+      - coordinates
+      properties:
+        coordinates:
+          type: array
+          items:
+            type: array
+            items:
+              type: number
+              format: double
+          description: '`[lon, lat]` pairs, WGS84 degrees.'
+        type:
+          type: string
+          description: Always `LineString`.
+          example: LineString
     LocalizeFeatureCollection:
       type: object
       description: The top-N submaps of a localisation as a FeatureCollection, best first.
@@ -3112,6 +3135,31 @@ components:
       enum:
       - hnsw
       - exact
+    SessionFeature:
+      oneOf:
+      - $ref: '#/components/schemas/EstimateFeature'
+      - $ref: '#/components/schemas/TrackFeature'
+      description: 'A feature of a session: its last estimate or its track.'
+    SessionFeatureCollection:
+      type: object
+      description: |-
+        A session as a FeatureCollection: the last answer's estimate (a Point) and, with
+        `?track=true`, the dead-reckoned track placed at that estimate (a LineString).
+      required:
+      - type
+      - features
+      - properties
+      properties:
+        features:
+          type: array
+          items:
+            $ref: '#/components/schemas/SessionFeature'
+        properties:
+          $ref: '#/components/schemas/SessionSummaryProperties'
+        type:
+          type: string
+          description: Always `FeatureCollection`.
+          example: FeatureCollection
     SessionInfo:
       type: object
       description: A session as the API shows it.
@@ -3219,6 +3267,28 @@ components:
         updated_at_ms:
           type: integer
           format: int64
+    SessionSummaryProperties:
+      type: object
+      description: What a session's FeatureCollection says besides its features.
+      required:
+      - id
+      - map
+      - query_count
+      properties:
+        id:
+          type: string
+        last_seq:
+          type:
+          - integer
+          - 'null'
+          format: int64
+          minimum: 0
+        map:
+          type: string
+        query_count:
+          type: integer
+          format: int64
+          minimum: 0
     StageTimings:
       type: object
       description: Per-stage wall time of one query in milliseconds.
@@ -3346,6 +3416,43 @@ components:
           type: integer
           format: int64
           minimum: 0
+    TrackFeature:
+      type: object
+      description: The dead-reckoned track placed at the last estimate.
+      required:
+      - type
+      - geometry
+      - properties
+      properties:
+        geometry:
+          $ref: '#/components/schemas/LineStringGeometry'
+        properties:
+          $ref: '#/components/schemas/TrackProperties'
+        type:
+          type: string
+          description: Always `Feature`.
+          example: Feature
+    TrackProperties:
+      type: object
+      description: Properties of a session's track feature.
+      required:
+      - first_seq
+      - last_seq
+      - placed_at
+      properties:
+        first_seq:
+          type: integer
+          format: int64
+          description: Sequence numbers of the first and the last point.
+          minimum: 0
+        last_seq:
+          type: integer
+          format: int64
+          minimum: 0
+        placed_at:
+          type: string
+          description: 'What fixes the track''s position: its last point is the last estimate.'
+          example: last_estimate
     TruthIn:
       type: object
       description: |-

@@ -10,3 +10,4 @@ cargo fmt --all -- --check
 cargo clippy --all-targets --locked -- -D warnings
 cargo test --locked --lib --bins --tests
 scripts/schemathesis.sh
+scripts/clients.sh

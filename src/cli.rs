@@ -6,7 +6,7 @@ use crate::config::{Config, LogFormat};
 use crate::storage::RasterMeta;
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -668,11 +668,7 @@ async fn map_command(config: Config, command: MapCommand) -> anyhow::Result<()> 
             );
             let service = Service::open(config.clone()).await?;
             let bar = ProgressBar::new(0);
-            bar.set_style(
-                ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} submaps {per_sec} ETA {eta}")
-                    .unwrap_or_else(|_| ProgressStyle::default_bar())
-                    .progress_chars("=> "),
-            );
+            bar.set_style(crate::progress::style("{msg} [{bar:40}] {pos}/{len} submaps {rate} ETA {eta}"));
             bar.set_message("embedding");
             let pb = bar.clone();
             let progress: crate::app::import::Progress = Arc::new(move |done, total| {

@@ -19,6 +19,7 @@ pub mod http;
 pub mod index;
 pub mod lidar;
 pub mod metrics;
+pub mod progress;
 pub mod raster;
 pub mod refine;
 pub mod replay;

@@ -353,4 +353,33 @@ async fn http_conventions() {
     let lon = point["coordinates"][0].as_f64().unwrap();
     assert!((8.9..9.1).contains(&lon), "{fc}");
     assert_eq!((lon * 1e7).round() / 1e7, lon);
+
+    // The session itself as GeoJSON: its last estimate and, with ?track=true, its track placed
+    // at that estimate (a LineString ending on the estimate's Point).
+    let q = json!({"queries": [{"seq": 1, "yaw": 1.25, "odom": {"x": 5.0, "y": 0.0, "yaw": 0.0},
+                                "bev_png_base64": png_b64(&img)}]});
+    let r = client.post(server.url(&format!("{location}/queries"))).json(&q).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    let r =
+        client.get(server.url(&format!("{location}?track=true"))).header("accept", "application/geo+json");
+    let r = r.send().await.unwrap();
+    assert_eq!(r.headers()["content-type"], "application/geo+json");
+    let fc: Value = r.json().await.unwrap();
+    assert_eq!(fc["properties"]["query_count"], 2, "{fc}");
+    let (point, line) = (&fc["features"][0]["geometry"], &fc["features"][1]["geometry"]);
+    assert_eq!((point["type"].as_str(), line["type"].as_str()), (Some("Point"), Some("LineString")), "{fc}");
+    let line = line["coordinates"].as_array().unwrap();
+    assert_eq!(line.len(), 2);
+    assert_eq!(line[1], point["coordinates"], "the track ends at the estimate");
+    assert_ne!(line[0], line[1], "5 m of odometry apart");
+    let without: Value = client
+        .get(server.url(&location))
+        .header("accept", "application/geo+json")
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(without["features"].as_array().unwrap().len(), 1, "no track unless asked: {without}");
 }

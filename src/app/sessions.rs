@@ -273,6 +273,27 @@ impl Service {
         session_info(&rec, track)
     }
 
+    /// The session's dead-reckoned track placed on the map at its last estimate, as
+    /// `(seq, lon, lat)`: the track's shape is the vehicle's odometry, its position the estimate
+    /// (as the dashboard draws it). `None` without a track or an estimate.
+    pub async fn track_on_map(&self, info: &SessionInfo) -> Result<Option<Vec<(u64, f64, f64)>>, AppError> {
+        let (Some(track), Some(last)) = (&info.track, &info.last) else { return Ok(None) };
+        let (Some(estimate), Some(anchor)) = (&last.estimate, track.iter().find(|p| p[0] as u64 == last.seq))
+        else {
+            return Ok(None);
+        };
+        let crs = crate::geo::UtmCrs::from_epsg(self.map_record(&info.map).await?.epsg)
+            .map_err(|e| AppError::internal(format!("the map's CRS: {e}")))?;
+        let (de, dn) = (estimate.easting - anchor[1], estimate.northing - anchor[2]);
+        let placed = track
+            .iter()
+            .filter_map(|p| {
+                crs.to_lon_lat(p[1] + de, p[2] + dn).ok().map(|(lon, lat)| (p[0] as u64, lon, lat))
+            })
+            .collect();
+        Ok(Some(placed))
+    }
+
     /// Live sessions of a map, most recently updated first.
     pub async fn map_sessions(&self, map: &str, limit: u32) -> Result<Vec<SessionSummary>, AppError> {
         self.map_record(map).await?;

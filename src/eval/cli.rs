@@ -8,7 +8,7 @@ use crate::lidar::{BevParams, LabelLut, ParseOptions};
 use crate::refine::{RefineParams, Refiner};
 use crate::sim::drive::manifest::DriveManifest;
 use anyhow::{bail, Context};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use std::path::PathBuf;
 use std::sync::Mutex;
 
@@ -103,11 +103,7 @@ pub fn parse_params(params: Option<&str>, set: &[String]) -> anyhow::Result<Refi
 
 fn bar(msg: &str) -> ProgressBar {
     let b = ProgressBar::new(0);
-    b.set_style(
-        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} {per_sec} ETA {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
+    b.set_style(crate::progress::style("{msg} [{bar:40}] {pos}/{len} {rate} ETA {eta}"));
     b.set_message(msg.to_string());
     b
 }

@@ -140,6 +140,102 @@ impl EstimateFeatureCollection {
     }
 }
 
+/// A GeoJSON LineString (`[[lon, lat], …]`).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct LineStringGeometry {
+    /// Always `LineString`.
+    #[serde(rename = "type")]
+    #[schema(example = "LineString")]
+    pub kind: &'static str,
+    /// `[lon, lat]` pairs, WGS84 degrees.
+    pub coordinates: Vec<[f64; 2]>,
+}
+
+/// Properties of a session's track feature.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct TrackProperties {
+    /// Sequence numbers of the first and the last point.
+    pub first_seq: u64,
+    pub last_seq: u64,
+    /// What fixes the track's position: its last point is the last estimate.
+    #[schema(example = "last_estimate")]
+    pub placed_at: &'static str,
+}
+
+/// The dead-reckoned track placed at the last estimate.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct TrackFeature {
+    /// Always `Feature`.
+    #[serde(rename = "type")]
+    #[schema(example = "Feature")]
+    pub kind: &'static str,
+    pub geometry: LineStringGeometry,
+    pub properties: TrackProperties,
+}
+
+/// A feature of a session: its last estimate or its track.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(untagged)]
+pub enum SessionFeature {
+    Estimate(EstimateFeature),
+    Track(TrackFeature),
+}
+
+/// What a session's FeatureCollection says besides its features.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SessionSummaryProperties {
+    pub id: String,
+    pub map: String,
+    pub query_count: u64,
+    pub last_seq: Option<u64>,
+}
+
+/// A session as a FeatureCollection: the last answer's estimate (a Point) and, with
+/// `?track=true`, the dead-reckoned track placed at that estimate (a LineString).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SessionFeatureCollection {
+    /// Always `FeatureCollection`.
+    #[serde(rename = "type")]
+    #[schema(example = "FeatureCollection")]
+    pub kind: &'static str,
+    pub features: Vec<SessionFeature>,
+    pub properties: SessionSummaryProperties,
+}
+
+impl SessionFeatureCollection {
+    pub fn new(info: &crate::app::sessions::SessionInfo, track: Option<Vec<(u64, f64, f64)>>) -> Self {
+        let mut features: Vec<SessionFeature> = EstimateFeatureCollection::from_results(info.last.iter())
+            .features
+            .into_iter()
+            .map(SessionFeature::Estimate)
+            .collect();
+        if let Some(track) = track.filter(|t| !t.is_empty()) {
+            features.push(SessionFeature::Track(TrackFeature {
+                kind: "Feature",
+                properties: TrackProperties {
+                    first_seq: track[0].0,
+                    last_seq: track[track.len() - 1].0,
+                    placed_at: "last_estimate",
+                },
+                geometry: LineStringGeometry {
+                    kind: "LineString",
+                    coordinates: track.iter().map(|&(_, lon, lat)| [round7(lon), round7(lat)]).collect(),
+                },
+            }));
+        }
+        Self {
+            kind: "FeatureCollection",
+            features,
+            properties: SessionSummaryProperties {
+                id: info.id.clone(),
+                map: info.map.clone(),
+                query_count: info.query_count,
+                last_seq: info.last_seq,
+            },
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

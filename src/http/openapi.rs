@@ -32,6 +32,8 @@ use utoipa::{OpenApi, ToSchema};
         crate::config::SearchKind, super::geojson::LocalizeFeatureCollection, super::geojson::SubmapFeature,
         super::geojson::PointGeometry, super::geojson::LocalizeSummary, super::geojson::EstimateFeatureCollection,
         super::geojson::EstimateFeature, super::geojson::EstimateProperties,
+        super::geojson::SessionFeatureCollection, super::geojson::SessionFeature, super::geojson::TrackFeature,
+        super::geojson::TrackProperties, super::geojson::LineStringGeometry, super::geojson::SessionSummaryProperties,
         crate::app::sessions::TruthIn, crate::app::tiles::TileMeta, crate::app::tiles::ClassColour,
         crate::app::tiles::SubmapList, crate::app::tiles::SubmapPoint, crate::app::keys::KeyInfo,
         crate::app::keys::CreateKey, crate::app::keys::CreatedKey, super::keys::KeyList, crate::auth::Scope,
@@ -162,6 +164,10 @@ fn apply_conventions(doc: &mut Value) {
     // The named parts of a session batch: any other property is a binary part.
     if let Some(form) = doc.pointer_mut("/components/schemas/QueryBatchForm") {
         form["additionalProperties"] = json!({"type": "string", "format": "binary"});
+    }
+    // A map import refuses parts it does not know (422 `unknown_part`).
+    if let Some(form) = doc.pointer_mut("/components/schemas/ImportForm") {
+        form["additionalProperties"] = json!(false);
     }
 }
 

@@ -40,13 +40,23 @@ pub struct InfoQuery {
 
 #[utoipa::path(get, operation_id = "getSession", path = "/v1/sessions/{id}", tag = "sessions",
     params(("id" = String, Path), InfoQuery),
-    responses((status = 200, body = SessionInfo), (status = 404, body = ErrorBody)))]
+    responses((status = 200, description = "the session; as GeoJSON (`Accept: application/geo+json`) its last estimate and, with `track=true`, its track placed at that estimate",
+               content((SessionInfo = "application/json"),
+                       (crate::http::geojson::SessionFeatureCollection = "application/geo+json"))),
+              (status = 404, body = ErrorBody)))]
 pub async fn info(
     State(s): State<AppState>,
+    headers: HeaderMap,
     ApiPath(id): ApiPath<String>,
     ApiQuery(q): ApiQuery<InfoQuery>,
-) -> Result<Json<SessionInfo>, ApiError> {
-    Ok(Json(s.session_info(&id, q.track.unwrap_or(false)).await?))
+) -> Result<Response, ApiError> {
+    let info = s.session_info(&id, q.track.unwrap_or(false)).await?;
+    if super::maps::wants_geojson(&headers) {
+        let track = s.track_on_map(&info).await?;
+        let body = crate::http::geojson::SessionFeatureCollection::new(&info, track);
+        return Ok(([(header::CONTENT_TYPE, "application/geo+json")], Json(body)).into_response());
+    }
+    Ok(Json(info).into_response())
 }
 
 #[utoipa::path(delete, operation_id = "deleteSession", path = "/v1/sessions/{id}", tag = "sessions", params(("id" = String, Path)),

@@ -215,11 +215,8 @@ fn parse4(s: &str, what: &str) -> anyhow::Result<[f64; 4]> {
 }
 
 fn bar(len: u64, msg: &'static str) -> ProgressBar {
-    let style = ProgressStyle::with_template(
-        "{msg:>10} [{elapsed_precise}] {wide_bar} {pos}/{len} {per_sec:>12} ETA {eta}",
-    )
-    .unwrap_or_else(|_| ProgressStyle::default_bar())
-    .progress_chars("=> ");
+    let style =
+        crate::progress::style("{msg:>10} [{elapsed_precise}] {wide_bar} {pos}/{len} {rate:>9} ETA {eta}");
     ProgressBar::new(len).with_style(style).with_message(msg)
 }
 
@@ -257,10 +254,16 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
             let t = Instant::now();
             let spinner = ProgressBar::new_spinner()
                 .with_style(
-                    ProgressStyle::with_template(
-                        "{spinner} {msg} {pos} elements [{elapsed_precise}] {per_sec}",
-                    )
-                    .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+                    ProgressStyle::with_template("{spinner} {msg} {pos} elements [{elapsed_precise}] {rate}")
+                        .map(|s| {
+                            s.with_key(
+                                "rate",
+                                |st: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                                    let _ = w.write_str(&crate::progress::format_rate(st.per_sec()));
+                                },
+                            )
+                        })
+                        .unwrap_or_else(|_| ProgressStyle::default_spinner()),
                 )
                 .with_message(format!("reading {}", osm.display()));
             spinner.enable_steady_tick(Duration::from_millis(200));
