@@ -4,6 +4,8 @@
 //! Prints median and p99 of plain repeated timings first (targets on one core: BEV ≤ 2 ms,
 //! binary PCD ≤ 5 ms), then runs the same cases under criterion.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 use criterion::Criterion;
 use l2rsi::lidar::{
     bev_from_points, parse_kitti, parse_pcd, parse_ply, write_kitti, write_pcd, write_ply, BevParams,

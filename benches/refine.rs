@@ -6,6 +6,8 @@
 //! `REFINE_PERCENTILES_ONLY=1 cargo bench --bench refine` skips criterion; pin the run to one
 //! core with `taskset -c 1` on the bench binary for steadier tails on a shared machine.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 use std::hint::black_box;
 use std::time::Instant;
 

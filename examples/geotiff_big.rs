@@ -2,6 +2,8 @@
 //! raster (blocky pattern), `geotiff_big read FILE` reads it back and prints a checksum.
 //! Run under `/usr/bin/time -v` to see the peak resident memory.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 use l2rsi::geo::UtmCrs;
 use l2rsi::raster::{geotiff, GeoTransform, SemanticRaster};
 use std::time::Instant;

@@ -110,6 +110,12 @@ paths:
           multipart/form-data:
             schema:
               $ref: '#/components/schemas/BevForm'
+            example:
+              cloud: (000001.bin)
+              labels: (000001.label)
+              query:
+                format: kitti
+                yaw: 0.7
             encoding:
               query:
                 contentType: application/json
@@ -642,6 +648,11 @@ paths:
           multipart/form-data:
             schema:
               $ref: '#/components/schemas/ImportForm'
+            example:
+              import:
+                name: munich
+                replace: false
+              raster: (a uint8 GeoTIFF in UTM)
             encoding:
               import:
                 contentType: application/json
@@ -914,6 +925,11 @@ paths:
           multipart/form-data:
             schema:
               $ref: '#/components/schemas/LocalizeForm'
+            example:
+              image: (a heading-up 8-bit class-index PNG)
+              query:
+                top_n: 5
+                yaw: 0.7
             encoding:
               query:
                 contentType: application/json
@@ -1756,6 +1772,20 @@ paths:
           multipart/form-data:
             schema:
               $ref: '#/components/schemas/QueryBatchForm'
+            example:
+              c1: (000001.bin)
+              l1: (000001.label)
+              queries:
+                queries:
+                - cloud_part: c1
+                  format: kitti
+                  labels_part: l1
+                  odom:
+                    x: 5.0
+                    y: 0.1
+                    yaw: 0.1
+                  seq: 1
+                  yaw: 0.72
             encoding:
               queries:
                 contentType: application/json

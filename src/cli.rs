@@ -430,6 +430,13 @@ fn cloud_command(config: &Config, command: CloudCommand) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The configured database, connected (one connection: a CLI command) and migrated.
+async fn open_store(config: &Config) -> anyhow::Result<crate::storage::DynStore> {
+    let store = crate::storage::connect(&config.database.url, 1).await?;
+    store.migrate().await?;
+    Ok(store)
+}
+
 pub fn load_config(cli: &Cli) -> anyhow::Result<Config> {
     let (path, explicit) = match &cli.config {
         Some(p) => (p.clone(), true),
@@ -476,8 +483,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
             crate::http::serve(listener, service).await?;
         }
         Command::Migrate => {
-            let store = crate::storage::connect(&config.database.url, 1).await?;
-            store.migrate().await?;
+            let store = open_store(&config).await?;
             println!("migrations applied ({})", store.backend());
         }
         Command::Openapi => print!("{}", crate::http::openapi::yaml()),
@@ -703,8 +709,7 @@ async fn map_command(config: Config, command: MapCommand) -> anyhow::Result<()> 
             );
         }
         MapCommand::List { json } => {
-            let store = crate::storage::connect(&config.database.url, 1).await?;
-            store.migrate().await?;
+            let store = open_store(&config).await?;
             let maps = store.list_maps().await?;
             if json {
                 let maps: Vec<crate::http::maps::MapInfo> = maps.iter().map(Into::into).collect();
@@ -729,8 +734,7 @@ async fn map_command(config: Config, command: MapCommand) -> anyhow::Result<()> 
             }
         }
         MapCommand::Delete { name } => {
-            let store = crate::storage::connect(&config.database.url, 1).await?;
-            store.migrate().await?;
+            let store = open_store(&config).await?;
             if !store.delete_map(&name).await? {
                 bail!("no map named {name:?}");
             }
@@ -742,8 +746,7 @@ async fn map_command(config: Config, command: MapCommand) -> anyhow::Result<()> 
 
 async fn key_command(config: &Config, command: KeyCommand) -> anyhow::Result<()> {
     use crate::app::keys;
-    let store = crate::storage::connect(&config.database.url, 1).await?;
-    store.migrate().await?;
+    let store = open_store(config).await?;
     match command {
         KeyCommand::Create { name, scopes, json } => {
             let scopes = crate::auth::parse_scopes(&scopes.join(",")).map_err(anyhow::Error::msg)?;

@@ -28,16 +28,20 @@ pub struct Metrics {
     /// Jobs refused because the compute queue was full (503 `overloaded`).
     pub compute_shed: IntCounter,
     pub panics: IntCounter,
+    /// Requests refused because the in-flight body budget was spent.
+    pub body_budget_shed: IntCounter,
+    /// Import jobs ended here: `succeeded`, `failed`.
+    pub import_jobs: IntCounterVec,
 }
 
 impl Metrics {
-    pub fn new(model_name: &str) -> Self {
+    /// The registry with every metric. Fails only on an invalid metric definition (a bug).
+    pub fn new(model_name: &str) -> Result<Self, prometheus::Error> {
         let registry = Registry::new();
         let http_requests = IntCounterVec::new(
             Opts::new("l2rsi_http_requests_total", "HTTP requests by method, route template and status"),
             &["method", "route", "status"],
-        )
-        .expect("valid metric");
+        )?;
         let http_duration = HistogramVec::new(
             HistogramOpts::new(
                 "l2rsi_http_request_duration_seconds",
@@ -45,8 +49,7 @@ impl Metrics {
             )
             .buckets(LATENCY_BUCKETS.to_vec()),
             &["method", "route"],
-        )
-        .expect("valid metric");
+        )?;
         let stage_duration = HistogramVec::new(
             HistogramOpts::new(
                 "l2rsi_query_stage_duration_seconds",
@@ -54,46 +57,44 @@ impl Metrics {
             )
             .buckets(LATENCY_BUCKETS.to_vec()),
             &["stage"],
-        )
-        .expect("valid metric");
+        )?;
         let auth_failures = IntCounterVec::new(
             Opts::new(
                 "l2rsi_auth_failures_total",
                 "Refused requests by reason: missing, unknown, revoked, scope",
             ),
             &["reason"],
-        )
-        .expect("valid metric");
+        )?;
         let rate_limited =
-            IntCounter::new("l2rsi_rate_limited_total", "Requests refused by the per-key rate limit (429)")
-                .expect("valid metric");
+            IntCounter::new("l2rsi_rate_limited_total", "Requests refused by the per-key rate limit (429)")?;
         let sessions_active = IntGaugeVec::new(
             Opts::new("l2rsi_sessions_active", "Sessions updated within the idle timeout, by map"),
             &["map"],
-        )
-        .expect("valid metric");
+        )?;
         let map_submaps =
-            IntGaugeVec::new(Opts::new("l2rsi_map_submaps", "Submaps of each stored map"), &["map"])
-                .expect("valid metric");
-        let maps_loaded =
-            IntGauge::new("l2rsi_maps_loaded", "Maps held in memory by this process").expect("valid metric");
+            IntGaugeVec::new(Opts::new("l2rsi_map_submaps", "Submaps of each stored map"), &["map"])?;
+        let maps_loaded = IntGauge::new("l2rsi_maps_loaded", "Maps held in memory by this process")?;
         let compute_queue_depth = IntGauge::new(
             "l2rsi_compute_queue_depth",
             "CPU-bound request jobs waiting for a compute worker (at most server.compute_queue)",
-        )
-        .expect("valid metric");
+        )?;
         let compute_shed = IntCounter::new(
             "l2rsi_compute_shed_total",
             "Requests refused with 503 overloaded because the compute queue was full",
-        )
-        .expect("valid metric");
-        let panics = IntCounter::new("l2rsi_panics_total", "Requests whose handler panicked (answered 500)")
-            .expect("valid metric");
+        )?;
+        let body_budget_shed = IntCounter::new(
+            "l2rsi_body_budget_shed_total",
+            "Requests refused with 503 overloaded because server.max_inflight_body_bytes was held",
+        )?;
+        let import_jobs = IntCounterVec::new(
+            Opts::new("l2rsi_import_jobs_total", "Map import jobs run by this process, by outcome"),
+            &["outcome"],
+        )?;
+        let panics = IntCounter::new("l2rsi_panics_total", "Requests whose handler panicked (answered 500)")?;
         let build_info = IntGaugeVec::new(
             Opts::new("l2rsi_build_info", "Always 1; the labels say what runs"),
             &["version", "model"],
-        )
-        .expect("valid metric");
+        )?;
         build_info.with_label_values(&[env!("CARGO_PKG_VERSION"), model_name]).set(1);
         for c in [
             Box::new(http_requests.clone()) as Box<dyn prometheus::core::Collector>,
@@ -106,12 +107,14 @@ impl Metrics {
             Box::new(maps_loaded.clone()),
             Box::new(compute_queue_depth.clone()),
             Box::new(compute_shed.clone()),
+            Box::new(body_budget_shed.clone()),
+            Box::new(import_jobs.clone()),
             Box::new(panics.clone()),
             Box::new(build_info),
         ] {
-            registry.register(c).expect("metric names are unique");
+            registry.register(c)?;
         }
-        Self {
+        Ok(Self {
             registry,
             http_requests,
             http_duration,
@@ -124,7 +127,9 @@ impl Metrics {
             compute_queue_depth,
             compute_shed,
             panics,
-        }
+            body_budget_shed,
+            import_jobs,
+        })
     }
 
     /// One query's stage times, as its answer carries them; `refined` for session queries.

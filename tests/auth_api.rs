@@ -1,6 +1,8 @@
 //! API keys, scopes, the per-key rate limit, `/metrics` and the dashboard's map routes, through
 //! the real server over SQLite and PostgreSQL.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 mod common;
 
 use base64::Engine;

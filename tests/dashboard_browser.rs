@@ -10,6 +10,8 @@
 //! few JSON requests, sent with `reqwest`: a WebDriver client crate (fantoccini) would add ~50
 //! crates to every CI build for them.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 mod common;
 
 use base64::Engine;

@@ -2,6 +2,8 @@
 //! next to it (clouds sampled from the map raster), the report checked against a direct
 //! computation; and refusals of bad input with a non-zero exit.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 mod common;
 
 use l2rsi::eval::report::Report;

@@ -2,6 +2,8 @@
 //! is a regression test here. Each case asserts the status, the JSON error code and that the
 //! server still answers `/livez`; the liveness test measures `/livez` while the server is abused.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 mod common;
 
 use base64::Engine;

@@ -1,6 +1,8 @@
 //! The HTTP API end to end: the real server binary on port 0 over a real SQLite file or a fresh
 //! PostgreSQL database, a generated city imported through the library's import path.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 mod common;
 
 use base64::Engine;

@@ -4,6 +4,8 @@
 //! refusals before a job exists, failed jobs that leave maps untouched, one job per name, and a
 //! job ended by a kill -9 of its server.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 mod common;
 
 use l2rsi::raster::synthetic::{city, CityParams};

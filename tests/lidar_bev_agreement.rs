@@ -2,6 +2,8 @@
 //! raster, expressed in base_link at a known position and heading, gives a BEV that matches
 //! `cut_submap` of that raster at that position, cell by cell.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 use l2rsi::geo::UtmCrs;
 use l2rsi::lidar::{bev_from_points, BevParams, BevStats, LabelLut, PointCloud};
 use l2rsi::raster::{GeoTransform, SemanticRaster};

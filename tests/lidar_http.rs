@@ -1,6 +1,8 @@
 //! Point-cloud submaps through HTTP: localisation from a labelled cloud, the BEV render endpoint,
 //! and refusals of broken uploads.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 mod common;
 
 use l2rsi::lidar::{write_kitti, write_pcd, PcdEncoding, PointCloud};

@@ -1,6 +1,8 @@
 //! Property tests for the point-cloud parsers: no input makes them panic, and generated clouds
 //! of many layouts round-trip through writers.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 use l2rsi::lidar::{
     parse_kitti, parse_pcd, parse_ply, write_kitti, write_pcd, write_ply, ParseOptions, PcdEncoding,
     PlyEncoding, PointCloud,

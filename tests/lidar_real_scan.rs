@@ -2,6 +2,8 @@
 //! The data lives outside the repository (`../shared/data/`); without it the test says so
 //! loudly and passes.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 use l2rsi::bev::SemanticImage;
 use l2rsi::lidar::{
     bev_from_points, encode_index_png, parse_kitti, render_color_png, BevParams, LabelLut, ParseOptions,

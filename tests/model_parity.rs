@@ -2,6 +2,8 @@
 //! descriptors PyTorch gave when it was exported (`models/NAME.parity.json`, written by
 //! `training/export.py`), and its `.sha256` file matches.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 mod common;
 
 use base64::Engine;

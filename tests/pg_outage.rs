@@ -7,6 +7,8 @@
 //! (`/usr/lib/postgresql/*/bin`): without them it skips loudly, unless `L2RSI_TEST_POSTGRES_URL`
 //! is set (as in CI), where it fails.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 mod common;
 
 use serde_json::{json, Value};
@@ -83,8 +85,12 @@ impl PrivatePostgres {
     fn ctl_start(&self) {
         let data = self.data.to_str().unwrap();
         let log = format!("{data}/../server.log");
+        // fsync=off is safe here (the machine does not crash, the OS keeps what was written);
+        // synchronous_commit must stay on: with it off, a commit answers before its WAL leaves
+        // PostgreSQL's buffers, and the immediate stop of the outage then loses the session
+        // the test just wrote (it did, once, in CI).
         let opts = format!(
-            "-p {} -k {} -c listen_addresses=127.0.0.1 -c fsync=off -c synchronous_commit=off",
+            "-p {} -k {} -c listen_addresses=127.0.0.1 -c fsync=off",
             self.port,
             self.data.parent().unwrap().display()
         );

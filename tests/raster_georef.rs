@@ -1,5 +1,7 @@
 //! Georeferencing of GeoTIFF and PNG + world-file semantic rasters, and refusal of bad files.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 use l2rsi::geo::{CrsError, UtmCrs};
 use l2rsi::raster::{geotiff, png as rpng, GeoTransform, RasterError, SemanticRaster};
 use std::fs::File;

@@ -2,6 +2,8 @@
 //! `none` and `pf`, idempotent retries, sequence conflicts, restarts, and two server processes
 //! sharing one PostgreSQL database.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 mod common;
 
 use base64::Engine;

@@ -3,6 +3,8 @@
 //! the shipped trained encoder, and every submap posted as a KITTI point cloud to sessions with
 //! the refiners `none`, `stpe` and `pf`. STPE must beat single queries by a wide margin.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 mod common;
 
 use serde_json::{json, Value};

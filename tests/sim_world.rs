@@ -1,6 +1,8 @@
 //! The simulated world and its satellite raster: hand-built worlds with known answers, tag
 //! parsing through hand-built OSM data, and the real Munich extract.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 use indicatif::ProgressBar;
 use l2rsi::geo::UtmCrs;
 use l2rsi::raster::Bounds;

@@ -1,5 +1,7 @@
 //! One storage suite, run against SQLite and PostgreSQL.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
 mod common;
 
 use l2rsi::index::DescriptorMatrix;

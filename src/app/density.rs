@@ -86,28 +86,7 @@ fn stpe_component_count(state: &SessionState, params: &RefineParams) -> usize {
 /// `P_t(x, y)` (eq. 9) at arbitrary points, from an STPE state after its last step.
 pub fn stpe_density(state: &SessionState, params: &RefineParams, points: &[[f64; 2]]) -> Vec<f64> {
     let FilterState::Stpe(st) = &state.filter else { return vec![0.0; points.len()] };
-    let n = st.window.len();
-    if n == 0 {
-        return vec![0.0; points.len()];
-    }
-    let used = subsample(n, params.lambda);
-    let pt = state.track.pos;
-    let mut out = vec![0.0; points.len()];
-    for &j in &used {
-        let q = &st.window[j];
-        let shift = [pt[0] - q.pos[0], pt[1] - q.pos[1]];
-        for c in &q.comps {
-            let mu = [c.mu[0] + shift[0], c.mu[1] + shift[1]];
-            let (ix, iy) = (1.0 / (2.0 * c.sigma[0] * c.sigma[0]), 1.0 / (2.0 * c.sigma[1] * c.sigma[1]));
-            for (o, p) in out.iter_mut().zip(points) {
-                let (dx, dy) = (p[0] - mu[0], p[1] - mu[1]);
-                *o += c.a * (-(dx * dx) * ix - dy * dy * iy).exp();
-            }
-        }
-    }
-    let k = used.len() as f64;
-    out.iter_mut().for_each(|v| *v /= k);
-    out
+    crate::refine::stpe::density(&st.window, params.lambda, points)
 }
 
 /// Columns and rows of a density grid over `bbox` with `cell_m` cells, computed in f64 and

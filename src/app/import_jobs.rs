@@ -365,7 +365,7 @@ async fn run_job(service: Arc<Service>, id: String, planned: PlannedImport) {
     // A task of its own, so that a panic in the import ends the job as failed, not silently.
     let outcome = tokio::spawn(execute(service.clone(), id.clone(), planned, progress.clone())).await;
     heartbeat.abort();
-    let (state, error) = match outcome {
+    let (state, error): (JobState, Option<(String, String)>) = match outcome {
         Ok(Ok(submaps)) => {
             tracing::info!(job = %id, submaps, "import job succeeded");
             (JobState::Succeeded, None)
@@ -382,6 +382,7 @@ async fn run_job(service: Arc<Service>, id: String, planned: PlannedImport) {
     };
     // The database may be briefly away; past these tries the stale-heartbeat verdict decides
     // (succeeded if the map was written).
+    service.metrics.import_jobs.with_label_values(&[state.as_str()]).inc();
     let error = error.as_ref().map(|(c, m)| (c.as_str(), m.as_str()));
     let mut last = snapshot(&progress);
     last.state = state;

@@ -171,3 +171,57 @@ pub fn check_model(record: &MapRecord, encoder: &Encoder) -> Result<(), AppError
     }
     Ok(())
 }
+
+impl crate::app::Service {
+    /// Every stored map.
+    pub async fn list_maps(&self) -> Result<Vec<MapRecord>, AppError> {
+        Ok(self.store.list_maps().await?)
+    }
+
+    /// Deletes a map with its submaps and tiles (404 `map_not_found`) and drops it from the
+    /// cache; its sessions end (their next query is a 404).
+    pub async fn delete_map(&self, name: &str) -> Result<(), AppError> {
+        if !self.store.delete_map(name).await? {
+            return Err(AppError::not_found("map_not_found", format!("no map named {name:?}")));
+        }
+        self.maps.forget(name);
+        Ok(())
+    }
+
+    /// Ready when the database answers within `server.readiness_timeout_ms` (probes have short
+    /// timeouts: 503 `storage_unavailable` in time, whatever the database does); the model and
+    /// maps were loaded at start-up.
+    pub async fn check_ready(&self) -> Result<(), AppError> {
+        let limit = std::time::Duration::from_millis(self.config.server.readiness_timeout_ms.max(1));
+        match tokio::time::timeout(limit, self.store.ping()).await {
+            Ok(r) => Ok(r?),
+            Err(_) => Err(AppError::storage_unavailable()),
+        }
+    }
+
+    /// Sets the gauges that come from the database (submaps per map, active sessions per map) and
+    /// the loaded-map count, at scrape time, so that every replica reports the same.
+    pub async fn refresh_gauges(&self) {
+        let m = &self.metrics;
+        match self.store.list_maps().await {
+            Ok(maps) => {
+                m.map_submaps.reset();
+                for map in maps {
+                    m.map_submaps.with_label_values(&[&map.name]).set(map.submap_count as i64);
+                }
+            }
+            Err(e) => tracing::warn!(error = %e, "metrics: cannot list maps"),
+        }
+        let idle_ms = (self.config.sessions.idle_timeout_s as i64).saturating_mul(1000);
+        match self.store.count_sessions_since(crate::storage::now_ms() - idle_ms).await {
+            Ok(counts) => {
+                m.sessions_active.reset();
+                for (map, n) in counts {
+                    m.sessions_active.with_label_values(&[&map]).set(n as i64);
+                }
+            }
+            Err(e) => tracing::warn!(error = %e, "metrics: cannot count sessions"),
+        }
+        m.maps_loaded.set(self.maps.loaded_count() as i64);
+    }
+}

@@ -53,7 +53,7 @@ impl Service {
         store.migrate().await?;
         let encoder = Arc::new(load_encoder(&config)?);
         let maps = MapRegistry::new(config.index.clone());
-        let metrics = crate::metrics::Metrics::new(&encoder.info().name);
+        let metrics = crate::metrics::Metrics::new(&encoder.info().name)?;
         let rate_limiter = keys::rate_limiter(&config.auth);
         let compute = compute::ComputePool::new(
             config.server.compute_workers,

@@ -58,12 +58,7 @@ impl From<&crate::encoder::ModelInfo> for ModelSummary {
 #[utoipa::path(get, operation_id = "getReadiness", path = "/readyz", tag = "health",
     responses((status = 200, body = Readiness), (status = 503, body = ErrorBody)))]
 pub async fn readyz(State(s): State<AppState>) -> Result<Json<Readiness>, ApiError> {
-    // Probes have short timeouts: answer 503 within readiness_timeout_ms whatever the database does.
-    let limit = std::time::Duration::from_millis(s.config.server.readiness_timeout_ms.max(1));
-    match tokio::time::timeout(limit, s.store.ping()).await {
-        Ok(r) => r.map_err(crate::app::AppError::from)?,
-        Err(_) => return Err(crate::app::AppError::storage_unavailable().into()),
-    }
+    s.check_ready().await?;
     Ok(Json(Readiness {
         status: "ready",
         database: s.store.backend().to_string(),
@@ -161,7 +156,7 @@ pub struct MapList {
 
 #[utoipa::path(get, operation_id = "listMaps", path = "/v1/maps", tag = "maps", responses((status = 200, body = MapList)))]
 pub async fn list_maps(State(s): State<AppState>) -> Result<Json<MapList>, ApiError> {
-    let maps = s.store.list_maps().await.map_err(crate::app::AppError::from)?;
+    let maps = s.list_maps().await?;
     Ok(Json(MapList { maps: maps.iter().map(MapInfo::from).collect() }))
 }
 
@@ -213,10 +208,7 @@ pub async fn delete_map(
     State(s): State<AppState>,
     ApiPath(map): ApiPath<String>,
 ) -> Result<StatusCode, ApiError> {
-    if !s.store.delete_map(&map).await.map_err(crate::app::AppError::from)? {
-        return Err(ApiError::new(ErrorKind::NotFound, "map_not_found", format!("no map named {map:?}")));
-    }
-    s.maps.forget(&map);
+    s.delete_map(&map).await?;
     Ok(StatusCode::NO_CONTENT)
 }
 

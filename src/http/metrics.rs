@@ -31,26 +31,6 @@ pub async fn record(State(s): State<AppState>, req: Request, next: Next) -> Resp
 #[utoipa::path(get, operation_id = "getMetrics", path = "/metrics", tag = "metrics",
     responses((status = 200, content_type = "text/plain", body = String)))]
 pub async fn metrics(State(s): State<AppState>) -> Response {
-    let m = &s.metrics;
-    match s.store.list_maps().await {
-        Ok(maps) => {
-            m.map_submaps.reset();
-            for map in maps {
-                m.map_submaps.with_label_values(&[&map.name]).set(map.submap_count as i64);
-            }
-        }
-        Err(e) => tracing::warn!(error = %e, "metrics: cannot list maps"),
-    }
-    let idle_ms = (s.config.sessions.idle_timeout_s as i64).saturating_mul(1000);
-    match s.store.count_sessions_since(crate::storage::now_ms() - idle_ms).await {
-        Ok(counts) => {
-            m.sessions_active.reset();
-            for (map, n) in counts {
-                m.sessions_active.with_label_values(&[&map]).set(n as i64);
-            }
-        }
-        Err(e) => tracing::warn!(error = %e, "metrics: cannot count sessions"),
-    }
-    m.maps_loaded.set(s.maps.loaded_count() as i64);
-    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], m.render()).into_response()
+    s.refresh_gauges().await;
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], s.metrics.render()).into_response()
 }

@@ -180,7 +180,7 @@ async fn body_budget(
     match s.body_budget.clone().try_acquire_many_owned(units) {
         Ok(_held) => next.run(req).await,
         Err(_) => {
-            s.metrics.compute_shed.inc();
+            s.metrics.body_budget_shed.inc();
             ApiError(crate::app::AppError::overloaded()).into_response()
         }
     }

@@ -79,6 +79,26 @@ const JSON_PARTS: &[(&str, &str)] = &[
     ("ImportForm", "import"),
 ];
 
+/// An example of each multipart body: its JSON part as JSON, its files described.
+fn form_example(schema: &str) -> Option<Value> {
+    Some(match schema {
+        "LocalizeForm" => {
+            json!({"query": {"yaw": 0.7, "top_n": 5}, "image": "(a heading-up 8-bit class-index PNG)"})
+        }
+        "BevForm" => {
+            json!({"query": {"yaw": 0.7, "format": "kitti"}, "cloud": "(000001.bin)", "labels": "(000001.label)"})
+        }
+        "QueryBatchForm" => json!({
+            "queries": {"queries": [{"seq": 1, "yaw": 0.72, "odom": {"x": 5.0, "y": 0.1, "yaw": 0.1},
+                                     "cloud_part": "c1", "labels_part": "l1", "format": "kitti"}]},
+            "c1": "(000001.bin)", "l1": "(000001.label)"}),
+        "ImportForm" => {
+            json!({"import": {"name": "munich", "replace": false}, "raster": "(a uint8 GeoTIFF in UTM)"})
+        }
+        _ => return None,
+    })
+}
+
 fn error_response(description: &str, retry_after: bool) -> Value {
     let mut r = json!({
         "description": description,
@@ -154,6 +174,9 @@ fn apply_conventions(doc: &mut Value) {
             if let Some(form) = op.pointer_mut("/requestBody/content/multipart~1form-data") {
                 let reference = form["schema"]["$ref"].as_str().unwrap_or_default();
                 let schema = reference.rsplit('/').next().unwrap_or_default().to_string();
+                if let Some(example) = form_example(&schema) {
+                    form["example"] = example;
+                }
                 if let Some((_, part)) = JSON_PARTS.iter().find(|(n, _)| *n == schema) {
                     // (`headers` is required by utoipa's model when it reads the document back.)
                     form["encoding"] = json!({ *part: {"contentType": "application/json", "headers": {}} });
@@ -255,6 +278,24 @@ pub struct QueryBatchForm {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_request_body_has_an_example() {
+        let doc = serde_json::to_value(document()).unwrap();
+        let mut bodies = 0;
+        for (path, item) in doc["paths"].as_object().unwrap() {
+            for (method, op) in item.as_object().unwrap() {
+                let Some(content) = op.pointer("/requestBody/content").and_then(Value::as_object) else {
+                    continue;
+                };
+                for (media, c) in content {
+                    bodies += 1;
+                    assert!(c.get("example").is_some(), "{method} {path} {media} has no example");
+                }
+            }
+        }
+        assert!(bodies >= 8, "{bodies}");
+    }
 
     #[test]
     fn conventions_survive_the_round_trip() {

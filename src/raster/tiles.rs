@@ -91,7 +91,8 @@ pub fn build_tiles(raster: &SemanticRaster) -> Vec<(u8, u32, u32, Vec<u8>)> {
     let pyramid = TilePyramid::new(raster.width, raster.height);
     let mut levels = vec![Level { width: raster.width, height: raster.height, data: raster.data.clone() }];
     for _ in 0..pyramid.max_zoom {
-        let next = halve(levels.last().expect("at least the native level"));
+        let Some(finer) = levels.last() else { break };
+        let next = halve(finer);
         levels.push(next);
     }
     let mut out = Vec::with_capacity(pyramid.tile_count());

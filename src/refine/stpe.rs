@@ -1,5 +1,23 @@
 //! Spatial-temporal particle estimation (paper § Spatial-Temporal Particle Estimation, SPEC §5).
 //!
+//! Paper: Z. Shi, X. Zhang, W. Xu, Y. Xia, Y. Zang, S. Shen, C. Wang, "L2RSI: Cross-view
+//! LiDAR-based Place Recognition for Large-scale Urban Scenes via Remote Sensing Imagery",
+//! NeurIPS 2025 (`docs/contracts.md` §5 states what this module does exactly).
+//!
+//! With `U` the used queries of the window (⌈λ·n⌉ of its n, [`subsample`]), component `m` of
+//! query `j` having weight `A_m = N_m / K`, mean `μ` and deviations `σx, σy` (eqs. 4–7), and
+//! `Δ_j = p̂_t − p̂_j` (eq. 8):
+//!
+//! ```text
+//! P_t(x, y) = 1/|U| · Σ_{j∈U} Σ_m A_m · exp(−(x − μx − Δx)² / (2σx²) − (y − μy − Δy)² / (2σy²))   (eq. 9)
+//!
+//! score(u, v) = 1/(2r)² · ∫_{u−r}^{u+r} ∫_{v−r}^{v+r} P_t(x, y) dy dx                               (eq. 10)
+//!             = 1/(|U|·(2r)²) · Σ_j Σ_m A_m · G(μx + Δx, σx; u ± r) · G(μy + Δy, σy; v ± r),
+//! G(μ, σ; a, b) = σ·√(π/2) · (erf((b − μ)/(σ√2)) − erf((a − μ)/(σ√2)))
+//! ```
+//!
+//! [`reference_score`] is that formula verbatim; [`density`] is `P_t`, what the dashboard shows.
+//!
 //! Each query's top-K candidate centres become a Gaussian mixture once, on arrival (eqs. 4–7),
 //! and are stored with the query's track position. At query `t` the mixtures of a subsample of
 //! the window are shifted by `Δ_j = p̂_t − p̂_j` (eq. 8, the motion model of eq. 3 applied from
@@ -79,6 +97,46 @@ pub fn subsample(n: usize, lambda: f64) -> Vec<usize> {
     let mut idx: Vec<usize> = (0..m).map(|k| n - 1 - k * n / m).collect();
     idx.reverse();
     idx
+}
+
+/// `P_t(x, y)` (eq. 9) at `points`, after the window's last step: the density the dashboard
+/// draws. Every used component, no truncation.
+pub fn density(window: &VecDeque<WindowQuery>, lambda: f64, points: &[[f64; 2]]) -> Vec<f64> {
+    let used = subsample(window.len(), lambda);
+    let mut out = vec![0.0; points.len()];
+    if used.is_empty() {
+        return out;
+    }
+    for c in shifted(window, &used) {
+        let (ix, iy) = (1.0 / (2.0 * c.sigma[0] * c.sigma[0]), 1.0 / (2.0 * c.sigma[1] * c.sigma[1]));
+        for (o, p) in out.iter_mut().zip(points) {
+            let (dx, dy) = (p[0] - c.mu[0], p[1] - c.mu[1]);
+            *o += c.a * (-(dx * dx) * ix - dy * dy * iy).exp();
+        }
+    }
+    let k = used.len() as f64;
+    out.iter_mut().for_each(|v| *v /= k);
+    out
+}
+
+/// The STPE score (eq. 10) of a submap centred at `centre`, by eqs. 8–10 verbatim: every used
+/// component of the window, shifted by `Δ_j`, integrated over the `2r × 2r` square in closed
+/// form, no truncation and no spatial index. The reference the fast scorer of [`super::step`]
+/// is tested against (it agrees within 1e-6 of the top score).
+pub fn reference_score(window: &VecDeque<WindowQuery>, lambda: f64, r_m: f64, centre: [f64; 2]) -> f64 {
+    let used = subsample(window.len(), lambda);
+    if used.is_empty() {
+        return 0.0;
+    }
+    let [u, v] = centre;
+    let sum: f64 = shifted(window, &used)
+        .iter()
+        .map(|c| {
+            c.a * super::mixture::gauss_integral(c.mu[0], c.sigma[0], u - r_m, u + r_m)
+                * super::mixture::gauss_integral(c.mu[1], c.sigma[1], v - r_m, v + r_m)
+        })
+        .sum();
+    sum / (used.len() as f64 * (2.0 * r_m) * (2.0 * r_m))
 }
 
 /// The used queries' components with means shifted to time `t` (eq. 8).

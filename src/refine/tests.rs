@@ -126,23 +126,10 @@ fn database_scope_matches_brute_force() {
             let d = od.ranking.iter().find(|x| x.submap == r.submap).unwrap();
             assert_eq!((d.score, d.similarity), (r.score, r.similarity));
         }
-        // Brute force: every used component against every map submap, no truncation.
+        // Brute force: eqs. 8–10 verbatim for every map submap, no truncation.
         let FilterState::Stpe(st) = &sd.filter else { panic!() };
-        let used = stpe::subsample(st.window.len(), pd.lambda);
-        let comps = stpe::shifted(&st.window, &used);
-        let norm = 1.0 / (used.len() as f64 * 3600.0);
         let brute: Vec<f64> = (0..map.len() as u32)
-            .map(|id| {
-                let [u, v] = map.centre(id).unwrap();
-                comps
-                    .iter()
-                    .map(|c| {
-                        c.a * mixture::gauss_integral(c.mu[0], c.sigma[0], u - 30.0, u + 30.0)
-                            * mixture::gauss_integral(c.mu[1], c.sigma[1], v - 30.0, v + 30.0)
-                    })
-                    .sum::<f64>()
-                    * norm
-            })
+            .map(|id| stpe::reference_score(&st.window, pd.lambda, pd.r_m, map.centre(id).unwrap()))
             .collect();
         let max = brute.iter().cloned().fold(0.0, f64::max);
         assert!((od.ranking[0].score - max).abs() < 1e-6 * max);
