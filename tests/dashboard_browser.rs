@@ -1,7 +1,8 @@
 //! The dashboard end to end in a real browser: headless Chromium (Debian's `chromium`, driven by
 //! `chromedriver` over WebDriver) opens the map page of the OpenStreetMap world of central
 //! Munich, then the sessions page while `l2rsi replay` drives a ray-cast LiDAR drive through the
-//! HTTP API, and must see the estimate move onto the truth, live, without reloading.
+//! HTTP API, and must see the estimate move onto the truth, live, without reloading; last, the
+//! home page must list a map import started over HTTP and, once it is done, its map.
 //! Screenshots go to `target/browser-artifacts/` (CI keeps them).
 //!
 //! Skipped (loudly) without chromium/chromedriver unless `L2RSI_TEST_BROWSER=require` (CI).
@@ -277,6 +278,44 @@ async fn dashboard_shows_a_replayed_drive_converge_onto_the_truth() {
     );
     // The replay's own figure: the estimate holds the truth after the first 100 m.
     assert!(summary.within_30m_after_100m.unwrap() >= 0.6, "{summary:?}");
+
+    // The home page lists imports: one started over HTTP shows up in its table, and its map in
+    // the map list once the job has succeeded (the page polls; no reload).
+    let city = l2rsi::raster::synthetic::city(&l2rsi::raster::synthetic::CityParams {
+        width_m: 300.0,
+        height_m: 300.0,
+        seed: 4,
+        ..Default::default()
+    });
+    let tif = d.join("city.tif");
+    l2rsi::raster::geotiff::write(&city, &tif).unwrap();
+    browser.goto(&server.url("/#/")).await.unwrap();
+    wait_for(
+        &browser,
+        "return document.querySelectorAll('.home .maps tbody tr').length",
+        Duration::from_secs(20),
+    )
+    .await;
+    let form = reqwest::multipart::Form::new()
+        .part(
+            "import",
+            reqwest::multipart::Part::text(r#"{"name": "imported"}"#).mime_str("application/json").unwrap(),
+        )
+        .part("raster", reqwest::multipart::Part::bytes(std::fs::read(&tif).unwrap()).file_name("city.tif"));
+    let r = server.client().post(server.url("/v1/maps")).multipart(form).send().await.unwrap();
+    assert_eq!(r.status(), 202);
+    let listed = wait_for(
+        &browser,
+        "const job = [...document.querySelectorAll('.home .jobs tbody tr')].find(r => r.textContent.includes('imported')); \
+         const map = [...document.querySelectorAll('.home .maps tbody td.name')].some(td => td.textContent === 'imported'); \
+         return job && job.textContent.includes('succeeded') && map && !document.querySelector('.home .imports').hidden \
+           ? job.textContent : null;",
+        Duration::from_secs(60),
+    )
+    .await;
+    eprintln!("imports table: {listed}");
+    assert!(listed.as_str().unwrap().contains("city.tif"), "{listed}");
+    screenshot(&browser, "dashboard-imports.png").await;
     eprintln!("browser part: {:.1} s", browser_started.elapsed().as_secs_f64());
     browser.close().await.unwrap();
 }

@@ -463,17 +463,18 @@
 
   function homeView() {
     const view = newView('tpl-home');
-    let active = new Set();
-    // Imports (GET /v1/jobs): polled every 2 s; the map list reloads when one of them ends.
+    let succeeded = null; // ids of the succeeded jobs at the last poll (null before the first)
+    // Imports (GET /v1/jobs): polled every 2 s; the map list reloads when an import succeeds
+    // (also one that started and ended between two polls).
     poller(view, async () => {
       try {
         const { jobs } = await getJson('/v1/jobs?limit=20', view.signal);
         if (!view.alive) return;
         $('.home .imports').hidden = jobs.length === 0;
         $('.home .jobs tbody').replaceChildren(...jobs.map(jobRow));
-        const now = new Set(jobs.filter((j) => j.state === 'queued' || j.state === 'running').map((j) => j.id));
-        if ([...active].some((id) => !now.has(id))) showMaps(true); // a job ended: its map is new
-        active = now;
+        const now = new Set(jobs.filter((j) => j.state === 'succeeded').map((j) => j.id));
+        if (succeeded && [...now].some((id) => !succeeded.has(id))) showMaps(true); // a new map
+        succeeded = now;
         clearError('jobs');
       } catch (e) {
         if (e.name !== 'AbortError') report(e, 'jobs');
