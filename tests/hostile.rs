@@ -575,7 +575,11 @@ async fn upload_memory_is_bounded() {
             .json(&json!({"image_png_base64": "x".repeat(1 << 20), "yaw": 0.0}))
             .send()
     };
-    let r = answer(upload().await.unwrap()).await;
+    let refused = upload().await.unwrap();
+    // Refused before its body was read: the server closes that connection (the client must not
+    // send its next request on it), and the next request gets a fresh one.
+    assert_eq!(refused.headers().get("connection").and_then(|v| v.to_str().ok()), Some("close"));
+    let r = answer(refused).await;
     assert_error(&r, 503, "overloaded");
     assert_eq!(client.get(server.url("/v1/maps/city")).send().await.unwrap().status(), 200);
     drop(stalled);

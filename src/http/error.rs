@@ -76,8 +76,18 @@ impl IntoResponse for ApiError {
         if status == StatusCode::SERVICE_UNAVAILABLE {
             response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from_static(RETRY_AFTER_S));
         }
+        if status == StatusCode::PAYLOAD_TOO_LARGE {
+            close_connection(&mut response);
+        }
         response
     }
+}
+
+/// Marks an answer given before its request's body was read to the end: the connection is
+/// closed after it, so that no client sends its next request on a connection whose unread body
+/// the server throws away (a pooled client would otherwise see a reset on its next request).
+pub fn close_connection(response: &mut Response) {
+    response.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
 }
 
 /// A handler that panicked: a JSON 500, logged (inside the request's span, so with its id).

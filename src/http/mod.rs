@@ -181,7 +181,10 @@ async fn body_budget(
         Ok(_held) => next.run(req).await,
         Err(_) => {
             s.metrics.body_budget_shed.inc();
-            ApiError(crate::app::AppError::overloaded()).into_response()
+            // Refused before its body is read: the connection cannot carry another request.
+            let mut response = ApiError(crate::app::AppError::overloaded()).into_response();
+            error::close_connection(&mut response);
+            response
         }
     }
 }
