@@ -7,9 +7,9 @@ use clap::Parser;
 #[derive(Parser)]
 struct Args {
     #[command(subcommand)]
-    cmd: l2rsi::sim::cli::SimCommand,
+    cmd: l2rsi::cli::sim::SimCommand,
 }
 
 fn main() -> anyhow::Result<()> {
-    l2rsi::sim::cli::run(Args::parse().cmd)
+    l2rsi::cli::sim::run(Args::parse().cmd)
 }

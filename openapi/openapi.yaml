@@ -2971,17 +2971,22 @@ components:
         height:
           type: integer
           format: int64
+          description: Raster height in pixels.
           minimum: 0
         pixel_m:
           type: number
           format: double
+          description: Ground size of one pixel in metres.
         source:
           type: string
+          description: File name of the raster (no folder).
         source_sha256:
           type: string
+          description: SHA-256 of the raster file, lowercase hex.
         width:
           type: integer
           format: int64
+          description: Raster width in pixels.
           minimum: 0
     Readiness:
       type: object
@@ -3331,15 +3336,19 @@ components:
         bev_ms:
           type: number
           format: double
+          description: Point cloud or PNG to a north-up BEV.
         embed_ms:
           type: number
           format: double
+          description: BEV to descriptor (the encoder).
         refine_ms:
           type: number
           format: double
+          description: Spatio-temporal refinement (0 for a single query).
         search_ms:
           type: number
           format: double
+          description: Descriptor search over the map.
     StpeScope:
       type: string
       description: Which submaps STPE scores.

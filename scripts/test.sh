@@ -7,7 +7,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 cargo fmt --all -- --check
-cargo clippy --all-targets --locked -- -D warnings
-cargo test --locked --lib --bins --tests
+cargo clippy --workspace --all-targets --locked -- -D warnings
+# The build without the simulator (what a service image ships) must compile too.
+cargo check --locked --no-default-features
+cargo test --workspace --locked --lib --bins --tests
 scripts/schemathesis.sh
 scripts/clients.sh

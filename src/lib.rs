@@ -1,29 +1,23 @@
 //! l2rsi: LiDAR place recognition against remote-sensing semantic maps (L2RSI, NeurIPS 2025).
 //!
-//! Layout: pure core libraries (`semantics`, `bev`, `geo`, `raster`, `submap`, `lidar`, `encoder`,
-//! `index`, `refine`, `eval`, `sim`) hold no HTTP or SQL; `storage` is the one persistence
-//! interface (SQLite and PostgreSQL); `app` orchestrates import and localisation on top of
-//! both; `http` is the thin axum layer; `config` and `cli` wire it together.
+//! This package is the `l2rsi` binary: its command line ([`cli`]), the load and storage
+//! benchmarks ([`bench`]) and the drive replayer ([`replay`]). The libraries are the workspace's
+//! crates, re-exported here under their module names so that the integration tests and the
+//! benchmarks read `l2rsi::bev`, `l2rsi::app`, … whichever crate holds them:
+//! `l2rsi-core` (pure: [`semantics`], [`geo`], [`raster`], [`bev`], [`submap`], [`lidar`],
+//! [`encoder`], [`index`], [`map`], [`refine`], [`drive`]), `l2rsi-sim` ([`sim`]), `l2rsi-eval`
+//! ([`eval`], [`dataset`]) and `l2rsi-server` ([`config`], [`auth`], [`metrics`], [`storage`],
+//! [`app`], [`http`]).
 
-pub mod app;
-pub mod auth;
 pub mod bench;
-pub mod bev;
 pub mod cli;
-pub mod config;
-pub mod dataset;
-pub mod encoder;
-pub mod eval;
-pub mod geo;
-pub mod http;
-pub mod index;
-pub mod lidar;
-pub mod metrics;
-pub mod progress;
-pub mod raster;
-pub mod refine;
 pub mod replay;
-pub mod semantics;
-pub mod sim;
-pub mod storage;
-pub mod submap;
+
+pub use l2rsi_core::{
+    bev, drive, encoder, geo, index, lidar, map, progress, raster, refine, semantics, submap, timings,
+};
+pub use l2rsi_eval as eval;
+pub use l2rsi_eval::dataset;
+pub use l2rsi_server::{app, auth, config, http, metrics, storage};
+#[cfg(feature = "sim")]
+pub use l2rsi_sim as sim;

@@ -2,7 +2,7 @@
 //! vehicle would — one session, each submap posted as a KITTI point cloud with its heading,
 //! odometry and (for the dashboard and field-test figures) its ground truth — at a set pace.
 
-use crate::sim::drive::manifest::DriveManifest;
+use crate::drive::DriveManifest;
 use anyhow::{bail, Context};
 use serde_json::{json, Value};
 use std::path::PathBuf;

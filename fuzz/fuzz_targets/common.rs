@@ -1,5 +1,5 @@
 // Shared checks: a parsed cloud is consistent and its BEV is a valid class image.
-use l2rsi::lidar::{bev_from_points, BevParams, LabelLut, LidarError, ParsedCloud};
+use l2rsi_core::lidar::{bev_from_points, BevParams, LabelLut, LidarError, ParsedCloud};
 
 pub fn check(res: Result<ParsedCloud, LidarError>) {
     match res {

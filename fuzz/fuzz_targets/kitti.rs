@@ -7,5 +7,5 @@ fuzz_target!(|data: &[u8]| {
     let Some((&k, rest)) = data.split_first() else { return };
     let split = (k as usize * 16).min(rest.len());
     let (bin, label) = rest.split_at(split);
-    common::check(l2rsi::lidar::parse_kitti(bin, label, &Default::default()));
+    common::check(l2rsi_core::lidar::parse_kitti(bin, label, &Default::default()));
 });

@@ -1,5 +1,5 @@
 #![no_main]
-use l2rsi::lidar::lzf;
+use l2rsi_core::lidar::lzf;
 use libfuzzer_sys::fuzz_target;
 
 // Decompression of arbitrary streams never panics; compression round-trips.

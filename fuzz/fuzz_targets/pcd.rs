@@ -3,5 +3,5 @@ use libfuzzer_sys::fuzz_target;
 mod common;
 
 fuzz_target!(|data: &[u8]| {
-    common::check(l2rsi::lidar::parse_pcd(data, &Default::default()));
+    common::check(l2rsi_core::lidar::parse_pcd(data, &Default::default()));
 });

@@ -49,6 +49,10 @@ impl TestDb {
     /// `L2RSI_TEST_POSTGRES_URL` is unset.
     pub async fn postgres(test: &str) -> Option<Self> {
         let Ok(admin) = std::env::var("L2RSI_TEST_POSTGRES_URL") else {
+            assert!(
+                std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
+                "L2RSI_TEST_DATA=require but the shared data is missing"
+            );
             eprintln!("SKIPPED (PostgreSQL): {test} — set L2RSI_TEST_POSTGRES_URL to run it (.ci/run does)");
             return None;
         };
@@ -243,6 +247,11 @@ pub fn run_ok(mut c: Command) {
 pub fn munich_osm() -> Option<PathBuf> {
     let osm = root().join("../shared/data/osm/munchen-2020.osm.pbf");
     if !osm.exists() {
+        assert!(
+            std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
+            "L2RSI_TEST_DATA=require but {} is missing",
+            osm.display()
+        );
         eprintln!(
             "SKIPPED: {} is missing (the shared data folder sits beside the repository)",
             osm.display()
@@ -252,29 +261,40 @@ pub fn munich_osm() -> Option<PathBuf> {
     Some(osm)
 }
 
-/// Writes `config` to `dir/config.toml`, builds the Munich world (`dir/world`), ray-casts a
-/// drive of `length_m` through its drive-time version (`dir/drive`: temporal gap, label noise,
-/// ±10° magnetometer, odometry drift) and imports the satellite raster as map `munich`.
-/// Returns the config file.
-pub fn munich_world_drive_and_map(
-    osm: &Path,
-    config: &Config,
-    dir: &Path,
-    length_m: u32,
-    seed: u64,
-) -> PathBuf {
+/// The Munich world (`sim world`) and a 600 m ray-cast drive through its drive-time version
+/// (`sim drive`, seed 11: temporal gap, label noise, ±10° magnetometer, odometry drift), built
+/// once per test process under cargo's target tmp folder and shared by every test that needs
+/// them: both commands are deterministic, and building the world is the slow part.
+pub fn munich_fixture(osm: &Path) -> &'static Path {
+    static FIXTURE: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let dir =
+            PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("munich-fixture-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let config_file = dir.join("config.toml");
+        let config = test_config(&dir, &format!("sqlite://{}", dir.join("unused.db").display()));
+        std::fs::write(&config_file, toml::to_string(&config).unwrap()).unwrap();
+        let mut c = l2rsi_cmd(&config_file);
+        c.args(["sim", "world", "--osm"]).arg(osm).arg("--out-dir").arg(dir.join("world"));
+        run_ok(c);
+        let mut c = l2rsi_cmd(&config_file);
+        c.args(["sim", "drive", "--world"]).arg(dir.join("world/world_drive.json"));
+        c.arg("--out-dir").arg(dir.join("drive"));
+        c.args(["--length-m", "600", "--seed", "11"]);
+        run_ok(c);
+        dir
+    })
+}
+
+/// Writes `config` to `dir/config.toml` and imports the satellite raster of the shared Munich
+/// world ([`munich_fixture`]) as map `munich`. Returns the config file and the drive folder.
+pub fn munich_map(osm: &Path, config: &Config, dir: &Path) -> (PathBuf, PathBuf) {
+    let fixture = munich_fixture(osm);
     let config_file = dir.join("config.toml");
     std::fs::write(&config_file, toml::to_string(config).unwrap()).unwrap();
     let mut c = l2rsi_cmd(&config_file);
-    c.args(["sim", "world", "--osm"]).arg(osm).arg("--out-dir").arg(dir.join("world"));
+    c.args(["map", "import"]).arg(fixture.join("world/satellite.tif")).args(["--name", "munich"]);
     run_ok(c);
-    let mut c = l2rsi_cmd(&config_file);
-    c.args(["sim", "drive", "--world"]).arg(dir.join("world/world_drive.json"));
-    c.arg("--out-dir").arg(dir.join("drive"));
-    c.args(["--length-m", &length_m.to_string(), "--seed", &seed.to_string()]);
-    run_ok(c);
-    let mut c = l2rsi_cmd(&config_file);
-    c.args(["map", "import"]).arg(dir.join("world/satellite.tif")).args(["--name", "munich"]);
-    run_ok(c);
-    config_file
+    (config_file, fixture.join("drive"))
 }

@@ -1,0 +1,276 @@
+//! Descriptor search over one map: HNSW (`hnsw_rs`) for speed, exact search as ground truth.
+//!
+//! Descriptors are L2-normalised, so similarity = dot product and the HNSW distance is
+//! `1 − dot`, clamped at 0 (the crate's own `DistDot` asserts `1 − dot ≥ 0` and panics on a
+//! query that is in the index, where rounding makes it slightly negative).
+
+use hnsw_rs::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// `hnsw` (approximate, fast) or `exact` (brute force).
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize, PartialEq, Eq)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "lowercase")]
+pub enum SearchKind {
+    /// The HNSW graph: approximate, fast.
+    Hnsw,
+    /// Brute force over every descriptor.
+    Exact,
+}
+
+/// Row-major matrix of `n × dim` normalised descriptors; row `i` is submap `i` of the map.
+#[derive(Debug, Clone, Default)]
+pub struct DescriptorMatrix {
+    pub dim: usize,
+    pub data: Vec<f32>,
+}
+
+impl DescriptorMatrix {
+    pub fn new(dim: usize, data: Vec<f32>) -> Self {
+        debug_assert!(dim > 0 && data.len() % dim == 0);
+        Self { dim, data }
+    }
+
+    pub fn len(&self) -> usize {
+        self.data.len().checked_div(self.dim).unwrap_or(0)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn row(&self, i: usize) -> &[f32] {
+        &self.data[i * self.dim..(i + 1) * self.dim]
+    }
+}
+
+/// One search result: the submap's row in the map and its similarity to the query.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hit {
+    pub submap: u32,
+    pub similarity: f32,
+}
+
+/// Dot product written so that it auto-vectorises (eight independent accumulators) without
+/// `target-cpu=native`.
+#[inline]
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0f32; 8];
+    let chunks = n / 8;
+    for c in 0..chunks {
+        let (x, y) = (&a[c * 8..c * 8 + 8], &b[c * 8..c * 8 + 8]);
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut s: f32 = acc.iter().sum();
+    for i in chunks * 8..n {
+        s += a[i] * b[i];
+    }
+    s
+}
+
+/// `1 − a·b`, never negative.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct ClampedDotDistance;
+
+impl Distance<f32> for ClampedDotDistance {
+    fn eval(&self, va: &[f32], vb: &[f32]) -> f32 {
+        (1.0 - dot(va, vb)).max(0.0)
+    }
+}
+
+/// Exact top-k by dot product over every row.
+pub fn exact_search(m: &DescriptorMatrix, query: &[f32], k: usize) -> Vec<Hit> {
+    let k = k.min(m.len());
+    if k == 0 {
+        return Vec::new();
+    }
+    let mut sims: Vec<Hit> =
+        (0..m.len()).map(|i| Hit { submap: i as u32, similarity: dot(m.row(i), query) }).collect();
+    let cmp = |a: &Hit, b: &Hit| b.similarity.total_cmp(&a.similarity).then(a.submap.cmp(&b.submap));
+    if k < sims.len() {
+        sims.select_nth_unstable_by(k - 1, cmp);
+        sims.truncate(k);
+    }
+    sims.sort_by(cmp);
+    sims
+}
+
+/// HNSW construction settings.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HnswParams {
+    /// Links per node (`M`).
+    pub m: usize,
+    pub ef_construction: usize,
+}
+
+impl Default for HnswParams {
+    fn default() -> Self {
+        Self { m: 16, ef_construction: 200 }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum IndexError {
+    #[error("index files in {dir}: {reason}")]
+    Files { dir: PathBuf, reason: String },
+    #[error("index holds {index} points but the map has {map} submaps")]
+    SizeMismatch { index: usize, map: usize },
+}
+
+/// An HNSW graph over a map's descriptors.
+pub struct HnswIndex {
+    hnsw: Hnsw<'static, f32, ClampedDotDistance>,
+    len: usize,
+}
+
+impl std::fmt::Debug for HnswIndex {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("HnswIndex").field("len", &self.len).finish()
+    }
+}
+
+const BASENAME: &str = "index";
+
+impl HnswIndex {
+    /// Builds the graph (parallel insertion on all cores; not bit-for-bit deterministic).
+    pub fn build(m: &DescriptorMatrix, params: HnswParams) -> Self {
+        let n = m.len();
+        // hnsw_rs reloads only graphs built with its full 16 layers (NB_LAYER_MAX).
+        let hnsw = Hnsw::new(params.m, n.max(1), 16, params.ef_construction, ClampedDotDistance);
+        let rows: Vec<(&[f32], usize)> = (0..n).map(|i| (m.row(i), i)).collect();
+        hnsw.parallel_insert_slice(&rows);
+        let mut hnsw = hnsw;
+        hnsw.set_searching_mode(true);
+        Self { hnsw, len: n }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn search(&self, query: &[f32], k: usize, ef: usize) -> Vec<Hit> {
+        let k = k.min(self.len);
+        if k == 0 {
+            return Vec::new();
+        }
+        let mut hits: Vec<Hit> = self
+            .hnsw
+            .search(query, k, ef.max(k))
+            .into_iter()
+            .map(|nb| Hit { submap: nb.d_id as u32, similarity: 1.0 - nb.distance })
+            .collect();
+        // Re-score exactly: the clamped distance loses the sign above similarity 1.
+        hits.sort_by(|a, b| b.similarity.total_cmp(&a.similarity).then(a.submap.cmp(&b.submap)));
+        hits
+    }
+
+    /// Writes the graph into `dir` (created; replaced atomically by a rename of a sibling).
+    pub fn save(&self, dir: &Path) -> Result<(), IndexError> {
+        let files_err = |reason: String| IndexError::Files { dir: dir.to_path_buf(), reason };
+        let parent = dir.parent().unwrap_or(Path::new("."));
+        std::fs::create_dir_all(parent).map_err(|e| files_err(e.to_string()))?;
+        let tmp = parent.join(format!(
+            ".{}.tmp-{}",
+            dir.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).map_err(|e| files_err(e.to_string()))?;
+        self.hnsw.file_dump(&tmp, BASENAME).map_err(|e| files_err(e.to_string()))?;
+        let _ = std::fs::remove_dir_all(dir);
+        std::fs::rename(&tmp, dir).map_err(|e| files_err(e.to_string()))?;
+        Ok(())
+    }
+
+    /// Reloads a graph written by [`Self::save`]; `expected_len` guards against a stale dump.
+    pub fn load(dir: &Path, expected_len: usize) -> Result<Self, IndexError> {
+        let files_err = |reason: String| IndexError::Files { dir: dir.to_path_buf(), reason };
+        if !dir.join(format!("{BASENAME}.hnsw.graph")).is_file()
+            || !dir.join(format!("{BASENAME}.hnsw.data")).is_file()
+        {
+            return Err(files_err("no index dump".into()));
+        }
+        // The reloaded graph borrows its loader for its whole life; a map's index lives as long
+        // as the process holds the map, so the small loader is leaked on purpose.
+        let io: &'static mut HnswIo = Box::leak(Box::new(HnswIo::new(dir, BASENAME)));
+        let mut hnsw: Hnsw<'static, f32, ClampedDotDistance> =
+            io.load_hnsw::<f32, ClampedDotDistance>().map_err(|e| files_err(e.to_string()))?;
+        let len = hnsw.get_nb_point();
+        if len != expected_len {
+            return Err(IndexError::SizeMismatch { index: len, map: expected_len });
+        }
+        hnsw.set_searching_mode(true);
+        Ok(Self { hnsw, len })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    pub(crate) fn clustered(n: usize, dim: usize, seed: u64) -> DescriptorMatrix {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let centres: Vec<Vec<f32>> =
+            (0..64).map(|_| (0..dim).map(|_| rng.random_range(-1.0f32..1.0)).collect()).collect();
+        let mut data = Vec::with_capacity(n * dim);
+        for i in 0..n {
+            let c = &centres[i % centres.len()];
+            let start = data.len();
+            data.extend(c.iter().map(|x| x + rng.random_range(-0.6f32..0.6)));
+            crate::encoder::normalise(&mut data[start..]);
+        }
+        DescriptorMatrix::new(dim, data)
+    }
+
+    #[test]
+    fn exact_search_orders_by_similarity() {
+        let m = clustered(500, 32, 1);
+        let q = m.row(17).to_vec();
+        let hits = exact_search(&m, &q, 10);
+        assert_eq!(hits.len(), 10);
+        assert_eq!(hits[0].submap, 17);
+        assert!((hits[0].similarity - 1.0).abs() < 1e-5);
+        assert!(hits.windows(2).all(|w| w[0].similarity >= w[1].similarity));
+        assert_eq!(exact_search(&m, &q, 10_000).len(), 500);
+    }
+
+    #[test]
+    fn hnsw_recall_and_reload() {
+        let m = clustered(3000, 32, 2);
+        let idx = HnswIndex::build(&m, HnswParams::default());
+        let mut found = 0;
+        let mut total = 0;
+        for qi in (0..3000).step_by(97) {
+            let q = m.row(qi);
+            let truth: std::collections::HashSet<u32> =
+                exact_search(&m, q, 10).iter().map(|h| h.submap).collect();
+            let got = idx.search(q, 10, 128);
+            found += got.iter().filter(|h| truth.contains(&h.submap)).count();
+            total += 10;
+        }
+        assert!(found as f64 / total as f64 > 0.95, "recall {found}/{total}");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("map-1");
+        idx.save(&path).unwrap();
+        let back = HnswIndex::load(&path, 3000).unwrap();
+        assert_eq!(back.search(m.row(5), 5, 128), idx.search(m.row(5), 5, 128));
+        assert!(matches!(HnswIndex::load(&path, 2999), Err(IndexError::SizeMismatch { .. })));
+        assert!(HnswIndex::load(&dir.path().join("none"), 3000).is_err());
+    }
+
+    #[test]
+    fn clamped_distance_never_negative() {
+        let mut v = vec![0.3f32; 64];
+        crate::encoder::normalise(&mut v);
+        assert!(ClampedDotDistance.eval(&v, &v) >= 0.0);
+    }
+}

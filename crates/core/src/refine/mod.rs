@@ -1,0 +1,524 @@
+//! Sequence refinement of retrieval results (SPEC §5; paper § Spatial-Temporal Particle Estimation
+//! and appendix "More details comparing with particle filtering").
+//!
+//! Pure and synchronous: no I/O, no clocks, no global randomness. A session is a [`SessionState`]
+//! (serde; the caller persists it after each query), the map side is a [`MapIndex`] (built once
+//! per map from the submap centres, cached by the caller, not serialised), and [`step`] is the one
+//! entry point: it takes query `t`'s magnetometer yaw, odometry pose and top-C candidates and
+//! returns the refined ranking while advancing the state. The same state and input always give
+//! the same output and next state. (STPE's database scope reuses a per-thread scoring buffer of
+//! 8 bytes per submap of the largest map seen; it is reset after each call and never affects
+//! results.)
+//!
+//! Refiners ([`Refiner`]): `none` (the similarity ranking as is), `stpe` (module [`stpe`]) and
+//! `pf` (module [`pf`]). All three keep the dead-reckoned track (module [`track`]).
+//!
+//! Equations are cited by their number in the paper, in order of appearance: (1) the retrieval
+//! problem, (2) the contrastive loss, (3) the particle state transition, (4) a query's Gaussian
+//! mixture, (5) `A_m`, (6) the centroid, (7) `σ`, (8) the propagated mixture `P̃_j`, (9) the
+//! mixture `P_t`, (10) the square integral.
+//!
+//! **Trust rule.** `trusted` is true when both hold:
+//! - enough evidence: STPE uses at least `trust_min_used` (5) queries (with λ = 0.3 that takes a
+//!   window of 14 queries, about 70 m at a query every 5 m); PF's cloud has survived at least
+//!   `trust_min_used` consecutive queries since its last (re)start;
+//! - a clear winner: the top score is at least `trust_min_ratio` (2) times the best score of any
+//!   submap more than `2r` from the top one (PF: particle counts and `2R`). Two submaps more than
+//!   `2r` apart cannot both be within `r` of the truth (SPEC §6 counts a result as correct within
+//!   30 m), so that rival is a different place, while the winner's overlapping neighbours share
+//!   its mode and are not rivals.
+//!
+//! A ratio rather than a threshold on `share`: the top submap's share is diluted by its own
+//! overlapping neighbours (a perfectly concentrated density leaves it only about 1/9 of the total
+//! on the 20 m grid with r = 30 m) and by the clutter of wrong candidates elsewhere, neither of
+//! which says whether the top is right. On the synthetic drives of the tests, trusted answers are
+//! right 99–100 % of the time, and a perfect alias (a parallel street seen as often as the true
+//! one) is never trusted.
+//!
+//! `none` is never trusted: a single query is wrong most of the time at city scale (SPEC §7:
+//! single-query Recall@1 of 20–30 %).
+
+pub mod dbscan;
+pub mod mixture;
+pub mod pf;
+mod rank;
+pub mod spatial;
+pub mod stpe;
+#[cfg(any(test, feature = "testing"))]
+pub mod synth;
+pub mod track;
+
+#[cfg(test)]
+mod tests;
+
+use serde::{Deserialize, Serialize};
+
+pub use mixture::Component;
+pub use pf::PfState;
+pub use spatial::MapIndex;
+pub use stpe::{StpeState, WindowQuery};
+pub use track::{Alignment, Track};
+
+/// Most mixture components an STPE step may sum: ⌈λ·L⌉ × K (see [`RefineParams::validate`]).
+pub const MAX_WINDOW_COMPONENTS: usize = 20_000;
+
+/// Which refinement a session runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "lowercase")]
+pub enum Refiner {
+    /// The similarity ranking as it is.
+    None,
+    /// Spatial-temporal particle estimation.
+    #[default]
+    Stpe,
+    /// Particle-filter baseline.
+    Pf,
+}
+
+impl std::fmt::Display for Refiner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Refiner::None => "none",
+            Refiner::Stpe => "stpe",
+            Refiner::Pf => "pf",
+        })
+    }
+}
+
+impl std::str::FromStr for Refiner {
+    type Err = String;
+
+    /// `none`, `stpe` or `pf` (any case).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "none" => Ok(Refiner::None),
+            "stpe" => Ok(Refiner::Stpe),
+            "pf" => Ok(Refiner::Pf),
+            other => Err(format!("unknown refiner {other:?}; use none, stpe or pf")),
+        }
+    }
+}
+
+/// Which submaps STPE scores.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[cfg_attr(feature = "openapi", schema(as = StpeScope))]
+#[serde(rename_all = "lowercase")]
+pub enum Scope {
+    /// Every map submap within reach of a component.
+    #[default]
+    Database,
+    /// Only the top-C candidates of the current query.
+    Candidates,
+}
+
+/// Refinement parameters, settable per session. Missing fields take the SPEC defaults; unknown
+/// fields are refused (a misspelt parameter should not silently fall back to its default).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(default, deny_unknown_fields)]
+pub struct RefineParams {
+    /// STPE scope.
+    pub scope: Scope,
+    /// C: candidates per query asked of the index. With scope `database` only `max(C, K)`
+    /// matters; with scope `candidates` R@1 rose slowly with C on the development drive
+    /// (30: 23.3 %, 50: 24.0 %, 100: 25.8 %, 200: 27.8 %), so 100 balances it against search time.
+    pub top_c: usize,
+    /// Entries in the returned ranking.
+    pub top_n: usize,
+    /// STPE K: candidates clustered per query.
+    pub k: usize,
+    /// L: window length in queries.
+    pub window_len: usize,
+    /// Window length in travelled metres.
+    pub window_m: f64,
+    /// λ: fraction of the window used.
+    pub lambda: f64,
+    /// r (m): half-side of the scoring square (eq. 10).
+    pub r_m: f64,
+    /// DBSCAN eps (m); the paper uses r for both.
+    pub eps_m: f64,
+    /// σ_min (m): floor of each component's standard deviations. 20 m by ablation on the
+    /// development drive (Schaan, 400 queries; `reports/ablation/`): R@1 5 m 10.0 %, 10 m 10.5 %,
+    /// 20 m 18.8 %, 25 m 18.8 %, 40 m 17.0 % with the baseline encoder.
+    pub sigma_min_m: f64,
+    /// A component reaches submaps within `r + reach_sigmas·σ` of its mean on each axis.
+    pub reach_sigmas: f64,
+    /// Alignment segment length (m) for `θ_align`.
+    pub align_segment_m: f64,
+    /// PF K: particles at a (re)start and candidates used per query.
+    pub pf_k: usize,
+    /// PF R (m): survival and counting radius.
+    pub pf_r_m: f64,
+    /// PF motion noise: standard deviation (m) per axis per query (provisional).
+    pub pf_noise_m: f64,
+    /// Trust rule: minimum STPE used queries / PF queries survived.
+    pub trust_min_used: usize,
+    /// Trust rule: minimum ratio of the top score to the best rival's.
+    pub trust_min_ratio: f64,
+}
+
+impl Default for RefineParams {
+    fn default() -> Self {
+        Self {
+            scope: Scope::Database,
+            top_c: 100,
+            top_n: 10,
+            k: 30,
+            window_len: 50,
+            window_m: 250.0,
+            lambda: 0.3,
+            r_m: 30.0,
+            eps_m: 30.0,
+            sigma_min_m: 20.0,
+            reach_sigmas: 5.0,
+            align_segment_m: 20.0,
+            pf_k: 120,
+            pf_r_m: 30.0,
+            pf_noise_m: 1.0,
+            trust_min_used: 5,
+            trust_min_ratio: 2.0,
+        }
+    }
+}
+
+impl RefineParams {
+    /// Checks every parameter. The upper bounds sit well beyond any useful setting and keep a
+    /// session from buying unbounded work: DBSCAN is quadratic in K, and the scoring cost grows
+    /// with K, L·λ and the square of a component's reach `r + reach_sigmas·σ`.
+    pub fn validate(&self) -> Result<(), RefineError> {
+        fn count(name: &'static str, v: usize, max: usize) -> Result<(), RefineError> {
+            if (1..=max).contains(&v) {
+                Ok(())
+            } else {
+                Err(RefineError::InvalidParam {
+                    name,
+                    reason: format!("must be between 1 and {max}, got {v}"),
+                })
+            }
+        }
+        fn real(name: &'static str, v: f64, lo: f64, lo_open: bool, hi: f64) -> Result<(), RefineError> {
+            let ok = v.is_finite() && (if lo_open { v > lo } else { v >= lo }) && v <= hi;
+            if ok {
+                Ok(())
+            } else {
+                let l = if lo_open { '(' } else { '[' };
+                Err(RefineError::InvalidParam { name, reason: format!("must be in {l}{lo}, {hi}], got {v}") })
+            }
+        }
+        count("top_c", self.top_c, 5_000)?;
+        count("top_n", self.top_n, 10_000)?;
+        count("k", self.k, 500)?;
+        count("window_len", self.window_len, 1_000)?;
+        count("pf_k", self.pf_k, 5_000)?;
+        count("trust_min_used", self.trust_min_used, 1_000)?;
+        real("window_m", self.window_m, 0.0, false, 100_000.0)?;
+        real("lambda", self.lambda, 0.0, true, 1.0)?;
+        real("r_m", self.r_m, 0.0, true, 200.0)?;
+        real("eps_m", self.eps_m, 0.0, true, 200.0)?;
+        real("sigma_min_m", self.sigma_min_m, 0.0, true, 200.0)?;
+        real("reach_sigmas", self.reach_sigmas, 1.0, false, 8.0)?;
+        real("align_segment_m", self.align_segment_m, 0.0, true, 10_000.0)?;
+        real("pf_r_m", self.pf_r_m, 0.0, true, 200.0)?;
+        real("pf_noise_m", self.pf_noise_m, 0.0, false, 100.0)?;
+        real("trust_min_ratio", self.trust_min_ratio, 1.0, false, 1e6)?;
+        // A query's STPE cost grows with the mixture components it sums: at most ⌈λ·L⌉ used
+        // queries × K components each. Bounding the product bounds every session's CPU per query
+        // (defaults: 15 × 30 = 450).
+        let used = (self.lambda * self.window_len as f64).ceil();
+        if used * self.k as f64 > MAX_WINDOW_COMPONENTS as f64 {
+            return Err(RefineError::InvalidParam {
+                name: "k",
+                reason: format!(
+                    "⌈lambda·window_len⌉ × k = {used} × {} exceeds {MAX_WINDOW_COMPONENTS} mixture components",
+                    self.k
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// How many candidates per query to ask of the index for `refiner`: C, or the refiner's K if
+    /// larger (PF's default K = 120 exceeds the provisional C = 100).
+    pub fn candidates_needed(&self, refiner: Refiner) -> usize {
+        match refiner {
+            Refiner::None => self.top_c,
+            Refiner::Stpe => self.top_c.max(self.k),
+            Refiner::Pf => self.top_c.max(self.pf_k),
+        }
+    }
+}
+
+/// Errors of [`step`], [`RefineParams::validate`] and [`MapIndex::new`].
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RefineError {
+    #[error("invalid refinement parameter `{name}`: {reason}")]
+    InvalidParam { name: &'static str, reason: String },
+    #[error("invalid query: {0}")]
+    InvalidInput(String),
+    #[error("query sequence number {got} does not follow the session's last one, {last}")]
+    SeqNotIncreasing { last: u64, got: u64 },
+    #[error("candidate submap {id} is not in the map ({len} submaps)")]
+    UnknownSubmap { id: u32, len: usize },
+    #[error("invalid map: {0}")]
+    InvalidMap(String),
+}
+
+/// Pose of `base_link` in the vehicle's `odom` frame (SPEC §2): metres, radians.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct OdomPose {
+    pub x: f64,
+    pub y: f64,
+    pub yaw: f64,
+}
+
+/// One retrieval result of the index.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Candidate {
+    /// Index into the map's submap array.
+    pub submap: u32,
+    /// Submap centre (easting, northing), m, map CRS.
+    pub centre: [f64; 2],
+    /// Descriptor similarity (dot product).
+    pub similarity: f32,
+}
+
+/// Query `t` as the refiners see it.
+#[derive(Clone, Copy, Debug)]
+pub struct QueryInput<'a> {
+    /// Strictly increasing within a session; the window's `t − j < L` counts in these numbers.
+    pub seq: u64,
+    /// Magnetometer yaw, ENU (0 = east, counter-clockwise), radians.
+    pub mag_yaw: f64,
+    /// Odometry pose.
+    pub odom: OdomPose,
+    /// The index's top candidates, sorted by similarity, descending, no submap twice.
+    pub candidates: &'a [Candidate],
+}
+
+/// One entry of a refined ranking.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RankedSubmap {
+    pub submap: u32,
+    pub centre: [f64; 2],
+    /// STPE: mean of `P_t` over the submap's square (eq. 10); PF: particles within R;
+    /// none: the similarity.
+    pub score: f64,
+    /// `score / Σ score` over every scored submap; `None` for `none`.
+    pub share: Option<f64>,
+    /// Similarity when the submap is among the current query's top-C candidates.
+    pub similarity: Option<f32>,
+}
+
+/// Best position estimate.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    /// (easting, northing), m.
+    pub position: [f64; 2],
+    /// 2×2 covariance, m². STPE: of `P_t` restricted to the top submap's square; PF: of the
+    /// particles in that square plus the grid quantisation; none: a uniform distribution over
+    /// the top submap's square (`r²/3` per axis).
+    pub cov: [[f64; 2]; 2],
+}
+
+/// Result of one [`step`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepOutput {
+    pub seq: u64,
+    pub refiner: Refiner,
+    /// At most `top_n` entries, best first.
+    pub ranking: Vec<RankedSubmap>,
+    /// `None` only when nothing could be ranked (no candidates).
+    pub estimate: Option<Estimate>,
+    /// See the trust rule in the module documentation.
+    pub trusted: bool,
+    /// Top score / best rival's score (rival: more than `2r` away); `None` when no rival scored
+    /// above zero, and for `none`.
+    pub margin: Option<f64>,
+    /// Dead-reckoned track position `p̂_t` (ENU, origin at the session's first query).
+    pub track: [f64; 2],
+    /// `θ_align` used for this query's increment (rad).
+    pub theta_align: f64,
+    /// STPE: queries in the window / used after subsampling (0 for other refiners).
+    pub window_queries: usize,
+    pub used_queries: usize,
+    /// PF: particles after this query / queries survived since the last (re)start.
+    pub particles: usize,
+    pub pf_age: u32,
+    /// Submaps that received a score.
+    pub scored: usize,
+}
+
+/// Refiner-specific session state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FilterState {
+    None,
+    Stpe(StpeState),
+    Pf(PfState),
+}
+
+/// Everything a session carries from one query to the next. Compact: STPE keeps only the window
+/// (sequence number, track position, travelled distance, mixture components per query), PF its
+/// particles; both keep the track and alignment estimator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SessionState {
+    /// Session seed for PF noise (derive per-query streams from it; fixed at creation).
+    pub seed: u64,
+    /// Sequence number of the last query taken.
+    pub last_seq: Option<u64>,
+    pub track: Track,
+    pub filter: FilterState,
+}
+
+impl SessionState {
+    /// A fresh session.
+    pub fn new(refiner: Refiner, seed: u64) -> Self {
+        let filter = match refiner {
+            Refiner::None => FilterState::None,
+            Refiner::Stpe => FilterState::Stpe(StpeState::default()),
+            Refiner::Pf => FilterState::Pf(PfState::default()),
+        };
+        Self { seed, last_seq: None, track: Track::default(), filter }
+    }
+
+    /// The session's refiner.
+    pub fn refiner(&self) -> Refiner {
+        match self.filter {
+            FilterState::None => Refiner::None,
+            FilterState::Stpe(_) => Refiner::Stpe,
+            FilterState::Pf(_) => Refiner::Pf,
+        }
+    }
+}
+
+/// Tolerance (m) between a candidate's centre and the map's centre for its id.
+const CENTRE_TOL_M: f64 = 0.01;
+
+fn validate_input(state: &SessionState, map: &MapIndex, q: &QueryInput<'_>) -> Result<(), RefineError> {
+    if let Some(last) = state.last_seq {
+        if q.seq <= last {
+            return Err(RefineError::SeqNotIncreasing { last, got: q.seq });
+        }
+    }
+    for (name, v) in [
+        ("magnetometer yaw", q.mag_yaw),
+        ("odometry x", q.odom.x),
+        ("odometry y", q.odom.y),
+        ("odometry yaw", q.odom.yaw),
+    ] {
+        if !v.is_finite() {
+            return Err(RefineError::InvalidInput(format!("{name} is {v}")));
+        }
+    }
+    let mut prev = f32::INFINITY;
+    for (i, c) in q.candidates.iter().enumerate() {
+        if !c.similarity.is_finite() {
+            return Err(RefineError::InvalidInput(format!(
+                "candidate {i} (submap {}) has similarity {}",
+                c.submap, c.similarity
+            )));
+        }
+        if c.similarity > prev {
+            return Err(RefineError::InvalidInput(format!(
+                "candidates must be sorted by similarity, descending: candidate {i} has {} after {prev}",
+                c.similarity
+            )));
+        }
+        prev = c.similarity;
+        let m = map.centre(c.submap).ok_or(RefineError::UnknownSubmap { id: c.submap, len: map.len() })?;
+        if !((c.centre[0] - m[0]).abs() <= CENTRE_TOL_M && (c.centre[1] - m[1]).abs() <= CENTRE_TOL_M) {
+            return Err(RefineError::InvalidInput(format!(
+                "candidate {i}: submap {} centre ({}, {}) differs from the map's ({}, {})",
+                c.submap, c.centre[0], c.centre[1], m[0], m[1]
+            )));
+        }
+    }
+    let mut ids: Vec<u32> = q.candidates.iter().map(|c| c.submap).collect();
+    ids.sort_unstable();
+    if let Some(w) = ids.windows(2).find(|w| w[0] == w[1]) {
+        return Err(RefineError::InvalidInput(format!("submap {} appears twice among the candidates", w[0])));
+    }
+    Ok(())
+}
+
+/// Uniform distribution over the `2r × 2r` square at `c`.
+fn square_estimate(c: [f64; 2], r: f64) -> Estimate {
+    let v = r * r / 3.0;
+    Estimate { position: c, cov: [[v, 0.0], [0.0, v]] }
+}
+
+/// The trust rule of the module documentation.
+fn trust(p: &RefineParams, evidence: usize, top: f64, rival: f64) -> (bool, Option<f64>) {
+    let margin = (rival > 0.0).then(|| top / rival);
+    let clear = top > 0.0 && margin.is_none_or(|m| m >= p.trust_min_ratio);
+    (evidence >= p.trust_min_used && clear, margin)
+}
+
+/// Takes query `t` into the session and returns its refined ranking.
+///
+/// `map` must be the index of the map the candidates come from. On error the state is left
+/// unchanged (every check runs before anything is modified).
+pub fn step(
+    state: &mut SessionState,
+    map: &MapIndex,
+    params: &RefineParams,
+    input: &QueryInput<'_>,
+) -> Result<StepOutput, RefineError> {
+    params.validate()?;
+    validate_input(state, map, input)?;
+    let inc = state.track.advance(input.odom, input.mag_yaw, params.align_segment_m);
+    state.last_seq = Some(input.seq);
+    let cands = input.candidates;
+    let mut out = StepOutput {
+        seq: input.seq,
+        refiner: state.refiner(),
+        ranking: Vec::new(),
+        estimate: None,
+        trusted: false,
+        margin: None,
+        track: state.track.pos,
+        theta_align: state.track.align.theta,
+        window_queries: 0,
+        used_queries: 0,
+        particles: 0,
+        pf_age: 0,
+        scored: 0,
+    };
+    match &mut state.filter {
+        FilterState::None => {
+            let c = &cands[..cands.len().min(params.top_c)];
+            out.ranking = c
+                .iter()
+                .take(params.top_n)
+                .map(|c| RankedSubmap {
+                    submap: c.submap,
+                    centre: c.centre,
+                    score: f64::from(c.similarity),
+                    share: None,
+                    similarity: Some(c.similarity),
+                })
+                .collect();
+            out.estimate = c.first().map(|c| square_estimate(c.centre, params.r_m));
+            out.scored = c.len();
+        }
+        FilterState::Stpe(st) => {
+            let s = stpe::step(st, map, params, input.seq, cands, (state.track.pos, state.track.dist));
+            let top = s.top.first().map(|t| (t.centre, t.score));
+            out.ranking = rank::to_ranked(&s.top, s.total, true);
+            out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
+            (out.trusted, out.margin) = trust(params, s.used, top.map_or(0.0, |t| t.1), s.rival);
+            (out.window_queries, out.used_queries, out.scored) = (s.window_len, s.used, s.scored);
+        }
+        FilterState::Pf(st) => {
+            let s = pf::step(st, params, cands, inc, (state.seed, input.seq), map.grid_m());
+            let top = s.top.first().map(|t| (t.centre, t.score));
+            out.ranking = rank::to_ranked(&s.top, s.total, true);
+            out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
+            (out.trusted, out.margin) = trust(params, st.age as usize, top.map_or(0.0, |t| t.1), s.rival);
+            (out.particles, out.pf_age, out.scored) = (st.particles.len(), st.age, s.scored);
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,247 @@
+//! `report.json` (every figure and the parameters used) and `report.md` (the human tables).
+
+use super::metrics::{RecallSet, TimeSummary};
+use l2rsi_core::index::SearchKind;
+use l2rsi_core::lidar::BevParams;
+use l2rsi_core::refine::{RefineParams, Refiner};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Report {
+    pub label: String,
+    pub seed: u64,
+    pub recall_radius_m: f64,
+    /// Queries evaluated.
+    pub queries: usize,
+    /// Queries with no map submap centre within the recall radius of their truth.
+    pub unreachable: usize,
+    pub unreachable_seqs: Vec<u64>,
+    pub drive: DriveInfo,
+    pub map: MapInfo,
+    /// The encoder that embedded the queries (the map's model, checked on load).
+    pub model: String,
+    pub model_sha256: String,
+    pub search: SearchInfo,
+    pub bev: BevParams,
+    /// Effective refinement parameters.
+    pub params: RefineParams,
+    pub results: Vec<RefinerResult>,
+    pub times: StageTimes,
+    pub noise: Option<NoiseTable>,
+    pub per_query: Vec<PerQuery>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DriveInfo {
+    pub name: String,
+    pub epsg: u32,
+    pub seed: u64,
+    pub queries_total: usize,
+    /// Path length up to the last evaluated query (m).
+    pub length_m: f64,
+    /// The simulator's settings, as in `drive.json`.
+    pub params: serde_json::Value,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MapInfo {
+    pub name: String,
+    pub epsg: u32,
+    pub submaps: usize,
+    pub import_id: String,
+    pub model_name: String,
+    pub model_sha256: String,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SearchInfo {
+    pub kind: SearchKind,
+    pub ef: usize,
+    /// Candidates asked of the index per query (the largest C of the refiners).
+    pub candidates: usize,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RefinerResult {
+    pub refiner: Refiner,
+    #[serde(flatten)]
+    pub recall: RecallSet,
+}
+
+/// Per-query time of each stage (ms).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StageTimes {
+    /// Reading and parsing the cloud.
+    pub load: TimeSummary,
+    pub bev: TimeSummary,
+    pub embed: TimeSummary,
+    pub search: TimeSummary,
+    /// By refiner name.
+    pub refine: BTreeMap<String, TimeSummary>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct NoiseTable {
+    pub runs: usize,
+    pub diagonal: bool,
+    pub refiners: Vec<Refiner>,
+    pub yaw_levels_deg: Vec<f64>,
+    pub xy_levels_m: Vec<f64>,
+    pub translation_per_axis: String,
+    pub cells: Vec<NoiseCell>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct NoiseCell {
+    pub refiner: Refiner,
+    pub yaw_deg: f64,
+    pub xy_m: f64,
+    /// Mean over the runs.
+    pub recall_at_1: f64,
+    pub runs: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PerQuery {
+    pub seq: u64,
+    pub truth: [f64; 2],
+    pub reachable: bool,
+    pub nearest_submap_m: Option<f64>,
+    pub points: usize,
+    pub occupied_cells: usize,
+    /// Refiner name → rank (1-based) of the first result within the radius, if any.
+    pub first_correct: BTreeMap<String, Option<usize>>,
+}
+
+fn pct(v: f64) -> String {
+    format!("{:.2}", 100.0 * v)
+}
+
+fn ms(v: f64) -> String {
+    if v >= 100.0 {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.2}")
+    }
+}
+
+impl Report {
+    /// The human summary.
+    pub fn to_markdown(&self) -> String {
+        let mut s = String::new();
+        let sha = |h: &str| h.chars().take(12).collect::<String>();
+        let _ = writeln!(s, "# l2rsi eval — {}\n", self.label);
+        let _ = writeln!(
+            s,
+            "- drive `{}`: {} of {} queries, {:.0} m, EPSG:{}, simulator seed {}",
+            self.drive.name,
+            self.queries,
+            self.drive.queries_total,
+            self.drive.length_m,
+            self.drive.epsg,
+            self.drive.seed
+        );
+        let _ = writeln!(
+            s,
+            "- map `{}`: {} submaps, EPSG:{}, model {} (sha256 {}…)",
+            self.map.name,
+            self.map.submaps,
+            self.map.epsg,
+            self.map.model_name,
+            sha(&self.map.model_sha256)
+        );
+        let kind = match self.search.kind {
+            SearchKind::Hnsw => "hnsw",
+            SearchKind::Exact => "exact",
+        };
+        let _ = writeln!(
+            s,
+            "- search {kind} (ef {}), {} candidates per query; C = {}, K = {}, PF K = {}, σ_min = {} m, λ = {}, L = {}, scope {:?}; seed {}",
+            self.search.ef,
+            self.search.candidates,
+            self.params.top_c,
+            self.params.k,
+            self.params.pf_k,
+            self.params.sigma_min_m,
+            self.params.lambda,
+            self.params.window_len,
+            self.params.scope,
+            self.seed
+        );
+        let _ = writeln!(
+            s,
+            "- unreachable (no submap centre within {} m of the truth): {} of {} queries\n",
+            self.recall_radius_m, self.unreachable, self.queries
+        );
+        let _ = writeln!(s, "## Recall (%) at {} m\n", self.recall_radius_m);
+        let _ = writeln!(s, "| refiner | R@1 | R@5 | R@10 | R@30 | R@1 reachable | R@10 reachable |");
+        let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|");
+        for r in &self.results {
+            let cells: Vec<String> = r.recall.recall.iter().map(|x| pct(x.recall)).collect();
+            let reach = |n: usize| {
+                r.recall
+                    .recall_reachable
+                    .iter()
+                    .find(|x| x.n == n)
+                    .and_then(|x| x.recall)
+                    .map_or_else(|| "–".to_string(), pct)
+            };
+            let _ = writeln!(s, "| {} | {} | {} | {} |", r.refiner, cells.join(" | "), reach(1), reach(10));
+        }
+        let _ = writeln!(s, "\n## Time per query (ms)\n");
+        let _ = writeln!(s, "| stage | median | p90 | mean |");
+        let _ = writeln!(s, "|---|---:|---:|---:|");
+        let mut row = |name: &str, t: &TimeSummary| {
+            let _ = writeln!(s, "| {name} | {} | {} | {} |", ms(t.median_ms), ms(t.p90_ms), ms(t.mean_ms));
+        };
+        row("read + parse", &self.times.load);
+        row("BEV", &self.times.bev);
+        row("embedding", &self.times.embed);
+        row("search", &self.times.search);
+        for r in &self.results {
+            if let Some(t) = self.times.refine.get(&r.refiner.to_string()) {
+                row(&format!("refinement ({})", r.refiner), t);
+            }
+        }
+        if let Some(n) = &self.noise {
+            let _ = writeln!(
+                s,
+                "\n## Motion-model noise: Recall@1 (%), mean of {} run{}\n\nExtra uniform noise on each odometry increment: yaw ±ε_yaw, translation ±ε_xy (per axis ±ε_xy/√2).\n",
+                n.runs,
+                if n.runs == 1 { "" } else { "s" }
+            );
+            for &f in &n.refiners {
+                let get = |yaw: f64, xy: f64| {
+                    n.cells
+                        .iter()
+                        .find(|c| c.refiner == f && c.yaw_deg == yaw && c.xy_m == xy)
+                        .map(|c| c.recall_at_1)
+                };
+                let _ = writeln!(s, "### {f}\n");
+                if n.diagonal {
+                    let _ = writeln!(s, "| ε_yaw, ε_xy | R@1 |\n|---|---:|");
+                    for (&yaw, &xy) in n.yaw_levels_deg.iter().zip(&n.xy_levels_m) {
+                        let v = get(yaw, xy).map_or_else(|| "–".into(), pct);
+                        let _ = writeln!(s, "| ±{yaw}°, ±{xy} m | {v} |");
+                    }
+                } else {
+                    let head: Vec<String> = n.yaw_levels_deg.iter().map(|y| format!("ε_yaw ±{y}°")).collect();
+                    let _ = writeln!(s, "| | {} |", head.join(" | "));
+                    let _ = writeln!(s, "|---|{}", "---:|".repeat(head.len()));
+                    for &xy in &n.xy_levels_m {
+                        let cells: Vec<String> = n
+                            .yaw_levels_deg
+                            .iter()
+                            .map(|&yaw| get(yaw, xy).map_or_else(|| "–".into(), pct))
+                            .collect();
+                        let _ = writeln!(s, "| ε_xy ±{xy} m | {} |", cells.join(" | "));
+                    }
+                }
+                let _ = writeln!(s);
+            }
+        }
+        s
+    }
+}

@@ -1,0 +1,202 @@
+//! Maps held in memory for serving: centres, descriptors and the HNSW graph, loaded from the
+//! database on first use and revalidated against it on every use (a re-import elsewhere, by the
+//! CLI or another replica, changes the map's `import_id` and triggers a reload).
+
+use super::AppError;
+use crate::config::IndexConfig;
+use crate::storage::{DynStore, MapRecord};
+use l2rsi_core::encoder::Encoder;
+use l2rsi_core::geo::UtmCrs;
+use l2rsi_core::index::{DescriptorMatrix, HnswIndex, HnswParams};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::{Arc, RwLock};
+
+pub use l2rsi_core::map::LoadedMap;
+
+pub struct MapRegistry {
+    config: IndexConfig,
+    loaded: RwLock<HashMap<String, Arc<LoadedMap>>>,
+    // Serialises loads so that two requests for a cold map build its index once.
+    load_lock: tokio::sync::Mutex<()>,
+}
+
+/// Folder of a map's cached graph: keyed by name and import id, so a re-import is never served
+/// a stale graph.
+pub fn index_cache_dir(config: &IndexConfig, record: &MapRecord) -> PathBuf {
+    let safe: String = record
+        .name
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+        .collect();
+    config.cache_dir.join(format!("{safe}-{}", record.import_id))
+}
+
+/// Loads the cached graph or, when it is missing or stale, builds and caches it.
+pub fn load_or_build_index(
+    config: &IndexConfig,
+    record: &MapRecord,
+    descriptors: &DescriptorMatrix,
+) -> HnswIndex {
+    let dir = index_cache_dir(config, record);
+    match HnswIndex::load(&dir, descriptors.len()) {
+        Ok(index) => {
+            tracing::info!(map = %record.name, dir = %dir.display(), "index reloaded");
+            index
+        }
+        Err(reason) => {
+            tracing::info!(map = %record.name, %reason, "building index");
+            let started = std::time::Instant::now();
+            let index = HnswIndex::build(
+                descriptors,
+                HnswParams { m: config.m, ef_construction: config.ef_construction },
+            );
+            tracing::info!(map = %record.name, seconds = started.elapsed().as_secs_f64(), "index built");
+            if let Err(e) = index.save(&dir) {
+                tracing::warn!(map = %record.name, error = %e, "index not cached");
+            }
+            index
+        }
+    }
+}
+
+impl MapRegistry {
+    pub fn new(config: IndexConfig) -> Self {
+        Self { config, loaded: RwLock::new(HashMap::new()), load_lock: tokio::sync::Mutex::new(()) }
+    }
+
+    fn cached(&self, name: &str) -> Option<Arc<LoadedMap>> {
+        self.loaded.read().ok().and_then(|m| m.get(name).cloned())
+    }
+
+    /// The map named `name`, ready to search with `encoder`'s descriptors.
+    pub async fn get(
+        &self,
+        store: &DynStore,
+        encoder: &Encoder,
+        name: &str,
+    ) -> Result<Arc<LoadedMap>, AppError> {
+        let record = store
+            .get_map(name)
+            .await?
+            .ok_or_else(|| AppError::not_found("map_not_found", format!("no map named {name:?}")))?;
+        check_model(&record, encoder)?;
+        if let Some(m) = self.cached(name).filter(|m| m.record.import_id == record.import_id) {
+            return Ok(m);
+        }
+        let _guard = self.load_lock.lock().await;
+        if let Some(m) = self.cached(name).filter(|m| m.record.import_id == record.import_id) {
+            return Ok(m);
+        }
+        let submaps = store.load_submaps(&record).await?;
+        let crs = UtmCrs::from_epsg(record.epsg)
+            .map_err(|e| AppError::internal(format!("map {name:?} has an unusable CRS: {e}")))?;
+        let config = self.config.clone();
+        let loaded = tokio::task::spawn_blocking(move || {
+            let hnsw = (!submaps.descriptors.is_empty())
+                .then(|| load_or_build_index(&config, &record, &submaps.descriptors));
+            let points: Vec<[f64; 2]> = submaps.centres.iter().map(|c| [c.e, c.n]).collect();
+            let refine_index =
+                l2rsi_core::refine::MapIndex::new(&points, record.params.stride_m).map_err(|e| e.to_string());
+            LoadedMap {
+                record,
+                crs,
+                centres: submaps.centres,
+                descriptors: submaps.descriptors,
+                hnsw,
+                refine_index,
+            }
+        })
+        .await
+        .map_err(|e| AppError::internal(format!("index load failed: {e}")))?;
+        let loaded = Arc::new(loaded);
+        if let Ok(mut m) = self.loaded.write() {
+            m.insert(name.to_string(), loaded.clone());
+        }
+        Ok(loaded)
+    }
+
+    pub fn loaded_count(&self) -> usize {
+        self.loaded.read().map(|m| m.len()).unwrap_or(0)
+    }
+
+    pub fn forget(&self, name: &str) {
+        if let Ok(mut m) = self.loaded.write() {
+            m.remove(name);
+        }
+    }
+}
+
+/// A map's descriptors belong to the model that made them (SPEC §4).
+pub fn check_model(record: &MapRecord, encoder: &Encoder) -> Result<(), AppError> {
+    let info = encoder.info();
+    if record.model_sha256 != info.sha256 {
+        return Err(AppError::conflict(
+            "model_mismatch",
+            format!(
+                "map {:?} was embedded with model {} (sha256 {}…) but the server runs {} (sha256 {}…); \
+                 re-embed it with `l2rsi map import --replace` using this model",
+                record.name,
+                record.model_name,
+                &record.model_sha256[..record.model_sha256.len().min(12)],
+                info.name,
+                &info.sha256[..12]
+            ),
+        ));
+    }
+    Ok(())
+}
+
+impl crate::app::Service {
+    /// Every stored map.
+    pub async fn list_maps(&self) -> Result<Vec<MapRecord>, AppError> {
+        Ok(self.store.list_maps().await?)
+    }
+
+    /// Deletes a map with its submaps and tiles (404 `map_not_found`) and drops it from the
+    /// cache; its sessions end (their next query is a 404).
+    pub async fn delete_map(&self, name: &str) -> Result<(), AppError> {
+        if !self.store.delete_map(name).await? {
+            return Err(AppError::not_found("map_not_found", format!("no map named {name:?}")));
+        }
+        self.maps.forget(name);
+        Ok(())
+    }
+
+    /// Ready when the database answers within `server.readiness_timeout_ms` (probes have short
+    /// timeouts: 503 `storage_unavailable` in time, whatever the database does); the model and
+    /// maps were loaded at start-up.
+    pub async fn check_ready(&self) -> Result<(), AppError> {
+        let limit = std::time::Duration::from_millis(self.config.server.readiness_timeout_ms.max(1));
+        match tokio::time::timeout(limit, self.store.ping()).await {
+            Ok(r) => Ok(r?),
+            Err(_) => Err(AppError::storage_unavailable()),
+        }
+    }
+
+    /// Sets the gauges that come from the database (submaps per map, active sessions per map) and
+    /// the loaded-map count, at scrape time, so that every replica reports the same.
+    pub async fn refresh_gauges(&self) {
+        let m = &self.metrics;
+        match self.store.list_maps().await {
+            Ok(maps) => {
+                m.map_submaps.reset();
+                for map in maps {
+                    m.map_submaps.with_label_values(&[&map.name]).set(map.submap_count as i64);
+                }
+            }
+            Err(e) => tracing::warn!(error = %e, "metrics: cannot list maps"),
+        }
+        let idle_ms = (self.config.sessions.idle_timeout_s as i64).saturating_mul(1000);
+        match self.store.count_sessions_since(crate::storage::now_ms() - idle_ms).await {
+            Ok(counts) => {
+                m.sessions_active.reset();
+                for (map, n) in counts {
+                    m.sessions_active.with_label_values(&[&map]).set(n as i64);
+                }
+            }
+            Err(e) => tracing::warn!(error = %e, "metrics: cannot count sessions"),
+        }
+        m.maps_loaded.set(self.maps.loaded_count() as i64);
+    }
+}

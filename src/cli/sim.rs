@@ -1,0 +1,688 @@
+//! `l2rsi sim …` subcommands (mounted by the main CLI).
+
+use crate::geo::UtmCrs;
+use crate::raster::Bounds;
+use crate::semantics::CLASS_NAMES;
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use l2rsi_sim::drive::labels::LabelNoise;
+use l2rsi_sim::drive::route::{RouteLimits, RouteMode};
+use l2rsi_sim::drive::simulate::{DriveConfig, OdomNoise, Sensor, SensorPreset};
+use l2rsi_sim::gap::TemporalGap;
+use l2rsi_sim::osm::OsmData;
+use l2rsi_sim::satellite::{self, FlawConfig, SatelliteConfig};
+use l2rsi_sim::world::{World, WorldConfig};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, clap::Subcommand)]
+pub enum SimCommand {
+    /// Build a 2.5D world from an OpenStreetMap extract and render its satellite semantic raster.
+    ///
+    /// Writes into OUT_DIR: world.json (map time), world_drive.json (after the temporal gap),
+    /// satellite.tif (uint8 GeoTIFF with segmentation flaws), preview.png (+ .pgw) and
+    /// summary.json; with --write-clean also satellite_clean.tif.
+    World {
+        /// The OpenStreetMap extract: `.osm.pbf`, `.osm` (XML) or `.osm.gz` (gzip-compressed XML).
+        #[arg(long)]
+        osm: PathBuf,
+        /// Output folder (created if missing).
+        #[arg(long)]
+        out_dir: PathBuf,
+        /// Raster pixel size in metres.
+        #[arg(long, default_value_t = 0.5)]
+        pixel_m: f64,
+        /// Seed of every random choice (heights, street trees, flaws, gap).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Crop in WGS84: `min_lon,min_lat,max_lon,max_lat`.
+        #[arg(long, conflicts_with = "bbox_utm", allow_hyphen_values = true)]
+        bbox: Option<String>,
+        /// Crop in the world's UTM zone (see --epsg): `min_e,min_n,max_e,max_n`.
+        #[arg(long, allow_hyphen_values = true)]
+        bbox_utm: Option<String>,
+        /// UTM zone to build in (EPSG 326zz/327zz); default: the zone of the data (or crop) centre.
+        #[arg(long)]
+        epsg: Option<u32>,
+        /// Render without segmentation flaws (ignores the flaw settings).
+        #[arg(long)]
+        no_flaws: bool,
+        /// Largest displacement of class boundaries, metres.
+        #[arg(long, default_value_t = FlawConfig::default().edge_warp_m)]
+        edge_warp_m: f64,
+        /// Feature size of the boundary displacement, metres.
+        #[arg(long, default_value_t = FlawConfig::default().edge_warp_scale_m)]
+        edge_warp_scale_m: f64,
+        /// Probability that a boundary pixel takes its neighbour's class.
+        #[arg(long, default_value_t = FlawConfig::default().boundary_flip)]
+        boundary_flip: f64,
+        /// Misclassified blobs per hectare.
+        #[arg(long, default_value_t = FlawConfig::default().blobs_per_ha)]
+        blobs_per_ha: f64,
+        /// Largest blob radius, metres (smallest: 0.6 m).
+        #[arg(long, default_value_t = FlawConfig::default().blob_radius_m[1])]
+        blob_radius_max_m: f64,
+        /// Share of buildings demolished between map and drive.
+        #[arg(long, default_value_t = TemporalGap::default().buildings_removed)]
+        gap_buildings_removed: f64,
+        /// Share of buildings built between map and drive.
+        #[arg(long, default_value_t = TemporalGap::default().buildings_added)]
+        gap_buildings_added: f64,
+        /// Share of trees felled between map and drive.
+        #[arg(long, default_value_t = TemporalGap::default().trees_removed)]
+        gap_trees_removed: f64,
+        /// Share of trees planted between map and drive.
+        #[arg(long, default_value_t = TemporalGap::default().trees_added)]
+        gap_trees_added: f64,
+        /// Do not add sidewalk bands beside urban roads that OSM leaves untagged.
+        #[arg(long)]
+        no_synthetic_sidewalks: bool,
+        /// Share of urban road sides lined with synthetic street trees (where OSM maps none).
+        #[arg(long, default_value_t = WorldConfig::default().street_tree_share)]
+        street_tree_share: f64,
+        /// Vegetation share of unmapped gardens in residential land.
+        #[arg(long, default_value_t = WorldConfig::default().garden_share)]
+        garden_share: f64,
+        /// Longest side of the preview PNG in pixels.
+        #[arg(long, default_value_t = 4096)]
+        preview_px: usize,
+        /// Also write the flawless raster as satellite_clean.tif.
+        #[arg(long)]
+        write_clean: bool,
+    },
+    /// Simulate a LiDAR drive through a drive-time world (`world_drive.json` of `sim world`).
+    ///
+    /// Writes OUT_DIR/drive.json (queries with truth, magnetometer and odometry poses) and
+    /// OUT_DIR/clouds/NNNNNN.bin + .label (SemanticKITTI, each submap in base_link of its
+    /// latest scan); with --side-by-side N and --raster, N comparison PNGs into
+    /// OUT_DIR/side_by_side/.
+    Drive {
+        /// The drive-time world (`world_drive.json`).
+        #[arg(long)]
+        world: PathBuf,
+        /// Output folder (created if missing).
+        #[arg(long)]
+        out_dir: PathBuf,
+        /// Name written into drive.json (default: the output folder's name).
+        #[arg(long)]
+        name: Option<String>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Distance covered by queries, metres.
+        #[arg(long, default_value_t = 5000.0)]
+        length_m: f64,
+        #[arg(long, value_enum, default_value_t = RouteMode::RandomWalk)]
+        route: RouteMode,
+        /// A query (submap) every this many metres.
+        #[arg(long, default_value_t = 5.0)]
+        query_every_m: f64,
+        /// Each submap accumulates the scans of the last this many metres.
+        #[arg(long, default_value_t = DriveConfig::default().submap_history_m)]
+        submap_history_m: f64,
+        /// A scan every this many metres (1 m = 10 Hz at 36 km/h).
+        #[arg(long, default_value_t = DriveConfig::default().scan_every_m)]
+        scan_every_m: f64,
+        /// Vehicle speed (for timestamps only), m/s.
+        #[arg(long, default_value_t = DriveConfig::default().speed_mps)]
+        speed_mps: f64,
+        #[arg(long, value_enum, default_value_t = SensorPreset::Os1_64)]
+        sensor: SensorPreset,
+        /// Number of beams (default: the preset's).
+        #[arg(long)]
+        beams: Option<usize>,
+        /// Upper edge of the vertical field of view, degrees above horizontal (default: preset).
+        #[arg(long, allow_hyphen_values = true)]
+        vfov_up_deg: Option<f64>,
+        /// Lower edge of the vertical field of view, degrees below horizontal (default: preset).
+        #[arg(long, allow_hyphen_values = true)]
+        vfov_down_deg: Option<f64>,
+        /// Columns per revolution (default: the preset's).
+        #[arg(long)]
+        azimuth_steps: Option<usize>,
+        #[arg(long, default_value_t = 100.0)]
+        max_range_m: f64,
+        #[arg(long, default_value_t = 1.8)]
+        sensor_height_m: f64,
+        /// Range noise σ, metres.
+        #[arg(long, default_value_t = 0.02)]
+        range_noise_m: f64,
+        /// Target point-label accuracy of the simulated segmentation (1 = perfect labels).
+        #[arg(long, default_value_t = LabelNoise::default().accuracy)]
+        label_accuracy: f64,
+        /// Boundary points (within ~1 m of another class) are this many times likelier mislabelled.
+        #[arg(long, default_value_t = LabelNoise::default().boundary_factor)]
+        label_boundary_factor: f64,
+        /// Magnetometer heading error: uniform ± this many degrees.
+        #[arg(long, default_value_t = 10.0)]
+        heading_error_deg: f64,
+        /// Odometry: σ of each increment's translation error, share of its length.
+        #[arg(long, default_value_t = OdomNoise::default().trans_sigma)]
+        odom_trans_sigma: f64,
+        /// Odometry: σ of each increment's yaw error, degrees per √m (random walk).
+        #[arg(long, default_value_t = OdomNoise::default().yaw_sigma_deg_per_sqrt_m)]
+        odom_yaw_sigma_deg: f64,
+        /// Odometry: largest scale bias (uniform ±, drawn once), share of distance.
+        #[arg(long, default_value_t = OdomNoise::default().scale_bias)]
+        odom_scale_bias: f64,
+        /// Odometry: largest yaw bias (uniform ±, drawn once), degrees per metre.
+        #[arg(long, default_value_t = OdomNoise::default().yaw_bias_deg_per_m)]
+        odom_yaw_bias_deg_per_m: f64,
+        /// Parked cars per km of kerb (urban streets); label 10 (car), ignored by the BEV.
+        #[arg(long, default_value_t = DriveConfig::default().parked_cars_per_km)]
+        cars_per_km: f64,
+        /// Other traffic per km of lane (frozen in place; label 252).
+        #[arg(long, default_value_t = DriveConfig::default().moving_cars_per_km)]
+        moving_cars_per_km: f64,
+        /// Share of beams that pass through a tree crown (foliage gaps).
+        #[arg(long, default_value_t = DriveConfig::default().crown_porosity)]
+        crown_porosity: f64,
+        /// Voxel size of the submap down-sampling, metres (0 = keep every point).
+        #[arg(long, default_value_t = DriveConfig::default().voxel_m)]
+        voxel_m: f64,
+        /// Drop points further than this from the reference scan, metres (a 60 m BEV square at any
+        /// heading lies within 42.43 m).
+        #[arg(long, default_value_t = DriveConfig::default().crop_m)]
+        crop_m: f64,
+        /// Another drive (drive.json or its folder) whose queries this drive must stay away from.
+        #[arg(long, num_args = 1..)]
+        exclude_near: Vec<PathBuf>,
+        #[arg(long, default_value_t = 200.0)]
+        exclude_radius_m: f64,
+        /// Keep the route inside `min_e,min_n,max_e,max_n` (the world's CRS).
+        #[arg(long, allow_hyphen_values = true)]
+        bbox_utm: Option<String>,
+        /// Ray-casting threads (0 = all cores).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Write this many side-by-side PNGs (needs --raster).
+        #[arg(long, default_value_t = 0)]
+        side_by_side: usize,
+        /// The map raster (satellite.tif) for --side-by-side.
+        #[arg(long)]
+        raster: Option<PathBuf>,
+    },
+}
+
+fn parse4(s: &str, what: &str) -> anyhow::Result<[f64; 4]> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("{what} {s:?}: expected four comma-separated numbers"))?;
+    let [a, b, c, d] = v[..] else { anyhow::bail!("{what} {s:?}: expected four numbers, got {}", v.len()) };
+    anyhow::ensure!(a < c && b < d, "{what} {s:?}: min must be below max");
+    Ok([a, b, c, d])
+}
+
+fn bar(len: u64, msg: &'static str) -> ProgressBar {
+    let style =
+        crate::progress::style("{msg:>10} [{elapsed_precise}] {wide_bar} {pos}/{len} {rate:>9} ETA {eta}");
+    ProgressBar::new(len).with_style(style).with_message(msg)
+}
+
+pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
+    match cmd {
+        SimCommand::Drive { .. } => run_drive(cmd),
+        SimCommand::World {
+            osm,
+            out_dir,
+            pixel_m,
+            seed,
+            bbox,
+            bbox_utm,
+            epsg,
+            no_flaws,
+            edge_warp_m,
+            edge_warp_scale_m,
+            boundary_flip,
+            blobs_per_ha,
+            blob_radius_max_m,
+            gap_buildings_removed,
+            gap_buildings_added,
+            gap_trees_removed,
+            gap_trees_added,
+            no_synthetic_sidewalks,
+            street_tree_share,
+            garden_share,
+            preview_px,
+            write_clean,
+        } => {
+            let t_all = Instant::now();
+            std::fs::create_dir_all(&out_dir)
+                .with_context(|| format!("cannot create {}", out_dir.display()))?;
+
+            let t = Instant::now();
+            let spinner = ProgressBar::new_spinner()
+                .with_style(
+                    ProgressStyle::with_template("{spinner} {msg} {pos} elements [{elapsed_precise}] {rate}")
+                        .map(|s| {
+                            s.with_key(
+                                "rate",
+                                |st: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                                    let _ = w.write_str(&crate::progress::format_rate(st.per_sec()));
+                                },
+                            )
+                        })
+                        .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+                )
+                .with_message(format!("reading {}", osm.display()));
+            spinner.enable_steady_tick(Duration::from_millis(200));
+            let data = OsmData::read_path(&osm, |n| spinner.set_position(n))?;
+            spinner.finish_and_clear();
+            println!(
+                "read {}: {} nodes, {} ways, {} multipolygons in {:.1} s",
+                osm.display(),
+                data.nodes.len(),
+                data.ways.len(),
+                data.relations.len(),
+                t.elapsed().as_secs_f64()
+            );
+
+            let lonlat = bbox.as_deref().map(|s| parse4(s, "--bbox")).transpose()?;
+            let crs = match (epsg, lonlat) {
+                (Some(e), _) => UtmCrs::from_epsg(e)?,
+                (None, Some(b)) => UtmCrs::for_lon_lat((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0),
+                (None, None) => {
+                    let ext = data.data_extent().context("the extract holds no ways with known nodes")?;
+                    UtmCrs::for_lon_lat((ext.0 + ext.2) / 2.0, (ext.1 + ext.3) / 2.0)
+                }
+            };
+            let crop = match (lonlat, bbox_utm.as_deref()) {
+                (Some(b), _) => {
+                    let pts = [(b[0], b[1]), (b[2], b[1]), (b[0], b[3]), (b[2], b[3])]
+                        .map(|(lo, la)| crs.from_lon_lat(lo, la));
+                    Some(Bounds {
+                        min_e: pts.iter().map(|p| p.0).fold(f64::MAX, f64::min),
+                        min_n: pts.iter().map(|p| p.1).fold(f64::MAX, f64::min),
+                        max_e: pts.iter().map(|p| p.0).fold(f64::MIN, f64::max),
+                        max_n: pts.iter().map(|p| p.1).fold(f64::MIN, f64::max),
+                    })
+                }
+                (None, Some(s)) => {
+                    let b = parse4(s, "--bbox-utm")?;
+                    Some(Bounds { min_e: b[0], min_n: b[1], max_e: b[2], max_n: b[3] })
+                }
+                (None, None) => None,
+            };
+
+            let t = Instant::now();
+            let wcfg = WorldConfig {
+                seed,
+                crs: Some(crs),
+                crop,
+                synthetic_sidewalks: !no_synthetic_sidewalks,
+                street_tree_share,
+                garden_share,
+                ..WorldConfig::default()
+            };
+            let world = World::from_osm(&data, &wcfg)?;
+            drop(data);
+            let stats = world.stats();
+            println!(
+                "world in {:.1} s: {} roads ({:.1} km), {} paths ({:.1} km synthetic sidewalk), {} buildings \
+                 ({} with height, {} with levels), {} vegetation areas, {} paved areas, {} trees ({} OSM, {} synthetic), \
+                 graph {} nodes / {} edges",
+                t.elapsed().as_secs_f64(),
+                stats.roads,
+                stats.road_km,
+                stats.paths,
+                stats.synthetic_sidewalk_km,
+                stats.buildings,
+                stats.buildings_height_tag,
+                stats.buildings_levels,
+                stats.vegetation_areas,
+                stats.paved_areas,
+                stats.trees_osm + stats.trees_synthetic,
+                stats.trees_osm,
+                stats.trees_synthetic,
+                stats.graph_nodes,
+                stats.graph_edges,
+            );
+
+            let gap = TemporalGap {
+                buildings_removed: gap_buildings_removed,
+                buildings_added: gap_buildings_added,
+                trees_removed: gap_trees_removed,
+                trees_added: gap_trees_added,
+            };
+            let t = Instant::now();
+            let drive = gap.apply(&world, seed);
+            world.save_json(&out_dir.join("world.json"))?;
+            drive.save_json(&out_dir.join("world_drive.json"))?;
+            println!(
+                "drive-time world: {} → {} buildings, {} → {} trees; worlds written in {:.1} s",
+                world.buildings.len(),
+                drive.buildings.len(),
+                world.trees.len(),
+                drive.trees.len(),
+                t.elapsed().as_secs_f64()
+            );
+            drop(drive);
+
+            let flaws = if no_flaws {
+                FlawConfig::none()
+            } else {
+                FlawConfig {
+                    edge_warp_m,
+                    edge_warp_scale_m,
+                    boundary_flip,
+                    blobs_per_ha,
+                    blob_radius_m: [
+                        FlawConfig::default().blob_radius_m[0].min(blob_radius_max_m),
+                        blob_radius_max_m,
+                    ],
+                }
+            };
+            let scfg = SatelliteConfig { pixel_m, seed, flaws };
+            let t = Instant::now();
+            let pb = bar(0, "paint");
+            let mut raster = satellite::render_clean(&world, None, pixel_m, &pb)?;
+            pb.finish_and_clear();
+            println!("painted {} × {} px in {:.1} s", raster.width, raster.height, t.elapsed().as_secs_f64());
+            if write_clean {
+                crate::raster::geotiff::write(&raster, out_dir.join("satellite_clean.tif"))?;
+            }
+            if !flaws.is_none() {
+                let t = Instant::now();
+                let pb = bar(0, "flaws");
+                satellite::apply_flaws(&mut raster, &flaws, seed, &pb);
+                pb.finish_and_clear();
+                println!("flaws applied in {:.1} s", t.elapsed().as_secs_f64());
+            }
+
+            let t = Instant::now();
+            let tif = out_dir.join("satellite.tif");
+            crate::raster::geotiff::write(&raster, &tif)?;
+            let (pw, ph) =
+                l2rsi_sim::preview::write_preview(&raster, &out_dir.join("preview.png"), preview_px)?;
+            println!(
+                "wrote {} and preview.png ({pw} × {ph}) in {:.1} s",
+                tif.display(),
+                t.elapsed().as_secs_f64()
+            );
+
+            let b = raster.bounds();
+            let shares = satellite::class_shares(&raster);
+            println!(
+                "raster {} × {} px at {} m, EPSG:{}, bounds E {:.1}–{:.1} N {:.1}–{:.1} ({:.2} km²)",
+                raster.width,
+                raster.height,
+                pixel_m,
+                raster.crs.epsg(),
+                b.min_e,
+                b.max_e,
+                b.min_n,
+                b.max_n,
+                (b.max_e - b.min_e) * (b.max_n - b.min_n) / 1e6
+            );
+            let share_text: Vec<String> =
+                CLASS_NAMES.iter().zip(shares).map(|(n, s)| format!("{n} {:.2} %", s * 100.0)).collect();
+            println!("class shares: {}", share_text.join(", "));
+
+            let summary = serde_json::json!({
+                "osm": osm.display().to_string(),
+                "epsg": raster.crs.epsg(),
+                "width": raster.width,
+                "height": raster.height,
+                "pixel_m": pixel_m,
+                "bounds": b,
+                "class_shares": CLASS_NAMES.iter().zip(shares).map(|(n, s)| (n.to_string(), s)).collect::<std::collections::BTreeMap<_, _>>(),
+                "world": stats,
+                "world_config": wcfg,
+                "satellite": scfg,
+                "gap": gap,
+                "seconds": t_all.elapsed().as_secs_f64(),
+            });
+            std::fs::write(out_dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+            println!("done in {:.1} s", t_all.elapsed().as_secs_f64());
+            Ok(())
+        }
+    }
+}
+
+fn run_drive(cmd: SimCommand) -> anyhow::Result<()> {
+    let SimCommand::Drive {
+        world,
+        out_dir,
+        name,
+        seed,
+        length_m,
+        route,
+        query_every_m,
+        submap_history_m,
+        scan_every_m,
+        speed_mps,
+        sensor,
+        beams,
+        vfov_up_deg,
+        vfov_down_deg,
+        azimuth_steps,
+        max_range_m,
+        sensor_height_m,
+        range_noise_m,
+        label_accuracy,
+        label_boundary_factor,
+        heading_error_deg,
+        odom_trans_sigma,
+        odom_yaw_sigma_deg,
+        odom_scale_bias,
+        odom_yaw_bias_deg_per_m,
+        cars_per_km,
+        moving_cars_per_km,
+        crown_porosity,
+        voxel_m,
+        crop_m,
+        exclude_near,
+        exclude_radius_m,
+        bbox_utm,
+        threads,
+        side_by_side,
+        raster,
+    } = cmd
+    else {
+        anyhow::bail!("not a drive command");
+    };
+    anyhow::ensure!(side_by_side == 0 || raster.is_some(), "--side-by-side needs --raster satellite.tif");
+    anyhow::ensure!(
+        exclude_radius_m.is_finite() && exclude_radius_m >= 0.0,
+        "--exclude-radius-m must be ≥ 0"
+    );
+    let t_all = Instant::now();
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let t = Instant::now();
+    let w = World::load_json(&world).with_context(|| format!("cannot load world {}", world.display()))?;
+    println!(
+        "loaded {} in {:.1} s: {} roads, {} buildings, {} trees, graph {} nodes / {} edges",
+        world.display(),
+        t.elapsed().as_secs_f64(),
+        w.roads.len(),
+        w.buildings.len(),
+        w.trees.len(),
+        w.graph.nodes.len(),
+        w.graph.edges.len()
+    );
+    let mut exclude = Vec::new();
+    for p in &exclude_near {
+        let (m, _) = l2rsi_core::drive::DriveManifest::load(p)?;
+        anyhow::ensure!(
+            m.epsg == w.crs.epsg(),
+            "{}: drive is in EPSG:{}, the world in EPSG:{}",
+            p.display(),
+            m.epsg,
+            w.crs.epsg()
+        );
+        exclude.extend(m.queries.iter().map(|q| [q.truth.x, q.truth.y]));
+    }
+    let bbox = bbox_utm
+        .as_deref()
+        .map(|s| {
+            parse4(s, "--bbox-utm").map(|b| Bounds { min_e: b[0], min_n: b[1], max_e: b[2], max_n: b[3] })
+        })
+        .transpose()?;
+    let limits = RouteLimits { bbox, exclude, exclude_radius_m };
+    let mut s = Sensor::preset(sensor);
+    s.beams = beams.unwrap_or(s.beams);
+    s.vfov_up_deg = vfov_up_deg.unwrap_or(s.vfov_up_deg);
+    s.vfov_down_deg = vfov_down_deg.unwrap_or(s.vfov_down_deg);
+    s.azimuth_steps = azimuth_steps.unwrap_or(s.azimuth_steps);
+    s.max_range_m = max_range_m;
+    s.height_m = sensor_height_m;
+    s.range_noise_m = range_noise_m;
+    let name = name.unwrap_or_else(|| {
+        out_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "drive".into())
+    });
+    let cfg = DriveConfig {
+        name,
+        seed,
+        length_m,
+        route,
+        query_every_m,
+        submap_history_m,
+        scan_every_m,
+        speed_mps,
+        sensor: s,
+        labels: LabelNoise {
+            accuracy: label_accuracy,
+            boundary_factor: label_boundary_factor,
+            ..LabelNoise::default()
+        },
+        heading_error_deg,
+        odom: OdomNoise {
+            trans_sigma: odom_trans_sigma,
+            yaw_sigma_deg_per_sqrt_m: odom_yaw_sigma_deg,
+            scale_bias: odom_scale_bias,
+            yaw_bias_deg_per_m: odom_yaw_bias_deg_per_m,
+        },
+        voxel_m,
+        crop_m,
+        parked_cars_per_km: cars_per_km,
+        moving_cars_per_km,
+        crown_porosity,
+        threads,
+    };
+    let pb = bar(0, "submaps");
+    let (manifest, report) = l2rsi_sim::drive::simulate::simulate(&w, &cfg, &limits, &out_dir, |d, n| {
+        pb.set_length(n);
+        pb.set_position(d);
+    })?;
+    pb.finish_and_clear();
+    let n = manifest.queries.len().max(1) as f64;
+    println!(
+        "route {:.0} m, {} scans, {} queries; scene ({} primitives: {} parked + {} moving cars, {} forest trees) in {:.1} s",
+        report.route_m,
+        report.scans,
+        report.queries,
+        report.primitives,
+        report.parked_cars,
+        report.moving_cars,
+        report.forest_trees,
+        report.scene_seconds
+    );
+    println!(
+        "simulated in {:.1} s: {:.1} submaps/s, {:.0} points per submap, label accuracy {:.3}",
+        report.cast_seconds,
+        report.queries as f64 / report.cast_seconds.max(1e-9),
+        report.points_total as f64 / n,
+        report.label_accuracy
+    );
+    if side_by_side > 0 {
+        if let Some(rp) = &raster {
+            let r = crate::raster::geotiff::read(rp)
+                .with_context(|| format!("cannot read raster {}", rp.display()))?;
+            anyhow::ensure!(
+                r.crs.epsg() == manifest.epsg,
+                "raster is EPSG:{}, the drive EPSG:{}",
+                r.crs.epsg(),
+                manifest.epsg
+            );
+            let dir = out_dir.join("side_by_side");
+            std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            let k = side_by_side.min(manifest.queries.len());
+            for i in 0..k {
+                let qi = if k <= 1 { 0 } else { i * (manifest.queries.len() - 1) / (k - 1) };
+                let q = &manifest.queries[qi];
+                let bin = std::fs::read(out_dir.join(&q.cloud))?;
+                let lab = std::fs::read(out_dir.join(&q.labels))?;
+                let parsed = crate::lidar::parse_kitti(
+                    &bin,
+                    &lab,
+                    &crate::lidar::ParseOptions { max_points: usize::MAX, ..Default::default() },
+                )
+                .map_err(|e| anyhow::anyhow!("{}: {e}", q.cloud))?;
+                let (sat, bev) =
+                    l2rsi_sim::drive::side_by_side::images(&r, &parsed.cloud, q.truth, 60.0, 256)?;
+                let occupied = bev.data.iter().filter(|&&c| c != 0).count();
+                let agree = bev.data.iter().zip(&sat.data).filter(|(b, s)| **b != 0 && b == s).count();
+                println!(
+                    "  query {qi}: LiDAR BEV fills {:.0} % of the cells; {:.0} % of those match the satellite class",
+                    100.0 * occupied as f64 / bev.data.len() as f64,
+                    100.0 * agree as f64 / occupied.max(1) as f64
+                );
+                let png = l2rsi_sim::drive::side_by_side::render_png(&sat, &bev)?;
+                std::fs::write(dir.join(format!("{qi:06}.png")), png)?;
+            }
+            println!("wrote {k} side-by-side PNGs into {}", dir.display());
+        }
+    }
+    println!("wrote {} in {:.1} s", out_dir.join("drive.json").display(), t_all.elapsed().as_secs_f64());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use l2rsi_sim::osm::{to_xml, OsmData};
+    use std::io::Write;
+    use std::path::Path;
+
+    fn gzip(s: &str) -> Vec<u8> {
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        gz.write_all(s.as_bytes()).unwrap();
+        gz.finish().unwrap()
+    }
+
+    /// `l2rsi sim world --osm ARGS…` through the real command-line parser and runner.
+    fn sim_world(args: &[&str]) -> anyhow::Result<()> {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(subcommand)]
+            cmd: super::SimCommand,
+        }
+        let argv = ["sim", "world"].iter().chain(args);
+        super::run(Cli::try_parse_from(argv)?.cmd)
+    }
+
+    #[test]
+    fn cli_world_from_pbf_and_from_xml_gz_is_identical() {
+        let dir = tempfile::tempdir().unwrap();
+        let txt = dir.path().join("extract.txt");
+        std::fs::write(&txt, "<osm version=\"0.6\"></osm>").unwrap();
+        let out = dir.path().join("never");
+        let e = sim_world(&["--osm", txt.to_str().unwrap(), "--out-dir", out.to_str().unwrap()]);
+        let e = format!("{:#}", e.unwrap_err());
+        assert!(e.contains(".osm.pbf") && e.contains(".osm.gz"), "{e}");
+
+        let pbf = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/osm/monaco-2016.osm.pbf");
+        if !Path::new(pbf).exists() {
+            assert!(
+                std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
+                "L2RSI_TEST_DATA=require but the shared data is missing"
+            );
+            eprintln!("SKIPPED cli_world_from_pbf_and_from_xml_gz_is_identical: {pbf} is missing");
+            return;
+        }
+        let gz = dir.path().join("monaco.osm.gz");
+        std::fs::write(&gz, gzip(&to_xml(&OsmData::read_pbf(Path::new(pbf), |_| {}).unwrap()))).unwrap();
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        for (osm, out) in [(Path::new(pbf), &a), (gz.as_path(), &b)] {
+            let common = ["--bbox", "7.420,43.728,7.428,43.734", "--pixel-m", "2", "--preview-px", "256"];
+            let mut args = vec!["--osm", osm.to_str().unwrap(), "--out-dir", out.to_str().unwrap()];
+            args.extend(common);
+            sim_world(&args).unwrap();
+        }
+        for f in ["world.json", "world_drive.json", "satellite.tif", "preview.png"] {
+            let (x, y) = (std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap());
+            assert!(x == y, "{f} differs between the PBF and the XML extract");
+        }
+    }
+}

@@ -1,0 +1,61 @@
+//! Every shipped learned model gives, through the service's own ONNX Runtime binding, the
+//! descriptors PyTorch gave when it was exported (`models/NAME.parity.json`, written by
+//! `training/export.py`), and its `.sha256` file matches.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
+use crate::common;
+
+use base64::Engine;
+use l2rsi::bev::SemanticImage;
+use l2rsi::encoder::{sha256_file, Encoder, EncoderOptions};
+use serde_json::Value;
+
+#[test]
+fn shipped_models_match_their_pytorch_descriptors() {
+    let mut checked = 0;
+    for entry in std::fs::read_dir(common::root().join("models")).unwrap() {
+        let path = entry.unwrap().path();
+        let Some(name) = path.file_name().and_then(|n| n.to_str()) else { continue };
+        let Some(stem) = name.strip_suffix(".parity.json") else { continue };
+        let fixture: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        let model = path.with_file_name(format!("{stem}.onnx"));
+        let sha_line = std::fs::read_to_string(path.with_file_name(format!("{stem}.onnx.sha256"))).unwrap();
+        assert_eq!(sha_line.split_whitespace().next(), Some(sha256_file(&model).unwrap().as_str()), "{stem}");
+
+        let encoder = Encoder::load(&EncoderOptions {
+            model: model.clone(),
+            dylib: common::ort_dylib(),
+            threads: 1,
+            batch_size: 8,
+        })
+        .unwrap();
+        let px = fixture["px"].as_u64().unwrap() as usize;
+        assert_eq!(encoder.input_px(), px);
+        let images: Vec<SemanticImage> = fixture["images_u8_base64"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|b| {
+                let data = base64::engine::general_purpose::STANDARD.decode(b.as_str().unwrap()).unwrap();
+                assert_eq!(data.len(), px * px);
+                let mut img = SemanticImage::empty(px, px);
+                img.data = data;
+                img
+            })
+            .collect();
+        let got = encoder.embed(&images).unwrap();
+        let want: Vec<f32> = fixture["torch_descriptors"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|row| row.as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32))
+            .collect();
+        assert_eq!(got.len(), want.len(), "{stem}: descriptor count × dim");
+        let max_diff = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        eprintln!("{stem}: {} images, max |service − PyTorch| = {max_diff:.3e}", images.len());
+        assert!(max_diff < 1e-4, "{stem}: max abs difference {max_diff}");
+        checked += 1;
+    }
+    assert!(checked > 0, "no models/*.parity.json found");
+}

@@ -1,0 +1,332 @@
+//! Vehicle sessions end to end through HTTP: a simulated drive on a generated city, STPE against
+//! `none` and `pf`, idempotent retries, sequence conflicts, restarts, and two server processes
+//! sharing one PostgreSQL database.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
+use crate::common;
+
+use base64::Engine;
+use l2rsi::bev::png::encode_class_png;
+use l2rsi::raster::synthetic::{city, CityParams};
+use l2rsi::raster::SemanticRaster;
+use l2rsi::semantics::{NUM_CLASSES, ROAD};
+use l2rsi::submap::cut_submap;
+use rand::{Rng, SeedableRng};
+use serde_json::{json, Value};
+use std::path::PathBuf;
+
+fn test_city() -> SemanticRaster {
+    city(&CityParams { width_m: 1500.0, height_m: 1500.0, pixel_m: 0.5, seed: 11, ..Default::default() })
+}
+
+/// A drive along roads: 5 m steps, turning at dead ends, never leaving the road.
+fn drive(raster: &SemanticRaster, steps: usize, seed: u64) -> Vec<([f64; 2], f64)> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let b = raster.bounds();
+    let inside = |p: [f64; 2]| {
+        p[0] > b.min_e + 40.0 && p[0] < b.max_e - 40.0 && p[1] > b.min_n + 40.0 && p[1] < b.max_n - 40.0
+    };
+    let on_road = |p: [f64; 2]| inside(p) && raster.class_at(p[0], p[1]) == ROAD;
+    let mut pos = loop {
+        let p = [rng.random_range(b.min_e..b.max_e), rng.random_range(b.min_n..b.max_n)];
+        if on_road(p) {
+            break p;
+        }
+    };
+    let dirs = [0.0, std::f64::consts::FRAC_PI_2, std::f64::consts::PI, -std::f64::consts::FRAC_PI_2];
+    let mut d = 0usize;
+    let mut out = Vec::with_capacity(steps);
+    while out.len() < steps {
+        let ahead = |d: usize| [pos[0] + 5.0 * dirs[d].cos(), pos[1] + 5.0 * dirs[d].sin()];
+        // Prefer straight on; at random, or when blocked, turn left/right; U-turn last.
+        let mut order = vec![d, (d + 1) % 4, (d + 3) % 4];
+        if rng.random::<f64>() < 0.05 {
+            order.swap(0, 1 + rng.random_range(0..2));
+        }
+        order.push((d + 2) % 4);
+        let next = order.into_iter().find(|&k| on_road(ahead(k))).unwrap_or((d + 2) % 4);
+        d = next;
+        pos = ahead(d);
+        out.push((pos, dirs[d]));
+    }
+    out
+}
+
+const NOISE: f64 = 0.2;
+/// Share of queries whose BEV shows another place.
+const MISLEADING: f64 = 0.5;
+
+/// Query `k` of the drive as a vehicle would send it: a heading-up BEV with some of its pixels
+/// misclassified, a magnetometer yaw with ±10° error, and odometry in a frame rotated by 0.8 rad.
+fn query_json(
+    raster: &SemanticRaster,
+    drive: &[([f64; 2], f64)],
+    k: usize,
+    seq: u64,
+    rng: &mut impl Rng,
+) -> Value {
+    let (p, yaw) = drive[k];
+    // The baseline encoder is not trained for offsets from the submap grid, so queries sit on
+    // grid centres; what makes single queries unreliable is that most of them show somewhere else
+    // (a stand-in for the aliasing a real encoder suffers), plus pixel and heading noise.
+    let p = [(p[0] / 20.0).round() * 20.0, (p[1] / 20.0).round() * 20.0];
+    let b = raster.bounds();
+    let seen = if rng.random::<f64>() < MISLEADING {
+        [
+            (rng.random_range(b.min_e + 40.0..b.max_e - 40.0) / 20.0).round() * 20.0,
+            (rng.random_range(b.min_n + 40.0..b.max_n - 40.0) / 20.0).round() * 20.0,
+        ]
+    } else {
+        p
+    };
+    let mut img = cut_submap(raster, seen[0], seen[1], 60.0, 128);
+    for v in img.data.iter_mut() {
+        if rng.random::<f64>() < NOISE {
+            *v = rng.random_range(0..NUM_CLASSES as u8);
+        }
+    }
+    let heading_up = img.north_up_to_heading_up(yaw);
+    let (o, start) = (0.8f64, drive[0].0);
+    let (dx, dy) = (p[0] - start[0], p[1] - start[1]);
+    let odom = json!({"x": dx * o.cos() - dy * o.sin() + 100.0, "y": dx * o.sin() + dy * o.cos() - 50.0, "yaw": yaw + o});
+    let mag = yaw + rng.random_range(-10f64..10.0).to_radians();
+    json!({"seq": seq, "timestamp": k as f64 * 0.5, "yaw": mag, "odom": odom,
+           "bev_png_base64": base64::engine::general_purpose::STANDARD.encode(encode_class_png(&heading_up))})
+}
+
+async fn post(client: &reqwest::Client, url: &str, body: &Value) -> (u16, Value) {
+    let r = client.post(url).json(body).send().await.unwrap();
+    let s = r.status().as_u16();
+    (s, r.json().await.unwrap_or(Value::Null))
+}
+
+async fn new_session(client: &reqwest::Client, base: &str, refiner: &str) -> String {
+    let (s, b) =
+        post(client, &format!("{base}/v1/sessions"), &json!({"map": "city", "refiner": refiner})).await;
+    assert_eq!(s, 201, "{b}");
+    b["id"].as_str().unwrap().to_string()
+}
+
+fn hit(result: &Value, key: &str, truth: [f64; 2]) -> bool {
+    result[key][0]["easting"]
+        .as_f64()
+        .zip(result[key][0]["northing"].as_f64())
+        .is_some_and(|(e, n)| (e - truth[0]).hypot(n - truth[1]) <= 30.0)
+}
+
+async fn drive_session(url: String, dir: PathBuf) {
+    let config = common::test_config(&dir, &url);
+    let raster = test_city();
+    common::import_city(&config, &raster).await;
+    let route = drive(&raster, 120, 5);
+    let server = common::Server::start(&config, &dir);
+    let client = server.client();
+
+    let mut recall = std::collections::BTreeMap::new();
+    let mut stpe_results = Vec::new();
+    let mut stpe_id = String::new();
+    for refiner in ["none", "stpe", "pf"] {
+        let id = new_session(&client, &server.base, refiner).await;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);
+        let (mut raw_hits, mut refined_hits, mut n) = (0, 0, 0);
+        for batch in (0..route.len()).collect::<Vec<_>>().chunks(6) {
+            let queries: Vec<Value> =
+                batch.iter().map(|&k| query_json(&raster, &route, k, 1000 + k as u64, &mut rng)).collect();
+            let (s, b) = post(
+                &client,
+                &server.url(&format!("/v1/sessions/{id}/queries")),
+                &json!({"queries": queries}),
+            )
+            .await;
+            assert_eq!(s, 200, "{b}");
+            for (r, &k) in b["results"].as_array().unwrap().iter().zip(batch) {
+                assert_eq!(r["seq"], 1000 + k as u64);
+                if k >= 10 {
+                    n += 1;
+                    raw_hits += hit(r, "raw", route[k].0) as usize;
+                    refined_hits += hit(r, "refined", route[k].0) as usize;
+                }
+                if refiner == "stpe" {
+                    stpe_results.push(r.clone());
+                }
+            }
+        }
+        recall.insert(refiner, (raw_hits as f64 / n as f64, refined_hits as f64 / n as f64));
+        if refiner == "stpe" {
+            stpe_id = id;
+        }
+    }
+    eprintln!("Recall@1 (30 m) over queries 10..120 (raw, refined): {recall:?}");
+    // The harness is what we think it is: about half the single queries show the right place.
+    let none = recall["none"].1;
+    assert!((0.35..0.75).contains(&none), "single-query Recall@1 {none}");
+    // STPE and PF are not asserted to beat `none` here: with the non-learned baseline encoder
+    // the top-K of a query is dominated by large look-alike regions, which out-weigh the true
+    // cluster in the density (see issue 4's note). Their accuracy is measured, not assumed.
+    assert!(stpe_results.iter().all(|r| !r["refined"].as_array().unwrap().is_empty()));
+    let _ = (recall["stpe"], recall["pf"]);
+
+    // Session info, track and density.
+    let info: Value = client
+        .get(server.url(&format!("/v1/sessions/{stpe_id}?track=true")))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(info["query_count"], 120);
+    assert_eq!(info["last_seq"], 1119);
+    assert_eq!(info["track"].as_array().unwrap().len(), 120);
+    assert_eq!(info["params"]["k"], 30);
+    let dens =
+        client.get(server.url(&format!("/v1/sessions/{stpe_id}/density?cell_m=20"))).send().await.unwrap();
+    assert_eq!(dens.status(), 200);
+    let dens: Value = dens.json().await.unwrap();
+    assert_eq!(dens["width"], 30);
+    assert!(dens["max"].as_f64().unwrap() > 0.0);
+    let png =
+        client.get(server.url(&format!("/v1/sessions/{stpe_id}/density?format=png"))).send().await.unwrap();
+    assert_eq!(png.headers()["content-type"], "image/png");
+
+    // Idempotent retry: the last batch again → the stored answers, nothing changes.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1234);
+    let again: Vec<Value> =
+        (114..120).map(|k| query_json(&raster, &route, k, 1000 + k as u64, &mut rng)).collect();
+    let (s, b) =
+        post(&client, &server.url(&format!("/v1/sessions/{stpe_id}/queries")), &json!({"queries": again}))
+            .await;
+    assert_eq!(s, 200, "{b}");
+    for (r, orig) in b["results"].as_array().unwrap().iter().zip(&stpe_results[114..]) {
+        assert_eq!(r["replayed"], true);
+        assert_eq!(r["refined"], orig["refined"]);
+    }
+    // A gap, and a number before the session's first → 409 naming the expected number.
+    let gap = vec![query_json(&raster, &route, 0, 1125, &mut rng)];
+    let (s, b) =
+        post(&client, &server.url(&format!("/v1/sessions/{stpe_id}/queries")), &json!({"queries": gap}))
+            .await;
+    assert_eq!(s, 409, "{b}");
+    assert_eq!(b["error"]["code"], "sequence_conflict");
+    assert!(b["error"]["message"].as_str().unwrap().contains("expected 1120"), "{b}");
+    let early = vec![query_json(&raster, &route, 0, 3, &mut rng)];
+    let (s, _) =
+        post(&client, &server.url(&format!("/v1/sessions/{stpe_id}/queries")), &json!({"queries": early}))
+            .await;
+    assert_eq!(s, 409);
+    let info2: Value = client
+        .get(server.url(&format!("/v1/sessions/{stpe_id}")))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(info2["query_count"], 120, "refused and replayed batches change nothing");
+
+    // Bad input.
+    let mut bad = query_json(&raster, &route, 0, 1120, &mut rng);
+    bad["odom"]["x"] = json!("NaN");
+    let (s, _) =
+        post(&client, &server.url(&format!("/v1/sessions/{stpe_id}/queries")), &json!({"queries": [bad]}))
+            .await;
+    assert_eq!(s, 422);
+    let mut bad = query_json(&raster, &route, 0, 1120, &mut rng);
+    bad.as_object_mut().unwrap().remove("yaw");
+    let (s, b) =
+        post(&client, &server.url(&format!("/v1/sessions/{stpe_id}/queries")), &json!({"queries": [bad]}))
+            .await;
+    assert_eq!((s, b["error"]["code"].as_str()), (422, Some("missing_heading")));
+    let (s, b) = post(
+        &client,
+        &server.url("/v1/sessions/nope/queries"),
+        &json!({"queries": [query_json(&raster, &route, 0, 0, &mut rng)]}),
+    )
+    .await;
+    assert_eq!((s, b["error"]["code"].as_str()), (404, Some("session_not_found")));
+    let (s, b) =
+        post(&client, &server.url("/v1/sessions"), &json!({"map": "city", "params": {"lambda": 2.0}})).await;
+    assert_eq!((s, b["error"]["code"].as_str()), (422, Some("bad_params")));
+    let (s, _) =
+        post(&client, &server.url("/v1/sessions"), &json!({"map": "city", "params": {"lamda": 0.3}})).await;
+    assert_eq!(s, 422, "misspelt parameter");
+    let (s, _) = post(&client, &server.url("/v1/sessions"), &json!({"map": "elsewhere"})).await;
+    assert_eq!(s, 404);
+
+    // A restarted server continues the session: the second half on a new process gives the same
+    // answers as the uninterrupted run.
+    let resumed = new_session(&client, &server.base, "stpe").await;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);
+    let all: Vec<Value> =
+        (0..route.len()).map(|k| query_json(&raster, &route, k, 1000 + k as u64, &mut rng)).collect();
+    for chunk in all[..60].chunks(6) {
+        let (s, _) = post(
+            &client,
+            &server.url(&format!("/v1/sessions/{resumed}/queries")),
+            &json!({"queries": chunk}),
+        )
+        .await;
+        assert_eq!(s, 200);
+    }
+    drop(server);
+    let server = common::Server::start(&config, &dir);
+    let mut second = Vec::new();
+    for chunk in all[60..].chunks(6) {
+        let (s, b) = post(
+            &client,
+            &server.url(&format!("/v1/sessions/{resumed}/queries")),
+            &json!({"queries": chunk}),
+        )
+        .await;
+        assert_eq!(s, 200, "{b}");
+        second.extend(b["results"].as_array().unwrap().iter().cloned());
+    }
+    for (a, b) in second.iter().zip(&stpe_results[60..]) {
+        assert_eq!(a["refined"], b["refined"], "seq {}", a["seq"]);
+        assert_eq!(a["track"], b["track"]);
+    }
+
+    assert_eq!(
+        client.delete(server.url(&format!("/v1/sessions/{resumed}"))).send().await.unwrap().status(),
+        204
+    );
+    assert_eq!(
+        client.get(server.url(&format!("/v1/sessions/{resumed}"))).send().await.unwrap().status(),
+        404
+    );
+}
+
+both_backends!(drive, drive_session);
+
+/// Two server processes on one PostgreSQL database, the same queries posted to both at once:
+/// every query is applied exactly once and both answer identically.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn two_replicas_serialise_one_session() {
+    let Some(db) = common::TestDb::postgres("two_replicas_serialise_one_session").await else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let config = common::test_config(dir.path(), &db.url);
+    let raster = city(&CityParams { width_m: 800.0, height_m: 800.0, seed: 4, ..Default::default() });
+    common::import_city(&config, &raster).await;
+    let route = drive(&raster, 30, 2);
+    let a = common::Server::start(&config, dir.path());
+    let b = common::Server::start(&config, dir.path());
+    let client = a.client();
+    let id = new_session(&client, &a.base, "stpe").await;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    for k in 0..route.len() {
+        let body = json!({"queries": [query_json(&raster, &route, k, k as u64, &mut rng)]});
+        let (ua, ub) =
+            (a.url(&format!("/v1/sessions/{id}/queries")), b.url(&format!("/v1/sessions/{id}/queries")));
+        let (ra, rb) = tokio::join!(post(&client, &ua, &body), post(&client, &ub, &body));
+        assert_eq!((ra.0, rb.0), (200, 200), "{} / {}", ra.1, rb.1);
+        let (x, y) = (&ra.1["results"][0], &rb.1["results"][0]);
+        assert_eq!(x["refined"], y["refined"]);
+        assert_ne!(x["replayed"], y["replayed"], "exactly one replica applied seq {k}");
+    }
+    let info: Value =
+        client.get(b.url(&format!("/v1/sessions/{id}"))).send().await.unwrap().json().await.unwrap();
+    assert_eq!(info["query_count"], route.len());
+    drop((a, b));
+    db.cleanup().await;
+}

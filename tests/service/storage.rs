@@ -1,0 +1,178 @@
+//! One storage suite, run against SQLite and PostgreSQL.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
+
+use crate::common;
+
+use l2rsi::index::DescriptorMatrix;
+use l2rsi::raster::Bounds;
+use l2rsi::storage::{
+    self, ImportJobRecord, JobProgress, JobState, MapSubmaps, NewMap, RasterMeta, StorageError,
+};
+use l2rsi::submap::{SubmapCentre, SubmapParams};
+use std::path::PathBuf;
+
+fn new_map(name: &str, dim: usize) -> NewMap {
+    NewMap {
+        name: name.into(),
+        epsg: 32632,
+        bounds: Bounds { min_e: 500_000.0, min_n: 5_200_000.0, max_e: 501_000.0, max_n: 5_201_000.0 },
+        raster: RasterMeta {
+            source: "city.tif".into(),
+            source_sha256: "ab".repeat(32),
+            width: 2000,
+            height: 2000,
+            pixel_m: 0.5,
+        },
+        model_sha256: "cd".repeat(32),
+        model_name: "baseline".into(),
+        descriptor_dim: dim,
+        input_px: 128,
+        params: SubmapParams::default(),
+        import_id: format!("imp-{name}"),
+    }
+}
+
+fn submaps(n: usize, dim: usize, offset: f32) -> MapSubmaps {
+    let centres = (0..n).map(|i| SubmapCentre { e: 500_040.0 + 20.0 * i as f64, n: 5_200_040.0 }).collect();
+    let data = (0..n * dim).map(|i| offset + i as f32 * 0.25).collect();
+    MapSubmaps { centres, descriptors: DescriptorMatrix::new(dim, data) }
+}
+
+async fn maps_round_trip(url: String, _dir: PathBuf) {
+    let store = storage::connect(&url, 2).await.unwrap();
+    store.migrate().await.unwrap();
+    store.migrate().await.unwrap(); // idempotent
+    assert!(store.list_maps().await.unwrap().is_empty());
+
+    // 2,345 submaps: more than one INSERT batch.
+    let rec = store.insert_map(&new_map("city", 8), &submaps(2345, 8, 0.0), &[], false).await.unwrap();
+    assert_eq!(rec.submap_count, 2345);
+    let got = store.get_map("city").await.unwrap().unwrap();
+    assert_eq!(got, rec);
+    let loaded = store.load_submaps(&got).await.unwrap();
+    assert_eq!(loaded.centres.len(), 2345);
+    assert_eq!(loaded.centres[7], SubmapCentre { e: 500_180.0, n: 5_200_040.0 });
+    // Descriptors come back bit-exact from the little-endian blobs.
+    assert_eq!(loaded.descriptors.row(2344), submaps(2345, 8, 0.0).descriptors.row(2344));
+
+    // Same name without replace: conflict, and the stored map is untouched.
+    let err = store.insert_map(&new_map("city", 8), &submaps(3, 8, 9.0), &[], false).await.unwrap_err();
+    assert!(matches!(err, StorageError::Conflict(_)), "{err}");
+    assert_eq!(store.get_map("city").await.unwrap().unwrap().submap_count, 2345);
+
+    // Replace swaps the map atomically.
+    let mut replacement = new_map("city", 8);
+    replacement.import_id = "second".into();
+    let rec2 = store.insert_map(&replacement, &submaps(3, 8, 9.0), &[], true).await.unwrap();
+    assert_ne!(rec2.id, rec.id);
+    let got = store.get_map("city").await.unwrap().unwrap();
+    assert_eq!((got.submap_count, got.import_id.as_str()), (3, "second"));
+    assert_eq!(store.load_submaps(&got).await.unwrap().descriptors.row(0)[0], 9.0);
+
+    store.insert_map(&new_map("another", 4), &submaps(2, 4, 1.0), &[], false).await.unwrap();
+    let names: Vec<String> = store.list_maps().await.unwrap().into_iter().map(|m| m.name).collect();
+    assert_eq!(names, vec!["another".to_string(), "city".to_string()]);
+
+    assert!(store.delete_map("city").await.unwrap());
+    assert!(!store.delete_map("city").await.unwrap());
+    assert!(store.get_map("city").await.unwrap().is_none());
+    assert_eq!(store.list_maps().await.unwrap().len(), 1);
+}
+
+async fn inconsistent_input_is_refused(url: String, _dir: PathBuf) {
+    let store = storage::connect(&url, 2).await.unwrap();
+    store.migrate().await.unwrap();
+    let mut bad = submaps(5, 8, 0.0);
+    bad.centres.pop();
+    assert!(matches!(
+        store.insert_map(&new_map("bad", 8), &bad, &[], false).await,
+        Err(StorageError::Corrupt(_))
+    ));
+    // Wrong dimension for the map.
+    assert!(store.insert_map(&new_map("bad", 4), &submaps(5, 8, 0.0), &[], false).await.is_err());
+    assert!(store.get_map("bad").await.unwrap().is_none(), "nothing half-written");
+}
+
+fn job(id: &str, map: &str, at_ms: i64) -> ImportJobRecord {
+    ImportJobRecord {
+        id: id.into(),
+        map_name: map.into(),
+        state: JobState::Queued,
+        phase: "waiting".into(),
+        done: 0,
+        total: None,
+        source: "city.tif".into(),
+        error: None,
+        created_at_ms: at_ms,
+        heartbeat_at_ms: at_ms,
+        finished_at_ms: None,
+    }
+}
+
+/// Import jobs: one active job per map name, progress only while active, the runner's last
+/// word, and stale jobs ended as failed — or as succeeded when their map was written.
+async fn import_jobs_lifecycle(url: String, _dir: PathBuf) {
+    let store = storage::connect(&url, 2).await.unwrap();
+    store.migrate().await.unwrap();
+    store.create_import_job(&job("j1", "city", 1_000)).await.unwrap();
+    let err = store.create_import_job(&job("j2", "city", 1_001)).await.unwrap_err();
+    assert!(matches!(err, StorageError::Conflict(_)), "{err:?}");
+    store.create_import_job(&job("j3", "town", 1_002)).await.unwrap();
+
+    let running =
+        JobProgress { state: JobState::Running, phase: "embedding".into(), done: 256, total: Some(900) };
+    assert!(store.update_import_job("j1", &running, 2_000).await.unwrap());
+    assert!(!store.update_import_job("nope", &running, 2_000).await.unwrap());
+    let j1 = store.get_import_job("j1").await.unwrap().unwrap();
+    assert_eq!(
+        (j1.state, j1.phase.as_str(), j1.done, j1.total, j1.heartbeat_at_ms),
+        (JobState::Running, "embedding", 256, Some(900), 2_000)
+    );
+
+    // A failed job frees the name; its error is kept; progress no longer applies to it.
+    let failed = JobProgress { state: JobState::Failed, phase: "failed".into(), ..running.clone() };
+    assert!(store
+        .finish_import_job("j1", &failed, Some(("class_out_of_range", "pixel (2, 3)")), 3_000)
+        .await
+        .unwrap());
+    assert!(!store.update_import_job("j1", &running, 3_500).await.unwrap());
+    let j1 = store.get_import_job("j1").await.unwrap().unwrap();
+    assert_eq!(j1.state, JobState::Failed);
+    assert_eq!(j1.error, Some(("class_out_of_range".into(), "pixel (2, 3)".into())));
+    assert_eq!(j1.finished_at_ms, Some(3_000));
+    store.create_import_job(&job("j2", "city", 4_000)).await.unwrap();
+
+    // Stale: j2 wrote its map (import_id = job id) before its server died, j3 did not.
+    let mut m = new_map("city", 4);
+    m.import_id = "j2".into();
+    store.insert_map(&m, &submaps(3, 4, 0.0), &[], false).await.unwrap();
+    assert_eq!(store.end_stale_import_jobs(1_500, 5_000).await.unwrap(), 1, "only j3 is older than 1.5 s");
+    let j3 = store.get_import_job("j3").await.unwrap().unwrap();
+    assert_eq!(j3.state, JobState::Failed);
+    assert_eq!(j3.error.as_ref().map(|e| e.0.as_str()), Some("import_interrupted"));
+    assert_eq!(store.end_stale_import_jobs(4_500, 5_000).await.unwrap(), 1);
+    let j2 = store.get_import_job("j2").await.unwrap().unwrap();
+    assert_eq!((j2.state, j2.error.clone(), j2.finished_at_ms), (JobState::Succeeded, None, Some(5_000)));
+    assert_eq!(store.end_stale_import_jobs(i64::MAX, 6_000).await.unwrap(), 0, "ended jobs stay ended");
+    // The runner has the last word even after a stale verdict.
+    let succeeded =
+        JobProgress { state: JobState::Succeeded, phase: "done".into(), done: 900, total: Some(900) };
+    assert!(store.finish_import_job("j3", &succeeded, None, 7_000).await.unwrap());
+    let j3 = store.get_import_job("j3").await.unwrap().unwrap();
+    assert_eq!((j3.state, j3.done, j3.total, j3.error), (JobState::Succeeded, 900, Some(900), None));
+
+    let ids: Vec<String> = store.list_import_jobs(10).await.unwrap().into_iter().map(|j| j.id).collect();
+    assert_eq!(ids, ["j2", "j3", "j1"], "newest first");
+    assert_eq!(store.list_import_jobs(1).await.unwrap().len(), 1);
+    assert!(store.get_import_job("nope").await.unwrap().is_none());
+}
+
+both_backends!(maps, maps_round_trip);
+both_backends!(import_jobs, import_jobs_lifecycle);
+both_backends!(refusals, inconsistent_input_is_refused);
+
+#[tokio::test]
+async fn unknown_url_scheme_is_refused() {
+    assert!(matches!(storage::connect("mysql://x", 1).await, Err(StorageError::BadUrl(_))));
+}
