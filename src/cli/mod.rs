@@ -80,7 +80,7 @@ pub enum Command {
     #[cfg(feature = "sim")]
     Sim {
         #[command(subcommand)]
-        command: crate::cli::sim::SimCommand,
+        command: Box<crate::cli::sim::SimCommand>,
     },
 }
 
@@ -611,7 +611,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
         }
         #[cfg(feature = "sim")]
         Command::Sim { command } => {
-            tokio::task::spawn_blocking(move || crate::cli::sim::run(command)).await??;
+            tokio::task::spawn_blocking(move || crate::cli::sim::run(*command)).await??;
         }
     }
     Ok(())

@@ -14,8 +14,11 @@ pub const DRIVE_FORMAT: &str = "l2rsi-drive-1";
 /// A pose in a plane: metres and radians (yaw 0 = east / odom x, CCW positive).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Pose2 {
+    /// Easting (map CRS) or odom x, metres.
     pub x: f64,
+    /// Northing (map CRS) or odom y, metres.
     pub y: f64,
+    /// Heading, radians: 0 = east / odom x, counter-clockwise positive.
     pub yaw: f64,
 }
 
@@ -51,9 +54,11 @@ pub struct DriveManifest {
     pub epsg: u32,
     /// Free-form name (e.g. `liechtenstein-test`).
     pub name: String,
+    /// Seed of the simulator's random generator.
     pub seed: u64,
     /// Every simulator setting that produced this drive (for reports).
     pub params: serde_json::Value,
+    /// The queries in driving order (`seq` 0, 1, 2, …).
     pub queries: Vec<DriveQuery>,
 }
 
@@ -81,6 +86,7 @@ impl DriveManifest {
         Ok((m, dir))
     }
 
+    /// Writes `DIR/drive.json` atomically (a temporary file, then a rename).
     pub fn save(&self, dir: &Path) -> anyhow::Result<()> {
         let text = serde_json::to_string_pretty(self)?;
         let tmp = dir.join("drive.json.tmp");

@@ -6,6 +6,8 @@
 //! [`map::LoadedMap`]; [`refine`] re-ranks the candidates of a session (STPE, PF). [`drive`] is
 //! the on-disk format of a simulated drive, [`timings`] the per-stage times of a query.
 
+#![warn(missing_docs)]
+
 pub mod bev;
 pub mod drive;
 pub mod encoder;

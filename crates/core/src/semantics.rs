@@ -5,10 +5,15 @@ use std::collections::BTreeMap;
 
 /// Number of classes, including `0 = unknown/empty`.
 pub const NUM_CLASSES: usize = 5;
+/// Class 0: unknown or empty; a point label mapped to it is ignored.
 pub const UNKNOWN: u8 = 0;
+/// Class 1: road.
 pub const ROAD: u8 = 1;
+/// Class 2: sidewalk.
 pub const SIDEWALK: u8 = 2;
+/// Class 3: vegetation.
 pub const VEGETATION: u8 = 3;
+/// Class 4: building.
 pub const BUILDING: u8 = 4;
 /// Class names in index order; also written into model metadata (`l2rsi.classes`).
 pub const CLASS_NAMES: [&str; NUM_CLASSES] = ["unknown", "road", "sidewalk", "vegetation", "building"];

@@ -9,22 +9,51 @@ use crate::semantics::NUM_CLASSES;
 /// For encoder input it is north-up: row 0 = north edge, column 0 = west edge.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SemanticImage {
+    /// Columns, pixels.
     pub width: usize,
+    /// Rows, pixels.
     pub height: usize,
+    /// Class indices (contracts §1), `width × height` bytes, row-major.
     pub data: Vec<u8>,
 }
 
+/// Why a [`SemanticImage`] was refused.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum ImageError {
+    /// The image is not the square size the caller requires.
     #[error("image is {width}×{height} px but must be {expected}×{expected} px")]
-    WrongSize { width: usize, height: usize, expected: usize },
+    WrongSize {
+        /// Actual width, pixels.
+        width: usize,
+        /// Actual height, pixels.
+        height: usize,
+        /// Required side, pixels.
+        expected: usize,
+    },
+    /// A pixel holds a value that is not a class index (contracts §1).
     #[error("pixel ({x}, {y}) holds class {value}; classes are 0..={max}")]
-    ClassOutOfRange { x: usize, y: usize, value: u8, max: u8 },
+    ClassOutOfRange {
+        /// Column of the first bad pixel.
+        x: usize,
+        /// Row of the first bad pixel.
+        y: usize,
+        /// The value found there.
+        value: u8,
+        /// Largest valid class index.
+        max: u8,
+    },
+    /// The data buffer does not hold `width × height` bytes.
     #[error("image data holds {got} bytes, expected {expected}")]
-    DataLength { got: usize, expected: usize },
+    DataLength {
+        /// Bytes given.
+        got: usize,
+        /// Bytes required (`width × height`).
+        expected: usize,
+    },
 }
 
 impl SemanticImage {
+    /// Wraps row-major class data; refuses a buffer that is not `width × height` bytes long.
     pub fn new(width: usize, height: usize, data: Vec<u8>) -> Result<Self, ImageError> {
         if data.len() != width * height {
             return Err(ImageError::DataLength { got: data.len(), expected: width * height });
@@ -32,15 +61,18 @@ impl SemanticImage {
         Ok(Self { width, height, data })
     }
 
+    /// An all-unknown (class 0) image.
     pub fn empty(width: usize, height: usize) -> Self {
         Self { width, height, data: vec![0; width * height] }
     }
 
+    /// Class at column `x`, row `y`; panics outside the image.
     #[inline]
     pub fn get(&self, x: usize, y: usize) -> u8 {
         self.data[y * self.width + x]
     }
 
+    /// Sets the class at column `x`, row `y`; panics outside the image.
     #[inline]
     pub fn set(&mut self, x: usize, y: usize, v: u8) {
         self.data[y * self.width + x] = v;
@@ -59,6 +91,7 @@ impl SemanticImage {
         Ok(())
     }
 
+    /// Refuses an image that is not exactly `px × px`.
     pub fn require_square(&self, px: usize) -> Result<(), ImageError> {
         if self.width != px || self.height != px {
             return Err(ImageError::WrongSize { width: self.width, height: self.height, expected: px });

@@ -3,14 +3,25 @@
 
 use super::SemanticImage;
 
+/// Why an uploaded class-index PNG was refused.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum PngError {
+    /// Not a PNG, or the decoder failed.
     #[error("not a readable PNG: {0}")]
     Decode(String),
+    /// A colour type or bit depth other than 8-bit grayscale or palette.
     #[error("the PNG is {0}; a class-index image must be 8-bit grayscale or 8-bit palette")]
     Kind(String),
+    /// Larger than the caller's limit per side.
     #[error("the PNG is {width}×{height} px; at most {max} px per side")]
-    TooLarge { width: u32, height: u32, max: u32 },
+    TooLarge {
+        /// Declared width, pixels.
+        width: u32,
+        /// Declared height, pixels.
+        height: u32,
+        /// Largest side allowed, pixels.
+        max: u32,
+    },
 }
 
 const PNG_SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];

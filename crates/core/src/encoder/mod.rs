@@ -10,25 +10,48 @@ use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, OnceLock};
 
+/// Why the encoder could not be loaded or run.
 #[derive(Debug, thiserror::Error)]
 pub enum EncoderError {
+    /// No ONNX Runtime library at the configured path.
     #[error(
         "ONNX Runtime library not found at {0} (set onnxruntime.dylib_path / L2RSI_ONNXRUNTIME__DYLIB_PATH; \
          `scripts/setup.sh` installs it into .deps/)"
     )]
     RuntimeMissing(PathBuf),
+    /// The ONNX Runtime library would not load or initialise.
     #[error("cannot load ONNX Runtime: {0}")]
     RuntimeLoad(String),
+    /// ONNX Runtime is already loaded from another path (the one given).
     #[error("ONNX Runtime was already initialised from {0}; one library per process")]
     RuntimeMismatch(PathBuf),
+    /// The model file cannot be read or is not a loadable ONNX model.
     #[error("model file {path}: {reason}")]
-    ModelFile { path: PathBuf, reason: String },
+    ModelFile {
+        /// The model file.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
+    /// The model's metadata, inputs or outputs break the encoder contract (contracts §4).
     #[error("model {path} does not meet the encoder contract: {reason}")]
-    Contract { path: PathBuf, reason: String },
+    Contract {
+        /// The model file.
+        path: PathBuf,
+        /// Which rule it breaks.
+        reason: String,
+    },
+    /// Inference failed or returned an unexpected shape.
     #[error("encoder run failed: {0}")]
     Run(String),
+    /// An input image is not `input_px × input_px`.
     #[error("input image is {got}×{got} px but the model takes {expected}×{expected}")]
-    InputSize { got: usize, expected: usize },
+    InputSize {
+        /// The image's larger side, pixels.
+        got: usize,
+        /// The model's `input_px`.
+        expected: usize,
+    },
 }
 
 static RUNTIME: OnceLock<Result<(PathBuf, ort::environment::Environment), String>> = OnceLock::new();
@@ -57,24 +80,34 @@ pub fn init_runtime(dylib: &Path) -> Result<&'static ort::environment::Environme
 /// What a model declares about itself (ONNX `metadata_props`) plus its identity.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ModelInfo {
+    /// `l2rsi.name` from the metadata, else the file stem.
     pub name: String,
+    /// The model file it was loaded from.
     pub path: PathBuf,
     /// SHA-256 of the model file: a map's descriptors belong to exactly this model.
     pub sha256: String,
+    /// Side of the square input image, pixels (`l2rsi.input_px`).
     pub input_px: usize,
+    /// Side of the submap the input covers, metres (`l2rsi.submap_m`).
     pub submap_m: f64,
+    /// Length `D` of a descriptor (`l2rsi.descriptor_dim`).
     pub descriptor_dim: usize,
 }
 
 /// Settings for loading an encoder.
 #[derive(Debug, Clone)]
 pub struct EncoderOptions {
+    /// The ONNX model file.
     pub model: PathBuf,
+    /// The ONNX Runtime shared library (loaded once per process).
     pub dylib: PathBuf,
+    /// Intra-op threads of the session (at least 1).
     pub threads: usize,
+    /// Images per inference run (at least 1).
     pub batch_size: usize,
 }
 
+/// A loaded ONNX model checked against the encoder contract (contracts §4); shared across threads.
 pub struct Encoder {
     info: ModelInfo,
     batch_size: usize,
@@ -89,6 +122,7 @@ impl std::fmt::Debug for Encoder {
     }
 }
 
+/// Hex SHA-256 of a file: the identity of a model (contracts §4).
 pub fn sha256_file(path: &Path) -> Result<String, std::io::Error> {
     let bytes = std::fs::read(path)?;
     Ok(hex::encode(Sha256::digest(&bytes)))
@@ -110,6 +144,7 @@ fn parse_meta<T: std::str::FromStr>(
 }
 
 impl Encoder {
+    /// Loads the model, checks its metadata against the contract and proves its output width with a dry run.
     pub fn load(opts: &EncoderOptions) -> Result<Self, EncoderError> {
         let env = init_runtime(&opts.dylib)?;
         let path = opts.model.clone();
@@ -177,14 +212,17 @@ impl Encoder {
         Ok(encoder)
     }
 
+    /// What the model declares about itself.
     pub fn info(&self) -> &ModelInfo {
         &self.info
     }
 
+    /// Side of the square input image, pixels.
     pub fn input_px(&self) -> usize {
         self.info.input_px
     }
 
+    /// Descriptor length `D`.
     pub fn dim(&self) -> usize {
         self.info.descriptor_dim
     }

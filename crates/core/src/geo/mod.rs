@@ -8,19 +8,25 @@ use serde::{Deserialize, Serialize};
 /// A projected UTM CRS identified by its EPSG code.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Hash)]
 pub struct UtmCrs {
+    /// UTM zone number, 1–60.
     pub zone: u8,
+    /// Northern hemisphere (EPSG 326zz) or southern (327zz).
     pub north: bool,
 }
 
+/// Why a CRS or coordinate was refused.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum CrsError {
+    /// The EPSG code is not a WGS84 UTM zone.
     #[error("EPSG:{0} is not a UTM/WGS84 CRS (expected 32601–32660 or 32701–32760)")]
     UnsupportedEpsg(u32),
+    /// An `(easting, northing)` pair, metres, outside its UTM zone.
     #[error("coordinate ({0}, {1}) is outside the valid range of its UTM zone")]
     OutOfRange(f64, f64),
 }
 
 impl UtmCrs {
+    /// The UTM CRS of an EPSG code: 32601–32660 north, 32701–32760 south.
     pub fn from_epsg(epsg: u32) -> Result<Self, CrsError> {
         match epsg {
             32601..=32660 => Ok(Self { zone: (epsg - 32600) as u8, north: true }),
@@ -29,6 +35,7 @@ impl UtmCrs {
         }
     }
 
+    /// The EPSG code: 326zz north, 327zz south.
     pub fn epsg(&self) -> u32 {
         if self.north {
             32600 + self.zone as u32

@@ -21,24 +21,30 @@ pub enum SearchKind {
 /// Row-major matrix of `n × dim` normalised descriptors; row `i` is submap `i` of the map.
 #[derive(Debug, Clone, Default)]
 pub struct DescriptorMatrix {
+    /// Descriptor length `D`.
     pub dim: usize,
+    /// `n × dim` floats, row-major.
     pub data: Vec<f32>,
 }
 
 impl DescriptorMatrix {
+    /// Wraps row-major descriptors; `data.len()` must be a multiple of `dim`.
     pub fn new(dim: usize, data: Vec<f32>) -> Self {
         debug_assert!(dim > 0 && data.len() % dim == 0);
         Self { dim, data }
     }
 
+    /// Number of rows (submaps).
     pub fn len(&self) -> usize {
         self.data.len().checked_div(self.dim).unwrap_or(0)
     }
 
+    /// Whether the matrix holds no rows.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
 
+    /// Descriptor of submap `i`; panics if out of range.
     pub fn row(&self, i: usize) -> &[f32] {
         &self.data[i * self.dim..(i + 1) * self.dim]
     }
@@ -47,7 +53,9 @@ impl DescriptorMatrix {
 /// One search result: the submap's row in the map and its similarity to the query.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Hit {
+    /// Row of the submap in its map's descriptor matrix.
     pub submap: u32,
+    /// Dot product with the query; descriptors are L2-normalised, so at most 1 up to rounding.
     pub similarity: f32,
 }
 
@@ -104,6 +112,7 @@ pub fn exact_search(m: &DescriptorMatrix, query: &[f32], k: usize) -> Vec<Hit> {
 pub struct HnswParams {
     /// Links per node (`M`).
     pub m: usize,
+    /// Candidate list size while building (`efConstruction`).
     pub ef_construction: usize,
 }
 
@@ -113,12 +122,25 @@ impl Default for HnswParams {
     }
 }
 
+/// Why an HNSW graph could not be saved or reloaded.
 #[derive(Debug, thiserror::Error)]
 pub enum IndexError {
+    /// Reading or writing the dump failed.
     #[error("index files in {dir}: {reason}")]
-    Files { dir: PathBuf, reason: String },
+    Files {
+        /// The index folder.
+        dir: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
+    /// The reloaded graph does not match the map (a stale dump).
     #[error("index holds {index} points but the map has {map} submaps")]
-    SizeMismatch { index: usize, map: usize },
+    SizeMismatch {
+        /// Points in the reloaded graph.
+        index: usize,
+        /// Submaps in the map.
+        map: usize,
+    },
 }
 
 /// An HNSW graph over a map's descriptors.
@@ -148,14 +170,17 @@ impl HnswIndex {
         Self { hnsw, len: n }
     }
 
+    /// Number of descriptors in the graph.
     pub fn len(&self) -> usize {
         self.len
     }
 
+    /// Whether the graph holds no descriptors.
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
 
+    /// Approximate top-`k` by similarity, best first; `ef` is the search list size (at least `k`).
     pub fn search(&self, query: &[f32], k: usize, ef: usize) -> Vec<Hit> {
         let k = k.min(self.len);
         if k == 0 {

@@ -21,6 +21,7 @@ pub struct LabelLut {
 }
 
 impl LabelLut {
+    /// Builds the table from a raw-label → class map; classes outside `0..NUM_CLASSES` become ignored.
     pub fn new(map: &LabelMap) -> Self {
         let mut table = Box::new([UNKNOWN; 1 << 16]);
         for (&raw, &class) in &map.map {
@@ -31,6 +32,7 @@ impl LabelLut {
         Self { table }
     }
 
+    /// Class of a raw label (low 16 bits used); 0 = ignored.
     #[inline]
     pub fn class_of(&self, raw_label: u32) -> u8 {
         self.table[(raw_label & 0xFFFF) as usize]
@@ -84,10 +86,12 @@ impl BevParams {
     /// Largest accepted `input_px` (keeps the per-call buffers small).
     pub const MAX_PX: usize = 4096;
 
+    /// Defaults with another output side, pixels.
     pub fn with_px(input_px: usize) -> Self {
         Self { input_px, ..Self::default() }
     }
 
+    /// Refuses a non-positive `submap_m`, `input_px` outside `1..=MAX_PX` or an empty z range.
     pub fn validate(&self) -> Result<(), LidarError> {
         if !(self.submap_m.is_finite() && self.submap_m > 0.0) {
             return Err(LidarError::InvalidParams(format!(
@@ -116,12 +120,17 @@ impl BevParams {
 /// order `non_finite`, `ignored_class`, `z_filtered`, `out_of_square`, `kept`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct BevStats {
+    /// Every point of the cloud, including non-finite ones.
     pub points_in: usize,
     /// Points that landed in a cell (whether or not they were the top-most there).
     pub kept: usize,
+    /// Points whose label maps to no class.
     pub ignored_class: usize,
+    /// Points outside the `d × d` square around the vehicle.
     pub out_of_square: usize,
+    /// Points with z outside `[min_z, max_z]`.
     pub z_filtered: usize,
+    /// Points with a NaN or infinite coordinate.
     pub non_finite: usize,
     /// Cells that received a class.
     pub occupied_cells: usize,

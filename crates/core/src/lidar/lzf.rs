@@ -10,16 +10,37 @@ use std::fmt;
 /// Largest output one input byte can produce (a 3-byte back-reference copies 264 bytes).
 pub const MAX_EXPANSION: u64 = 88;
 
+/// Why an LZF stream could not be decompressed; offsets are bytes into the input stream.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum LzfError {
     /// The stream ends inside an instruction.
-    TruncatedInstruction { at: usize },
+    TruncatedInstruction {
+        /// Offset of the instruction's control byte.
+        at: usize,
+    },
     /// A back-reference points before the start of the output.
-    BadBackReference { at: usize, offset: usize, produced: usize },
+    BadBackReference {
+        /// Offset of the instruction's control byte.
+        at: usize,
+        /// How far back it reaches, bytes.
+        offset: usize,
+        /// Bytes of output so far.
+        produced: usize,
+    },
     /// The stream produces more bytes than declared.
-    Overflow { at: usize, expected: usize },
+    Overflow {
+        /// Offset of the instruction's control byte.
+        at: usize,
+        /// The declared output size, bytes.
+        expected: usize,
+    },
     /// The stream ends before producing the declared size.
-    ShortOutput { produced: usize, expected: usize },
+    ShortOutput {
+        /// Bytes produced.
+        produced: usize,
+        /// The declared output size, bytes.
+        expected: usize,
+    },
 }
 
 impl fmt::Display for LzfError {

@@ -38,23 +38,29 @@ pub const DEFAULT_MAX_DECOMPRESSED_BYTES: usize = 256 << 20;
 /// metres. `labels[i]` is the raw label of `xyz[i]` (SemanticKITTI: class id in the low 16 bits).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct PointCloud {
+    /// Point coordinates, metres.
     pub xyz: Vec<[f32; 3]>,
+    /// Raw label of each point, same order as `xyz`.
     pub labels: Vec<u32>,
 }
 
 impl PointCloud {
+    /// An empty cloud with room for `n` points.
     pub fn with_capacity(n: usize) -> Self {
         Self { xyz: Vec::with_capacity(n), labels: Vec::with_capacity(n) }
     }
 
+    /// Number of points.
     pub fn len(&self) -> usize {
         self.xyz.len().min(self.labels.len())
     }
 
+    /// Whether the cloud holds no points.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
 
+    /// Appends one point and its raw label.
     pub fn push(&mut self, p: [f32; 3], label: u32) {
         self.xyz.push(p);
         self.labels.push(label);
@@ -64,6 +70,7 @@ impl PointCloud {
 /// What a parser returns: the finite points and how many non-finite ones it dropped.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ParsedCloud {
+    /// The finite points and their labels.
     pub cloud: PointCloud,
     /// Points dropped because x, y or z was NaN or infinite.
     pub skipped_non_finite: usize,
@@ -102,8 +109,10 @@ pub enum CloudFormat {
 }
 
 impl CloudFormat {
+    /// Every format name, as [`Self::name`] spells it.
     pub const NAMES: [&'static str; 3] = ["pcd", "kitti", "ply"];
 
+    /// The format's API name: `pcd`, `kitti` or `ply`.
     pub fn name(self) -> &'static str {
         match self {
             CloudFormat::Pcd => "pcd",
@@ -151,34 +160,87 @@ impl FromStr for CloudFormat {
 /// client's fault (HTTP 400/422) except [`LidarError::Render`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum LidarError {
+    /// The format name is none of [`CloudFormat::NAMES`].
     #[error("unknown point-cloud format `{0}` (expected pcd, kitti or ply)")]
     UnknownFormat(String),
+    /// The header names an encoding the parser does not read.
     #[error("unknown or unsupported encoding: {0}")]
     UnknownEncoding(String),
+    /// The header cannot be parsed.
     #[error("malformed header: {0}")]
     BadHeader(String),
+    /// The header's own values disagree (sizes, counts, duplicate fields).
     #[error("header/payload mismatch: {0}")]
     HeaderMismatch(String),
+    /// A required field or property is absent.
     #[error("missing {what} `{name}` (present: {present})")]
-    MissingField { what: &'static str, name: String, present: String },
+    MissingField {
+        /// What kind of field (`coordinate field`, `label field`, …).
+        what: &'static str,
+        /// Its name.
+        name: String,
+        /// The fields the header does declare.
+        present: String,
+    },
+    /// The payload is shorter than the header says.
     #[error("truncated payload: {what}: need {needed} {unit}, got {got}")]
-    Truncated { what: String, needed: u64, got: u64, unit: &'static str },
+    Truncated {
+        /// Which part of the payload.
+        what: String,
+        /// Amount required, in `unit`.
+        needed: u64,
+        /// Amount present, in `unit`.
+        got: u64,
+        /// `bytes`, `lines` or `values`.
+        unit: &'static str,
+    },
+    /// More points than [`ParseOptions::max_points`].
     #[error("the cloud declares or holds {points} points, more than the limit of {limit}")]
-    TooManyPoints { points: u64, limit: usize },
+    TooManyPoints {
+        /// Points declared or present.
+        points: u64,
+        /// The limit.
+        limit: usize,
+    },
+    /// A `binary_compressed` payload over [`ParseOptions::max_decompressed_bytes`].
     #[error("the compressed payload would decompress to {bytes} bytes, more than the limit of {limit}")]
-    TooLarge { bytes: u64, limit: usize },
+    TooLarge {
+        /// Decompressed size it declares, bytes.
+        bytes: u64,
+        /// The limit, bytes.
+        limit: usize,
+    },
+    /// A SemanticKITTI `.label` file that does not hold one uint32 per point.
     #[error("label file holds {bytes} bytes but the scan has {points} points (expected {expected} bytes of uint32 labels)")]
-    LabelLength { bytes: u64, points: u64, expected: u64 },
+    LabelLength {
+        /// Size of the label file, bytes.
+        bytes: u64,
+        /// Points in the scan.
+        points: u64,
+        /// Size required (`4 × points`), bytes.
+        expected: u64,
+    },
+    /// A token that does not parse as the number it should be.
     #[error("malformed number `{token}` for {what}")]
-    MalformedNumber { what: String, token: String },
+    MalformedNumber {
+        /// Where it was (header key, point and field).
+        what: String,
+        /// The token as read.
+        token: String,
+    },
+    /// The LZF data of a `binary_compressed` PCD is corrupt.
     #[error("corrupt LZF data: {0}")]
     Decompression(String),
+    /// A SemanticKITTI upload without its `.label` file.
     #[error("format {0} needs a separate label file")]
     MissingLabelFile(CloudFormat),
+    /// A separate label file for a format that carries labels inline (PCD, PLY).
     #[error("format {0} carries its labels inline; a separate label file is not accepted")]
     UnexpectedLabelFile(CloudFormat),
+    /// The BEV parameters are out of range.
     #[error("invalid BEV parameters: {0}")]
     InvalidParams(String),
+    /// Rendering or encoding the image failed (the server's fault, not the client's).
     #[error("cannot render image: {0}")]
     Render(String),
 }
@@ -231,6 +293,7 @@ pub fn parse_cloud(
 /// What an upload handler returns: the north-up BEV and where the points went.
 #[derive(Debug, Clone, PartialEq)]
 pub struct UploadBev {
+    /// The north-up BEV, `input_px × input_px`.
     pub image: crate::bev::SemanticImage,
     /// BEV statistics over every point of the upload: `points_in` and `non_finite` include the
     /// points the parser skipped for non-finite coordinates.

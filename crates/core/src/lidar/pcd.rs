@@ -16,14 +16,19 @@ use std::fmt::Write as _;
 /// The longest header accepted (the header is read before anything is trusted).
 const MAX_HEADER_BYTES: usize = 256 * 1024;
 
+/// The payload encoding named by a PCD header's `DATA` line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum PcdEncoding {
+    /// Whitespace-separated text, one point per line.
     Ascii,
+    /// Packed little-endian points, fields interleaved.
     Binary,
+    /// LZF-compressed, one column per field (PCL's `binary_compressed`).
     BinaryCompressed,
 }
 
 impl PcdEncoding {
+    /// The name as written after `DATA`.
     pub fn name(self) -> &'static str {
         match self {
             PcdEncoding::Ascii => "ascii",

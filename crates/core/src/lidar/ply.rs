@@ -12,9 +12,12 @@ use std::fmt::Write as _;
 
 const MAX_HEADER_BYTES: usize = 256 * 1024;
 
+/// The body encoding named by a PLY header's `format` line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum PlyEncoding {
+    /// `ascii`: whitespace-separated values.
     Ascii,
+    /// `binary_little_endian`: packed little-endian values.
     BinaryLittleEndian,
 }
 

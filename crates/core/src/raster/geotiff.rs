@@ -16,20 +16,31 @@ use tiff::encoder::{Compression, DeflateLevel, TiffEncoder, TiffKind};
 use tiff::tags::{PhotometricInterpretation, SampleFormat, Tag};
 use tiff::ColorType;
 
+/// TIFF tag ModelPixelScale: pixel size in model units.
 pub const TAG_MODEL_PIXEL_SCALE: u16 = 33550;
+/// TIFF tag ModelTiepoint: a raster point tied to a model point.
 pub const TAG_MODEL_TIEPOINT: u16 = 33922;
+/// TIFF tag ModelTransformation: a 4 × 4 raster-to-model matrix.
 pub const TAG_MODEL_TRANSFORMATION: u16 = 34264;
+/// TIFF tag GeoKeyDirectory: the GeoKeys.
 pub const TAG_GEO_KEY_DIRECTORY: u16 = 34735;
 
+/// GeoKey GTModelTypeGeoKey: projected, geographic or geocentric.
 pub const KEY_GT_MODEL_TYPE: u16 = 1024;
+/// GeoKey GTRasterTypeGeoKey: PixelIsArea or PixelIsPoint.
 pub const KEY_GT_RASTER_TYPE: u16 = 1025;
+/// GeoKey GTCitationGeoKey: free-text description.
 pub const KEY_GT_CITATION: u16 = 1026;
+/// GeoKey GeographicTypeGeoKey: EPSG code of a geographic CRS.
 pub const KEY_GEOGRAPHIC_TYPE: u16 = 2048;
+/// GeoKey ProjectedCSTypeGeoKey: EPSG code of the projected CRS (a UTM zone here).
 pub const KEY_PROJECTED_CS_TYPE: u16 = 3072;
+/// GeoKey ProjLinearUnitsGeoKey: linear unit (9001 = metre).
 pub const KEY_PROJ_LINEAR_UNITS: u16 = 3076;
 
 /// GTRasterTypeGeoKey values.
 pub const RASTER_PIXEL_IS_AREA: u16 = 1;
+/// GTRasterTypeGeoKey PixelIsPoint: the tiepoint is a pixel centre (the origin shifts half a pixel).
 pub const RASTER_PIXEL_IS_POINT: u16 = 2;
 
 const MODEL_TYPE_PROJECTED: u16 = 1;

@@ -37,19 +37,28 @@ impl GeoTransform {
 /// A semantic raster of class indices in a UTM CRS.
 #[derive(Debug, Clone)]
 pub struct SemanticRaster {
+    /// Columns, pixels.
     pub width: usize,
+    /// Rows, pixels.
     pub height: usize,
+    /// Class indices (contracts §1), `width × height` bytes, row-major, row 0 = north edge.
     pub data: Vec<u8>,
+    /// Where the pixels lie in `crs`.
     pub transform: GeoTransform,
+    /// The map's UTM CRS.
     pub crs: UtmCrs,
 }
 
 /// Bounds in the map CRS.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Bounds {
+    /// West edge, easting in metres.
     pub min_e: f64,
+    /// South edge, northing in metres.
     pub min_n: f64,
+    /// East edge, easting in metres.
     pub max_e: f64,
+    /// North edge, northing in metres.
     pub max_n: f64,
 }
 
@@ -74,6 +83,7 @@ impl Bounds {
 }
 
 impl SemanticRaster {
+    /// The raster's outer extent in its CRS, metres.
     pub fn bounds(&self) -> Bounds {
         let t = &self.transform;
         Bounds {
@@ -133,14 +143,24 @@ impl SemanticRaster {
     }
 }
 
+/// Why a raster could not be read or written.
 #[derive(Debug, thiserror::Error)]
 pub enum RasterError {
+    /// A file could not be opened, read or written.
     #[error("cannot read {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// Not a readable raster of the supported kind (single-band 8-bit), or too large.
     #[error("{0}")]
     Format(String),
+    /// Missing, rotated or unusable georeference (tags, world file, GeoKeys, units).
     #[error("{0}")]
     Georef(String),
+    /// The declared EPSG code is not a UTM zone.
     #[error(transparent)]
     Crs(#[from] crate::geo::CrsError),
 }

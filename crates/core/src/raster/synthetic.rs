@@ -8,14 +8,20 @@ use crate::geo::UtmCrs;
 use crate::semantics::{BUILDING, ROAD, SIDEWALK, VEGETATION};
 use rand::{Rng, SeedableRng};
 
+/// Size, resolution, placement and seed of a [`city`] raster (in the map's UTM CRS).
 #[derive(Debug, Clone, Copy)]
 pub struct CityParams {
+    /// East–west extent, metres.
     pub width_m: f64,
+    /// North–south extent, metres.
     pub height_m: f64,
+    /// Pixel size, metres.
     pub pixel_m: f64,
     /// Easting of the west edge and northing of the south edge.
     pub origin_e: f64,
+    /// Northing of the south edge, metres.
     pub origin_n: f64,
+    /// Seed of the layout; the same seed gives the same city.
     pub seed: u64,
 }
 

@@ -9,18 +9,24 @@ use super::SemanticRaster;
 use crate::lidar::PALETTE;
 use crate::semantics::{NUM_CLASSES, UNKNOWN};
 
+/// Side of a tile, pixels.
 pub const TILE_PX: usize = 256;
 
 /// The pyramid's geometry, derived from the raster's size alone (so the server can check a
 /// tile request without reading tiles).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TilePyramid {
+    /// Raster columns at native resolution, pixels.
     pub width: usize,
+    /// Raster rows at native resolution, pixels.
     pub height: usize,
+    /// Zoom of the native resolution; zoom 0 fits the whole raster in one tile.
     pub max_zoom: u8,
 }
 
 impl TilePyramid {
+    /// Pyramid of a `width × height` raster: the least `max_zoom` (at most 24) with
+    /// `256 · 2^max_zoom` ≥ the longer side.
     pub fn new(width: usize, height: usize) -> Self {
         let mut max_zoom = 0u8;
         while (TILE_PX << max_zoom) < width.max(height) && max_zoom < 24 {
@@ -41,6 +47,7 @@ impl TilePyramid {
         (w.div_ceil(TILE_PX) as u32, h.div_ceil(TILE_PX) as u32)
     }
 
+    /// Whether tile `(z, x, y)` exists.
     pub fn contains(&self, z: u8, x: u32, y: u32) -> bool {
         if z > self.max_zoom {
             return false;
@@ -49,6 +56,7 @@ impl TilePyramid {
         x < nx && y < ny
     }
 
+    /// Tiles over all zooms.
     pub fn tile_count(&self) -> usize {
         (0..=self.max_zoom).map(|z| self.tiles_at(z)).map(|(a, b)| a as usize * b as usize).sum()
     }

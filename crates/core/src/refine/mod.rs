@@ -253,14 +253,34 @@ impl RefineParams {
 /// Errors of [`step`], [`RefineParams::validate`] and [`MapIndex::new`].
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RefineError {
+    /// A [`RefineParams`] field is out of its bounds.
     #[error("invalid refinement parameter `{name}`: {reason}")]
-    InvalidParam { name: &'static str, reason: String },
+    InvalidParam {
+        /// The field's name.
+        name: &'static str,
+        /// The bound it breaks and the value given.
+        reason: String,
+    },
+    /// A non-finite yaw or pose, or candidates that are unsorted, repeated or off their map centres.
     #[error("invalid query: {0}")]
     InvalidInput(String),
+    /// The query's sequence number is not above the session's last one.
     #[error("query sequence number {got} does not follow the session's last one, {last}")]
-    SeqNotIncreasing { last: u64, got: u64 },
+    SeqNotIncreasing {
+        /// The session's last sequence number.
+        last: u64,
+        /// The query's.
+        got: u64,
+    },
+    /// A candidate names a submap the map does not have.
     #[error("candidate submap {id} is not in the map ({len} submaps)")]
-    UnknownSubmap { id: u32, len: usize },
+    UnknownSubmap {
+        /// The candidate's submap id.
+        id: u32,
+        /// Submaps in the map.
+        len: usize,
+    },
+    /// Submap centres off the grid, a bad grid step or too many submaps ([`MapIndex::new`]).
     #[error("invalid map: {0}")]
     InvalidMap(String),
 }
@@ -268,8 +288,11 @@ pub enum RefineError {
 /// Pose of `base_link` in the vehicle's `odom` frame (SPEC §2): metres, radians.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct OdomPose {
+    /// `odom` x, metres.
     pub x: f64,
+    /// `odom` y, metres.
     pub y: f64,
+    /// Yaw in `odom`, radians (0 = odom x, counter-clockwise positive).
     pub yaw: f64,
 }
 
@@ -300,7 +323,9 @@ pub struct QueryInput<'a> {
 /// One entry of a refined ranking.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RankedSubmap {
+    /// Index into the map's submap array.
     pub submap: u32,
+    /// Submap centre (easting, northing), m, map CRS.
     pub centre: [f64; 2],
     /// STPE: mean of `P_t` over the submap's square (eq. 10); PF: particles within R;
     /// none: the similarity.
@@ -325,7 +350,9 @@ pub struct Estimate {
 /// Result of one [`step`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StepOutput {
+    /// The query's sequence number.
     pub seq: u64,
+    /// The refiner that produced this ranking.
     pub refiner: Refiner,
     /// At most `top_n` entries, best first.
     pub ranking: Vec<RankedSubmap>,
@@ -342,9 +369,11 @@ pub struct StepOutput {
     pub theta_align: f64,
     /// STPE: queries in the window / used after subsampling (0 for other refiners).
     pub window_queries: usize,
+    /// STPE: queries used after subsampling, `⌈λ·n⌉` (0 for other refiners).
     pub used_queries: usize,
     /// PF: particles after this query / queries survived since the last (re)start.
     pub particles: usize,
+    /// PF: queries survived since the last (re)start (0 for other refiners).
     pub pf_age: u32,
     /// Submaps that received a score.
     pub scored: usize,
@@ -354,8 +383,11 @@ pub struct StepOutput {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum FilterState {
+    /// Refiner `none`: nothing to keep but the track.
     None,
+    /// STPE: the window of recent queries.
     Stpe(StpeState),
+    /// PF: the particle cloud.
     Pf(PfState),
 }
 
@@ -368,7 +400,9 @@ pub struct SessionState {
     pub seed: u64,
     /// Sequence number of the last query taken.
     pub last_seq: Option<u64>,
+    /// Dead-reckoned track and `θ_align` estimator (contracts §5).
     pub track: Track,
+    /// The refiner's own state; it also fixes the session's [`Refiner`].
     pub filter: FilterState,
 }
 

@@ -45,12 +45,15 @@ use super::{Candidate, Estimate, MapIndex, RefineParams, Scope};
 /// STPE session state: the window of past queries, oldest first, already trimmed.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct StpeState {
+    /// The queries kept, oldest first: fewer than `L` sequence numbers and at most `window_m`
+    /// of travel back from the latest (see [`trim_window`]).
     pub window: VecDeque<WindowQuery>,
 }
 
 /// What STPE keeps of a past query.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct WindowQuery {
+    /// The query's sequence number `j`.
     pub seq: u64,
     /// Track position `p̂_j`.
     pub pos: [f64; 2],

@@ -33,7 +33,9 @@ pub struct SynthMap {
 /// A ground-truth pose: position and heading (ENU yaw of the direction of travel from here).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pose {
+    /// Position (x = east, y = north), metres.
     pub pos: [f64; 2],
+    /// ENU yaw of the direction of travel, radians (0 = east, counter-clockwise positive).
     pub heading: f64,
 }
 

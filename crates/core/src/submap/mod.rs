@@ -27,7 +27,9 @@ impl Default for SubmapParams {
 /// A submap centre on the map grid.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SubmapCentre {
+    /// Easting of the centre, metres, map CRS (a multiple of `stride_m`, contracts §3).
     pub e: f64,
+    /// Northing of the centre, metres, map CRS (a multiple of `stride_m`, contracts §3).
     pub n: f64,
 }
 
