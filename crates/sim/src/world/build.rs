@@ -30,7 +30,8 @@ impl World {
         }
     }
 
-    /// Builds the world from parsed OSM data.
+    /// Builds the world from parsed OSM data: project the extract, crop it, then add areas,
+    /// linear features and trees, what OSM leaves out (sidewalks, street trees), and the road graph.
     pub fn from_osm(osm: &OsmData, cfg: &WorldConfig) -> anyhow::Result<Self> {
         let Some(ext) = osm.data_extent() else {
             anyhow::bail!("the OSM data holds no ways with known nodes");
@@ -39,67 +40,52 @@ impl World {
             Some(c) => c,
             None => UtmCrs::for_lon_lat((ext.0 + ext.2) / 2.0, (ext.1 + ext.3) / 2.0),
         };
-        // Project every node once; index parallel to osm.nodes.
-        let proj: Vec<P2> = osm
-            .nodes
-            .iter()
-            .map(|&(_, lon, lat)| {
-                let (e, n) = crs.from_lon_lat(lon, lat);
-                [mm(e), mm(n)]
-            })
-            .collect();
-        let pt = |id: i64| osm.nodes.binary_search_by_key(&id, |n| n.0).ok().map(|i| proj[i]);
-        let line_of = |ids: &[i64]| -> Vec<P2> { ids.iter().filter_map(|&id| pt(id)).collect() };
-        let ring_of = |ids: &[i64]| -> Option<Vec<P2>> {
-            let mut r: Vec<P2> = ids.iter().filter_map(|&id| pt(id)).collect();
-            if r.len() >= 2 && r.first() == r.last() {
-                r.pop();
-            }
-            (r.len() >= 3).then_some(r)
-        };
-        let closed_polygon = |ids: &[i64]| -> Option<Polygon> {
-            (ids.len() >= 4 && ids.first() == ids.last())
-                .then(|| ring_of(ids))
-                .flatten()
-                .map(|r| Polygon { rings: vec![r] })
-        };
-        let relation_polygon = |rel: &OsmRelation| -> Option<Polygon> {
-            let members: Vec<&[i64]> =
-                rel.ways.iter().filter_map(|(id, _)| osm.way(*id)).map(|w| &w.nodes[..]).collect();
-            let rings: Vec<Vec<P2>> = assemble_rings(&members).iter().filter_map(|r| ring_of(r)).collect();
-            (!rings.is_empty()).then_some(Polygon { rings })
-        };
-
-        let data_bounds = {
-            let (min_e, min_n, max_e, max_n) =
-                [(ext.0, ext.1), (ext.2, ext.1), (ext.0, ext.3), (ext.2, ext.3)]
-                    .iter()
-                    .map(|&(lon, lat)| crs.from_lon_lat(lon, lat))
-                    .fold((f64::MAX, f64::MAX, f64::MIN, f64::MIN), |b, (e, n)| {
-                        (b.0.min(e), b.1.min(n), b.2.max(e), b.3.max(n))
-                    });
-            Bounds { min_e, min_n, max_e, max_n }
-        };
+        let proj = Projected::new(osm, crs);
         // Without a crop the extract's own area crops: whole ways reaching far out are dropped.
-        let bounds = cfg.crop.unwrap_or(data_bounds);
+        let bounds = cfg.crop.unwrap_or_else(|| data_bounds(ext, crs));
         let keep = |b: Option<[f64; 4]>| b.is_some_and(|b| intersects(b, &bounds, 50.0));
 
         let mut w = World::empty(crs, bounds, cfg.seed);
-        let mut gardens = Vec::new();
+        let gardens = w.add_areas(&proj, &keep, cfg);
+        // Urban density from building footprints.
+        let mut urban_grid = GridIndex::new(100.0);
+        for (i, b) in w.buildings.iter().enumerate() {
+            if let Some(c) = b.polygon.centroid() {
+                urban_grid.insert_point(c, i as u32);
+            }
+        }
+        let urban = |p: P2| urban_grid.count_3x3(p) >= cfg.urban_min_buildings;
+        let (road_tags, road_nodes) = w.add_linear_features(&proj, &keep, cfg, &urban);
+        w.add_node_trees(&proj, &keep, cfg);
+        w.add_sidewalks(&road_tags, cfg, &urban);
+        w.add_street_trees(cfg, &urban);
+        w.graph = build_graph(&road_nodes, &|id| proj.pt(id));
+        w.gardens = Gardens::new(gardens, cfg.garden_share, 8.0, cfg.seed);
+        Ok(w)
+    }
 
-        // Areas: closed ways and multipolygon relations.
+    /// Areas (closed ways and multipolygon relations): buildings, vegetation, water, paved
+    /// areas. Returns the residential land, where unmapped gardens go.
+    fn add_areas(
+        &mut self,
+        p: &Projected<'_>,
+        keep: &dyn Fn(Option<[f64; 4]>) -> bool,
+        cfg: &WorldConfig,
+    ) -> Vec<Polygon> {
+        let osm = p.osm;
+        let mut gardens = Vec::new();
         let mut area_sources: Vec<(i64, &Tags, Polygon)> = Vec::new();
         for way in &osm.ways {
             let t = &way.tags;
             if t.0.is_empty() || t.has("highway") && !t.is("area", "yes") && !t.has("area:highway") {
                 continue;
             }
-            if let Some(p) = closed_polygon(&way.nodes) {
+            if let Some(p) = p.closed_polygon(&way.nodes) {
                 area_sources.push((way.id, t, p));
             }
         }
         for rel in &osm.relations {
-            if let Some(p) = relation_polygon(rel) {
+            if let Some(p) = p.relation_polygon(rel) {
                 area_sources.push((-rel.id, &rel.tags, p));
             }
         }
@@ -111,7 +97,7 @@ impl World {
                 if !t.has("building:part") && !t.is("location", "underground") && !t.is("layer", "-1") {
                     let (height_m, min_height_m, height_source) =
                         building_height(t, poly.area_m2(), cfg.seed, id);
-                    w.buildings.push(Building {
+                    self.buildings.push(Building {
                         osm_id: id,
                         kind: b.to_string(),
                         polygon: poly.clone(),
@@ -123,14 +109,14 @@ impl World {
                 }
             }
             if let Some((kind, height_m)) = vegetation_kind(t) {
-                w.vegetation.push(VegetationArea { osm_id: id, kind, polygon: poly.clone(), height_m });
+                self.vegetation.push(VegetationArea { osm_id: id, kind, polygon: poly.clone(), height_m });
             }
             if is_water(t) {
-                w.water.push(poly.clone());
+                self.water.push(poly.clone());
             }
             if let Some((kind, class)) = paved_kind(t) {
                 if !hidden_from_above(t) {
-                    w.paved.push(PavedArea { osm_id: id, kind, polygon: poly.clone(), class });
+                    self.paved.push(PavedArea { osm_id: id, kind, polygon: poly.clone(), class });
                 }
             }
             if t.is("landuse", "residential") {
@@ -138,16 +124,19 @@ impl World {
             }
         }
 
-        // Urban density from building footprints.
-        let mut urban_grid = GridIndex::new(100.0);
-        for (i, b) in w.buildings.iter().enumerate() {
-            if let Some(c) = b.polygon.centroid() {
-                urban_grid.insert_point(c, i as u32);
-            }
-        }
-        let urban = |p: P2| urban_grid.count_3x3(p) >= cfg.urban_min_buildings;
+        gardens
+    }
 
-        // Linear features.
+    /// Linear features: roads (stored in their direction of travel), tree rows, paths,
+    /// rivers, canals and rail beds. Returns each road's tags and node ids, in road order.
+    fn add_linear_features<'a>(
+        &mut self,
+        p: &Projected<'a>,
+        keep: &dyn Fn(Option<[f64; 4]>) -> bool,
+        cfg: &WorldConfig,
+        urban: &dyn Fn(P2) -> bool,
+    ) -> (Vec<&'a Tags>, Vec<Vec<i64>>) {
+        let osm = p.osm;
         let mut road_tags: Vec<&Tags> = Vec::new();
         let mut road_nodes: Vec<Vec<i64>> = Vec::new();
         for way in &osm.ways {
@@ -155,7 +144,7 @@ impl World {
             if t.0.is_empty() {
                 continue;
             }
-            let line = || line_of(&way.nodes);
+            let line = || p.line(&way.nodes);
             if let Some((kind, link)) = t.get("highway").and_then(RoadKind::from_highway) {
                 if t.is("area", "yes") {
                     continue; // painted as a paved area
@@ -175,7 +164,7 @@ impl World {
                     ids.reverse();
                 }
                 road_nodes.push(ids);
-                w.roads.push(Road {
+                self.roads.push(Road {
                     osm_id: way.id,
                     kind,
                     link,
@@ -196,7 +185,7 @@ impl World {
                 }
                 for (k, (p, _)) in draw::sample_polyline(&l, 0.0, 7.0).into_iter().enumerate() {
                     let id = (way.id as u64).wrapping_mul(1024).wrapping_add(k as u64);
-                    w.trees.push(sample_tree(p, None, cfg.seed, id, way.id, Origin::Osm));
+                    self.trees.push(sample_tree(p, None, cfg.seed, id, way.id, Origin::Osm));
                 }
                 continue;
             }
@@ -207,7 +196,7 @@ impl World {
                 }
                 let mid = l[l.len() / 2];
                 if let Some((kind, width_m)) = path_kind(t, urban(mid)) {
-                    w.paths.push(Strip { osm_id: way.id, kind, line: l, width_m, origin: Origin::Osm });
+                    self.paths.push(Strip { osm_id: way.id, kind, line: l, width_m, origin: Origin::Osm });
                 }
                 continue;
             }
@@ -230,24 +219,28 @@ impl World {
                     .and_then(parse_length_m)
                     .filter(|v| (0.5..=300.0).contains(v))
                     .unwrap_or(default_w);
-                w.bare_strips.push(Strip { osm_id: way.id, kind, line: l, width_m, origin: Origin::Osm });
+                self.bare_strips.push(Strip { osm_id: way.id, kind, line: l, width_m, origin: Origin::Osm });
             }
         }
 
-        // Trees mapped as nodes.
+        (road_tags, road_nodes)
+    }
+
+    /// Trees mapped as nodes.
+    fn add_node_trees(
+        &mut self,
+        proj: &Projected<'_>,
+        keep: &dyn Fn(Option<[f64; 4]>) -> bool,
+        cfg: &WorldConfig,
+    ) {
+        let osm = proj.osm;
         for (id, t) in &osm.tagged_nodes {
-            if let Some(p) = pt(*id) {
+            if let Some(p) = proj.pt(*id) {
                 if keep(Some([p[0], p[1], p[0], p[1]])) {
-                    w.trees.push(sample_tree(p, Some(t), cfg.seed, *id as u64, *id, Origin::Osm));
+                    self.trees.push(sample_tree(p, Some(t), cfg.seed, *id as u64, *id, Origin::Osm));
                 }
             }
         }
-
-        w.add_sidewalks(&road_tags, cfg, &urban);
-        w.add_street_trees(cfg, &urban);
-        w.graph = build_graph(&road_nodes, &pt);
-        w.gardens = Gardens::new(gardens, cfg.garden_share, 8.0, cfg.seed);
-        Ok(w)
     }
 }
 
@@ -323,4 +316,68 @@ pub(super) fn build_graph(road_nodes: &[Vec<i64>], pt: &dyn Fn(i64) -> Option<P2
         }
     }
     g
+}
+
+/// The extract projected into the world's zone once (positions parallel to `osm.nodes`, in
+/// millimetre steps), and the lines and polygons made of its nodes.
+pub(super) struct Projected<'a> {
+    osm: &'a OsmData,
+    proj: Vec<P2>,
+}
+
+impl<'a> Projected<'a> {
+    fn new(osm: &'a OsmData, crs: UtmCrs) -> Self {
+        let proj = osm
+            .nodes
+            .iter()
+            .map(|&(_, lon, lat)| {
+                let (e, n) = crs.from_lon_lat(lon, lat);
+                [mm(e), mm(n)]
+            })
+            .collect();
+        Self { osm, proj }
+    }
+
+    fn pt(&self, id: i64) -> Option<P2> {
+        self.osm.nodes.binary_search_by_key(&id, |n| n.0).ok().map(|i| self.proj[i])
+    }
+
+    /// The known nodes of a way, in order.
+    fn line(&self, ids: &[i64]) -> Vec<P2> {
+        ids.iter().filter_map(|&id| self.pt(id)).collect()
+    }
+
+    /// A ring (first != last) of at least three known nodes.
+    fn ring(&self, ids: &[i64]) -> Option<Vec<P2>> {
+        let mut r = self.line(ids);
+        if r.len() >= 2 && r.first() == r.last() {
+            r.pop();
+        }
+        (r.len() >= 3).then_some(r)
+    }
+
+    fn closed_polygon(&self, ids: &[i64]) -> Option<Polygon> {
+        (ids.len() >= 4 && ids.first() == ids.last())
+            .then(|| self.ring(ids))
+            .flatten()
+            .map(|r| Polygon { rings: vec![r] })
+    }
+
+    fn relation_polygon(&self, rel: &OsmRelation) -> Option<Polygon> {
+        let members: Vec<&[i64]> =
+            rel.ways.iter().filter_map(|(id, _)| self.osm.way(*id)).map(|w| &w.nodes[..]).collect();
+        let rings: Vec<Vec<P2>> = assemble_rings(&members).iter().filter_map(|r| self.ring(r)).collect();
+        (!rings.is_empty()).then_some(Polygon { rings })
+    }
+}
+
+/// The extract's lon/lat extent as a box in `crs`.
+fn data_bounds(ext: (f64, f64, f64, f64), crs: UtmCrs) -> Bounds {
+    let (min_e, min_n, max_e, max_n) = [(ext.0, ext.1), (ext.2, ext.1), (ext.0, ext.3), (ext.2, ext.3)]
+        .iter()
+        .map(|&(lon, lat)| crs.from_lon_lat(lon, lat))
+        .fold((f64::MAX, f64::MAX, f64::MIN, f64::MIN), |b, (e, n)| {
+            (b.0.min(e), b.1.min(n), b.2.max(e), b.3.max(n))
+        });
+    Bounds { min_e, min_n, max_e, max_n }
 }
