@@ -174,254 +174,32 @@ impl Scene {
     /// Builds the scene for the region within `cfg.reach_m` of `path` (a dense polyline).
     /// `ego` is the driven path (cars are kept out of it).
     pub fn build(world: &World, path: &[P2], cfg: &SceneConfig) -> anyhow::Result<Self> {
-        anyhow::ensure!(!path.is_empty(), "empty trajectory");
-        let reach = cfg.reach_m;
-        let (mut min_e, mut min_n, mut max_e, mut max_n) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-        for p in path {
-            min_e = min_e.min(p[0]);
-            min_n = min_n.min(p[1]);
-            max_e = max_e.max(p[0]);
-            max_n = max_n.max(p[1]);
-        }
-        let tile_m = 64.0;
-        let origin =
-            [((min_e - reach) / tile_m).floor() * tile_m, ((min_n - reach) / tile_m).floor() * tile_m];
-        let tnx = (((max_e + reach) - origin[0]) / tile_m).ceil() as usize + 1;
-        let tny = (((max_n + reach) - origin[1]) / tile_m).ceil() as usize + 1;
-        anyhow::ensure!(tnx * tny < 4_000_000, "route extent too large for the scene grid");
-        // Tiles near the path: mark every tile within reach of a path sample (every 16 m).
-        let mut near = vec![false; tnx * tny];
-        let mut last: Option<P2> = None;
-        for p in path {
-            if last.is_some_and(|l| (l[0] - p[0]).hypot(l[1] - p[1]) < 16.0) {
-                continue;
-            }
-            last = Some(*p);
-            let r = reach + 16.0;
-            let c0 = ((p[0] - r - origin[0]) / tile_m).floor().max(0.0) as usize;
-            let c1 = (((p[0] + r - origin[0]) / tile_m).floor() as usize).min(tnx - 1);
-            let r0 = ((p[1] - r - origin[1]) / tile_m).floor().max(0.0) as usize;
-            let r1 = (((p[1] + r - origin[1]) / tile_m).floor() as usize).min(tny - 1);
-            for ty in r0..=r1 {
-                for tx in c0..=c1 {
-                    let (cx, cy) =
-                        (origin[0] + (tx as f64 + 0.5) * tile_m, origin[1] + (ty as f64 + 0.5) * tile_m);
-                    // Distance from the path point to the tile box.
-                    let dx = ((cx - p[0]).abs() - tile_m / 2.0).max(0.0);
-                    let dy = ((cy - p[1]).abs() - tile_m / 2.0).max(0.0);
-                    if dx.hypot(dy) <= reach {
-                        near[ty * tnx + tx] = true;
-                    }
-                }
-            }
-        }
-        let is_near = |e: f64, n: f64| {
-            let fx = (e - origin[0]) / tile_m;
-            let fy = (n - origin[1]) / tile_m;
-            fx >= 0.0
-                && fy >= 0.0
-                && (fx as usize) < tnx
-                && (fy as usize) < tny
-                && near[fy as usize * tnx + fx as usize]
-        };
-        let bbox_near = |b: [f64; 4]| {
-            let c0 = ((b[0] - origin[0]) / tile_m).floor().max(0.0) as usize;
-            let r0 = ((b[1] - origin[1]) / tile_m).floor().max(0.0) as usize;
-            let c1f = ((b[2] - origin[0]) / tile_m).floor();
-            let r1f = ((b[3] - origin[1]) / tile_m).floor();
-            if c1f < 0.0 || r1f < 0.0 {
-                return false;
-            }
-            let (c1, r1) = ((c1f as usize).min(tnx - 1), (r1f as usize).min(tny - 1));
-            (r0..=r1).any(|r| (c0..=c1).any(|c| near[r * tnx + c]))
-        };
-
-        let ground = paint_ground(world, origin, tile_m, tnx, tny, &near, cfg.ground_px_m)?;
-
-        // Obstacle primitives.
-        let mut prims: Vec<Prim> = Vec::new();
-        let mut labels: Vec<u32> = Vec::new();
-        let mut polys: Vec<Polygon> = Vec::new();
-        let sensor_z = 1.8;
-        for b in &world.buildings {
-            let Some(bb) = b.polygon.bbox() else { continue };
-            if !bbox_near(bb) || b.height_m <= b.min_height_m {
-                continue;
-            }
-            for ring in &b.polygon.rings {
-                let n = ring.len();
-                if n < 2 {
-                    continue;
-                }
-                for i in 0..n {
-                    let (a, c) = (ring[i], ring[(i + 1) % n]);
-                    if a == c {
-                        continue;
-                    }
-                    prims.push(Prim::Wall { a, b: c, z0: b.min_height_m, z1: b.height_m });
-                    labels.push(kitti::BUILDING);
-                }
-            }
-            let needs_roof = b.height_m < sensor_z + 0.5;
-            if needs_roof || b.min_height_m > 0.0 {
-                let bi = polys.len() as u32;
-                polys.push(b.polygon.clone());
-                if needs_roof {
-                    prims.push(Prim::Cap { b: bi, z: b.height_m });
-                    labels.push(kitti::BUILDING);
-                }
-                if b.min_height_m > 0.0 {
-                    prims.push(Prim::Cap { b: bi, z: b.min_height_m });
-                    labels.push(kitti::BUILDING);
-                }
-            }
-        }
-        let add_tree =
-            |prims: &mut Vec<Prim>, labels: &mut Vec<u32>, pos: P2, r: f64, height: f64, trunk: f64| {
-                // Crown: ellipsoid whose top is at `height`, bottom at least 2.5 m above ground.
-                let h = r.min(((height - 2.5) / 2.0).max(0.5));
-                let cz = height - h;
-                prims.push(Prim::Trunk { c: pos, r: trunk.max(0.08), z1: cz });
-                labels.push(kitti::TRUNK);
-                prims.push(Prim::Crown { c: pos, r, h, cz });
-                labels.push(kitti::VEGETATION);
-            };
+        let mask = TileMask::around(path, cfg.reach_m)?;
+        let ground =
+            paint_ground(world, mask.origin, mask.tile_m, mask.tnx, mask.tny, &mask.near, cfg.ground_px_m)?;
+        // Obstacle primitives, in a fixed order (the grid and every seeded draw depend on it).
+        let mut ob = Obstacles::default();
+        ob.add_buildings(world, &mask);
         for t in &world.trees {
-            if !is_near(t.pos[0], t.pos[1]) {
-                continue;
-            }
-            add_tree(&mut prims, &mut labels, t.pos, t.crown_radius_m, t.height_m, t.trunk_radius_m);
-        }
-        // Trees inside forests and woods (OSM maps the area, not the trees).
-        let mut n_forest_trees = 0;
-        let sp = cfg.forest_tree_spacing_m.max(2.0);
-        for (vi, v) in world.vegetation.iter().enumerate() {
-            if v.height_m < 5.0 {
-                continue;
-            }
-            let Some(bb) = v.polygon.bbox() else { continue };
-            if !bbox_near(bb) {
-                continue;
-            }
-            let (i0, i1) = ((bb[0] / sp).floor() as i64, (bb[2] / sp).ceil() as i64);
-            let (j0, j1) = ((bb[1] / sp).floor() as i64, (bb[3] / sp).ceil() as i64);
-            if (i1 - i0) * (j1 - j0) > 50_000_000 {
-                continue;
-            }
-            for j in j0..j1 {
-                for i in i0..i1 {
-                    let cx = (i as f64 + 0.5) * sp;
-                    let cy = (j as f64 + 0.5) * sp;
-                    if !is_near(cx, cy) {
-                        continue;
-                    }
-                    let id = (i as u64).wrapping_mul(0x9E37_79B9)
-                        ^ (j as u64).wrapping_mul(0x85EB_CA77)
-                        ^ vi as u64;
-                    let mut rng = noise::rng_for(cfg.seed, 0xF0_2E57, id);
-                    let p =
-                        [cx + rng.random_range(-0.35..0.35) * sp, cy + rng.random_range(-0.35..0.35) * sp];
-                    if !v.polygon.contains(p) {
-                        continue;
-                    }
-                    let height = v.height_m * rng.random_range(0.6..1.0);
-                    let r = (0.25 * height * rng.random_range(0.8..1.2)).clamp(1.5, sp * 0.6);
-                    add_tree(&mut prims, &mut labels, p, r, height, 0.015 * height + 0.05);
-                    n_forest_trees += 1;
-                }
+            if mask.is_near(t.pos[0], t.pos[1]) {
+                ob.add_tree(t.pos, t.crown_radius_m, t.height_m, t.trunk_radius_m);
             }
         }
-        // Cars, kept out of the ego path.
-        let mut ego = GridIndex::new(10.0);
-        for (i, w) in path.windows(2).enumerate() {
-            if let Some(b) = crate::draw::bbox([w[0], w[1]]) {
-                ego.insert(b, i as u32);
-            }
-        }
-        // A car whose centre comes within 1.9 m of the ego path would overlap the ego car.
-        let clear_of_ego = |c: P2| {
-            !ego.any_near(c, 3.0, |i| {
-                let i = i as usize;
-                crate::draw::dist_to_segment(c, path[i], path[i + 1]) < 1.9
-            })
-        };
-        let (mut n_parked, mut n_moving) = (0, 0);
-        for (ri, road) in world.roads.iter().enumerate() {
-            use crate::world::RoadKind as K;
-            if road.tunnel {
-                continue;
-            }
-            let Some(bb) = crate::draw::bbox(road.line.iter().copied()) else { continue };
-            if !bbox_near(bb) {
-                continue;
-            }
-            let parking = matches!(
-                road.kind,
-                K::Secondary | K::Tertiary | K::Residential | K::Unclassified | K::LivingStreet | K::Road
-            ) && !road.link
-                && !road.bridge;
-            let total = crate::draw::polyline_length(&road.line);
-            let mut rng = noise::rng_for(cfg.seed, 0xCA25, ri as u64);
-            // Parked cars at both kerbs (half on the kerb on narrow streets).
-            if parking && cfg.parked_cars_per_km > 0.0 {
-                for sign in [1.0, -1.0] {
-                    let lat =
-                        if road.width_m >= 9.0 { road.width_m / 2.0 - 1.0 } else { road.width_m / 2.0 + 0.1 };
-                    let line = crate::draw::offset_polyline(&road.line, sign * lat);
-                    let gap = 1000.0 / cfg.parked_cars_per_km;
-                    let mut s = rng.random_range(0.0..gap);
-                    while s < total {
-                        let (p, dir) = point_along(&line, s);
-                        s += gap * rng.random_range(0.4..1.6);
-                        let hl = rng.random_range(2.0..2.45);
-                        if !is_near(p[0], p[1]) || !clear_of_ego(p) {
-                            continue;
-                        }
-                        let h = rng.random_range(1.4..1.75);
-                        prims.push(Prim::Car { c: p, dir, hl, hw: 0.9, h });
-                        labels.push(kitti::CAR);
-                        n_parked += 1;
-                    }
-                }
-            }
-            // Traffic in the lanes (frozen: one position per drive).
-            if cfg.moving_cars_per_km > 0.0 {
-                let lanes: &[f64] = if road.oneway { &[0.0] } else { &[1.0, -1.0] };
-                for &sign in lanes {
-                    let lat = sign * super::route::lane_offset_m(road.width_m, road.oneway);
-                    let line = crate::draw::offset_polyline(&road.line, -lat);
-                    let gap = 1000.0 / cfg.moving_cars_per_km;
-                    let mut s = rng.random_range(0.0..gap);
-                    while s < total {
-                        let (p, mut dir) = point_along(&line, s);
-                        s += gap * rng.random_range(0.3..1.7);
-                        let hl = rng.random_range(2.0..2.5);
-                        if !is_near(p[0], p[1]) || !clear_of_ego(p) {
-                            continue;
-                        }
-                        if sign < 0.0 {
-                            dir = [-dir[0], -dir[1]];
-                        }
-                        let h = rng.random_range(1.4..1.8);
-                        prims.push(Prim::Car { c: p, dir, hl, hw: 0.9, h });
-                        labels.push(kitti::MOVING_CAR);
-                        n_moving += 1;
-                    }
-                }
-            }
-        }
+        ob.add_forest_trees(world, &mask, cfg);
+        ob.add_cars(world, path, &mask, cfg);
+        let Obstacles { prims, labels, polys, n_forest_trees, n_parked, n_moving } = ob;
 
         // The uniform grid.
         let cell_m = cfg.cell_m;
-        let nx = ((tnx as f64 * tile_m) / cell_m).ceil() as usize;
-        let ny = ((tny as f64 * tile_m) / cell_m).ceil() as usize;
+        let nx = ((mask.tnx as f64 * mask.tile_m) / cell_m).ceil() as usize;
+        let ny = ((mask.tny as f64 * mask.tile_m) / cell_m).ceil() as usize;
         let mut counts = vec![0u32; nx * ny + 1];
         let mut cell_zmax = vec![f32::NEG_INFINITY; nx * ny];
         let cell_range = |b: [f64; 4]| {
-            let c0 = ((b[0] - origin[0]) / cell_m).floor().max(0.0) as usize;
-            let r0 = ((b[1] - origin[1]) / cell_m).floor().max(0.0) as usize;
-            let c1 = (((b[2] - origin[0]) / cell_m).floor().max(0.0) as usize).min(nx - 1);
-            let r1 = (((b[3] - origin[1]) / cell_m).floor().max(0.0) as usize).min(ny - 1);
+            let c0 = ((b[0] - mask.origin[0]) / cell_m).floor().max(0.0) as usize;
+            let r0 = ((b[1] - mask.origin[1]) / cell_m).floor().max(0.0) as usize;
+            let c1 = (((b[2] - mask.origin[0]) / cell_m).floor().max(0.0) as usize).min(nx - 1);
+            let r1 = (((b[3] - mask.origin[1]) / cell_m).floor().max(0.0) as usize).min(ny - 1);
             (c0.min(nx - 1), r0.min(ny - 1), c1, r1)
         };
         let prim_box = |p: &Prim| -> ([f64; 4], f64) {
@@ -468,7 +246,7 @@ impl Scene {
             }
         }
         Ok(Self {
-            origin,
+            origin: mask.origin,
             cell_m,
             nx,
             ny,
@@ -701,6 +479,269 @@ impl Scene {
                     }
                 }
                 (t0 > EPS && t0 < t_lim).then_some(t0)
+            }
+        }
+    }
+}
+
+/// The 64 m tiles within reach of the path: only what lies on them enters the scene.
+struct TileMask {
+    origin: P2,
+    tile_m: f64,
+    tnx: usize,
+    tny: usize,
+    near: Vec<bool>,
+}
+
+impl TileMask {
+    fn around(path: &[P2], reach: f64) -> anyhow::Result<Self> {
+        anyhow::ensure!(!path.is_empty(), "empty trajectory");
+        let (mut min_e, mut min_n, mut max_e, mut max_n) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for p in path {
+            min_e = min_e.min(p[0]);
+            min_n = min_n.min(p[1]);
+            max_e = max_e.max(p[0]);
+            max_n = max_n.max(p[1]);
+        }
+        let tile_m = 64.0;
+        let origin =
+            [((min_e - reach) / tile_m).floor() * tile_m, ((min_n - reach) / tile_m).floor() * tile_m];
+        let tnx = (((max_e + reach) - origin[0]) / tile_m).ceil() as usize + 1;
+        let tny = (((max_n + reach) - origin[1]) / tile_m).ceil() as usize + 1;
+        anyhow::ensure!(tnx * tny < 4_000_000, "route extent too large for the scene grid");
+        // Tiles near the path: mark every tile within reach of a path sample (every 16 m).
+        let mut near = vec![false; tnx * tny];
+        let mut last: Option<P2> = None;
+        for p in path {
+            if last.is_some_and(|l| (l[0] - p[0]).hypot(l[1] - p[1]) < 16.0) {
+                continue;
+            }
+            last = Some(*p);
+            let r = reach + 16.0;
+            let c0 = ((p[0] - r - origin[0]) / tile_m).floor().max(0.0) as usize;
+            let c1 = (((p[0] + r - origin[0]) / tile_m).floor() as usize).min(tnx - 1);
+            let r0 = ((p[1] - r - origin[1]) / tile_m).floor().max(0.0) as usize;
+            let r1 = (((p[1] + r - origin[1]) / tile_m).floor() as usize).min(tny - 1);
+            for ty in r0..=r1 {
+                for tx in c0..=c1 {
+                    let (cx, cy) =
+                        (origin[0] + (tx as f64 + 0.5) * tile_m, origin[1] + (ty as f64 + 0.5) * tile_m);
+                    // Distance from the path point to the tile box.
+                    let dx = ((cx - p[0]).abs() - tile_m / 2.0).max(0.0);
+                    let dy = ((cy - p[1]).abs() - tile_m / 2.0).max(0.0);
+                    if dx.hypot(dy) <= reach {
+                        near[ty * tnx + tx] = true;
+                    }
+                }
+            }
+        }
+        Ok(Self { origin, tile_m, tnx, tny, near })
+    }
+
+    fn is_near(&self, e: f64, n: f64) -> bool {
+        let fx = (e - self.origin[0]) / self.tile_m;
+        let fy = (n - self.origin[1]) / self.tile_m;
+        fx >= 0.0
+            && fy >= 0.0
+            && (fx as usize) < self.tnx
+            && (fy as usize) < self.tny
+            && self.near[fy as usize * self.tnx + fx as usize]
+    }
+
+    fn bbox_near(&self, b: [f64; 4]) -> bool {
+        let (origin, tile_m, tnx, tny) = (self.origin, self.tile_m, self.tnx, self.tny);
+        let c0 = ((b[0] - origin[0]) / tile_m).floor().max(0.0) as usize;
+        let r0 = ((b[1] - origin[1]) / tile_m).floor().max(0.0) as usize;
+        let c1f = ((b[2] - origin[0]) / tile_m).floor();
+        let r1f = ((b[3] - origin[1]) / tile_m).floor();
+        if c1f < 0.0 || r1f < 0.0 {
+            return false;
+        }
+        let (c1, r1) = ((c1f as usize).min(tnx - 1), (r1f as usize).min(tny - 1));
+        (r0..=r1).any(|r| (c0..=c1).any(|c| self.near[r * tnx + c]))
+    }
+}
+
+/// The scene's obstacle primitives with their KITTI labels, and the polygons their caps use.
+#[derive(Default)]
+struct Obstacles {
+    prims: Vec<Prim>,
+    labels: Vec<u32>,
+    polys: Vec<Polygon>,
+    n_forest_trees: usize,
+    n_parked: usize,
+    n_moving: usize,
+}
+
+impl Obstacles {
+    /// Building walls; roofs of buildings low enough to be seen from above the sensor, and the
+    /// undersides of raised ones.
+    fn add_buildings(&mut self, world: &World, mask: &TileMask) {
+        let sensor_z = 1.8;
+        for b in &world.buildings {
+            let Some(bb) = b.polygon.bbox() else { continue };
+            if !mask.bbox_near(bb) || b.height_m <= b.min_height_m {
+                continue;
+            }
+            for ring in &b.polygon.rings {
+                let n = ring.len();
+                if n < 2 {
+                    continue;
+                }
+                for i in 0..n {
+                    let (a, c) = (ring[i], ring[(i + 1) % n]);
+                    if a == c {
+                        continue;
+                    }
+                    self.prims.push(Prim::Wall { a, b: c, z0: b.min_height_m, z1: b.height_m });
+                    self.labels.push(kitti::BUILDING);
+                }
+            }
+            let needs_roof = b.height_m < sensor_z + 0.5;
+            if needs_roof || b.min_height_m > 0.0 {
+                let bi = self.polys.len() as u32;
+                self.polys.push(b.polygon.clone());
+                if needs_roof {
+                    self.prims.push(Prim::Cap { b: bi, z: b.height_m });
+                    self.labels.push(kitti::BUILDING);
+                }
+                if b.min_height_m > 0.0 {
+                    self.prims.push(Prim::Cap { b: bi, z: b.min_height_m });
+                    self.labels.push(kitti::BUILDING);
+                }
+            }
+        }
+    }
+
+    /// A tree: a trunk, and a crown (an ellipsoid whose top is at `height`, bottom at least
+    /// 2.5 m above ground).
+    fn add_tree(&mut self, pos: P2, r: f64, height: f64, trunk: f64) {
+        let h = r.min(((height - 2.5) / 2.0).max(0.5));
+        let cz = height - h;
+        self.prims.push(Prim::Trunk { c: pos, r: trunk.max(0.08), z1: cz });
+        self.labels.push(kitti::TRUNK);
+        self.prims.push(Prim::Crown { c: pos, r, h, cz });
+        self.labels.push(kitti::VEGETATION);
+    }
+
+    /// Trees inside forests and woods (OSM maps the area, not the trees).
+    fn add_forest_trees(&mut self, world: &World, mask: &TileMask, cfg: &SceneConfig) {
+        let sp = cfg.forest_tree_spacing_m.max(2.0);
+        for (vi, v) in world.vegetation.iter().enumerate() {
+            if v.height_m < 5.0 {
+                continue;
+            }
+            let Some(bb) = v.polygon.bbox() else { continue };
+            if !mask.bbox_near(bb) {
+                continue;
+            }
+            let (i0, i1) = ((bb[0] / sp).floor() as i64, (bb[2] / sp).ceil() as i64);
+            let (j0, j1) = ((bb[1] / sp).floor() as i64, (bb[3] / sp).ceil() as i64);
+            if (i1 - i0) * (j1 - j0) > 50_000_000 {
+                continue;
+            }
+            for j in j0..j1 {
+                for i in i0..i1 {
+                    let cx = (i as f64 + 0.5) * sp;
+                    let cy = (j as f64 + 0.5) * sp;
+                    if !mask.is_near(cx, cy) {
+                        continue;
+                    }
+                    let id = (i as u64).wrapping_mul(0x9E37_79B9)
+                        ^ (j as u64).wrapping_mul(0x85EB_CA77)
+                        ^ vi as u64;
+                    let mut rng = noise::rng_for(cfg.seed, 0xF0_2E57, id);
+                    let p =
+                        [cx + rng.random_range(-0.35..0.35) * sp, cy + rng.random_range(-0.35..0.35) * sp];
+                    if !v.polygon.contains(p) {
+                        continue;
+                    }
+                    let height = v.height_m * rng.random_range(0.6..1.0);
+                    let r = (0.25 * height * rng.random_range(0.8..1.2)).clamp(1.5, sp * 0.6);
+                    self.add_tree(p, r, height, 0.015 * height + 0.05);
+                    self.n_forest_trees += 1;
+                }
+            }
+        }
+    }
+
+    /// Parked cars at the kerbs and frozen traffic in the lanes, kept out of the ego path.
+    fn add_cars(&mut self, world: &World, path: &[P2], mask: &TileMask, cfg: &SceneConfig) {
+        let mut ego = GridIndex::new(10.0);
+        for (i, w) in path.windows(2).enumerate() {
+            if let Some(b) = crate::draw::bbox([w[0], w[1]]) {
+                ego.insert(b, i as u32);
+            }
+        }
+        // A car whose centre comes within 1.9 m of the ego path would overlap the ego car.
+        let clear_of_ego = |c: P2| {
+            !ego.any_near(c, 3.0, |i| {
+                let i = i as usize;
+                crate::draw::dist_to_segment(c, path[i], path[i + 1]) < 1.9
+            })
+        };
+        for (ri, road) in world.roads.iter().enumerate() {
+            use crate::world::RoadKind as K;
+            if road.tunnel {
+                continue;
+            }
+            let Some(bb) = crate::draw::bbox(road.line.iter().copied()) else { continue };
+            if !mask.bbox_near(bb) {
+                continue;
+            }
+            let parking = matches!(
+                road.kind,
+                K::Secondary | K::Tertiary | K::Residential | K::Unclassified | K::LivingStreet | K::Road
+            ) && !road.link
+                && !road.bridge;
+            let total = crate::draw::polyline_length(&road.line);
+            let mut rng = noise::rng_for(cfg.seed, 0xCA25, ri as u64);
+            // Parked cars at both kerbs (half on the kerb on narrow streets).
+            if parking && cfg.parked_cars_per_km > 0.0 {
+                for sign in [1.0, -1.0] {
+                    let lat =
+                        if road.width_m >= 9.0 { road.width_m / 2.0 - 1.0 } else { road.width_m / 2.0 + 0.1 };
+                    let line = crate::draw::offset_polyline(&road.line, sign * lat);
+                    let gap = 1000.0 / cfg.parked_cars_per_km;
+                    let mut s = rng.random_range(0.0..gap);
+                    while s < total {
+                        let (p, dir) = point_along(&line, s);
+                        s += gap * rng.random_range(0.4..1.6);
+                        let hl = rng.random_range(2.0..2.45);
+                        if !mask.is_near(p[0], p[1]) || !clear_of_ego(p) {
+                            continue;
+                        }
+                        let h = rng.random_range(1.4..1.75);
+                        self.prims.push(Prim::Car { c: p, dir, hl, hw: 0.9, h });
+                        self.labels.push(kitti::CAR);
+                        self.n_parked += 1;
+                    }
+                }
+            }
+            // Traffic in the lanes (frozen: one position per drive).
+            if cfg.moving_cars_per_km > 0.0 {
+                let lanes: &[f64] = if road.oneway { &[0.0] } else { &[1.0, -1.0] };
+                for &sign in lanes {
+                    let lat = sign * super::route::lane_offset_m(road.width_m, road.oneway);
+                    let line = crate::draw::offset_polyline(&road.line, -lat);
+                    let gap = 1000.0 / cfg.moving_cars_per_km;
+                    let mut s = rng.random_range(0.0..gap);
+                    while s < total {
+                        let (p, mut dir) = point_along(&line, s);
+                        s += gap * rng.random_range(0.3..1.7);
+                        let hl = rng.random_range(2.0..2.5);
+                        if !mask.is_near(p[0], p[1]) || !clear_of_ego(p) {
+                            continue;
+                        }
+                        if sign < 0.0 {
+                            dir = [-dir[0], -dir[1]];
+                        }
+                        let h = rng.random_range(1.4..1.8);
+                        self.prims.push(Prim::Car { c: p, dir, hl, hw: 0.9, h });
+                        self.labels.push(kitti::MOVING_CAR);
+                        self.n_moving += 1;
+                    }
+                }
             }
         }
     }
