@@ -492,34 +492,7 @@ pub fn simulate(
             Pose2 { x: p[0], y: p[1], yaw }
         })
         .collect();
-    // Odometry: an arbitrary start, then noisy increments.
-    let mut rng = noise::rng_for(cfg.seed, 0x0D0, 0);
-    let mut odom = Vec::with_capacity(n_scans);
-    odom.push(Pose2 {
-        x: rng.random_range(-1000.0..1000.0),
-        y: rng.random_range(-1000.0..1000.0),
-        yaw: rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
-    });
-    let on = cfg.odom;
-    let scale =
-        1.0 + if on.scale_bias > 0.0 { rng.random_range(-on.scale_bias..=on.scale_bias) } else { 0.0 };
-    let yaw_bias = if on.yaw_bias_deg_per_m > 0.0 {
-        rng.random_range(-on.yaw_bias_deg_per_m..=on.yaw_bias_deg_per_m).to_radians()
-    } else {
-        0.0
-    };
-    for k in 1..n_scans {
-        let d = relative(truth[k - 1], truth[k]);
-        let len = d.x.hypot(d.y);
-        let g = |h: u64| gauss(noise::hash3(cfg.seed, 0x0D1 + h, k as u64));
-        let noisy = Pose2 {
-            x: d.x * scale + g(0) * on.trans_sigma * len,
-            y: d.y * scale + g(1) * on.trans_sigma * len,
-            yaw: d.yaw + yaw_bias * len + g(2) * on.yaw_sigma_deg_per_sqrt_m.to_radians() * len.sqrt(),
-        };
-        let prev = odom[k - 1];
-        odom.push(compose(prev, noisy));
-    }
+    let odom = odometry(&truth, cfg);
     // Reference scans of the queries.
     let per_query = ((cfg.query_every_m / cfg.scan_every_m).round() as usize).max(1);
     let first = ((cfg.submap_history_m / cfg.scan_every_m).ceil() as usize).min(n_scans.saturating_sub(1));
@@ -548,31 +521,7 @@ pub fn simulate(
         while next_cast <= last {
             let end = (next_cast + chunk).min(n_scans);
             let ids: Vec<usize> = (next_cast..end).collect();
-            let mut out: Vec<(usize, Scan)> = Vec::with_capacity(ids.len());
-            std::thread::scope(|s| {
-                let handles: Vec<_> = scratches
-                    .iter_mut()
-                    .enumerate()
-                    .map(|(ti, sc)| {
-                        let ids = &ids;
-                        let (scene, table, truth) = (&scene, &table, &truth);
-                        s.spawn(move || {
-                            ids.iter()
-                                .skip(ti)
-                                .step_by(threads)
-                                .map(|&k| (k, cast_scan(scene, table, truth[k], cfg.seed, k as u64, sc)))
-                                .collect::<Vec<_>>()
-                        })
-                    })
-                    .collect();
-                for h in handles {
-                    if let Ok(v) = h.join() {
-                        out.extend(v);
-                    }
-                }
-            });
-            anyhow::ensure!(out.len() == ids.len(), "a ray-casting thread failed");
-            out.sort_by_key(|(k, _)| *k);
+            let out = cast_scans(&scene, &table, &truth, &ids, &mut scratches, cfg.seed)?;
             for (k, s) in out {
                 for (a, b) in s.labels.iter().zip(&s.truth_labels) {
                     correct += (a == b) as u64;
@@ -661,18 +610,7 @@ pub fn simulate(
     report.cast_seconds = t_cast.elapsed().as_secs_f64();
     report.queries = queries.len();
     report.label_accuracy = if labelled > 0 { correct as f64 / labelled as f64 } else { 1.0 };
-    let mut params = serde_json::to_value(cfg)?;
-    if let Some(o) = params.as_object_mut() {
-        o.insert(
-            "route_limits".into(),
-            serde_json::json!({
-                "bbox": limits.bbox,
-                "exclude_points": limits.exclude.len(),
-                "exclude_radius_m": limits.exclude_radius_m,
-            }),
-        );
-        o.insert("report".into(), serde_json::to_value(&report)?);
-    }
+    let params = manifest_params(cfg, limits, &report)?;
     let manifest = DriveManifest {
         format: DRIVE_FORMAT.to_string(),
         epsg: world.crs.epsg(),
@@ -683,4 +621,96 @@ pub fn simulate(
     };
     manifest.save(out_dir)?;
     Ok((manifest, report))
+}
+
+/// Odometry poses of the scans: an arbitrary start, then the true increments with the drift
+/// model of `cfg.odom` (a scale and a yaw bias drawn once, Gaussian noise per increment).
+fn odometry(truth: &[Pose2], cfg: &DriveConfig) -> Vec<Pose2> {
+    let n_scans = truth.len();
+    let mut rng = noise::rng_for(cfg.seed, 0x0D0, 0);
+    let mut odom = Vec::with_capacity(n_scans);
+    odom.push(Pose2 {
+        x: rng.random_range(-1000.0..1000.0),
+        y: rng.random_range(-1000.0..1000.0),
+        yaw: rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+    });
+    let on = cfg.odom;
+    let scale =
+        1.0 + if on.scale_bias > 0.0 { rng.random_range(-on.scale_bias..=on.scale_bias) } else { 0.0 };
+    let yaw_bias = if on.yaw_bias_deg_per_m > 0.0 {
+        rng.random_range(-on.yaw_bias_deg_per_m..=on.yaw_bias_deg_per_m).to_radians()
+    } else {
+        0.0
+    };
+    for k in 1..n_scans {
+        let d = relative(truth[k - 1], truth[k]);
+        let len = d.x.hypot(d.y);
+        let g = |h: u64| gauss(noise::hash3(cfg.seed, 0x0D1 + h, k as u64));
+        let noisy = Pose2 {
+            x: d.x * scale + g(0) * on.trans_sigma * len,
+            y: d.y * scale + g(1) * on.trans_sigma * len,
+            yaw: d.yaw + yaw_bias * len + g(2) * on.yaw_sigma_deg_per_sqrt_m.to_radians() * len.sqrt(),
+        };
+        let prev = odom[k - 1];
+        odom.push(compose(prev, noisy));
+    }
+    odom
+}
+
+/// Casts the scans `ids`, spread over one thread per scratch buffer; returns them in `ids` order.
+fn cast_scans(
+    scene: &Scene,
+    table: &RayTable,
+    truth: &[Pose2],
+    ids: &[usize],
+    scratches: &mut [RayScratch],
+    seed: u64,
+) -> anyhow::Result<Vec<(usize, Scan)>> {
+    let threads = scratches.len();
+    let mut out: Vec<(usize, Scan)> = Vec::with_capacity(ids.len());
+    std::thread::scope(|s| {
+        let handles: Vec<_> = scratches
+            .iter_mut()
+            .enumerate()
+            .map(|(ti, sc)| {
+                let (scene, table, truth) = (&scene, &table, &truth);
+                s.spawn(move || {
+                    ids.iter()
+                        .skip(ti)
+                        .step_by(threads)
+                        .map(|&k| (k, cast_scan(scene, table, truth[k], seed, k as u64, sc)))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        for h in handles {
+            if let Ok(v) = h.join() {
+                out.extend(v);
+            }
+        }
+    });
+    anyhow::ensure!(out.len() == ids.len(), "a ray-casting thread failed");
+    out.sort_by_key(|(k, _)| *k);
+    Ok(out)
+}
+
+/// The settings written into drive.json: the drive configuration, the route limits and the report.
+fn manifest_params(
+    cfg: &DriveConfig,
+    limits: &RouteLimits,
+    report: &DriveReport,
+) -> anyhow::Result<serde_json::Value> {
+    let mut params = serde_json::to_value(cfg)?;
+    if let Some(o) = params.as_object_mut() {
+        o.insert(
+            "route_limits".into(),
+            serde_json::json!({
+                "bbox": limits.bbox,
+                "exclude_points": limits.exclude.len(),
+                "exclude_radius_m": limits.exclude_radius_m,
+            }),
+        );
+        o.insert("report".into(), serde_json::to_value(report)?);
+    }
+    Ok(params)
 }
