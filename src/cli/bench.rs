@@ -1,0 +1,194 @@
+//! `l2rsi bench …`: benchmarks that print figures.
+
+use crate::app::Service;
+use crate::cli::map::read_raster;
+use crate::config::Config;
+use anyhow::bail;
+use clap::Subcommand;
+use std::path::PathBuf;
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// HNSW build/reload time, query latency and recall@k against exact search.
+    Index {
+        #[arg(long, default_value_t = 63_000)]
+        n: usize,
+        #[arg(long, default_value_t = 256)]
+        dim: usize,
+        #[arg(long, default_value_t = 1000)]
+        queries: usize,
+        #[arg(long, default_value_t = 30)]
+        k: usize,
+        #[arg(long, default_value_t = 16)]
+        m: usize,
+        #[arg(long, default_value_t = 200)]
+        ef_construction: usize,
+        /// Comma-separated ef values.
+        #[arg(long, default_value = "32,64,128,256")]
+        ef: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Session state read + write per query (the locked update transaction) on the configured
+    /// database (`--database-url`).
+    SessionStore {
+        #[arg(long, default_value_t = 500)]
+        n: usize,
+        /// Serialised state size in bytes (STPE at L = 50 is about 68 KB of JSON).
+        #[arg(long, default_value_t = 68_000)]
+        state_bytes: usize,
+    },
+    /// Closed-loop load on `POST /v1/sessions/{id}/queries`: SESSIONS vehicles, each posting one
+    /// BEV at a time (cut from RASTER along a northward drive). Without --url the service is
+    /// started in this process on 127.0.0.1:0 with the configured database.
+    SessionsLoad {
+        /// The imported map to drive on.
+        #[arg(long)]
+        map: String,
+        /// The raster the map was imported from (BEVs are cut from it).
+        #[arg(long)]
+        raster: PathBuf,
+        /// EPSG code for a PNG raster.
+        #[arg(long)]
+        epsg: Option<u32>,
+        /// World file for a PNG raster (default: beside it).
+        #[arg(long)]
+        world_file: Option<PathBuf>,
+        /// A running service (e.g. `http://127.0.0.1:8080`); default: one started in this
+        /// process on the configured database, without a rate limit, with a key of its own.
+        #[arg(long)]
+        url: Option<String>,
+        /// API key (scope query) for --url.
+        #[arg(long, env = "L2RSI_KEY", hide_env_values = true)]
+        key: Option<String>,
+        #[arg(long, default_value_t = 32)]
+        sessions: usize,
+        /// Timed queries per session.
+        #[arg(long, default_value_t = 25)]
+        queries: usize,
+        #[arg(long, default_value = "stpe")]
+        refiner: String,
+        #[arg(long, default_value_t = 128)]
+        input_px: usize,
+        #[arg(long, default_value_t = 5.0)]
+        step_m: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Write a generated city as a uint8 GeoTIFF (for import time and memory measurements).
+    SyntheticMap {
+        #[arg(long, default_value_t = 10_000.0)]
+        width_m: f64,
+        #[arg(long, default_value_t = 10_000.0)]
+        height_m: f64,
+        #[arg(long, default_value_t = 0.5)]
+        pixel_m: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+pub fn bench_command(command: BenchCommand) -> anyhow::Result<()> {
+    match command {
+        BenchCommand::Index { n, dim, queries, k, m, ef_construction, ef, seed } => {
+            let ef = ef.split(',').map(|v| v.trim().parse::<usize>()).collect::<Result<Vec<_>, _>>()?;
+            let opts = crate::bench::IndexBenchOptions {
+                n,
+                dim,
+                queries,
+                k,
+                params: crate::index::HnswParams { m, ef_construction },
+                ef,
+                seed,
+            };
+            print!("{}", crate::bench::run_index_bench(&opts)?);
+        }
+        BenchCommand::SessionStore { .. } | BenchCommand::SessionsLoad { .. } => {
+            bail!("this benchmark runs on the async runtime")
+        }
+        BenchCommand::SyntheticMap { width_m, height_m, pixel_m, seed, out } => {
+            let p = crate::raster::synthetic::CityParams {
+                width_m,
+                height_m,
+                pixel_m,
+                seed,
+                ..Default::default()
+            };
+            let raster = crate::raster::synthetic::city(&p);
+            crate::raster::geotiff::write(&raster, &out)?;
+            println!(
+                "wrote {} ({}×{} px, EPSG:{})",
+                out.display(),
+                raster.width,
+                raster.height,
+                raster.crs.epsg()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Runs a benchmark: the session-store and load benchmarks on the async runtime, the others on a blocking thread.
+pub async fn run(config: &Config, command: BenchCommand) -> anyhow::Result<()> {
+    match command {
+        BenchCommand::SessionStore { n, state_bytes } => {
+            print!("{}", crate::bench::run_session_store_bench(&config.database.url, n, state_bytes).await?);
+        }
+        BenchCommand::SessionsLoad {
+            map,
+            raster,
+            epsg,
+            world_file,
+            url,
+            key,
+            sessions,
+            queries,
+            refiner,
+            input_px,
+            step_m,
+            seed,
+        } => {
+            let raster = read_raster(&raster, epsg, world_file.as_deref())?;
+            let (url, key, server) = match url {
+                Some(u) => (u, key, None),
+                None => {
+                    let mut config = config.clone();
+                    config.auth.requests_per_s = 0;
+                    let service = Service::open(config).await?;
+                    service.warm_up().await?;
+                    let created = service
+                        .create_key(crate::app::keys::CreateKey {
+                            name: "bench sessions-load".into(),
+                            scopes: vec![crate::auth::Scope::Query],
+                        })
+                        .await?;
+                    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+                    let addr = listener.local_addr()?;
+                    let server = tokio::spawn(crate::http::serve(listener, service.clone()));
+                    (format!("http://{addr}"), Some(created.secret), Some((server, service, created.key.id)))
+                }
+            };
+            let opts = crate::bench::load::LoadOptions {
+                url,
+                key,
+                map,
+                sessions,
+                queries,
+                refiner,
+                input_px,
+                step_m,
+                seed,
+            };
+            let report = crate::bench::load::run(&raster, &opts).await;
+            if let Some((server, service, key_id)) = server {
+                server.abort();
+                service.revoke_key(&key_id).await?;
+            }
+            print!("{}", report?);
+        }
+        command => tokio::task::spawn_blocking(move || bench_command(command)).await??,
+    }
+    Ok(())
+}
