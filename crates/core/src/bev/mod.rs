@@ -4,6 +4,7 @@
 pub mod png;
 
 use crate::semantics::NUM_CLASSES;
+use nalgebra::{Rotation2, Vector2};
 
 /// A square-or-rectangular image of class indices, row-major, row 0 first.
 /// For encoder input it is north-up: row 0 = north edge, column 0 = west edge.
@@ -143,26 +144,24 @@ impl SemanticImage {
     fn rotate_view(&self, yaw: f64, to_north_up: bool) -> SemanticImage {
         let (w, h) = (self.width, self.height);
         let mut out = SemanticImage::empty(w, h);
-        let (s, c) = yaw.sin_cos();
+        // `body_to_enu` turns vehicle axes (x forward, y left) into ENU (east, north). Image
+        // axes about the centre are "right, up": north-up = (E, N), heading-up = (-y, x).
+        let body_to_enu = Rotation2::new(yaw);
         let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
         for r in 0..h {
             for col in 0..w {
                 // Output cell centre in "right, up" image units about the centre.
-                let u = col as f64 + 0.5 - cx;
-                let v = cy - (r as f64 + 0.5);
-                // Heading-up axes: up = forward (x), right = -left (-y).
-                // ENU (east=u, north=v) -> body: x = E cos + N sin, y = -E sin + N cos.
-                let (su, sv) = if to_north_up {
-                    let x = u * c + v * s;
-                    let y = -u * s + v * c;
-                    (-y, x)
+                let out_cell = Vector2::new(col as f64 + 0.5 - cx, cy - (r as f64 + 0.5));
+                let src = if to_north_up {
+                    // Output is north-up (ENU); the source pixel is the same point in body axes.
+                    let body = body_to_enu.inverse() * out_cell;
+                    Vector2::new(-body.y, body.x)
                 } else {
-                    // output is heading-up: (u, v) = (-y, x); body -> ENU
-                    let (x, y) = (v, -u);
-                    (x * c - y * s, x * s + y * c)
+                    // Output is heading-up; the source pixel is the same point in ENU.
+                    body_to_enu * Vector2::new(out_cell.y, -out_cell.x)
                 };
-                let sc = (su + cx).floor();
-                let sr = (cy - sv).floor();
+                let sc = (src.x + cx).floor();
+                let sr = (cy - src.y).floor();
                 if sc >= 0.0 && sr >= 0.0 && (sc as usize) < w && (sr as usize) < h {
                     out.data[r * w + col] = self.data[sr as usize * w + sc as usize];
                 }
@@ -195,6 +194,49 @@ mod tests {
             }
         }
         img
+    }
+
+    /// The scalar form the rotation was first written in (ENU → body: x = E cos + N sin,
+    /// y = −E sin + N cos): the nalgebra form must give the same pixels, bit for bit.
+    fn rotate_view_scalar(img: &SemanticImage, yaw: f64, to_north_up: bool) -> SemanticImage {
+        let (w, h) = (img.width, img.height);
+        let mut out = SemanticImage::empty(w, h);
+        let (s, c) = yaw.sin_cos();
+        let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+        for r in 0..h {
+            for col in 0..w {
+                let u = col as f64 + 0.5 - cx;
+                let v = cy - (r as f64 + 0.5);
+                let (su, sv) = if to_north_up {
+                    let x = u * c + v * s;
+                    let y = -u * s + v * c;
+                    (-y, x)
+                } else {
+                    let (x, y) = (v, -u);
+                    (x * c - y * s, x * s + y * c)
+                };
+                let sc = (su + cx).floor();
+                let sr = (cy - sv).floor();
+                if sc >= 0.0 && sr >= 0.0 && (sc as usize) < w && (sr as usize) < h {
+                    out.data[r * w + col] = img.data[sr as usize * w + sc as usize];
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn rotation_matches_its_scalar_form_exactly() {
+        let img = pattern(128);
+        for k in 0..720 {
+            let yaw = -7.0 + k as f64 * 0.0194;
+            for to_north_up in [true, false] {
+                assert!(
+                    img.rotate_view(yaw, to_north_up) == rotate_view_scalar(&img, yaw, to_north_up),
+                    "yaw {yaw}, north-up {to_north_up}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -196,10 +196,8 @@ fn to_refined(map: &LoadedMap, ranking: &[refine::RankedSubmap]) -> Vec<RefinedS
 }
 
 fn to_estimate(map: &LoadedMap, e: &refine::Estimate) -> EstimateOut {
-    let [[a, b], [_, d]] = e.cov;
-    let tr = a + d;
-    let det = a * d - b * b;
-    let lmax = tr / 2.0 + ((tr * tr / 4.0 - det).max(0.0)).sqrt();
+    // The spread along the worst axis: √ of the covariance's largest eigenvalue.
+    let lmax = nalgebra::Matrix2::from(e.cov).symmetric_eigenvalues().max().max(0.0);
     let (lon, lat) = map.crs.to_lon_lat(e.position[0], e.position[1]).unwrap_or((f64::NAN, f64::NAN));
     EstimateOut {
         easting: e.position[0],
