@@ -28,6 +28,7 @@ fn shipped_models_match_their_pytorch_descriptors() {
             dylib: common::ort_dylib(),
             threads: 1,
             batch_size: 8,
+            spin_wait: false,
         })
         .unwrap();
         let px = fixture["px"].as_u64().unwrap() as usize;

@@ -157,6 +157,8 @@ pub struct EncoderConfig {
     pub model: PathBuf,
     pub threads: usize,
     pub batch_size: usize,
+    /// ONNX Runtime's intra-op threads spin while waiting for work (`session.intra_op.allow_spinning`).
+    pub spin_wait: bool,
 }
 
 pub use l2rsi_core::index::SearchKind;
@@ -233,7 +235,7 @@ impl Default for OrtConfig {
 }
 impl Default for EncoderConfig {
     fn default() -> Self {
-        Self { model: "models/l2rsi-cnn-v2.onnx".into(), threads: 2, batch_size: 32 }
+        Self { model: "models/l2rsi-cnn-v2.onnx".into(), threads: 2, batch_size: 32, spin_wait: false }
     }
 }
 impl Default for IndexConfig {

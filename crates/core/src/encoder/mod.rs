@@ -105,6 +105,10 @@ pub struct EncoderOptions {
     pub threads: usize,
     /// Images per inference run (at least 1).
     pub batch_size: usize,
+    /// Let ONNX Runtime's intra-op threads spin while they wait for work. Off in a server: the
+    /// spinning costs CPU between requests (TOOLCHAIN: 3.4 vs 1.2 ms of CPU per BEV with two
+    /// threads, calls 2 ms apart) for little wall time.
+    pub spin_wait: bool,
 }
 
 /// A loaded ONNX model checked against the encoder contract (contracts §4); shared across threads.
@@ -155,6 +159,8 @@ impl Encoder {
             .with_intra_threads(opts.threads.max(1))
             .map_err(|e| file_err(e.to_string()))?
             .with_inter_threads(1)
+            .map_err(|e| file_err(e.to_string()))?
+            .with_intra_op_spinning(opts.spin_wait)
             .map_err(|e| file_err(e.to_string()))?;
         let session = builder.commit_from_file(&path).map_err(|e| file_err(e.to_string()))?;
         let contract = |reason: String| EncoderError::Contract { path: path.clone(), reason };

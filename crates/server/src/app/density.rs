@@ -122,8 +122,7 @@ impl Service {
         let rec = self.session(id).await?;
         let map = self.store.get_map(&rec.map_name).await?;
         let epsg = map.map(|m| m.epsg).unwrap_or(0);
-        let state: SessionState = serde_json::from_slice(&rec.state)
-            .map_err(|e| AppError::internal(format!("stored session state is unreadable: {e}")))?;
+        let state = super::session_state::decode(&rec.state)?;
         let params: RefineParams =
             serde_json::from_str(&rec.params).map_err(|e| AppError::internal(e.to_string()))?;
         let [min_e, min_n, max_e, max_n] = match bbox {

@@ -12,6 +12,7 @@ pub mod keys;
 pub mod localize;
 pub mod maps;
 pub mod query;
+pub mod session_state;
 pub mod sessions;
 pub mod tiles;
 
@@ -109,5 +110,6 @@ pub fn load_encoder(config: &Config) -> Result<Encoder, l2rsi_core::encoder::Enc
         dylib: config.onnxruntime.dylib_path.clone(),
         threads: config.encoder.threads,
         batch_size: config.encoder.batch_size,
+        spin_wait: config.encoder.spin_wait,
     })
 }

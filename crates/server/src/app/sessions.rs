@@ -243,7 +243,7 @@ impl Service {
             map_import_id: map.record.import_id.clone(),
             refiner: refiner.to_string(),
             params: serde_json::to_string(&params).map_err(|e| AppError::internal(e.to_string()))?,
-            state: serde_json::to_vec(&state).map_err(|e| AppError::internal(e.to_string()))?,
+            state: super::session_state::encode(&state)?,
             last_seq: None,
             query_count: 0,
             last_result: None,
@@ -446,8 +446,7 @@ fn apply_batch(
     map: &LoadedMap,
     params: &RefineParams,
 ) -> Result<(SessionRecord, Vec<QueryRow>, Vec<QueryResult>), AppError> {
-    let mut state: SessionState = serde_json::from_slice(&rec.state)
-        .map_err(|e| AppError::internal(format!("stored session state is unreadable: {e}")))?;
+    let mut state = super::session_state::decode(&rec.state)?;
     let index = map.refine_index()?;
     let mut rows = Vec::new();
     let mut results = Vec::with_capacity(batch.len());
@@ -513,7 +512,7 @@ fn apply_batch(
         rec.last_result = Some(json);
         results.push(result);
     }
-    rec.state = serde_json::to_vec(&state).map_err(|e| AppError::internal(e.to_string()))?;
+    rec.state = super::session_state::encode(&state)?;
     Ok((rec, rows, results))
 }
 
