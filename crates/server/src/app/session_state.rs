@@ -15,7 +15,7 @@ const POSTCARD_V1: u8 = 1;
 
 /// The bytes stored for `state`.
 pub fn encode(state: &SessionState) -> Result<Vec<u8>, AppError> {
-    let mut out = vec![POSTCARD_V1];
+    let out = vec![POSTCARD_V1];
     postcard::to_extend(state, out)
         .map_err(|e| AppError::internal(format!("cannot encode a session state: {e}")))
 }
