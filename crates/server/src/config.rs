@@ -235,7 +235,7 @@ impl Default for OrtConfig {
 }
 impl Default for EncoderConfig {
     fn default() -> Self {
-        Self { model: "models/l2rsi-cnn-v2.onnx".into(), threads: 2, batch_size: 32, spin_wait: false }
+        Self { model: "models/l2rsi-cnn-v2.onnx".into(), threads: 1, batch_size: 32, spin_wait: false }
     }
 }
 impl Default for IndexConfig {

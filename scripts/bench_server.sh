@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# Server cost per session query, measured from outside the server: a separate `l2rsi serve`
+# process on a fresh PostgreSQL database, `l2rsi bench sessions-load --url` driving it, and
+#   - server CPU per query: utime + stime of the server (fields 14 and 15 of /proc/PID/stat)
+#     before and after the load, divided by the queries answered;
+#   - bytes written per query: the PostgreSQL WAL position (pg_current_wal_lsn) before and
+#     after, divided by the queries (other writers to the same cluster add to it: run it on a
+#     quiet machine).
+# Each figure is printed per run; RUNS (default 3) runs give the median.
+# Usage: scripts/bench_server.sh [extra `serve` environment, e.g. L2RSI_ENCODER__THREADS=1]
+# Environment: L2RSI_BIN (default target/release/l2rsi), SESSIONS (32), QUERIES (25 per session),
+# REFINER (stpe), RUNS (3), PG (postgres://postgres@127.0.0.1:5432).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=${L2RSI_BIN:-target/release/l2rsi}
+SESSIONS=${SESSIONS:-32}
+QUERIES=${QUERIES:-25}
+REFINER=${REFINER:-stpe}
+RUNS=${RUNS:-3}
+PG=${PG:-postgres://postgres@127.0.0.1:5432}
+[ -x "$BIN" ] || { echo "bench_server: $BIN is missing (cargo build --release)" >&2; exit 1; }
+W=var/bench-server
+mkdir -p "$W"
+DB=l2rsi_bench_server
+psql -q "$PG/postgres" -c "DROP DATABASE IF EXISTS $DB" -c "CREATE DATABASE $DB" >/dev/null
+export L2RSI_DATABASE__URL="$PG/$DB"
+export L2RSI_INDEX__CACHE_DIR="$W/index"
+export L2RSI_AUTH__REQUESTS_PER_S=0
+export L2RSI_LOG=warn
+for kv in "$@"; do export "${kv?}"; done
+[ -f "$W/map.tif" ] || "$BIN" bench synthetic-map --width-m 2000 --height-m 2000 --out "$W/map.tif" >/dev/null
+"$BIN" map import "$W/map.tif" --name bench --replace >/dev/null
+KEY=$("$BIN" key create --name bench-server --scope query)
+rm -f "$W/addr"
+"$BIN" serve --bind 127.0.0.1:0 --addr-file "$W/addr" 2> "$W/server.log" &
+SERVER=$!
+trap 'kill $SERVER 2>/dev/null || true' EXIT
+for _ in $(seq 300); do [ -s "$W/addr" ] && break; sleep 0.1; done
+URL="http://$(cat "$W/addr")"
+cpu() { awk '{print $14 + $15}' "/proc/$SERVER/stat"; }
+lsn() { psql -qtA "$PG/$DB" -c "SELECT pg_current_wal_lsn()"; }
+tck=$(getconf CLK_TCK)
+n=$((SESSIONS * QUERIES))
+# One warm-up run (the map is loaded and its index read on the first query).
+"$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$W/map.tif" \
+  --sessions 4 --queries 5 --refiner "$REFINER" >/dev/null
+for run in $(seq "$RUNS"); do
+  c0=$(cpu); l0=$(lsn)
+  out=$("$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$W/map.tif" \
+    --sessions "$SESSIONS" --queries "$QUERIES" --refiner "$REFINER" --seed "$run")
+  c1=$(cpu); l1=$(lsn)
+  wal=$(psql -qtA "$PG/$DB" -c "SELECT pg_wal_lsn_diff('$l1', '$l0')")
+  python3 - "$c0" "$c1" "$tck" "$n" "$wal" "$out" <<'EOF'
+import sys
+c0, c1, tck, n, wal = (float(v) for v in sys.argv[1:6])
+summary = " ".join(l.strip() for l in sys.argv[6].splitlines() if "q/s" in l or "p50" in l)
+print(f"server CPU {1000 * (c1 - c0) / tck / n:.2f} ms/query, WAL {wal / n / 1024:.1f} KiB/query over {int(n)} queries; {summary}")
+EOF
+done
