@@ -60,3 +60,42 @@ fn shipped_models_match_their_pytorch_descriptors() {
     }
     assert!(checked > 0, "no models/*.parity.json found");
 }
+
+/// A descriptor does not depend on the batch it is computed in: the same BEV alone, first or
+/// last of a batch of 8, or inside a full batch of 32 gives the same bits. Batching requests
+/// from different vehicles together is only safe because of this.
+#[test]
+fn descriptors_do_not_depend_on_their_batch() {
+    use l2rsi::raster::synthetic::{city, CityParams};
+    let model = common::root().join("models/l2rsi-cnn-v2.onnx");
+    let encoder = Encoder::load(&EncoderOptions {
+        model,
+        dylib: common::ort_dylib(),
+        threads: 1,
+        batch_size: 32,
+        spin_wait: false,
+    })
+    .unwrap();
+    let px = encoder.input_px();
+    let raster = city(&CityParams { width_m: 600.0, height_m: 600.0, ..CityParams::default() });
+    let params = l2rsi::submap::SubmapParams::default();
+    let images: Vec<SemanticImage> = l2rsi::submap::grid_centres(&raster, &params)
+        .iter()
+        .take(64)
+        .map(|c| l2rsi::submap::cut_submap(&raster, c.e, c.n, params.submap_m, px))
+        .collect();
+    assert!(images.len() >= 64, "{} submaps", images.len());
+    let dim = encoder.dim();
+    let alone: Vec<Vec<f32>> =
+        images.iter().map(|i| encoder.embed(std::slice::from_ref(i)).unwrap()).collect();
+    for (batch, offset) in [(8, 0), (8, 7), (32, 0), (32, 31), (33, 5)] {
+        let got = encoder.embed(&images[offset..offset + batch].iter().cloned().collect::<Vec<_>>()).unwrap();
+        for (k, row) in got.chunks_exact(dim).enumerate() {
+            assert!(
+                row == alone[offset + k].as_slice(),
+                "image {} in a batch of {batch} differs from alone",
+                offset + k
+            );
+        }
+    }
+}
