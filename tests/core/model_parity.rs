@@ -99,3 +99,51 @@ fn descriptors_do_not_depend_on_their_batch() {
         }
     }
 }
+
+/// The encoder worker batches concurrent requests and hands each its own rows: 24 requests of
+/// 1–3 BEVs at once get exactly what each would get alone, and a wrong-size BEV fails only its
+/// own request.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_encoder_worker_batches_requests_without_mixing_them() {
+    use l2rsi::app::embedder::Embedder;
+    use l2rsi::raster::synthetic::{city, CityParams};
+    use std::sync::Arc;
+    let model = common::root().join("models/l2rsi-cnn-v2.onnx");
+    let encoder = Arc::new(
+        Encoder::load(&EncoderOptions {
+            model,
+            dylib: common::ort_dylib(),
+            threads: 1,
+            batch_size: 16,
+            spin_wait: false,
+        })
+        .unwrap(),
+    );
+    let px = encoder.input_px();
+    let raster = city(&CityParams { width_m: 600.0, height_m: 600.0, seed: 3, ..CityParams::default() });
+    let params = l2rsi::submap::SubmapParams::default();
+    let images: Vec<SemanticImage> = l2rsi::submap::grid_centres(&raster, &params)
+        .iter()
+        .take(48)
+        .map(|c| l2rsi::submap::cut_submap(&raster, c.e, c.n, params.submap_m, px))
+        .collect();
+    let want = encoder.embed(&images).unwrap();
+    let dim = encoder.dim();
+    let embedder = Arc::new(Embedder::start(encoder, 16, std::time::Duration::from_millis(2), 64).unwrap());
+    let mut tasks = Vec::new();
+    let mut start = 0;
+    for k in 0..24 {
+        let n = 1 + k % 3;
+        let (e, imgs) = (embedder.clone(), images[start..(start + n).min(images.len())].to_vec());
+        let expected = want[start * dim..(start + imgs.len()) * dim].to_vec();
+        tasks.push(tokio::spawn(async move { (e.embed(imgs).await.unwrap().descriptors, expected) }));
+        start = (start + n) % (images.len() - 3);
+    }
+    let bad = embedder.embed(vec![SemanticImage::empty(px + 1, px + 1)]);
+    for t in tasks {
+        let (got, expected) = t.await.unwrap();
+        assert!(got == expected, "a request got another request's descriptors");
+    }
+    let e = bad.await.err().expect("a wrong-size BEV is refused");
+    assert_eq!(e.code, "image_size");
+}

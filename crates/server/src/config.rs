@@ -159,6 +159,10 @@ pub struct EncoderConfig {
     pub batch_size: usize,
     /// ONNX Runtime's intra-op threads spin while waiting for work (`session.intra_op.allow_spinning`).
     pub spin_wait: bool,
+    /// How long the encoder worker waits for more requests' BEVs before it runs a batch (µs).
+    pub max_wait_us: u64,
+    /// Requests that may wait for the encoder worker; beyond that 503 `overloaded`.
+    pub queue: usize,
 }
 
 pub use l2rsi_core::index::SearchKind;
@@ -235,7 +239,14 @@ impl Default for OrtConfig {
 }
 impl Default for EncoderConfig {
     fn default() -> Self {
-        Self { model: "models/l2rsi-cnn-v2.onnx".into(), threads: 1, batch_size: 32, spin_wait: false }
+        Self {
+            model: "models/l2rsi-cnn-v2.onnx".into(),
+            threads: 1,
+            batch_size: 32,
+            spin_wait: false,
+            max_wait_us: 500,
+            queue: 256,
+        }
     }
 }
 impl Default for IndexConfig {

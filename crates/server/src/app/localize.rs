@@ -82,25 +82,27 @@ impl Service {
         let top_n = self.top_n(top_n)?;
         upload.check_limits(&self.config)?;
         let map = self.maps.get(&self.store, &self.encoder, map_name).await?;
-        let (config, bev_params, encoder, map2) =
-            (self.config.clone(), self.bev_params(), self.encoder.clone(), map.clone());
+        let (config, bev_params, map2) = (self.config.clone(), self.bev_params(), map.clone());
         let search = search.unwrap_or(self.config.index.search);
         let ef = self.config.index.ef_search;
-        let (hits, timings) = self
+        let (bev, bev_ms) = self
             .compute
             .run(move || -> Result<_, AppError> {
                 let t0 = Instant::now();
                 let bev = upload.north_up(&config, &bev_params)?;
-                let bev_ms = t0.elapsed().as_secs_f64() * 1e3;
-                let t1 = Instant::now();
-                let descriptor = encoder.embed(std::slice::from_ref(&bev))?;
-                let embed_ms = t1.elapsed().as_secs_f64() * 1e3;
-                let t2 = Instant::now();
-                let hits = map2.search(&descriptor, top_n, search, ef);
-                let search_ms = t2.elapsed().as_secs_f64() * 1e3;
-                Ok((hits, StageTimings { bev_ms, embed_ms, search_ms, refine_ms: 0.0 }))
+                Ok((bev, t0.elapsed().as_secs_f64() * 1e3))
             })
             .await??;
+        let embedded = self.embedder.embed(vec![bev]).await?;
+        let (hits, timings) = self
+            .compute
+            .run(move || {
+                let t2 = Instant::now();
+                let hits = map2.search(&embedded.descriptors, top_n, search, ef);
+                let search_ms = t2.elapsed().as_secs_f64() * 1e3;
+                (hits, StageTimings { bev_ms, embed_ms: embedded.embed_ms, search_ms, refine_ms: 0.0 })
+            })
+            .await?;
         self.metrics.observe_stages(&timings, false);
         Ok(LocalizeResult {
             map: map.record.name.clone(),

@@ -5,6 +5,7 @@
 pub mod background;
 pub mod compute;
 pub mod density;
+pub mod embedder;
 pub mod error;
 pub mod import;
 pub mod import_jobs;
@@ -29,6 +30,8 @@ pub struct Service {
     pub config: Config,
     pub store: DynStore,
     pub encoder: Arc<Encoder>,
+    /// The encoder worker that batches the BEVs of concurrent queries.
+    pub embedder: embedder::Embedder,
     pub maps: MapRegistry,
     pub metrics: crate::metrics::Metrics,
     pub rate_limiter: Option<keys::KeyRateLimiter>,
@@ -53,6 +56,12 @@ impl Service {
         let store = crate::storage::connect_with(&config.database.url, &pool).await?;
         store.migrate().await?;
         let encoder = Arc::new(load_encoder(&config)?);
+        let embedder = embedder::Embedder::start(
+            encoder.clone(),
+            config.encoder.batch_size,
+            std::time::Duration::from_micros(config.encoder.max_wait_us),
+            config.encoder.queue,
+        )?;
         let maps = MapRegistry::new(config.index.clone());
         let metrics = crate::metrics::Metrics::new(&encoder.info().name)?;
         let rate_limiter = keys::rate_limiter(&config.auth);
@@ -70,6 +79,7 @@ impl Service {
             config,
             store,
             encoder,
+            embedder,
             maps,
             metrics,
             rate_limiter,

@@ -347,10 +347,9 @@ impl Service {
         let refiner: Refiner =
             rec.refiner.parse().map_err(|e| AppError::internal(format!("stored refiner: {e}")))?;
         let c = params.candidates_needed(refiner);
-        let (config, bev, encoder, map2) =
-            (self.config.clone(), self.bev_params(), self.encoder.clone(), map.clone());
+        let (config, bev) = (self.config.clone(), self.bev_params());
         let last_seq = rec.last_seq;
-        let (batch, searched) = self
+        let batch = self
             .compute
             .run(move || -> Result<_, AppError> {
                 let batch = prepare_batch(&config, &bev, body)?;
@@ -362,10 +361,18 @@ impl Service {
                         return Err(seq_conflict(expected, batch[0].seq));
                     }
                 }
-                let searched = embed_and_search(&encoder, &map2, &config.index, &batch, c)?;
-                Ok((batch, searched))
+                Ok(batch)
             })
             .await??;
+        let embedded = self.embedder.embed(batch.iter().map(|q| q.bev.clone()).collect()).await?;
+        let (index, dim, map2) = (self.config.index.clone(), self.embedder.dim(), map.clone());
+        let (batch, searched) = self
+            .compute
+            .run(move || {
+                let searched = search_batch(&embedded, dim, &map2, &index, &batch, c);
+                (batch, searched)
+            })
+            .await?;
         let seqs: Vec<u64> = batch.iter().map(|q| q.seq).collect();
         let (tx, rx) = tokio::sync::oneshot::channel::<Vec<QueryResult>>();
         let compute = self.compute.clone();
@@ -390,28 +397,31 @@ impl Service {
     }
 }
 
-/// Embeds the batch's BEVs and searches each descriptor's top `c` (CPU work).
-fn embed_and_search(
-    encoder: &l2rsi_core::encoder::Encoder,
+/// Searches each embedded query's top `c` (CPU work).
+fn search_batch(
+    embedded: &super::embedder::Embedded,
+    dim: usize,
     map: &LoadedMap,
     index: &crate::config::IndexConfig,
     batch: &[PreparedQuery],
     c: usize,
-) -> Result<Vec<Searched>, AppError> {
-    let images: Vec<SemanticImage> = batch.iter().map(|q| q.bev.clone()).collect();
-    let t = Instant::now();
-    let descriptors = encoder.embed(&images)?;
-    let embed_ms = t.elapsed().as_secs_f64() * 1e3 / batch.len().max(1) as f64;
+) -> Vec<Searched> {
     let ef = index.ef_search.max(c);
-    Ok(descriptors
-        .chunks_exact(encoder.dim())
+    embedded
+        .descriptors
+        .chunks_exact(dim)
         .zip(batch)
         .map(|(d, q)| {
             let t = Instant::now();
             let hits = map.search(d, c, index.search, ef);
-            Searched { hits, search_ms: t.elapsed().as_secs_f64() * 1e3, bev_ms: q.bev_ms, embed_ms }
+            Searched {
+                hits,
+                search_ms: t.elapsed().as_secs_f64() * 1e3,
+                bev_ms: q.bev_ms,
+                embed_ms: embedded.embed_ms,
+            }
         })
-        .collect())
+        .collect()
 }
 
 /// One query's search output, before refinement.
