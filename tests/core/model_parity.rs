@@ -89,7 +89,7 @@ fn descriptors_do_not_depend_on_their_batch() {
     let alone: Vec<Vec<f32>> =
         images.iter().map(|i| encoder.embed(std::slice::from_ref(i)).unwrap()).collect();
     for (batch, offset) in [(8, 0), (8, 7), (32, 0), (32, 31), (33, 5)] {
-        let got = encoder.embed(&images[offset..offset + batch].iter().cloned().collect::<Vec<_>>()).unwrap();
+        let got = encoder.embed(&images[offset..offset + batch]).unwrap();
         for (k, row) in got.chunks_exact(dim).enumerate() {
             assert!(
                 row == alone[offset + k].as_slice(),
