@@ -9,7 +9,8 @@
 # Each figure is printed per run; RUNS (default 3) runs give the median.
 # Usage: scripts/bench_server.sh [extra `serve` environment, e.g. L2RSI_ENCODER__THREADS=1]
 # Environment: L2RSI_BIN (default target/release/l2rsi), SESSIONS (32), QUERIES (25 per session),
-# REFINER (stpe), RUNS (3), PG (postgres://postgres@127.0.0.1:5432).
+# REFINER (stpe), RUNS (3), PG (postgres://postgres@127.0.0.1:5432); PERF=1 also records a `perf`
+# profile of the server during the timed runs into var/bench-server/perf.data and prints its top.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${L2RSI_BIN:-target/release/l2rsi}
@@ -44,6 +45,10 @@ n=$((SESSIONS * QUERIES))
 # One warm-up run (the map is loaded and its index read on the first query).
 "$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$W/map.tif" \
   --sessions 4 --queries 5 --refiner "$REFINER" >/dev/null
+if [ "${PERF:-0}" = 1 ]; then
+  perf record -F 999 -g -p "$SERVER" -o "$W/perf.data" 2>/dev/null &
+  PERF_PID=$!
+fi
 for run in $(seq "$RUNS"); do
   c0=$(cpu); l0=$(lsn)
   out=$("$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$W/map.tif" \
@@ -57,3 +62,7 @@ summary = " ".join(l.strip() for l in sys.argv[6].splitlines() if "q/s" in l or 
 print(f"server CPU {1000 * (c1 - c0) / tck / n:.2f} ms/query, WAL {wal / n / 1024:.1f} KiB/query over {int(n)} queries; {summary}")
 EOF
 done
+if [ -n "${PERF_PID:-}" ]; then
+  kill -INT "$PERF_PID"; wait "$PERF_PID" 2>/dev/null || true
+  perf report -i "$W/perf.data" --no-children --sort dso,sym -g none --stdio 2>/dev/null | grep -v '^#' | grep -v '^$' | head -40
+fi
