@@ -8,6 +8,7 @@
 use super::SemanticRaster;
 use crate::lidar::PALETTE;
 use crate::semantics::{NUM_CLASSES, UNKNOWN};
+use std::borrow::Cow;
 
 /// Side of a tile, pixels.
 pub const TILE_PX: usize = 256;
@@ -62,17 +63,17 @@ impl TilePyramid {
     }
 }
 
-/// One level of class indices.
-struct Level {
+/// One level of class indices: the native raster (borrowed) or a halved level (owned).
+struct Level<'a> {
     width: usize,
     height: usize,
-    data: Vec<u8>,
+    data: Cow<'a, [u8]>,
 }
 
 /// Halves a level: each 2×2 block becomes its most frequent known class, so thin roads survive
 /// zooming out better than with nearest-neighbour sampling. Ties go to the lower class index
 /// (road first).
-fn halve(l: &Level) -> Level {
+fn halve<'a>(l: &Level<'_>) -> Level<'a> {
     let (w, h) = (l.width.div_ceil(2), l.height.div_ceil(2));
     let mut data = vec![UNKNOWN; w * h];
     for y in 0..h {
@@ -91,32 +92,35 @@ fn halve(l: &Level) -> Level {
             data[y * w + x] = best as u8;
         }
     }
-    Level { width: w, height: h, data }
+    Level { width: w, height: h, data: Cow::Owned(data) }
 }
 
 /// Every tile of the pyramid, `(z, x, y, png)`, coarsest level first.
+///
+/// Levels are made finest first, each encoded and then halved into the next before it is
+/// dropped: besides the raster itself at most two levels are held (a quarter and a sixteenth
+/// of it), never a copy of the raster.
 pub fn build_tiles(raster: &SemanticRaster) -> Vec<(u8, u32, u32, Vec<u8>)> {
     let pyramid = TilePyramid::new(raster.width, raster.height);
-    let mut levels = vec![Level { width: raster.width, height: raster.height, data: raster.data.clone() }];
-    for _ in 0..pyramid.max_zoom {
-        let Some(finer) = levels.last() else { break };
-        let next = halve(finer);
-        levels.push(next);
-    }
-    let mut out = Vec::with_capacity(pyramid.tile_count());
-    for z in 0..=pyramid.max_zoom {
-        let level = &levels[(pyramid.max_zoom - z) as usize];
+    let mut per_zoom = Vec::with_capacity(pyramid.max_zoom as usize + 1);
+    let mut level = Level { width: raster.width, height: raster.height, data: Cow::Borrowed(&raster.data) };
+    for z in (0..=pyramid.max_zoom).rev() {
         let (nx, ny) = pyramid.tiles_at(z);
+        let mut tiles = Vec::with_capacity(nx as usize * ny as usize);
         for ty in 0..ny {
             for tx in 0..nx {
-                out.push((z, tx, ty, encode_tile(level, tx as usize * TILE_PX, ty as usize * TILE_PX)));
+                tiles.push((z, tx, ty, encode_tile(&level, tx as usize * TILE_PX, ty as usize * TILE_PX)));
             }
         }
+        per_zoom.push(tiles);
+        if z > 0 {
+            level = halve(&level);
+        }
     }
-    out
+    per_zoom.into_iter().rev().flatten().collect()
 }
 
-fn encode_tile(level: &Level, x0: usize, y0: usize) -> Vec<u8> {
+fn encode_tile(level: &Level<'_>, x0: usize, y0: usize) -> Vec<u8> {
     let mut px = vec![UNKNOWN; TILE_PX * TILE_PX];
     for y in 0..TILE_PX.min(level.height.saturating_sub(y0)) {
         let w = TILE_PX.min(level.width.saturating_sub(x0));
@@ -179,6 +183,35 @@ mod tests {
         let info = r.next_frame(&mut buf).unwrap();
         buf.truncate(info.buffer_size());
         (info.color_type, buf, trns)
+    }
+
+    /// The first form: every level held at once, the native one as a copy.
+    fn build_tiles_all_levels_at_once(raster: &SemanticRaster) -> Vec<(u8, u32, u32, Vec<u8>)> {
+        let pyramid = TilePyramid::new(raster.width, raster.height);
+        let mut levels =
+            vec![Level { width: raster.width, height: raster.height, data: Cow::Owned(raster.data.clone()) }];
+        for _ in 0..pyramid.max_zoom {
+            let Some(finer) = levels.last() else { break };
+            let next = halve(finer);
+            levels.push(next);
+        }
+        let mut out = Vec::with_capacity(pyramid.tile_count());
+        for z in 0..=pyramid.max_zoom {
+            let level = &levels[(pyramid.max_zoom - z) as usize];
+            let (nx, ny) = pyramid.tiles_at(z);
+            for ty in 0..ny {
+                for tx in 0..nx {
+                    out.push((z, tx, ty, encode_tile(level, tx as usize * TILE_PX, ty as usize * TILE_PX)));
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn streamed_levels_give_the_tiles_of_all_levels_at_once() {
+        let r = raster(1000, 700, |x, y| ((x / 7 + y / 5 + x * y / 97) % 6) as u8);
+        assert!(build_tiles(&r) == build_tiles_all_levels_at_once(&r));
     }
 
     #[test]

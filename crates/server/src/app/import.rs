@@ -140,6 +140,8 @@ pub async fn import_raster(
     };
     let submaps = MapSubmaps { centres, descriptors };
     let record = store.insert_map(&new, &submaps, &tiles, opts.replace).await?;
+    // The tiles are stored; the HNSW build below need not hold them too.
+    drop(tiles);
     if !submaps.descriptors.is_empty() {
         let (index, rec) = (index.clone(), record.clone());
         tokio::task::spawn_blocking(move || {
