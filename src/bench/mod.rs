@@ -107,6 +107,69 @@ pub fn run_index_bench(o: &IndexBenchOptions) -> anyhow::Result<String> {
     Ok(report)
 }
 
+/// Recall@k of the map's HNSW graph against exact search for each `ef`, over the queries of a
+/// drive: each cloud becomes a north-up BEV with its magnetometer yaw and is embedded, as the
+/// service does.
+pub fn run_index_recall(
+    map: &crate::map::LoadedMap,
+    encoder: &crate::encoder::Encoder,
+    bev: &crate::lidar::BevParams,
+    manifest: &crate::drive::DriveManifest,
+    dir: &std::path::Path,
+    k: usize,
+    ef: &[usize],
+) -> anyhow::Result<String> {
+    use anyhow::Context;
+    let Some(hnsw) = &map.hnsw else {
+        anyhow::bail!("map {:?} has no HNSW graph (no submaps)", map.record.name)
+    };
+    let lut = crate::lidar::LabelLut::default();
+    let parse = crate::lidar::ParseOptions::default();
+    let mut images = Vec::with_capacity(manifest.queries.len());
+    for q in &manifest.queries {
+        let parsed = q.read_cloud(dir, &parse)?;
+        let (img, _) = crate::lidar::bev_from_points(&parsed.cloud, q.mag_yaw, &lut, bev)
+            .with_context(|| format!("query {}: BEV", q.seq))?;
+        images.push(img);
+    }
+    let descriptors = encoder.embed(&images)?;
+    let dim = encoder.dim();
+    let queries: Vec<&[f32]> = descriptors.chunks_exact(dim).collect();
+    let t = Instant::now();
+    let truth: Vec<HashSet<u32>> = queries
+        .iter()
+        .map(|q| exact_search(&map.descriptors, q, k).iter().map(|h| h.submap).collect())
+        .collect();
+    let exact_ms = t.elapsed().as_secs_f64() * 1e3 / queries.len().max(1) as f64;
+    let mut report = format!(
+        "index recall: map {:?} ({} submaps, {}-d), {} queries of drive {:?}, k={k}; exact search {exact_ms:.2} ms/query\n",
+        map.record.name,
+        map.descriptors.len(),
+        dim,
+        queries.len(),
+        manifest.name
+    );
+    report += "| ef | p50 ms | p99 ms | recall@k |\n|---|---|---|---|\n";
+    for &e in ef {
+        let mut lat = Vec::with_capacity(queries.len());
+        let mut found = 0usize;
+        for (q, t_set) in queries.iter().zip(&truth) {
+            let t = Instant::now();
+            let hits = hnsw.search(q, k, e.max(k));
+            lat.push(t.elapsed().as_secs_f64() * 1e3);
+            found += hits.iter().filter(|h| t_set.contains(&h.submap)).count();
+        }
+        lat.sort_by(f64::total_cmp);
+        let recall = found as f64 / (queries.len() * k).max(1) as f64;
+        report += &format!(
+            "| {e} | {:.3} | {:.3} | {recall:.4} |\n",
+            percentile(&lat, 0.5),
+            percentile(&lat, 0.99)
+        );
+    }
+    Ok(report)
+}
+
 fn rayon_threads() -> usize {
     std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
 }

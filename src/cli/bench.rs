@@ -29,6 +29,21 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Recall@k of HNSW against exact search for each `ef`, on an imported map's descriptors and
+    /// the real queries of a simulated drive (their BEVs embedded as the service does).
+    IndexRecall {
+        /// The imported map.
+        #[arg(long)]
+        map: String,
+        /// The drive (its folder or drive.json) whose queries are searched.
+        #[arg(long)]
+        drive: PathBuf,
+        #[arg(long, default_value_t = 30)]
+        k: usize,
+        /// Comma-separated ef values.
+        #[arg(long, default_value = "30,48,64,96,128,192,256")]
+        ef: String,
+    },
     /// Session state read + write per query (the locked update transaction) on the configured
     /// database (`--database-url`).
     SessionStore {
@@ -105,7 +120,9 @@ pub fn bench_command(command: BenchCommand) -> anyhow::Result<()> {
             };
             print!("{}", crate::bench::run_index_bench(&opts)?);
         }
-        BenchCommand::SessionStore { .. } | BenchCommand::SessionsLoad { .. } => {
+        BenchCommand::SessionStore { .. }
+        | BenchCommand::SessionsLoad { .. }
+        | BenchCommand::IndexRecall { .. } => {
             bail!("this benchmark runs on the async runtime")
         }
         BenchCommand::SyntheticMap { width_m, height_m, pixel_m, seed, out } => {
@@ -187,6 +204,18 @@ pub async fn run(config: &Config, command: BenchCommand) -> anyhow::Result<()> {
                 service.revoke_key(&key_id).await?;
             }
             print!("{}", report?);
+        }
+        BenchCommand::IndexRecall { map, drive, k, ef } => {
+            let ef = ef.split(',').map(|v| v.trim().parse::<usize>()).collect::<Result<Vec<_>, _>>()?;
+            let service = Service::open(config.clone()).await?;
+            let loaded = service.maps.get(&service.store, &service.encoder, &map).await?;
+            let (manifest, dir) = crate::drive::DriveManifest::load(&drive)?;
+            let (encoder, bev) = (service.encoder.clone(), service.bev_params());
+            let report = tokio::task::spawn_blocking(move || {
+                crate::bench::run_index_recall(&loaded, &encoder, &bev, &manifest, &dir, k, &ef)
+            })
+            .await??;
+            print!("{report}");
         }
         command => tokio::task::spawn_blocking(move || bench_command(command)).await??,
     }
