@@ -9,7 +9,8 @@
 # Each figure is printed per run; RUNS (default 3) runs give the median.
 # Usage: scripts/bench_server.sh [extra `serve` environment, e.g. L2RSI_ENCODER__THREADS=1]
 # Environment: L2RSI_BIN (default target/release/l2rsi), SESSIONS (32), QUERIES (25 per session),
-# REFINER (stpe), RUNS (3), PG (postgres://postgres@127.0.0.1:5432); PERF=1 also records a `perf`
+# REFINER (stpe), RUNS (3), PG (postgres://postgres@127.0.0.1:5432), MAP_TIF (a map raster to use
+# instead of the generated city, e.g. var/li/satellite.tif of `sim world`); PERF=1 also records a `perf`
 # profile of the server during the timed runs into var/bench-server/perf.data and prints its top.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -29,8 +30,9 @@ export L2RSI_INDEX__CACHE_DIR="$W/index"
 export L2RSI_AUTH__REQUESTS_PER_S=0
 export L2RSI_LOG=warn
 for kv in "$@"; do export "${kv?}"; done
-[ -f "$W/map.tif" ] || "$BIN" bench synthetic-map --width-m 2000 --height-m 2000 --out "$W/map.tif" >/dev/null
-"$BIN" map import "$W/map.tif" --name bench --replace >/dev/null
+TIF=${MAP_TIF:-$W/map.tif}
+[ -f "$TIF" ] || "$BIN" bench synthetic-map --width-m 2000 --height-m 2000 --out "$TIF" >/dev/null
+"$BIN" map import "$TIF" --name bench --replace >/dev/null
 KEY=$("$BIN" key create --name bench-server --scope query)
 rm -f "$W/addr"
 "$BIN" serve --bind 127.0.0.1:0 --addr-file "$W/addr" 2> "$W/server.log" &
@@ -43,7 +45,7 @@ lsn() { psql -qtA "$PG/$DB" -c "SELECT pg_current_wal_lsn()"; }
 tck=$(getconf CLK_TCK)
 n=$((SESSIONS * QUERIES))
 # One warm-up run (the map is loaded and its index read on the first query).
-"$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$W/map.tif" \
+"$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$TIF" \
   --sessions 4 --queries 5 --refiner "$REFINER" >/dev/null
 if [ "${PERF:-0}" = 1 ]; then
   perf record -F 999 -g -p "$SERVER" -o "$W/perf.data" 2>/dev/null &
@@ -51,7 +53,7 @@ if [ "${PERF:-0}" = 1 ]; then
 fi
 for run in $(seq "$RUNS"); do
   c0=$(cpu); l0=$(lsn)
-  out=$("$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$W/map.tif" \
+  out=$("$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$TIF" \
     --sessions "$SESSIONS" --queries "$QUERIES" --refiner "$REFINER" --seed "$run")
   c1=$(cpu); l1=$(lsn)
   wal=$(psql -qtA "$PG/$DB" -c "SELECT pg_wal_lsn_diff('$l1', '$l0')")

@@ -7,7 +7,8 @@ use crate::common;
 use l2rsi::index::DescriptorMatrix;
 use l2rsi::raster::Bounds;
 use l2rsi::storage::{
-    self, ImportJobRecord, JobProgress, JobState, MapSubmaps, NewMap, RasterMeta, StorageError,
+    self, ImportJobRecord, JobProgress, JobState, MapSubmaps, NewMap, QueryRow, RasterMeta, SessionRecord,
+    StorageError,
 };
 use l2rsi::submap::{SubmapCentre, SubmapParams};
 use std::path::PathBuf;
@@ -168,7 +169,67 @@ async fn import_jobs_lifecycle(url: String, _dir: PathBuf) {
     assert!(store.get_import_job("nope").await.unwrap().is_none());
 }
 
+fn session(id: &str, last_result: Option<&str>) -> SessionRecord {
+    SessionRecord {
+        id: id.into(),
+        map_name: "m".into(),
+        map_import_id: "imp-m".into(),
+        refiner: "stpe".into(),
+        params: "{}".into(),
+        state: vec![1, 2, 3],
+        last_seq: last_result.map(|_| 0),
+        query_count: 0,
+        last_result: last_result.map(String::from),
+        created_at_ms: 1,
+        updated_at_ms: 1,
+    }
+}
+
+/// A session's last answer is written once, in its query row, and read back from there; a
+/// session stored before (its answer in its own column) still reads its own.
+async fn sessions_keep_their_last_answer_once(url: String, _dir: PathBuf) {
+    let store = storage::connect(&url, 2).await.unwrap();
+    store.migrate().await.unwrap();
+    store.create_session(&session("s1", None)).await.unwrap();
+    assert_eq!(store.get_session("s1").await.unwrap().unwrap().last_result, None);
+    let updated = store
+        .update_session(
+            "s1",
+            &[0, 1],
+            Box::new(|mut rec, stored| {
+                Box::pin(async move {
+                    assert_eq!(stored, vec![None, None]);
+                    rec.last_seq = Some(1);
+                    rec.query_count = 2;
+                    rec.state = vec![9; 70];
+                    rec.last_result = Some("not written".into());
+                    let row = |seq: u64| QueryRow {
+                        seq,
+                        track: [seq as f64, 0.5],
+                        result: format!("{{\"seq\":{seq}}}"),
+                    };
+                    Ok((rec, vec![row(0), row(1)]))
+                })
+            }),
+        )
+        .await
+        .unwrap();
+    assert_eq!(updated.last_result.as_deref(), Some("{\"seq\":1}"));
+    let got = store.get_session("s1").await.unwrap().unwrap();
+    assert_eq!((got.last_seq, got.query_count, got.state), (Some(1), 2, vec![9; 70]));
+    assert_eq!(got.last_result.as_deref(), Some("{\"seq\":1}"));
+    let listed = store.list_sessions("m", 10).await.unwrap();
+    assert_eq!(listed[0].last_result.as_deref(), Some("{\"seq\":1}"));
+
+    store.create_session(&session("s0", Some("{\"old\":true}"))).await.unwrap();
+    assert_eq!(
+        store.get_session("s0").await.unwrap().unwrap().last_result.as_deref(),
+        Some("{\"old\":true}")
+    );
+}
+
 both_backends!(maps, maps_round_trip);
+both_backends!(sessions, sessions_keep_their_last_answer_once);
 both_backends!(import_jobs, import_jobs_lifecycle);
 both_backends!(refusals, inconsistent_input_is_refused);
 

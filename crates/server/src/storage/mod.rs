@@ -71,7 +71,8 @@ pub struct SessionRecord {
     pub state: Vec<u8>,
     pub last_seq: Option<u64>,
     pub query_count: u64,
-    /// JSON answer of the last query.
+    /// JSON answer of the last query. Read from the query row at `last_seq` (the session row
+    /// does not store it a second time); what an update closure sets here is not written.
     pub last_result: Option<String>,
     pub created_at_ms: i64,
     pub updated_at_ms: i64,

@@ -101,8 +101,12 @@ where
 const MAP_COLUMNS: &str = "id, name, epsg, min_e, min_n, max_e, max_n, raster, model_sha256, model_name, \
      descriptor_dim, input_px, params, submap_count, import_id, created_at_ms";
 
+// The last answer is read from its query row, not written a second time with every query
+// (sessions written before that kept it in their own column, which still wins).
 const SESSION_COLUMNS: &str = "id, map_name, map_import_id, refiner, params, state, last_seq, query_count, \
-     last_result, created_at_ms, updated_at_ms";
+     COALESCE(last_result, (SELECT q.result FROM session_queries q \
+     WHERE q.session_id = sessions.id AND q.seq = sessions.last_seq)) AS last_result, \
+     created_at_ms, updated_at_ms";
 
 fn session_from_row<R: Row>(row: &R) -> StorageResult<SessionRecord>
 where
@@ -304,9 +308,11 @@ macro_rules! impl_store {
             }
 
             async fn create_session(&self, s: &SessionRecord) -> StorageResult<()> {
-                sqlx::query(&format!(
-                    "INSERT INTO sessions ({SESSION_COLUMNS}) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11)"
-                ))
+                sqlx::query(
+                    "INSERT INTO sessions (id, map_name, map_import_id, refiner, params, state, last_seq, \
+                     query_count, last_result, created_at_ms, updated_at_ms) \
+                     VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11)",
+                )
                 .bind(&s.id)
                 .bind(&s.map_name)
                 .bind(&s.map_import_id)
@@ -407,18 +413,22 @@ macro_rules! impl_store {
                 }
                 session.updated_at_ms = now;
                 sqlx::query(
-                    "UPDATE sessions SET state = $1, last_seq = $2, query_count = $3, last_result = $4, \
-                     updated_at_ms = $5 WHERE id = $6",
+                    "UPDATE sessions SET state = $1, last_seq = $2, query_count = $3, last_result = NULL, \
+                     updated_at_ms = $4 WHERE id = $5",
                 )
                 .bind(&session.state)
                 .bind(session.last_seq.map(|v| v as i64))
                 .bind(session.query_count as i64)
-                .bind(&session.last_result)
                 .bind(now)
                 .bind(id)
                 .execute(&mut *tx)
                 .await?;
                 tx.commit().await?;
+                // What a later read gives: the answer of the query row at `last_seq`.
+                session.last_result = match session.last_seq {
+                    Some(last) => rows.iter().rev().find(|r| r.seq == last).map(|r| r.result.clone()).or(session.last_result),
+                    None => session.last_result,
+                };
                 Ok(session)
             }
 
