@@ -363,6 +363,13 @@ fn run_world(a: &WorldArgs) -> anyhow::Result<()> {
     };
     let world = build_world(&data, &wcfg)?;
     drop(data);
+    if world.roads.is_empty() && world.buildings.is_empty() {
+        anyhow::bail!(
+            "the world is empty: nothing of the extract lies inside its bounds in EPSG:{} \
+             (check --bbox / --bbox-utm, and give --epsg with --bbox-utm)",
+            crs.epsg()
+        );
+    }
     let gap = TemporalGap::from(&a.gap);
     write_worlds(&world, &gap, a.seed, &a.out_dir)?;
     let scfg = SatelliteConfig { pixel_m: a.pixel_m, seed: a.seed, flaws: FlawConfig::from(&a.flaws) };
@@ -447,6 +454,10 @@ fn world_crs_and_crop(a: &WorldArgs, data: &OsmData) -> anyhow::Result<(UtmCrs, 
     let crs = match (a.epsg, lonlat) {
         (Some(e), _) => UtmCrs::from_epsg(e)?,
         (None, Some(b)) => UtmCrs::for_lon_lat((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0),
+        // A UTM box says nothing of its zone: take the zone that holds most of the data.
+        (None, None) if a.bbox_utm.is_some() => {
+            data.dominant_zone().context("the extract holds no ways with known nodes")?
+        }
         (None, None) => {
             let ext = data.data_extent().context("the extract holds no ways with known nodes")?;
             UtmCrs::for_lon_lat((ext.0 + ext.2) / 2.0, (ext.1 + ext.3) / 2.0)
@@ -743,5 +754,46 @@ mod tests {
             let (x, y) = (std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap());
             assert!(x == y, "{f} differs between the PBF and the XML extract");
         }
+    }
+
+    /// A crop that holds nothing of the extract is refused with a reason, not written as an
+    /// empty world; `--bbox-utm` without `--epsg` crops in the zone of the data.
+    #[test]
+    fn an_empty_crop_is_refused_and_bbox_utm_uses_the_data_zone() {
+        let pbf = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/osm/monaco-2016.osm.pbf");
+        if !Path::new(pbf).exists() {
+            assert!(
+                std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
+                "L2RSI_TEST_DATA=require but {pbf} is missing"
+            );
+            eprintln!("SKIPPED an_empty_crop_is_refused_and_bbox_utm_uses_the_data_zone: {pbf} is missing");
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("w");
+        let far = ["--bbox-utm", "300000,4000000,301000,4001000", "--epsg", "32632"];
+        let mut args = vec!["--osm", pbf, "--out-dir", out.to_str().unwrap(), "--pixel-m", "2"];
+        args.extend(far);
+        let e = format!("{:#}", sim_world(&args).unwrap_err());
+        assert!(e.contains("the world is empty") && e.contains("EPSG:32632"), "{e}");
+        assert!(!out.join("satellite.tif").exists());
+        // Central Monaco in EPSG:32632 (the zone of the data), given without --epsg.
+        let args = [
+            "--osm",
+            pbf,
+            "--out-dir",
+            out.to_str().unwrap(),
+            "--pixel-m",
+            "2",
+            "--preview-px",
+            "64",
+            "--bbox-utm",
+            "371000,4840000,376000,4846000",
+        ];
+        sim_world(&args).unwrap();
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["epsg"], 32632);
+        assert!(summary["world"]["roads"].as_u64().unwrap() > 10, "{}", summary["world"]);
     }
 }

@@ -6,6 +6,7 @@
 //! the same things, so a world built from either encoding of an extract is identical.
 
 use anyhow::{anyhow, bail, Context};
+use l2rsi_core::geo::UtmCrs;
 use osmpbf::{BlobDecode, BlobReader, Element, RelMemberType};
 use quick_xml::events::{BytesStart, Event};
 use quick_xml::XmlVersion;
@@ -388,12 +389,33 @@ impl OsmData {
     /// The area the extract covers, `(min_lon, min_lat, max_lon, max_lat)`: the header box
     /// clipped to the nodes that ways use. Without a header box, the 0.5–99.5 % quantiles of
     /// those nodes, because extracts keep whole ways and a few run far outside the area.
-    pub fn data_extent(&self) -> Option<(f64, f64, f64, f64)> {
-        let mut lons = Vec::new();
-        let mut lats = Vec::new();
+    /// The UTM zone (and hemisphere) that holds the most way nodes: where the data is, even
+    /// when a few of its ways lie somewhere else entirely.
+    pub fn dominant_zone(&self) -> Option<UtmCrs> {
+        let mut counts: std::collections::HashMap<UtmCrs, usize> = std::collections::HashMap::new();
         for w in &self.ways {
             for &id in &w.nodes {
                 if let Some((lon, lat)) = self.node(id) {
+                    *counts.entry(UtmCrs::for_lon_lat(lon, lat)).or_default() += 1;
+                }
+            }
+        }
+        // Ties go to the lower EPSG code, so the choice does not depend on hash order.
+        counts.into_iter().max_by_key(|&(z, n)| (n, std::cmp::Reverse(z.epsg()))).map(|(z, _)| z)
+    }
+
+    pub fn data_extent(&self) -> Option<(f64, f64, f64, f64)> {
+        let mut lons = Vec::new();
+        let mut lats = Vec::new();
+        // Without a header box, stray data far away (another zone, another continent) must not
+        // stretch the extent: only the way nodes of the dominant UTM zone count.
+        let zone = if self.header_bbox.is_none() { self.dominant_zone() } else { None };
+        for w in &self.ways {
+            for &id in &w.nodes {
+                if let Some((lon, lat)) = self.node(id) {
+                    if zone.is_some_and(|z| UtmCrs::for_lon_lat(lon, lat) != z) {
+                        continue;
+                    }
                     lons.push(lon);
                     lats.push(lat);
                 }
@@ -651,5 +673,34 @@ mod tests {
             eprintln!("{what}: {e}");
             assert!(e.contains("byte"), "{what}: {e}");
         }
+    }
+
+    /// An extract without a header box whose data sits in one place, plus a few ways on another
+    /// continent (2 % of the way nodes): the zone and the extent are those of the data.
+    #[test]
+    fn stray_ways_far_away_move_neither_the_zone_nor_the_extent() {
+        let mut d = OsmData::default();
+        let road = Tags::from_pairs([("highway", "residential")]);
+        let mut id = 0i64;
+        let mut way = |d: &mut OsmData, lon0: f64, lat0: f64, n: usize| {
+            let first = id + 1;
+            for k in 0..n {
+                id += 1;
+                d.nodes.push((id, lon0 + k as f64 * 1e-4, lat0));
+            }
+            d.ways.push(OsmWay { id: first, nodes: (first..=id).collect(), tags: road.clone() });
+        };
+        for r in 0..60 {
+            way(&mut d, 7.40, 43.72 + r as f64 * 2e-4, 50); // Monaco: EPSG:32632
+        }
+        way(&mut d, 174.76, -36.85, 30); // Auckland: EPSG:32760
+        way(&mut d, -122.42, 37.77, 30); // San Francisco: EPSG:32610
+        assert_eq!(d.dominant_zone().map(|z| z.epsg()), Some(32632));
+        let (min_lon, min_lat, max_lon, max_lat) = d.data_extent().unwrap();
+        assert!((7.39..=7.41).contains(&min_lon) && max_lon < 7.41, "{min_lon} {max_lon}");
+        assert!((43.71..=43.74).contains(&min_lat) && max_lat < 43.74, "{min_lat} {max_lat}");
+        // With a header box the header decides, as before.
+        d.header_bbox = Some((-180.0, -90.0, 180.0, 90.0));
+        assert!(d.data_extent().unwrap().0 < -122.0);
     }
 }
