@@ -22,6 +22,17 @@ pub enum SensorPreset {
     Os1_64,
     /// Velodyne HDL-64E: 64 beams, +2° … −24.8°, 1024 columns here (the real one: ~2000).
     Hdl64e,
+    /// Velodyne VLP-32C: 32 beams, +15° … −25°, 1800 columns (0.2° at 10 Hz). Its real beams
+    /// are denser near the horizon; here they are evenly spaced, as for the other presets.
+    Vlp32c,
+    /// Ouster OS1-128: 128 beams, +22.5° … −22.5°, 1024 columns.
+    Os1_128,
+}
+
+impl SensorPreset {
+    /// Every preset, for tests and sensor randomisation.
+    pub const ALL: [SensorPreset; 4] =
+        [SensorPreset::Os1_64, SensorPreset::Hdl64e, SensorPreset::Vlp32c, SensorPreset::Os1_128];
 }
 
 /// A spinning multi-beam LiDAR.
@@ -54,6 +65,24 @@ impl Sensor {
                 beams: 64,
                 vfov_up_deg: 2.0,
                 vfov_down_deg: 24.8,
+                azimuth_steps: 1024,
+                max_range_m: 100.0,
+                height_m: 1.8,
+                range_noise_m: 0.02,
+            },
+            SensorPreset::Vlp32c => Self {
+                beams: 32,
+                vfov_up_deg: 15.0,
+                vfov_down_deg: 25.0,
+                azimuth_steps: 1800,
+                max_range_m: 100.0,
+                height_m: 1.8,
+                range_noise_m: 0.03,
+            },
+            SensorPreset::Os1_128 => Self {
+                beams: 128,
+                vfov_up_deg: 22.5,
+                vfov_down_deg: 22.5,
                 azimuth_steps: 1024,
                 max_range_m: 100.0,
                 height_m: 1.8,

@@ -193,6 +193,40 @@ fn wall_at_known_distance_and_occlusion_behind_it() {
     assert!(cloud.xyz.iter().all(|p| p[0].abs() >= 15.0 || p[1] < 10.26), "a point behind the building");
 }
 
+/// Every preset (OS1-64, HDL-64E, VLP-32C, OS1-128) is a valid sensor whose beams span its
+/// field of view, and each sees a wall 10.25 m ahead exactly at its plane.
+#[test]
+fn every_sensor_preset_sees_the_wall_in_front_of_it() {
+    let mut w = world(400.0);
+    add_road(&mut w, vec![[E0 - 300.0, N0], [E0 + 300.0, N0]], 8.0, false);
+    w.buildings.push(building(rect(E0 - 20.0, N0 + 10.25, E0 + 20.0, N0 + 30.0), 10.0));
+    let pose = Pose2 { x: E0, y: N0, yaw: 0.0 };
+    let mut points = Vec::new();
+    for p in SensorPreset::ALL {
+        let s = exact_sensor(p);
+        s.validate().unwrap();
+        let el = s.elevations();
+        assert_eq!(el.len(), s.beams, "{p:?}");
+        assert!((el[0] - s.vfov_up_deg.to_radians()).abs() < 1e-12, "{p:?}");
+        assert!((el[s.beams - 1] + s.vfov_down_deg.to_radians()).abs() < 1e-12, "{p:?}");
+        let cloud = scan_cloud(&w, pose, &s, &perfect());
+        let img = bev(&cloud, 0.0, 120);
+        let (c, r) = cell(0.2, 10.4, 120);
+        assert_eq!(img.data[r * 120 + c], BUILDING, "{p:?}: the wall");
+        let wall = cloud.xyz.iter().zip(&cloud.labels).filter(|(q, &l)| l == kitti::BUILDING && q[1] < 12.0);
+        assert!(wall.clone().count() > 20, "{p:?}");
+        assert!(
+            wall.into_iter().all(|(q, _)| (q[1] - 10.25).abs() < 1e-3),
+            "{p:?}: wall points off the plane"
+        );
+        points.push((p, cloud.len()));
+    }
+    // More beams, more points: the 128-beam sensor returns more than the 64-beam one of the
+    // same field of view.
+    let n = |p: SensorPreset| points.iter().find(|(q, _)| *q == p).map(|(_, n)| *n).unwrap_or(0);
+    assert!(n(SensorPreset::Os1_128) > n(SensorPreset::Os1_64) * 3 / 2, "{points:?}");
+}
+
 #[test]
 fn crown_over_road_is_road_for_lidar_and_vegetation_from_above() {
     let mut w = world(400.0);
