@@ -85,6 +85,16 @@ pub enum Command {
     },
     /// Replay a simulated drive through the HTTP API as a vehicle (for demos and the dashboard).
     Replay(crate::replay::ReplayArgs),
+    /// Exit 0 when the service at URL is ready (`GET /readyz` answers 200), 1 otherwise: a
+    /// container health check that needs no curl in the image.
+    Health {
+        /// The service, e.g. `http://127.0.0.1:8080`.
+        #[arg(long, default_value = "http://127.0.0.1:8080")]
+        url: String,
+        /// Give up after this many seconds.
+        #[arg(long, default_value_t = 5)]
+        timeout_s: u64,
+    },
     /// World and drive simulation from OpenStreetMap.
     #[cfg(feature = "sim")]
     Sim {
@@ -162,6 +172,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
         }
+        Command::Health { url, timeout_s } => health(&url, timeout_s).await?,
         Command::Bev { command } => bev::bev_command(&config, command)?,
         Command::Cloud { command } => cloud::cloud_command(&config, command)?,
         Command::Bench { command } => bench::run(&config, command).await?,
@@ -172,5 +183,20 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
             tokio::task::spawn_blocking(move || crate::cli::sim::run(*command)).await??;
         }
     }
+    Ok(())
+}
+
+/// `l2rsi health`: `GET {url}/readyz` must answer 200.
+async fn health(url: &str, timeout_s: u64) -> anyhow::Result<()> {
+    let target = format!("{}/readyz", url.trim_end_matches('/'));
+    let client =
+        reqwest::Client::builder().timeout(std::time::Duration::from_secs(timeout_s.max(1))).build()?;
+    let answer = client.get(&target).send().await.with_context(|| format!("{target} did not answer"))?;
+    let status = answer.status();
+    let body = answer.text().await.unwrap_or_default();
+    if !status.is_success() {
+        anyhow::bail!("{target} is not ready: {status} {}", body.trim());
+    }
+    println!("ready: {}", body.trim());
     Ok(())
 }

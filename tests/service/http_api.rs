@@ -241,6 +241,27 @@ async fn map_of_another_model_is_refused() {
     assert_error(s, &b, 409, "model_mismatch");
 }
 
+/// `l2rsi health --url` (the container health check): exit 0 and the readiness answer for a
+/// ready server, a non-zero exit and the reason for a port nothing answers on.
+#[test]
+fn health_command_reports_readiness() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = common::TestDb::sqlite(dir.path());
+    let config = common::test_config(dir.path(), &db.url);
+    let server = common::Server::start(&config, dir.path());
+    let mut c = common::l2rsi_cmd(&server.config_file);
+    c.args(["health", "--url", &server.base]);
+    let out = c.output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("ready: {"), "{:?}", out);
+    let closed = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap();
+    let mut c = common::l2rsi_cmd(&server.config_file);
+    c.args(["health", "--url", &format!("http://{closed}"), "--timeout-s", "2"]);
+    let out = c.output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("did not answer"), "{:?}", out);
+}
+
 #[test]
 fn committed_openapi_matches_the_code() {
     let committed = std::fs::read_to_string(common::root().join("openapi/openapi.yaml")).unwrap_or_default();
