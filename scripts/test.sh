@@ -13,3 +13,4 @@ cargo check --locked --no-default-features
 cargo test --workspace --locked --lib --bins --tests
 scripts/schemathesis.sh
 scripts/clients.sh
+scripts/check_deploy.sh
