@@ -86,25 +86,33 @@ pub fn run_index_bench(o: &IndexBenchOptions) -> anyhow::Result<String> {
         rayon_threads()
     );
     report += &format!("build {build_s:.2} s, dump {dump_s:.2} s, reload {reload_s:.2} s; exact search {exact_ms:.2} ms/query\n");
-    report += "| ef | p50 ms | p99 ms | recall@k |\n|---|---|---|---|\n";
-    for &ef in &o.ef {
+    let queries: Vec<&[f32]> = queries.iter().map(|q| q.as_slice()).collect();
+    report += &ef_table(&reloaded, &queries, &truth, o.k, &o.ef);
+    Ok(report)
+}
+
+/// Latency and recall@k against `truth` (the exact top-k of each query) for each `ef`, as a
+/// Markdown table.
+fn ef_table(index: &HnswIndex, queries: &[&[f32]], truth: &[HashSet<u32>], k: usize, ef: &[usize]) -> String {
+    let mut table = String::from("| ef | p50 ms | p99 ms | recall@k |\n|---|---|---|---|\n");
+    for &e in ef {
         let mut lat = Vec::with_capacity(queries.len());
         let mut found = 0usize;
-        for (q, t_set) in queries.iter().zip(&truth) {
+        for (q, t_set) in queries.iter().zip(truth) {
             let t = Instant::now();
-            let hits = reloaded.search(q, o.k, ef);
+            let hits = index.search(q, k, e);
             lat.push(t.elapsed().as_secs_f64() * 1e3);
             found += hits.iter().filter(|h| t_set.contains(&h.submap)).count();
         }
         lat.sort_by(f64::total_cmp);
-        let recall = found as f64 / (queries.len() * o.k) as f64;
-        report += &format!(
-            "| {ef} | {:.3} | {:.3} | {recall:.4} |\n",
+        let recall = found as f64 / (queries.len() * k).max(1) as f64;
+        table += &format!(
+            "| {e} | {:.3} | {:.3} | {recall:.4} |\n",
             percentile(&lat, 0.5),
             percentile(&lat, 0.99)
         );
     }
-    Ok(report)
+    table
 }
 
 /// Recall@k of the map's HNSW graph against exact search for each `ef`, over the queries of a
@@ -149,24 +157,7 @@ pub fn run_index_recall(
         queries.len(),
         manifest.name
     );
-    report += "| ef | p50 ms | p99 ms | recall@k |\n|---|---|---|---|\n";
-    for &e in ef {
-        let mut lat = Vec::with_capacity(queries.len());
-        let mut found = 0usize;
-        for (q, t_set) in queries.iter().zip(&truth) {
-            let t = Instant::now();
-            let hits = hnsw.search(q, k, e.max(k));
-            lat.push(t.elapsed().as_secs_f64() * 1e3);
-            found += hits.iter().filter(|h| t_set.contains(&h.submap)).count();
-        }
-        lat.sort_by(f64::total_cmp);
-        let recall = found as f64 / (queries.len() * k).max(1) as f64;
-        report += &format!(
-            "| {e} | {:.3} | {:.3} | {recall:.4} |\n",
-            percentile(&lat, 0.5),
-            percentile(&lat, 0.99)
-        );
-    }
+    report += &ef_table(hnsw, &queries, &truth, k, ef);
     Ok(report)
 }
 
@@ -211,7 +202,6 @@ pub async fn run_session_store_bench(db_url: &str, n: usize, state_bytes: usize)
                         rec.state[0] = rec.state[0].wrapping_add(1);
                         rec.last_seq = Some(seq);
                         rec.query_count += 1;
-                        rec.last_result = Some(result.clone());
                         Ok((rec, vec![QueryRow { seq, track: [seq as f64, 0.0], result }]))
                     })
                 }),

@@ -24,8 +24,8 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 200)]
         ef_construction: usize,
         /// Comma-separated ef values.
-        #[arg(long, default_value = "32,64,128,256")]
-        ef: String,
+        #[arg(long, value_delimiter = ',', default_value = "32,64,128,256")]
+        ef: Vec<usize>,
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
@@ -41,8 +41,8 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 30)]
         k: usize,
         /// Comma-separated ef values.
-        #[arg(long, default_value = "30,48,64,96,128,192,256")]
-        ef: String,
+        #[arg(long, value_delimiter = ',', default_value = "30,48,64,96,128,192,256")]
+        ef: Vec<usize>,
     },
     /// Session state read + write per query (the locked update transaction) on the configured
     /// database (`--database-url`).
@@ -108,7 +108,6 @@ pub enum BenchCommand {
 pub fn bench_command(command: BenchCommand) -> anyhow::Result<()> {
     match command {
         BenchCommand::Index { n, dim, queries, k, m, ef_construction, ef, seed } => {
-            let ef = ef.split(',').map(|v| v.trim().parse::<usize>()).collect::<Result<Vec<_>, _>>()?;
             let opts = crate::bench::IndexBenchOptions {
                 n,
                 dim,
@@ -206,7 +205,6 @@ pub async fn run(config: &Config, command: BenchCommand) -> anyhow::Result<()> {
             print!("{}", report?);
         }
         BenchCommand::IndexRecall { map, drive, k, ef } => {
-            let ef = ef.split(',').map(|v| v.trim().parse::<usize>()).collect::<Result<Vec<_>, _>>()?;
             let service = Service::open(config.clone()).await?;
             let loaded = service.maps.get(&service.store, &service.encoder, &map).await?;
             let (manifest, dir) = crate::drive::DriveManifest::load(&drive)?;

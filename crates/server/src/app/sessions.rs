@@ -516,10 +516,10 @@ fn apply_batch(
             replayed: false,
         };
         let json = serde_json::to_string(&result).map_err(|e| AppError::internal(e.to_string()))?;
-        rows.push(QueryRow { seq: q.seq, track: step.track, result: json.clone() });
+        // The store reads the session's last answer back from this row.
+        rows.push(QueryRow { seq: q.seq, track: step.track, result: json });
         rec.last_seq = Some(q.seq);
         rec.query_count += 1;
-        rec.last_result = Some(json);
         results.push(result);
     }
     rec.state = super::session_state::encode(&state)?;

@@ -562,6 +562,17 @@ impl TileMask {
     }
 }
 
+/// How cars stand along one kerb or lane: mean gap, gap spread (a share of the gap), half
+/// length and height ranges (m), whether they face against the line, their KITTI label.
+struct CarRow {
+    gap_m: f64,
+    spacing: std::ops::Range<f64>,
+    half_length_m: std::ops::Range<f64>,
+    height_m: std::ops::Range<f64>,
+    reverse: bool,
+    label: u32,
+}
+
 /// The scene's obstacle primitives with their KITTI labels, and the polygons their caps use.
 #[derive(Default)]
 struct Obstacles {
@@ -665,6 +676,37 @@ impl Obstacles {
         }
     }
 
+    /// Cars strewn along `line` (of length `total`) at `row.gap_m` on average; those `keep`
+    /// refuses are skipped after their draws, so the others stay where they were. Returns how
+    /// many were placed.
+    fn place_cars(
+        &mut self,
+        line: &[P2],
+        total: f64,
+        row: &CarRow,
+        rng: &mut impl Rng,
+        keep: &dyn Fn(P2) -> bool,
+    ) -> usize {
+        let mut placed = 0;
+        let mut s = rng.random_range(0.0..row.gap_m);
+        while s < total {
+            let (p, mut dir) = point_along(line, s);
+            s += row.gap_m * rng.random_range(row.spacing.clone());
+            let hl = rng.random_range(row.half_length_m.clone());
+            if !keep(p) {
+                continue;
+            }
+            if row.reverse {
+                dir = [-dir[0], -dir[1]];
+            }
+            let h = rng.random_range(row.height_m.clone());
+            self.prims.push(Prim::Car { c: p, dir, hl, hw: 0.9, h });
+            self.labels.push(row.label);
+            placed += 1;
+        }
+        placed
+    }
+
     /// Parked cars at the kerbs and frozen traffic in the lanes, kept out of the ego path.
     fn add_cars(&mut self, world: &World, path: &[P2], mask: &TileMask, cfg: &SceneConfig) {
         let mut ego = GridIndex::new(10.0);
@@ -680,6 +722,7 @@ impl Obstacles {
                 crate::draw::dist_to_segment(c, path[i], path[i + 1]) < 1.9
             })
         };
+        let keep = |p: P2| mask.is_near(p[0], p[1]) && clear_of_ego(p);
         for (ri, road) in world.roads.iter().enumerate() {
             use crate::world::RoadKind as K;
             if road.tunnel {
@@ -702,20 +745,15 @@ impl Obstacles {
                     let lat =
                         if road.width_m >= 9.0 { road.width_m / 2.0 - 1.0 } else { road.width_m / 2.0 + 0.1 };
                     let line = crate::draw::offset_polyline(&road.line, sign * lat);
-                    let gap = 1000.0 / cfg.parked_cars_per_km;
-                    let mut s = rng.random_range(0.0..gap);
-                    while s < total {
-                        let (p, dir) = point_along(&line, s);
-                        s += gap * rng.random_range(0.4..1.6);
-                        let hl = rng.random_range(2.0..2.45);
-                        if !mask.is_near(p[0], p[1]) || !clear_of_ego(p) {
-                            continue;
-                        }
-                        let h = rng.random_range(1.4..1.75);
-                        self.prims.push(Prim::Car { c: p, dir, hl, hw: 0.9, h });
-                        self.labels.push(kitti::CAR);
-                        self.n_parked += 1;
-                    }
+                    let row = CarRow {
+                        gap_m: 1000.0 / cfg.parked_cars_per_km,
+                        spacing: 0.4..1.6,
+                        half_length_m: 2.0..2.45,
+                        height_m: 1.4..1.75,
+                        reverse: false,
+                        label: kitti::CAR,
+                    };
+                    self.n_parked += self.place_cars(&line, total, &row, &mut rng, &keep);
                 }
             }
             // Traffic in the lanes (frozen: one position per drive).
@@ -724,23 +762,15 @@ impl Obstacles {
                 for &sign in lanes {
                     let lat = sign * super::route::lane_offset_m(road.width_m, road.oneway);
                     let line = crate::draw::offset_polyline(&road.line, -lat);
-                    let gap = 1000.0 / cfg.moving_cars_per_km;
-                    let mut s = rng.random_range(0.0..gap);
-                    while s < total {
-                        let (p, mut dir) = point_along(&line, s);
-                        s += gap * rng.random_range(0.3..1.7);
-                        let hl = rng.random_range(2.0..2.5);
-                        if !mask.is_near(p[0], p[1]) || !clear_of_ego(p) {
-                            continue;
-                        }
-                        if sign < 0.0 {
-                            dir = [-dir[0], -dir[1]];
-                        }
-                        let h = rng.random_range(1.4..1.8);
-                        self.prims.push(Prim::Car { c: p, dir, hl, hw: 0.9, h });
-                        self.labels.push(kitti::MOVING_CAR);
-                        self.n_moving += 1;
-                    }
+                    let row = CarRow {
+                        gap_m: 1000.0 / cfg.moving_cars_per_km,
+                        spacing: 0.3..1.7,
+                        half_length_m: 2.0..2.5,
+                        height_m: 1.4..1.8,
+                        reverse: sign < 0.0,
+                        label: kitti::MOVING_CAR,
+                    };
+                    self.n_moving += self.place_cars(&line, total, &row, &mut rng, &keep);
                 }
             }
         }
