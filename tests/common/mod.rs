@@ -298,3 +298,155 @@ pub fn munich_map(osm: &Path, config: &Config, dir: &Path) -> (PathBuf, PathBuf)
     run_ok(c);
     (config_file, fixture.join("drive"))
 }
+
+/// A private Redis for one test: one `redis-server` (nothing kept on disk) or a three-node
+/// Redis Cluster made with `redis-cli --cluster create`, on free ports, stopped on drop.
+/// `None` (loudly) where `redis-server` is missing, unless `L2RSI_TEST_REDIS=require`.
+pub struct TestRedis {
+    /// `redis://…` or `redis+cluster://…`, for `sessions.store`.
+    pub url: String,
+    nodes: Vec<Child>,
+    _dir: tempfile::TempDir,
+}
+
+fn have_redis(test: &str) -> bool {
+    let found = Command::new("redis-server")
+        .arg("--version")
+        .stdout(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !found {
+        assert!(
+            std::env::var("L2RSI_TEST_REDIS").as_deref() != Ok("require"),
+            "L2RSI_TEST_REDIS=require but redis-server is missing"
+        );
+        eprintln!("SKIPPED (Redis): {test} — install redis-server (Debian package redis-server) to run it");
+    }
+    found
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn redis_cli(port: u16, args: &[&str]) -> String {
+    let out =
+        Command::new("redis-cli").arg("-p").arg(port.to_string()).args(args).output().expect("redis-cli");
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn start_redis_node(dir: &Path, port: u16, cluster: bool) -> Child {
+    let node_dir = dir.join(port.to_string());
+    std::fs::create_dir_all(&node_dir).unwrap();
+    let mut cmd = Command::new("redis-server");
+    cmd.current_dir(&node_dir).args([
+        "--port",
+        &port.to_string(),
+        "--bind",
+        "127.0.0.1",
+        "--save",
+        "",
+        "--appendonly",
+        "no",
+    ]);
+    if cluster {
+        cmd.args(["--cluster-enabled", "yes", "--cluster-config-file", "nodes.conf"]);
+    }
+    let child = cmd.stdout(Stdio::null()).stderr(Stdio::inherit()).spawn().expect("spawn redis-server");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while redis_cli(port, &["ping"]).trim() != "PONG" {
+        assert!(Instant::now() < deadline, "redis-server on port {port} did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child
+}
+
+impl TestRedis {
+    pub fn node(test: &str) -> Option<Self> {
+        if !have_redis(test) {
+            return None;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let port = free_port();
+        let node = start_redis_node(dir.path(), port, false);
+        Some(Self { url: format!("redis://127.0.0.1:{port}"), nodes: vec![node], _dir: dir })
+    }
+
+    pub fn cluster(test: &str) -> Option<Self> {
+        if !have_redis(test) {
+            return None;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let ports: Vec<u16> = (0..3).map(|_| free_port()).collect();
+        let nodes = ports.iter().map(|&p| start_redis_node(dir.path(), p, true)).collect();
+        let addrs: Vec<String> = ports.iter().map(|p| format!("127.0.0.1:{p}")).collect();
+        let status = Command::new("redis-cli")
+            .arg("--cluster")
+            .arg("create")
+            .args(&addrs)
+            .args(["--cluster-replicas", "0", "--cluster-yes"])
+            .stdout(Stdio::null())
+            .status()
+            .expect("redis-cli --cluster create");
+        assert!(status.success(), "redis-cli --cluster create failed");
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while !ports.iter().all(|&p| redis_cli(p, &["cluster", "info"]).contains("cluster_state:ok")) {
+            assert!(Instant::now() < deadline, "the Redis cluster did not become ready");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Some(Self { url: format!("redis+cluster://{}", addrs.join(",")), nodes, _dir: dir })
+    }
+}
+
+impl Drop for TestRedis {
+    fn drop(&mut self) {
+        for n in &mut self.nodes {
+            let _ = n.kill();
+            let _ = n.wait();
+        }
+    }
+}
+
+/// Runs an async session-store test body against SQLite, PostgreSQL (when configured), one
+/// Redis node and a Redis Cluster: the body gets `(database url, session store url, dir)`,
+/// the session store url "" meaning "in the database".
+#[macro_export]
+macro_rules! session_backends {
+    ($name:ident, $body:path) => {
+        mod $name {
+            use super::*;
+            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+            async fn sqlite() {
+                let dir = tempfile::tempdir().unwrap();
+                let db = common::TestDb::sqlite(dir.path());
+                $body(db.url.clone(), String::new(), dir.path().to_path_buf()).await;
+            }
+            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+            async fn postgres() {
+                let Some(db) = common::TestDb::postgres(concat!(module_path!(), "::postgres")).await else {
+                    return;
+                };
+                let dir = tempfile::tempdir().unwrap();
+                $body(db.url.clone(), String::new(), dir.path().to_path_buf()).await;
+                db.cleanup().await;
+            }
+            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+            async fn redis() {
+                let Some(redis) = common::TestRedis::node(concat!(module_path!(), "::redis")) else { return };
+                let dir = tempfile::tempdir().unwrap();
+                let db = common::TestDb::sqlite(dir.path());
+                $body(db.url.clone(), redis.url.clone(), dir.path().to_path_buf()).await;
+            }
+            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+            async fn redis_cluster() {
+                let Some(redis) = common::TestRedis::cluster(concat!(module_path!(), "::redis_cluster"))
+                else {
+                    return;
+                };
+                let dir = tempfile::tempdir().unwrap();
+                let db = common::TestDb::sqlite(dir.path());
+                $body(db.url.clone(), redis.url.clone(), dir.path().to_path_buf()).await;
+            }
+        }
+    };
+}

@@ -10,6 +10,7 @@
 mod common;
 
 mod auth_api;
+mod balancer;
 mod dashboard_browser;
 mod eval_cli;
 mod http_api;

@@ -115,8 +115,9 @@ fn hit(result: &Value, key: &str, truth: [f64; 2]) -> bool {
         .is_some_and(|(e, n)| (e - truth[0]).hypot(n - truth[1]) <= 30.0)
 }
 
-async fn drive_session(url: String, dir: PathBuf) {
-    let config = common::test_config(&dir, &url);
+async fn drive_session(url: String, session_store: String, dir: PathBuf) {
+    let mut config = common::test_config(&dir, &url);
+    config.sessions.store = session_store;
     let raster = test_city();
     common::import_city(&config, &raster).await;
     let route = drive(&raster, 120, 5);
@@ -297,15 +298,14 @@ async fn drive_session(url: String, dir: PathBuf) {
     );
 }
 
-both_backends!(drive, drive_session);
+session_backends!(drive, drive_session);
 
-/// Two server processes on one PostgreSQL database, the same queries posted to both at once:
+/// Two server processes sharing their sessions, the same queries posted to both at once:
 /// every query is applied exactly once and both answer identically.
-#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
-async fn two_replicas_serialise_one_session() {
-    let Some(db) = common::TestDb::postgres("two_replicas_serialise_one_session").await else { return };
+async fn two_replicas_serialise_one_session(db_url: &str, session_store: &str) {
     let dir = tempfile::tempdir().unwrap();
-    let config = common::test_config(dir.path(), &db.url);
+    let mut config = common::test_config(dir.path(), db_url);
+    config.sessions.store = session_store.to_string();
     let raster = city(&CityParams { width_m: 800.0, height_m: 800.0, seed: 4, ..Default::default() });
     common::import_city(&config, &raster).await;
     let route = drive(&raster, 30, 2);
@@ -327,6 +327,62 @@ async fn two_replicas_serialise_one_session() {
     let info: Value =
         client.get(b.url(&format!("/v1/sessions/{id}"))).send().await.unwrap().json().await.unwrap();
     assert_eq!(info["query_count"], route.len());
-    drop((a, b));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn two_replicas_on_postgres_serialise_one_session() {
+    let Some(db) = common::TestDb::postgres("two_replicas_on_postgres_serialise_one_session").await else {
+        return;
+    };
+    two_replicas_serialise_one_session(&db.url, "").await;
     db.cleanup().await;
+}
+
+/// The same with the sessions on a Redis Cluster (maps in a SQLite file both replicas read).
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn two_replicas_on_redis_cluster_serialise_one_session() {
+    let Some(redis) = common::TestRedis::cluster("two_replicas_on_redis_cluster_serialise_one_session")
+    else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let db = common::TestDb::sqlite(dir.path());
+    two_replicas_serialise_one_session(&db.url, &redis.url).await;
+}
+
+/// With sessions on Redis, a key's rate limit holds across replicas: two servers together
+/// accept what one key may send, not twice that.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn the_rate_limit_is_shared_by_replicas_on_redis() {
+    let Some(redis) = common::TestRedis::node("the_rate_limit_is_shared_by_replicas_on_redis") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let db = common::TestDb::sqlite(dir.path());
+    let mut config = common::test_config(dir.path(), &db.url);
+    config.sessions.store = redis.url.clone();
+    config.auth.requests_per_s = 1;
+    config.auth.burst = 10;
+    let a = common::Server::start(&config, dir.path());
+    let b = common::Server::start(&config, dir.path());
+    let client = a.client();
+    let mut accepted = 0;
+    let mut refused = 0;
+    for i in 0..40 {
+        let server = if i % 2 == 0 { &a } else { &b };
+        let r = client.get(server.url("/v1/maps")).send().await.unwrap();
+        match r.status().as_u16() {
+            200 => accepted += 1,
+            429 => {
+                assert!(r.headers().contains_key("retry-after"));
+                let body: Value = r.json().await.unwrap();
+                assert_eq!(body["error"]["code"], "rate_limited");
+                refused += 1;
+            }
+            s => panic!("status {s}"),
+        }
+    }
+    // A burst of 10 plus what one request per second refills while the 40 are sent; per-process
+    // buckets would have let 20 through (10 on each replica).
+    assert!((10..=13).contains(&accepted), "{accepted} accepted, {refused} refused");
 }

@@ -1,4 +1,5 @@
-//! One storage suite, run against SQLite and PostgreSQL.
+//! One storage suite, run against SQLite and PostgreSQL; its session part also against one
+//! Redis node and a Redis Cluster.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
 
@@ -7,8 +8,8 @@ use crate::common;
 use l2rsi::index::DescriptorMatrix;
 use l2rsi::raster::Bounds;
 use l2rsi::storage::{
-    self, ImportJobRecord, JobProgress, JobState, MapSubmaps, NewMap, QueryRow, RasterMeta, SessionRecord,
-    StorageError,
+    self, DynSessionStore, ImportJobRecord, JobProgress, JobState, MapSubmaps, NewMap, QueryRow, RasterMeta,
+    SessionRecord, StorageError,
 };
 use l2rsi::submap::{SubmapCentre, SubmapParams};
 use std::path::PathBuf;
@@ -185,11 +186,21 @@ fn session(id: &str, last_result: Option<&str>) -> SessionRecord {
     }
 }
 
+/// The SQL store of `db` (migrated) and the session store `store` names ("" = that SQL store).
+async fn session_store(db: &str, store: &str) -> DynSessionStore {
+    let sql = storage::connect(db, 4).await.unwrap();
+    sql.migrate().await.unwrap();
+    storage::connect_sessions(store, &sql, 3_600_000).await.unwrap()
+}
+
+fn row(seq: u64) -> QueryRow {
+    QueryRow { seq, track: [seq as f64 + 0.1, -0.5 * seq as f64], result: format!("{{\"seq\":{seq}}}") }
+}
+
 /// A session's last answer is written once, in its query row, and read back from there; a
 /// session stored before (its answer in its own column) still reads its own.
-async fn sessions_keep_their_last_answer_once(url: String, _dir: PathBuf) {
-    let store = storage::connect(&url, 2).await.unwrap();
-    store.migrate().await.unwrap();
+async fn sessions_keep_their_last_answer_once(db: String, store: String, _dir: PathBuf) {
+    let store = session_store(&db, &store).await;
     store.create_session(&session("s1", None)).await.unwrap();
     assert_eq!(store.get_session("s1").await.unwrap().unwrap().last_result, None);
     let updated = store
@@ -203,11 +214,6 @@ async fn sessions_keep_their_last_answer_once(url: String, _dir: PathBuf) {
                     rec.query_count = 2;
                     rec.state = vec![9; 70];
                     rec.last_result = Some("not written".into());
-                    let row = |seq: u64| QueryRow {
-                        seq,
-                        track: [seq as f64, 0.5],
-                        result: format!("{{\"seq\":{seq}}}"),
-                    };
                     Ok((rec, vec![row(0), row(1)]))
                 })
             }),
@@ -220,20 +226,175 @@ async fn sessions_keep_their_last_answer_once(url: String, _dir: PathBuf) {
     assert_eq!(got.last_result.as_deref(), Some("{\"seq\":1}"));
     let listed = store.list_sessions("m", 10).await.unwrap();
     assert_eq!(listed[0].last_result.as_deref(), Some("{\"seq\":1}"));
+    assert_eq!(store.session_track("s1").await.unwrap(), vec![(0, row(0).track), (1, row(1).track)]);
+    // The next update sees the stored answers of re-sent numbers, `None` for new ones.
+    store
+        .update_session(
+            "s1",
+            &[1, 2],
+            Box::new(|rec, stored| {
+                Box::pin(async move {
+                    assert_eq!(stored, vec![Some("{\"seq\":1}".to_string()), None]);
+                    Ok((rec, vec![]))
+                })
+            }),
+        )
+        .await
+        .unwrap();
 
     store.create_session(&session("s0", Some("{\"old\":true}"))).await.unwrap();
     assert_eq!(
         store.get_session("s0").await.unwrap().unwrap().last_result.as_deref(),
         Some("{\"old\":true}")
     );
+    assert!(store.create_session(&session("s0", None)).await.is_err(), "an id is created once");
 }
 
+/// Two stores on one backend (two replicas) post every sequence number at once: each is
+/// applied exactly once, the other post sees its stored answer, and the state is the sum of
+/// the applied steps in order.
+async fn concurrent_posts_apply_each_query_once(db: String, store_url: String, _dir: PathBuf) {
+    let a = session_store(&db, &store_url).await;
+    let b = session_store(&db, &store_url).await;
+    let mut s = session("race", None);
+    s.state = Vec::new();
+    a.create_session(&s).await.unwrap();
+    let applied = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let post = |store: DynSessionStore, seq: u64| {
+        let applied = applied.clone();
+        tokio::spawn(async move {
+            store
+                .update_session(
+                    "race",
+                    &[seq],
+                    Box::new(move |mut rec, stored| {
+                        Box::pin(async move {
+                            if stored[0].is_some() {
+                                return Ok((rec, vec![]));
+                            }
+                            assert_eq!(rec.last_seq, seq.checked_sub(1), "applied in order");
+                            // Time for the other post to arrive while this one holds the session.
+                            tokio::time::sleep(std::time::Duration::from_millis(2)).await;
+                            applied.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                            rec.state.push(seq as u8);
+                            rec.last_seq = Some(seq);
+                            rec.query_count += 1;
+                            Ok((rec, vec![row(seq)]))
+                        })
+                    }),
+                )
+                .await
+        })
+    };
+    for seq in 0..25u64 {
+        let (x, y) = tokio::join!(post(a.clone(), seq), post(b.clone(), seq));
+        x.unwrap().unwrap();
+        y.unwrap().unwrap();
+    }
+    assert_eq!(applied.load(std::sync::atomic::Ordering::SeqCst), 25);
+    let got = b.get_session("race").await.unwrap().unwrap();
+    assert_eq!((got.query_count, got.last_seq), (25, Some(24)));
+    assert_eq!(got.state, (0..25u8).collect::<Vec<_>>());
+    assert_eq!(a.session_track("race").await.unwrap().len(), 25);
+}
+
+/// An update that refuses the change leaves the session as it was and does not block the next.
+async fn refused_updates_change_nothing(db: String, store: String, _dir: PathBuf) {
+    let store = session_store(&db, &store).await;
+    store.create_session(&session("r", None)).await.unwrap();
+    let err = store
+        .update_session(
+            "r",
+            &[0],
+            Box::new(|_rec, _| {
+                Box::pin(async move { Err::<(SessionRecord, Vec<QueryRow>), _>("refused".into()) })
+            }),
+        )
+        .await
+        .unwrap_err();
+    assert!(matches!(err, StorageError::Rejected(_)), "{err}");
+    let got = store.get_session("r").await.unwrap().unwrap();
+    assert_eq!((got.state, got.last_seq, got.query_count), (vec![1, 2, 3], None, 0));
+    assert!(store.session_track("r").await.unwrap().is_empty());
+    // Answered at once: a lease left behind would make this wait and then fail as busy.
+    store
+        .update_session(
+            "r",
+            &[0],
+            Box::new(|mut rec, _| {
+                Box::pin(async move {
+                    rec.last_seq = Some(0);
+                    rec.query_count = 1;
+                    Ok((rec, vec![row(0)]))
+                })
+            }),
+        )
+        .await
+        .unwrap();
+}
+
+/// Unknown ids (also ones that could not be a key) are absent, never an error of the store.
+async fn unknown_sessions_are_absent(db: String, store: String, _dir: PathBuf) {
+    let store = session_store(&db, &store).await;
+    for id in ["nope", "", "a}b", "{x}", "sp ace", "é"] {
+        assert!(store.get_session(id).await.unwrap().is_none(), "{id:?}");
+        assert!(!store.delete_session(id).await.unwrap(), "{id:?}");
+        assert!(store.session_track(id).await.unwrap().is_empty(), "{id:?}");
+        let err = store
+            .update_session(id, &[0], Box::new(|rec, _| Box::pin(async move { Ok((rec, vec![])) })))
+            .await
+            .unwrap_err();
+        assert!(matches!(err, StorageError::NotFound(_)), "{id:?}: {err}");
+    }
+    assert!(store.list_sessions("no-such-map", 10).await.unwrap().is_empty());
+}
+
+/// Listing (newest first, per map, limited), counting, deleting and expiring sessions.
+async fn sessions_are_listed_counted_and_expired(db: String, store: String, _dir: PathBuf) {
+    let store = session_store(&db, &store).await;
+    let now = storage::now_ms();
+    for (i, map) in ["m", "m", "m", "other"].into_iter().enumerate() {
+        let mut s = session(&format!("l{i}"), None);
+        s.map_name = map.into();
+        s.updated_at_ms = now - 10_000 + i as i64;
+        store.create_session(&s).await.unwrap();
+    }
+    let mut old = session("ancient", None);
+    old.updated_at_ms = now - 7_200_000;
+    store.create_session(&old).await.unwrap();
+    let ids = |v: Vec<SessionRecord>| v.into_iter().map(|s| s.id).collect::<Vec<_>>();
+    assert_eq!(ids(store.list_sessions("m", 10).await.unwrap()), ["l2", "l1", "l0", "ancient"]);
+    assert_eq!(ids(store.list_sessions("m", 2).await.unwrap()), ["l2", "l1"]);
+    assert_eq!(ids(store.list_sessions("other", 10).await.unwrap()), ["l3"]);
+    assert_eq!(
+        store.count_sessions_since(now - 3_600_000).await.unwrap(),
+        vec![("m".to_string(), 3), ("other".to_string(), 1)]
+    );
+    assert_eq!(store.expire_sessions(now - 3_600_000).await.unwrap(), 1);
+    assert!(store.get_session("ancient").await.unwrap().is_none());
+    assert!(store.delete_session("l1").await.unwrap());
+    assert!(!store.delete_session("l1").await.unwrap());
+    assert_eq!(ids(store.list_sessions("m", 10).await.unwrap()), ["l2", "l0"]);
+    assert_eq!(store.expire_sessions(now - 3_600_000).await.unwrap(), 0);
+}
+
+session_backends!(sessions, sessions_keep_their_last_answer_once);
+session_backends!(session_races, concurrent_posts_apply_each_query_once);
+session_backends!(session_refusals, refused_updates_change_nothing);
+session_backends!(session_unknown, unknown_sessions_are_absent);
+session_backends!(session_listing, sessions_are_listed_counted_and_expired);
+
 both_backends!(maps, maps_round_trip);
-both_backends!(sessions, sessions_keep_their_last_answer_once);
 both_backends!(import_jobs, import_jobs_lifecycle);
 both_backends!(refusals, inconsistent_input_is_refused);
 
 #[tokio::test]
 async fn unknown_url_scheme_is_refused() {
     assert!(matches!(storage::connect("mysql://x", 1).await, Err(StorageError::BadUrl(_))));
+    let dir = tempfile::tempdir().unwrap();
+    let sql = storage::connect(&common::TestDb::sqlite(dir.path()).url, 1).await.unwrap();
+    for bad in ["memcached://x", "redis+cluster://", "localhost:6379"] {
+        let r = storage::connect_sessions(bad, &sql, 1000).await;
+        assert!(matches!(r, Err(StorageError::BadSessionUrl(_))), "{bad}");
+    }
 }

@@ -61,11 +61,15 @@ impl Default for LidarConfig {
 pub struct SessionConfig {
     pub idle_timeout_s: u64,
     pub max_batch: usize,
+    /// Where session state lives: "" in `database.url`; `redis://host:port[/db]` on one Redis
+    /// node, `redis+cluster://host:port,host:port,…` on a Redis Cluster (the rate limit is then
+    /// shared by every replica through the same Redis).
+    pub store: String,
 }
 
 impl Default for SessionConfig {
     fn default() -> Self {
-        Self { idle_timeout_s: 3600, max_batch: 64 }
+        Self { idle_timeout_s: 3600, max_batch: 64, store: String::new() }
     }
 }
 

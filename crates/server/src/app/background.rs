@@ -20,7 +20,7 @@ async fn expire_sessions_forever(service: Arc<Service>) {
     let mut tick = tokio::time::interval(Duration::from_secs(60));
     loop {
         tick.tick().await;
-        match service.store.expire_sessions(crate::storage::now_ms() - idle_ms).await {
+        match service.sessions.expire_sessions(crate::storage::now_ms() - idle_ms).await {
             Ok(0) => {}
             Ok(n) => tracing::info!(sessions = n, "expired idle sessions"),
             Err(e) => tracing::warn!(error = %e, "session expiry failed"),

@@ -76,6 +76,7 @@ impl From<StorageError> for AppError {
         match e {
             StorageError::NotFound(m) => Self::not_found("not_found", m),
             StorageError::Conflict(m) => Self::conflict("conflict", m),
+            StorageError::Busy(m) => Self::new(ErrorKind::Unavailable, "session_busy", m),
             other => {
                 tracing::error!(error = %other, "storage failure");
                 Self::storage_unavailable()

@@ -71,7 +71,8 @@ fn key_info(r: &ApiKeyRecord) -> Result<KeyInfo, AppError> {
     })
 }
 
-/// Token buckets per key id (in this process: with several replicas each enforces the rate).
+/// Token buckets per key id in this process. With sessions on Redis the buckets live there
+/// instead (shared by every replica) and this one serves only while Redis does not answer.
 pub type KeyRateLimiter = governor::DefaultKeyedRateLimiter<String>;
 
 pub fn rate_limiter(config: &crate::config::AuthConfig) -> Option<KeyRateLimiter> {
@@ -82,9 +83,23 @@ pub fn rate_limiter(config: &crate::config::AuthConfig) -> Option<KeyRateLimiter
 
 impl Service {
     /// `Err(wait)` when the key has used its requests; `wait` is until the next one is allowed.
-    pub fn check_rate(&self, key_id: &str) -> Result<(), std::time::Duration> {
+    /// One bucket per key for all replicas when Redis is configured (one GCRA script per
+    /// request); per process otherwise.
+    pub async fn check_rate(&self, key_id: &str) -> Result<(), std::time::Duration> {
         use governor::clock::Clock;
         let Some(limiter) = &self.rate_limiter else { return Ok(()) };
+        if let Some(redis) = &self.shared_rate {
+            let auth = &self.config.auth;
+            let interval = std::time::Duration::from_secs(1) / auth.requests_per_s.max(1);
+            let burst = if auth.burst == 0 { auth.requests_per_s } else { auth.burst };
+            match redis.rate_check(key_id, interval, burst).await {
+                Ok(None) => return Ok(()),
+                Ok(Some(wait)) => return Err(wait),
+                Err(e) => {
+                    tracing::warn!(error = %e, "shared rate limit unavailable; limiting in this process")
+                }
+            }
+        }
         limiter
             .check_key(&key_id.to_string())
             .map_err(|not_until| not_until.wait_time_from(governor::clock::DefaultClock::default().now()))

@@ -168,7 +168,11 @@ impl crate::app::Service {
     /// maps were loaded at start-up.
     pub async fn check_ready(&self) -> Result<(), AppError> {
         let limit = std::time::Duration::from_millis(self.config.server.readiness_timeout_ms.max(1));
-        match tokio::time::timeout(limit, self.store.ping()).await {
+        let both = async {
+            self.store.ping().await?;
+            self.sessions.session_ping().await
+        };
+        match tokio::time::timeout(limit, both).await {
             Ok(r) => Ok(r?),
             Err(_) => Err(AppError::storage_unavailable()),
         }
@@ -188,7 +192,7 @@ impl crate::app::Service {
             Err(e) => tracing::warn!(error = %e, "metrics: cannot list maps"),
         }
         let idle_ms = (self.config.sessions.idle_timeout_s as i64).saturating_mul(1000);
-        match self.store.count_sessions_since(crate::storage::now_ms() - idle_ms).await {
+        match self.sessions.count_sessions_since(crate::storage::now_ms() - idle_ms).await {
             Ok(counts) => {
                 m.sessions_active.reset();
                 for (map, n) in counts {

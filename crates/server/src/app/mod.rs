@@ -21,7 +21,7 @@ pub use error::AppError;
 pub use maps::{LoadedMap, MapRegistry};
 
 use crate::config::Config;
-use crate::storage::DynStore;
+use crate::storage::{DynSessionStore, DynStore};
 use l2rsi_core::encoder::{Encoder, EncoderOptions};
 use std::sync::Arc;
 
@@ -29,6 +29,10 @@ use std::sync::Arc;
 pub struct Service {
     pub config: Config,
     pub store: DynStore,
+    /// Where sessions live: `store` itself, or Redis (`sessions.store`).
+    pub sessions: DynSessionStore,
+    /// The Redis connection of a shared rate limit (when sessions are on Redis).
+    pub shared_rate: Option<crate::storage::RedisConn>,
     pub encoder: Arc<Encoder>,
     /// The encoder worker that batches the BEVs of concurrent queries.
     pub embedder: embedder::Embedder,
@@ -55,6 +59,14 @@ impl Service {
         };
         let store = crate::storage::connect_with(&config.database.url, &pool).await?;
         store.migrate().await?;
+        let idle_ms = config.sessions.idle_timeout_s.saturating_mul(1000);
+        let (sessions, shared_rate): (DynSessionStore, _) = if config.sessions.store.is_empty() {
+            (store.clone(), None)
+        } else {
+            let redis = crate::storage::RedisSessionStore::connect(&config.sessions.store, idle_ms).await?;
+            let conn = redis.connection();
+            (Arc::new(redis), Some(conn))
+        };
         let encoder = Arc::new(load_encoder(&config)?);
         let embedder = embedder::Embedder::start(
             encoder.clone(),
@@ -78,6 +90,8 @@ impl Service {
         Ok(Arc::new(Self {
             config,
             store,
+            sessions,
+            shared_rate,
             encoder,
             embedder,
             maps,

@@ -216,7 +216,7 @@ impl Service {
 
     /// The session `id` unless missing or idle past its expiry.
     pub async fn session(&self, id: &str) -> Result<SessionRecord, AppError> {
-        let rec = self.store.get_session(id).await?;
+        let rec = self.sessions.get_session(id).await?;
         match rec {
             Some(r) if now_ms() - r.updated_at_ms <= self.session_idle_ms() => Ok(r),
             _ => Err(AppError::not_found(
@@ -250,7 +250,7 @@ impl Service {
             created_at_ms: now,
             updated_at_ms: now,
         };
-        self.store.create_session(&rec).await?;
+        self.sessions.create_session(&rec).await?;
         session_info(&rec, None)
     }
 
@@ -258,7 +258,7 @@ impl Service {
         let rec = self.session(id).await?;
         let track = if with_track {
             Some(
-                self.store
+                self.sessions
                     .session_track(id)
                     .await?
                     .into_iter()
@@ -296,7 +296,7 @@ impl Service {
     pub async fn map_sessions(&self, map: &str, limit: u32) -> Result<Vec<SessionSummary>, AppError> {
         self.map_record(map).await?;
         let live_since = now_ms() - self.session_idle_ms();
-        let records = self.store.list_sessions(map, limit.clamp(1, 1000)).await?;
+        let records = self.sessions.list_sessions(map, limit.clamp(1, 1000)).await?;
         Ok(records
             .into_iter()
             .filter(|r| r.updated_at_ms >= live_since)
@@ -320,7 +320,7 @@ impl Service {
     }
 
     pub async fn delete_session(&self, id: &str) -> Result<(), AppError> {
-        if !self.store.delete_session(id).await? {
+        if !self.sessions.delete_session(id).await? {
             return Err(AppError::not_found("session_not_found", format!("no session {id:?}")));
         }
         Ok(())
@@ -388,7 +388,7 @@ impl Service {
                 Ok((rec, rows))
             })
         });
-        self.store.update_session(id, &seqs, update).await.map_err(from_storage)?;
+        self.sessions.update_session(id, &seqs, update).await.map_err(from_storage)?;
         let results = rx.await.map_err(|_| AppError::internal("the session update gave no answer"))?;
         for r in results.iter().filter(|r| !r.replayed) {
             self.metrics.observe_stages(&r.timings, true);

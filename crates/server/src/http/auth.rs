@@ -106,7 +106,7 @@ pub async fn authorize(State(s): State<AppState>, mut req: Request, next: Next) 
             format!("{} {route} needs a key with scope `{scope}`", req.method()),
         );
     }
-    if let Err(wait) = s.check_rate(&principal.key_id) {
+    if let Err(wait) = s.check_rate(&principal.key_id).await {
         s.metrics.rate_limited.inc();
         let secs = wait.as_secs_f64().ceil().max(1.0) as u64;
         let mut r = ApiError::new(

@@ -307,157 +307,6 @@ macro_rules! impl_store {
                 Ok(true)
             }
 
-            async fn create_session(&self, s: &SessionRecord) -> StorageResult<()> {
-                sqlx::query(
-                    "INSERT INTO sessions (id, map_name, map_import_id, refiner, params, state, last_seq, \
-                     query_count, last_result, created_at_ms, updated_at_ms) \
-                     VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11)",
-                )
-                .bind(&s.id)
-                .bind(&s.map_name)
-                .bind(&s.map_import_id)
-                .bind(&s.refiner)
-                .bind(&s.params)
-                .bind(&s.state)
-                .bind(s.last_seq.map(|v| v as i64))
-                .bind(s.query_count as i64)
-                .bind(&s.last_result)
-                .bind(s.created_at_ms)
-                .bind(s.updated_at_ms)
-                .execute(&self.pool)
-                .await?;
-                Ok(())
-            }
-
-            async fn get_session(&self, id: &str) -> StorageResult<Option<SessionRecord>> {
-                let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1"))
-                    .bind(id)
-                    .fetch_optional(&self.pool)
-                    .await?;
-                row.as_ref().map(session_from_row).transpose()
-            }
-
-            async fn list_sessions(&self, map_name: &str, limit: u32) -> StorageResult<Vec<SessionRecord>> {
-                let rows = sqlx::query(&format!(
-                    "SELECT {SESSION_COLUMNS} FROM sessions WHERE map_name = $1 ORDER BY updated_at_ms DESC LIMIT $2"
-                ))
-                .bind(map_name)
-                .bind(limit as i64)
-                .fetch_all(&self.pool)
-                .await?;
-                rows.iter().map(session_from_row).collect()
-            }
-
-            async fn delete_session(&self, id: &str) -> StorageResult<bool> {
-                let mut tx = self.pool.begin().await?;
-                sqlx::query("DELETE FROM session_queries WHERE session_id = $1").bind(id).execute(&mut *tx).await?;
-                let n = sqlx::query("DELETE FROM sessions WHERE id = $1").bind(id).execute(&mut *tx).await?;
-                tx.commit().await?;
-                Ok(n.rows_affected() > 0)
-            }
-
-            async fn session_track(&self, id: &str) -> StorageResult<Vec<(u64, [f64; 2])>> {
-                let rows = sqlx::query(
-                    "SELECT seq, track_x, track_y FROM session_queries WHERE session_id = $1 ORDER BY seq",
-                )
-                .bind(id)
-                .fetch_all(&self.pool)
-                .await?;
-                rows.iter()
-                    .map(|r| Ok((r.try_get::<i64, _>("seq")? as u64, [r.try_get("track_x")?, r.try_get("track_y")?])))
-                    .collect()
-            }
-
-            async fn update_session(
-                &self,
-                id: &str,
-                seqs: &[u64],
-                update: SessionUpdate,
-            ) -> StorageResult<SessionRecord> {
-                // The lock is taken before the session is read, so two posts (in any process)
-                // cannot both start from the same state.
-                let mut tx = self.pool.begin_with($begin_locked).await?;
-                let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1{}", $lock_clause))
-                    .bind(id)
-                    .fetch_optional(&mut *tx)
-                    .await?;
-                let Some(row) = row else {
-                    return Err(StorageError::NotFound(format!("no session {id:?}")));
-                };
-                let session = session_from_row(&row)?;
-                let mut stored = Vec::with_capacity(seqs.len());
-                for &seq in seqs {
-                    let r: Option<String> =
-                        sqlx::query_scalar("SELECT result FROM session_queries WHERE session_id = $1 AND seq = $2")
-                            .bind(id)
-                            .bind(seq as i64)
-                            .fetch_optional(&mut *tx)
-                            .await?;
-                    stored.push(r);
-                }
-                let (mut session, rows) = update(session, stored).await.map_err(StorageError::Rejected)?;
-                let now = now_ms();
-                for q in &rows {
-                    sqlx::query(
-                        "INSERT INTO session_queries (session_id, seq, track_x, track_y, result, created_at_ms) \
-                         VALUES ($1, $2, $3, $4, $5, $6)",
-                    )
-                    .bind(id)
-                    .bind(q.seq as i64)
-                    .bind(q.track[0])
-                    .bind(q.track[1])
-                    .bind(&q.result)
-                    .bind(now)
-                    .execute(&mut *tx)
-                    .await?;
-                }
-                session.updated_at_ms = now;
-                sqlx::query(
-                    "UPDATE sessions SET state = $1, last_seq = $2, query_count = $3, last_result = NULL, \
-                     updated_at_ms = $4 WHERE id = $5",
-                )
-                .bind(&session.state)
-                .bind(session.last_seq.map(|v| v as i64))
-                .bind(session.query_count as i64)
-                .bind(now)
-                .bind(id)
-                .execute(&mut *tx)
-                .await?;
-                tx.commit().await?;
-                // What a later read gives: the answer of the query row at `last_seq`.
-                session.last_result = match session.last_seq {
-                    Some(last) => rows.iter().rev().find(|r| r.seq == last).map(|r| r.result.clone()).or(session.last_result),
-                    None => session.last_result,
-                };
-                Ok(session)
-            }
-
-            async fn expire_sessions(&self, before_ms: i64) -> StorageResult<u64> {
-                let mut tx = self.pool.begin().await?;
-                sqlx::query(
-                    "DELETE FROM session_queries WHERE session_id IN (SELECT id FROM sessions WHERE updated_at_ms < $1)",
-                )
-                .bind(before_ms)
-                .execute(&mut *tx)
-                .await?;
-                let n = sqlx::query("DELETE FROM sessions WHERE updated_at_ms < $1").bind(before_ms).execute(&mut *tx).await?;
-                tx.commit().await?;
-                Ok(n.rows_affected())
-            }
-
-            async fn count_sessions_since(&self, since_ms: i64) -> StorageResult<Vec<(String, u64)>> {
-                let rows = sqlx::query(
-                    "SELECT map_name, COUNT(*) AS n FROM sessions WHERE updated_at_ms >= $1 \
-                     GROUP BY map_name ORDER BY map_name",
-                )
-                .bind(since_ms)
-                .fetch_all(&self.pool)
-                .await?;
-                rows.iter()
-                    .map(|r| Ok((r.try_get("map_name")?, r.try_get::<i64, _>("n")? as u64)))
-                    .collect()
-            }
-
             async fn get_tile(&self, map_id: i64, z: u8, x: u32, y: u32) -> StorageResult<Option<Vec<u8>>> {
                 Ok(sqlx::query_scalar(
                     "SELECT png FROM map_tiles WHERE map_id = $1 AND z = $2 AND x = $3 AND y = $4",
@@ -644,6 +493,168 @@ macro_rules! impl_store {
                 .execute(&self.pool)
                 .await?;
                 Ok(n.rows_affected())
+            }
+        }
+
+        #[async_trait]
+        impl SessionStore for $store {
+            fn session_backend(&self) -> &'static str {
+                $backend
+            }
+
+            async fn session_ping(&self) -> StorageResult<()> {
+                self.ping().await
+            }
+
+            async fn create_session(&self, s: &SessionRecord) -> StorageResult<()> {
+                sqlx::query(
+                    "INSERT INTO sessions (id, map_name, map_import_id, refiner, params, state, last_seq, \
+                     query_count, last_result, created_at_ms, updated_at_ms) \
+                     VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11)",
+                )
+                .bind(&s.id)
+                .bind(&s.map_name)
+                .bind(&s.map_import_id)
+                .bind(&s.refiner)
+                .bind(&s.params)
+                .bind(&s.state)
+                .bind(s.last_seq.map(|v| v as i64))
+                .bind(s.query_count as i64)
+                .bind(&s.last_result)
+                .bind(s.created_at_ms)
+                .bind(s.updated_at_ms)
+                .execute(&self.pool)
+                .await?;
+                Ok(())
+            }
+
+            async fn get_session(&self, id: &str) -> StorageResult<Option<SessionRecord>> {
+                let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1"))
+                    .bind(id)
+                    .fetch_optional(&self.pool)
+                    .await?;
+                row.as_ref().map(session_from_row).transpose()
+            }
+
+            async fn list_sessions(&self, map_name: &str, limit: u32) -> StorageResult<Vec<SessionRecord>> {
+                let rows = sqlx::query(&format!(
+                    "SELECT {SESSION_COLUMNS} FROM sessions WHERE map_name = $1 ORDER BY updated_at_ms DESC LIMIT $2"
+                ))
+                .bind(map_name)
+                .bind(limit as i64)
+                .fetch_all(&self.pool)
+                .await?;
+                rows.iter().map(session_from_row).collect()
+            }
+
+            async fn delete_session(&self, id: &str) -> StorageResult<bool> {
+                let mut tx = self.pool.begin().await?;
+                sqlx::query("DELETE FROM session_queries WHERE session_id = $1").bind(id).execute(&mut *tx).await?;
+                let n = sqlx::query("DELETE FROM sessions WHERE id = $1").bind(id).execute(&mut *tx).await?;
+                tx.commit().await?;
+                Ok(n.rows_affected() > 0)
+            }
+
+            async fn session_track(&self, id: &str) -> StorageResult<Vec<(u64, [f64; 2])>> {
+                let rows = sqlx::query(
+                    "SELECT seq, track_x, track_y FROM session_queries WHERE session_id = $1 ORDER BY seq",
+                )
+                .bind(id)
+                .fetch_all(&self.pool)
+                .await?;
+                rows.iter()
+                    .map(|r| Ok((r.try_get::<i64, _>("seq")? as u64, [r.try_get("track_x")?, r.try_get("track_y")?])))
+                    .collect()
+            }
+
+            async fn update_session(
+                &self,
+                id: &str,
+                seqs: &[u64],
+                update: SessionUpdate,
+            ) -> StorageResult<SessionRecord> {
+                // The lock is taken before the session is read, so two posts (in any process)
+                // cannot both start from the same state.
+                let mut tx = self.pool.begin_with($begin_locked).await?;
+                let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1{}", $lock_clause))
+                    .bind(id)
+                    .fetch_optional(&mut *tx)
+                    .await?;
+                let Some(row) = row else {
+                    return Err(StorageError::NotFound(format!("no session {id:?}")));
+                };
+                let session = session_from_row(&row)?;
+                let mut stored = Vec::with_capacity(seqs.len());
+                for &seq in seqs {
+                    let r: Option<String> =
+                        sqlx::query_scalar("SELECT result FROM session_queries WHERE session_id = $1 AND seq = $2")
+                            .bind(id)
+                            .bind(seq as i64)
+                            .fetch_optional(&mut *tx)
+                            .await?;
+                    stored.push(r);
+                }
+                let (mut session, rows) = update(session, stored).await.map_err(StorageError::Rejected)?;
+                let now = now_ms();
+                for q in &rows {
+                    sqlx::query(
+                        "INSERT INTO session_queries (session_id, seq, track_x, track_y, result, created_at_ms) \
+                         VALUES ($1, $2, $3, $4, $5, $6)",
+                    )
+                    .bind(id)
+                    .bind(q.seq as i64)
+                    .bind(q.track[0])
+                    .bind(q.track[1])
+                    .bind(&q.result)
+                    .bind(now)
+                    .execute(&mut *tx)
+                    .await?;
+                }
+                session.updated_at_ms = now;
+                sqlx::query(
+                    "UPDATE sessions SET state = $1, last_seq = $2, query_count = $3, last_result = NULL, \
+                     updated_at_ms = $4 WHERE id = $5",
+                )
+                .bind(&session.state)
+                .bind(session.last_seq.map(|v| v as i64))
+                .bind(session.query_count as i64)
+                .bind(now)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+                tx.commit().await?;
+                // What a later read gives: the answer of the query row at `last_seq`.
+                session.last_result = match session.last_seq {
+                    Some(last) => rows.iter().rev().find(|r| r.seq == last).map(|r| r.result.clone()).or(session.last_result),
+                    None => session.last_result,
+                };
+                Ok(session)
+            }
+
+            async fn expire_sessions(&self, before_ms: i64) -> StorageResult<u64> {
+                let mut tx = self.pool.begin().await?;
+                sqlx::query(
+                    "DELETE FROM session_queries WHERE session_id IN (SELECT id FROM sessions WHERE updated_at_ms < $1)",
+                )
+                .bind(before_ms)
+                .execute(&mut *tx)
+                .await?;
+                let n = sqlx::query("DELETE FROM sessions WHERE updated_at_ms < $1").bind(before_ms).execute(&mut *tx).await?;
+                tx.commit().await?;
+                Ok(n.rows_affected())
+            }
+
+            async fn count_sessions_since(&self, since_ms: i64) -> StorageResult<Vec<(String, u64)>> {
+                let rows = sqlx::query(
+                    "SELECT map_name, COUNT(*) AS n FROM sessions WHERE updated_at_ms >= $1 \
+                     GROUP BY map_name ORDER BY map_name",
+                )
+                .bind(since_ms)
+                .fetch_all(&self.pool)
+                .await?;
+                rows.iter()
+                    .map(|r| Ok((r.try_get("map_name")?, r.try_get::<i64, _>("n")? as u64)))
+                    .collect()
             }
         }
     };
