@@ -1,4 +1,5 @@
-# Two l2rsi replicas on one PostgreSQL database behind HAProxy, and a one-shot map import.
+# Two l2rsi replicas behind HAProxy: maps, descriptors and keys in PostgreSQL, session state on
+# Redis (AOF, fsync every second), and a one-shot map import.
 # Untested by CI (no container engine on the project's machines): CI validates this file
 # against the Compose specification (deploy/schema/compose-spec.json) and deploy/haproxy.cfg
 # with `haproxy -c` (scripts/check_deploy.sh).
@@ -12,11 +13,14 @@ x-l2rsi: &l2rsi
     dockerfile: docker/Dockerfile
   environment:
     L2RSI_DATABASE__URL: postgres://l2rsi:l2rsi@postgres:5432/l2rsi
+    L2RSI_SESSIONS__STORE: redis://redis:6379
     L2RSI_INDEX__CACHE_DIR: /var/lib/l2rsi/index
   volumes:
     - l2rsi-data:/var/lib/l2rsi
   depends_on:
     postgres:
+      condition: service_healthy
+    redis:
       condition: service_healthy
 
 services:
@@ -30,6 +34,20 @@ services:
       - postgres-data:/var/lib/postgresql/data
     healthcheck:
       test: ["CMD", "pg_isready", "-U", "l2rsi", "-d", "l2rsi"]
+      interval: 5s
+      timeout: 3s
+      retries: 20
+
+  # Session state. A vehicle's session is its last ~50 queries: AOF with fsync every second
+  # loses at most the last second of updates on a crash, which the vehicle sees as a 409
+  # sequence_conflict naming the number to resend from (never as a wrong answer).
+  redis:
+    image: docker.io/library/redis:7
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec", "--save", ""]
+    volumes:
+      - redis-data:/data
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
       interval: 5s
       timeout: 3s
       retries: 20
@@ -68,4 +86,5 @@ services:
 
 volumes:
   postgres-data:
+  redis-data:
   l2rsi-data:

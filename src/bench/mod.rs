@@ -165,12 +165,58 @@ fn rayon_threads() -> usize {
     std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
 }
 
-/// Session state read + write per query: the locked transaction of `Store::update_session`
-/// with a state of `state_bytes` and one new query row, `n` times in sequence.
-pub async fn run_session_store_bench(db_url: &str, n: usize, state_bytes: usize) -> anyhow::Result<String> {
+/// Session state read + write per query: `Store::update_session` (the locked update: read
+/// the session, write it with one new query row) with a state of `state_bytes`, on the session
+/// store `store_url` names ("" = the database itself, else Redis or a Redis Cluster). For each
+/// concurrency in `concurrency`: that many sessions updated at once, `n` updates in all.
+pub async fn run_session_store_bench(
+    db_url: &str,
+    store_url: &str,
+    n: usize,
+    state_bytes: usize,
+    concurrency: &[usize],
+) -> anyhow::Result<String> {
+    let sql = crate::storage::connect(db_url, 40).await?;
+    sql.migrate().await?;
+    let store = crate::storage::connect_sessions(store_url, &sql, 3_600_000).await?;
+    let mut report = format!(
+        "session store bench ({}): state {state_bytes} B, one answer of 4000 B per update\n",
+        store.session_backend()
+    );
+    for &sessions in concurrency {
+        let sessions = sessions.max(1);
+        let per_session = n.div_ceil(sessions);
+        let t = Instant::now();
+        let tasks: Vec<_> = (0..sessions)
+            .map(|_| {
+                let store = store.clone();
+                tokio::spawn(async move { update_one_session(store, per_session, state_bytes).await })
+            })
+            .collect();
+        let mut lat = Vec::with_capacity(n);
+        for task in tasks {
+            lat.extend(task.await??);
+        }
+        let wall = t.elapsed().as_secs_f64();
+        lat.sort_by(f64::total_cmp);
+        report += &format!(
+            "  {sessions:>3} concurrent sessions: {} updates, p50 {:.3} ms, p99 {:.3} ms, {:.0} updates/s\n",
+            lat.len(),
+            percentile(&lat, 0.5),
+            percentile(&lat, 0.99),
+            lat.len() as f64 / wall
+        );
+    }
+    Ok(report)
+}
+
+/// `n` updates of one new session in sequence; their latencies in ms. The session is deleted.
+async fn update_one_session(
+    store: crate::storage::DynSessionStore,
+    n: usize,
+    state_bytes: usize,
+) -> anyhow::Result<Vec<f64>> {
     use crate::storage::{now_ms, QueryRow, SessionRecord};
-    let store = crate::storage::connect(db_url, 2).await?;
-    store.migrate().await?;
     let id = format!("bench-{}", crate::app::sessions::new_session_id());
     let now = now_ms();
     store
@@ -210,11 +256,5 @@ pub async fn run_session_store_bench(db_url: &str, n: usize, state_bytes: usize)
         lat.push(t.elapsed().as_secs_f64() * 1e3);
     }
     store.delete_session(&id).await?;
-    lat.sort_by(f64::total_cmp);
-    Ok(format!(
-        "session store bench ({}): {n} sequential updates, state {state_bytes} B: p50 {:.3} ms, p99 {:.3} ms\n",
-        store.backend(),
-        percentile(&lat, 0.5),
-        percentile(&lat, 0.99)
-    ))
+    Ok(lat)
 }

@@ -44,14 +44,22 @@ pub enum BenchCommand {
         #[arg(long, value_delimiter = ',', default_value = "30,48,64,96,128,192,256")]
         ef: Vec<usize>,
     },
-    /// Session state read + write per query (the locked update transaction) on the configured
-    /// database (`--database-url`).
+    /// Session state read + write per query (the locked update) on the configured database
+    /// (`--database-url`) or the session store `--store` (`redis://…`, `redis+cluster://…`).
     SessionStore {
-        #[arg(long, default_value_t = 500)]
+        /// Updates in all, per concurrency.
+        #[arg(long, default_value_t = 640)]
         n: usize,
-        /// Serialised state size in bytes (STPE at L = 50 is about 68 KB of JSON).
-        #[arg(long, default_value_t = 68_000)]
+        /// Serialised state size in bytes (a full STPE window, L = 50 × 30 components, is
+        /// about 61 KB of postcard).
+        #[arg(long, default_value_t = 61_000)]
         state_bytes: usize,
+        /// Sessions updated at once (comma-separated: one run each).
+        #[arg(long, value_delimiter = ',', default_value = "1,32")]
+        concurrency: Vec<usize>,
+        /// Session store URL (default: `sessions.store` of the configuration).
+        #[arg(long)]
+        store: Option<String>,
     },
     /// Closed-loop load on `POST /v1/sessions/{id}/queries`: SESSIONS vehicles, each posting one
     /// BEV at a time (cut from RASTER along a northward drive). Without --url the service is
@@ -149,8 +157,17 @@ pub fn bench_command(command: BenchCommand) -> anyhow::Result<()> {
 /// Runs a benchmark: the session-store and load benchmarks on the async runtime, the others on a blocking thread.
 pub async fn run(config: &Config, command: BenchCommand) -> anyhow::Result<()> {
     match command {
-        BenchCommand::SessionStore { n, state_bytes } => {
-            print!("{}", crate::bench::run_session_store_bench(&config.database.url, n, state_bytes).await?);
+        BenchCommand::SessionStore { n, state_bytes, concurrency, store } => {
+            let store = store.unwrap_or_else(|| config.sessions.store.clone());
+            let report = crate::bench::run_session_store_bench(
+                &config.database.url,
+                &store,
+                n,
+                state_bytes,
+                &concurrency,
+            )
+            .await?;
+            print!("{report}");
         }
         BenchCommand::SessionsLoad {
             map,
