@@ -203,7 +203,15 @@ async fn eval_reports_recall_timings_and_noise_table() {
         assert!(r.recall.recall[3].hits <= path.len());
         let reach = r.recall.recall_reachable[0].recall.unwrap();
         assert!((reach - r.recall.recall[0].hits as f64 / path.len() as f64).abs() < 1e-12);
+        // The robustness figures count the same answers as Recall@1.
+        let b = &r.robustness;
+        assert_eq!(b.correct, r.recall.recall[0].hits, "{}", r.refiner);
+        assert!(b.trusted_correct <= b.trusted.min(b.correct));
+        // The two far queries at the end are wrong: the drive ends on a wrong stretch.
+        assert!(b.ends_wrong && b.longest_wrong_m >= 0.0, "{}: {b:?}", r.refiner);
+        assert!(b.first_correct_m.is_some() == (b.correct > 0));
     }
+    assert!(stdout.contains("| longest wrong stretch (m) |"), "{stdout}");
     for t in [&report.times.bev, &report.times.embed, &report.times.search] {
         assert_eq!(t.samples, n_queries);
         assert!(t.median_ms >= 0.0 && t.p90_ms >= t.median_ms);

@@ -32,7 +32,7 @@ use l2rsi_core::map::LoadedMap;
 use l2rsi_core::refine::{
     self, Candidate, MapIndex, OdomPose, QueryInput, RefineParams, Refiner, SessionState,
 };
-use metrics::{first_correct_rank, RecallSet, TimeSummary, RECALL_NS, RECALL_RADIUS_M};
+use metrics::{first_correct_rank, RecallSet, Robustness, TimeSummary, RECALL_NS, RECALL_RADIUS_M};
 use noise::MotionNoise;
 use report::{
     DriveInfo, MapInfo, NoiseCell, NoiseTable, PerQuery, RefinerResult, Report, SearchInfo, StageTimes,
@@ -90,6 +90,8 @@ pub struct RetrievedQuery {
     pub points: usize,
     pub occupied_cells: usize,
     pub times: QueryTimes,
+    /// Path length driven up to this query (m).
+    pub distance_m: f64,
 }
 
 /// Wall time of the shared stages of one query (ms).
@@ -108,6 +110,8 @@ pub struct QueryTimes {
 pub struct RefinedRun {
     /// First correct rank per query (1-based).
     pub ranks: Vec<Option<usize>>,
+    /// The trust flag of each answer.
+    pub trusted: Vec<bool>,
     pub refine_ms: Vec<f64>,
 }
 
@@ -184,6 +188,7 @@ pub fn retrieve(
                 points: parsed.cloud.len(),
                 occupied_cells: stats.occupied_cells,
                 times: QueryTimes { load_ms: ms(t1 - t0), bev_ms: ms(t2 - t1), ..QueryTimes::default() },
+                distance_m: q.distance_m,
             });
             images.push(bev);
         }
@@ -243,7 +248,8 @@ pub fn refine_drive(
 ) -> anyhow::Result<RefinedRun> {
     let mut state = SessionState::new(refiner, seed);
     let c = params.candidates_needed(refiner);
-    let mut run = RefinedRun { ranks: Vec::with_capacity(queries.len()), refine_ms: Vec::new() };
+    let mut run =
+        RefinedRun { ranks: Vec::with_capacity(queries.len()), trusted: Vec::new(), refine_ms: Vec::new() };
     for (q, o) in queries.iter().zip(odom) {
         let cands = &q.candidates[..q.candidates.len().min(c)];
         let input = QueryInput { seq: q.seq, mag_yaw: q.mag_yaw, odom: *o, candidates: cands };
@@ -251,6 +257,7 @@ pub fn refine_drive(
         let step = refine::step(&mut state, index, params, &input)
             .with_context(|| format!("{refiner}: query {}", q.seq))?;
         run.refine_ms.push(ms(t.elapsed()));
+        run.trusted.push(step.trusted);
         run.ranks.push(first_correct_rank(step.ranking.iter().map(|r| r.centre), q.truth, RECALL_RADIUS_M));
     }
     Ok(run)
@@ -365,6 +372,7 @@ pub fn evaluate(
     let index = map.refine_index().map_err(|e| anyhow::anyhow!("{e}"))?;
     let odom: Vec<OdomPose> = queries.iter().map(|q| q.odom).collect();
     let reachable: Vec<bool> = queries.iter().map(|q| q.reachable).collect();
+    let distance_m: Vec<f64> = queries.iter().map(|q| q.distance_m).collect();
     let mut runs = Vec::new();
     for (i, &r) in opts.refiners.iter().enumerate() {
         runs.push((r, refine_drive(&queries, &odom, index, &params, r, opts.seed)?));
@@ -428,7 +436,14 @@ pub fn evaluate(
         params,
         results: runs
             .iter()
-            .map(|(r, run)| RefinerResult { refiner: *r, recall: RecallSet::compute(&run.ranks, &reachable) })
+            .map(|(r, run)| {
+                let correct: Vec<bool> = run.ranks.iter().map(|k| *k == Some(1)).collect();
+                RefinerResult {
+                    refiner: *r,
+                    recall: RecallSet::compute(&run.ranks, &reachable),
+                    robustness: Robustness::compute(&correct, &run.trusted, &distance_m),
+                }
+            })
             .collect(),
         times,
         noise,

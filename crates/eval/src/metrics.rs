@@ -1,4 +1,5 @@
-//! Recall@N (SPEC §6) and timing summaries.
+//! Recall@N (SPEC §6), robustness over a drive (wrong stretches, the trust flag) and timing
+//! summaries.
 
 use serde::{Deserialize, Serialize};
 
@@ -84,6 +85,70 @@ impl RecallSet {
     }
 }
 
+/// How a drive went over time, for one refiner: an answer is correct when its rank-1 centre is
+/// within [`RECALL_RADIUS_M`] of the truth. Stretches are measured along the driven path.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Robustness {
+    /// The longest run of consecutive wrong answers: from the first wrong query of the run to
+    /// the next correct one (to the last query when it never recovered), in metres.
+    pub longest_wrong_m: f64,
+    /// Path length driven until the first correct answer (0 when the first is correct).
+    pub first_correct_m: Option<f64>,
+    /// Wrong stretches after the first correct answer that ended in a correct one: how many,
+    /// their mean and their longest length (m).
+    pub recoveries: usize,
+    pub mean_recovery_m: Option<f64>,
+    pub max_recovery_m: Option<f64>,
+    /// Whether the drive ended on a wrong stretch (it did not recover before the end).
+    pub ends_wrong: bool,
+    pub correct: usize,
+    pub trusted: usize,
+    pub trusted_correct: usize,
+    /// Share of trusted answers that are correct (`None` without trusted answers).
+    pub trusted_precision: Option<f64>,
+    /// Share of correct answers that are trusted (`None` without correct answers).
+    pub trusted_recall: Option<f64>,
+}
+
+impl Robustness {
+    /// `correct[i]`, `trusted[i]`: query `i`'s answer; `distance_m[i]`: path length at query `i`.
+    pub fn compute(correct: &[bool], trusted: &[bool], distance_m: &[f64]) -> Self {
+        let n = correct.len().min(trusted.len()).min(distance_m.len());
+        let (correct, trusted, d) = (&correct[..n], &trusted[..n], &distance_m[..n]);
+        let first = correct.iter().position(|&c| c);
+        let mut r = Self { first_correct_m: first.map(|i| d[i] - d[0]), ..Self::default() };
+        let mut recoveries = Vec::new();
+        let mut i = 0;
+        while i < n {
+            if correct[i] {
+                i += 1;
+                continue;
+            }
+            let start = i;
+            while i < n && !correct[i] {
+                i += 1;
+            }
+            let (len, recovered) = if i < n { (d[i] - d[start], true) } else { (d[n - 1] - d[start], false) };
+            r.longest_wrong_m = r.longest_wrong_m.max(len);
+            r.ends_wrong |= !recovered;
+            if recovered && first.is_some_and(|f| start > f) {
+                recoveries.push(len);
+            }
+        }
+        r.recoveries = recoveries.len();
+        if !recoveries.is_empty() {
+            r.mean_recovery_m = Some(recoveries.iter().sum::<f64>() / recoveries.len() as f64);
+            r.max_recovery_m = recoveries.iter().copied().reduce(f64::max);
+        }
+        r.correct = correct.iter().filter(|&&c| c).count();
+        r.trusted = trusted.iter().filter(|&&t| t).count();
+        r.trusted_correct = correct.iter().zip(trusted).filter(|(&c, &t)| c && t).count();
+        r.trusted_precision = (r.trusted > 0).then(|| r.trusted_correct as f64 / r.trusted as f64);
+        r.trusted_recall = (r.correct > 0).then(|| r.trusted_correct as f64 / r.correct as f64);
+        r
+    }
+}
+
 /// Median, 90th percentile and mean of a sample of durations (ms).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct TimeSummary {
@@ -160,6 +225,33 @@ mod tests {
         let none = RecallSet::compute(&[None, None], &[false, false]);
         assert!(none.recall_reachable.iter().all(|r| r.recall.is_none() && r.hits == 0));
         assert!(none.recall.iter().all(|r| r.recall == 0.0));
+    }
+
+    #[test]
+    fn robustness_by_hand() {
+        // 5 m steps: wrong, wrong, right, right, wrong, right, wrong×3 (to the end).
+        let correct = [false, false, true, true, false, true, false, false, false];
+        let trusted = [true, false, true, false, false, true, false, false, false];
+        let d: Vec<f64> = (0..9).map(|i| 100.0 + 5.0 * i as f64).collect();
+        let r = Robustness::compute(&correct, &trusted, &d);
+        assert_eq!(r.first_correct_m, Some(10.0));
+        // Runs: 0..2 → 10 m (before the first correct: not a recovery), 4 → 5 m (a recovery),
+        // 6..9 → 10 m to the last query, never recovered.
+        assert_eq!(r.longest_wrong_m, 10.0);
+        assert_eq!((r.recoveries, r.mean_recovery_m, r.max_recovery_m), (1, Some(5.0), Some(5.0)));
+        assert!(r.ends_wrong);
+        assert_eq!((r.correct, r.trusted, r.trusted_correct), (3, 3, 2));
+        assert_eq!(r.trusted_precision, Some(2.0 / 3.0));
+        assert_eq!(r.trusted_recall, Some(2.0 / 3.0));
+
+        let all_right = Robustness::compute(&[true; 4], &[false; 4], &[0.0, 5.0, 10.0, 15.0]);
+        assert_eq!((all_right.longest_wrong_m, all_right.first_correct_m), (0.0, Some(0.0)));
+        assert_eq!((all_right.trusted_precision, all_right.trusted_recall), (None, Some(0.0)));
+        assert!(!all_right.ends_wrong);
+        let never = Robustness::compute(&[false; 3], &[true; 3], &[0.0, 5.0, 10.0]);
+        assert_eq!((never.first_correct_m, never.longest_wrong_m), (None, 10.0));
+        assert_eq!((never.trusted_precision, never.trusted_recall), (Some(0.0), None));
+        assert_eq!(Robustness::compute(&[], &[], &[]), Robustness::default());
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! `report.json` (every figure and the parameters used) and `report.md` (the human tables).
 
-use super::metrics::{RecallSet, TimeSummary};
+use super::metrics::{RecallSet, Robustness, TimeSummary};
 use l2rsi_core::index::SearchKind;
 use l2rsi_core::lidar::BevParams;
 use l2rsi_core::refine::{RefineParams, Refiner};
@@ -68,6 +68,9 @@ pub struct RefinerResult {
     pub refiner: Refiner,
     #[serde(flatten)]
     pub recall: RecallSet,
+    /// Wrong stretches and the trust flag over the drive (absent in reports made before).
+    #[serde(default)]
+    pub robustness: Robustness,
 }
 
 /// Per-query time of each stage (ms).
@@ -189,6 +192,35 @@ impl Report {
                     .map_or_else(|| "–".to_string(), pct)
             };
             let _ = writeln!(s, "| {} | {} | {} | {} |", r.refiner, cells.join(" | "), reach(1), reach(10));
+        }
+        let _ = writeln!(
+            s,
+            "\n## Robustness over the drive (correct = rank 1 within {} m)\n",
+            self.recall_radius_m
+        );
+        let _ = writeln!(
+            s,
+            "| refiner | longest wrong stretch (m) | first correct after (m) | recoveries | mean / longest recovery (m) | ends wrong | trusted | trusted precision | trusted recall |"
+        );
+        let _ = writeln!(s, "|---|---:|---:|---:|---:|---|---:|---:|---:|");
+        let opt_m = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |m| format!("{m:.0}"));
+        let opt_pct = |v: Option<f64>| v.map_or_else(|| "–".to_string(), pct);
+        for r in &self.results {
+            let b = &r.robustness;
+            let _ = writeln!(
+                s,
+                "| {} | {:.0} | {} | {} | {} / {} | {} | {} | {} | {} |",
+                r.refiner,
+                b.longest_wrong_m,
+                opt_m(b.first_correct_m),
+                b.recoveries,
+                opt_m(b.mean_recovery_m),
+                opt_m(b.max_recovery_m),
+                if b.ends_wrong { "yes" } else { "no" },
+                b.trusted,
+                opt_pct(b.trusted_precision),
+                opt_pct(b.trusted_recall)
+            );
         }
         let _ = writeln!(s, "\n## Time per query (ms)\n");
         let _ = writeln!(s, "| stage | median | p90 | mean |");
