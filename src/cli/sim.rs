@@ -350,7 +350,7 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
 fn run_world(a: &WorldArgs) -> anyhow::Result<()> {
     let t_all = Instant::now();
     std::fs::create_dir_all(&a.out_dir).with_context(|| format!("cannot create {}", a.out_dir.display()))?;
-    let data = read_osm(&a.osm)?;
+    let (data, stray_nodes) = read_osm(&a.osm)?;
     let (crs, crop) = world_crs_and_crop(a, &data)?;
     let wcfg = WorldConfig {
         seed: a.seed,
@@ -363,10 +363,11 @@ fn run_world(a: &WorldArgs) -> anyhow::Result<()> {
     };
     let world = build_world(&data, &wcfg)?;
     drop(data);
-    if world.roads.is_empty() && world.buildings.is_empty() {
+    if world.roads.is_empty() {
         anyhow::bail!(
-            "the world is empty: nothing of the extract lies inside its bounds in EPSG:{} \
-             (check --bbox / --bbox-utm, and give --epsg with --bbox-utm)",
+            "the world has no roads ({} buildings): nothing drivable of the extract lies inside its \
+             bounds in EPSG:{} (check --bbox / --bbox-utm, and give --epsg with --bbox-utm)",
+            world.buildings.len(),
             crs.epsg()
         );
     }
@@ -402,6 +403,7 @@ fn run_world(a: &WorldArgs) -> anyhow::Result<()> {
 
     let summary = serde_json::json!({
         "osm": a.osm.display().to_string(),
+        "stray_nodes_dropped": stray_nodes,
         "epsg": raster.crs.epsg(),
         "width": raster.width,
         "height": raster.height,
@@ -420,7 +422,8 @@ fn run_world(a: &WorldArgs) -> anyhow::Result<()> {
 }
 
 /// Reads the extract with a spinner counting elements.
-fn read_osm(osm: &Path) -> anyhow::Result<OsmData> {
+/// The extract, with the stray nodes of a header-less one dropped (and how many).
+fn read_osm(osm: &Path) -> anyhow::Result<(OsmData, usize)> {
     let t = Instant::now();
     let spinner = ProgressBar::new_spinner()
         .with_style(
@@ -434,8 +437,16 @@ fn read_osm(osm: &Path) -> anyhow::Result<OsmData> {
         )
         .with_message(format!("reading {}", osm.display()));
     spinner.enable_steady_tick(Duration::from_millis(200));
-    let data = OsmData::read_path(osm, |n| spinner.set_position(n))?;
+    let mut data = OsmData::read_path(osm, |n| spinner.set_position(n))?;
     spinner.finish_and_clear();
+    let strays = data.drop_stray_nodes(STRAY_MARGIN_M);
+    if strays > 0 {
+        eprintln!(
+            "warning: dropped {strays} nodes more than {} km outside the dense core of {} (the extract has no header bounding box)",
+            STRAY_MARGIN_M / 1000.0,
+            osm.display()
+        );
+    }
     println!(
         "read {}: {} nodes, {} ways, {} multipolygons in {:.1} s",
         osm.display(),
@@ -444,8 +455,11 @@ fn read_osm(osm: &Path) -> anyhow::Result<OsmData> {
         data.relations.len(),
         t.elapsed().as_secs_f64()
     );
-    Ok(data)
+    Ok((data, strays))
 }
+
+/// Nodes this far outside the dense core of a header-less extract are strays (dropped).
+const STRAY_MARGIN_M: f64 = 5_000.0;
 
 /// The UTM zone to build in (--epsg, else the zone of the crop's or the data's centre) and the
 /// crop in it (--bbox in WGS84, or --bbox-utm).
@@ -775,7 +789,7 @@ mod tests {
         let mut args = vec!["--osm", pbf, "--out-dir", out.to_str().unwrap(), "--pixel-m", "2"];
         args.extend(far);
         let e = format!("{:#}", sim_world(&args).unwrap_err());
-        assert!(e.contains("the world is empty") && e.contains("EPSG:32632"), "{e}");
+        assert!(e.contains("the world has no roads") && e.contains("EPSG:32632"), "{e}");
         assert!(!out.join("satellite.tif").exists());
         // Central Monaco in EPSG:32632 (the zone of the data), given without --epsg.
         let args = [
@@ -795,5 +809,79 @@ mod tests {
             serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
         assert_eq!(summary["epsg"], 32632);
         assert!(summary["world"]["roads"].as_u64().unwrap() > 10, "{}", summary["world"]);
+    }
+
+    /// Monaco without its header box, contaminated with ways of the Andorra extract (500 km
+    /// away, another UTM zone) and a few nodes on another continent: the strays are dropped and
+    /// counted, the world is Monaco's, in its zone, at its size.
+    #[test]
+    fn a_contaminated_extract_builds_the_world_of_its_data() {
+        let dir_osm = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/osm/");
+        let (monaco, andorra) =
+            (format!("{dir_osm}monaco-2016.osm.pbf"), format!("{dir_osm}andorra-2020.osm.pbf"));
+        if !Path::new(&monaco).exists() || !Path::new(&andorra).exists() {
+            assert!(
+                std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
+                "L2RSI_TEST_DATA=require but the shared data is missing"
+            );
+            eprintln!("SKIPPED a_contaminated_extract_builds_the_world_of_its_data: shared extracts missing");
+            return;
+        }
+        let mut data = OsmData::read_pbf(Path::new(&monaco), |_| {}).unwrap();
+        data.header_bbox = None;
+        let clean_nodes = data.nodes.len();
+        let dir = tempfile::tempdir().unwrap();
+        let clean_osm = dir.path().join("clean.osm.gz");
+        std::fs::write(&clean_osm, gzip(&to_xml(&data))).unwrap();
+        let far = OsmData::read_pbf(Path::new(&andorra), |_| {}).unwrap();
+        const SHIFT: i64 = 1 << 40; // ids that cannot clash with Monaco's
+        let mut added = std::collections::BTreeMap::new();
+        for w in far.ways.iter().filter(|w| w.tags.has("highway")).take(40) {
+            let mut w = w.clone();
+            for id in &mut w.nodes {
+                if let Some((lon, lat)) = far.node(*id) {
+                    added.insert(*id + SHIFT, (lon, lat));
+                }
+                *id += SHIFT;
+            }
+            w.id += SHIFT;
+            data.ways.push(w);
+        }
+        // A road whose middle nodes were mis-geocoded to Baltimore's longitude.
+        let base = 2 * SHIFT;
+        for k in 0..6 {
+            let lon = if (2..4).contains(&k) { -76.6 } else { 7.4245 + k as f64 * 1e-4 };
+            added.insert(base + k, (lon, 43.731));
+        }
+        data.ways.push(l2rsi_sim::osm::OsmWay {
+            id: base,
+            nodes: (base..base + 6).collect(),
+            tags: l2rsi_sim::osm::Tags::from_pairs([("highway", "service")]),
+        });
+        let strays = added.len() - 4; // the Andorra nodes and the two in Baltimore
+        data.nodes.extend(added.into_iter().map(|(id, (lon, lat))| (id, lon, lat)));
+        data.finish();
+        assert_eq!(data.nodes.len(), clean_nodes + strays + 4);
+        let osm = dir.path().join("contaminated.osm.gz");
+        std::fs::write(&osm, gzip(&to_xml(&data))).unwrap();
+
+        let world = |osm: &Path, name: &str| {
+            let out = dir.path().join(name);
+            let (osm, out_s) = (osm.to_str().unwrap(), out.to_str().unwrap());
+            sim_world(&["--osm", osm, "--out-dir", out_s, "--pixel-m", "4", "--preview-px", "64"]).unwrap();
+            serde_json::from_slice::<serde_json::Value>(&std::fs::read(out.join("summary.json")).unwrap())
+                .unwrap()
+        };
+        let (clean, dirty) = (world(&clean_osm, "clean"), world(&osm, "dirty"));
+        assert_eq!(clean["stray_nodes_dropped"], 0);
+        assert_eq!(dirty["stray_nodes_dropped"], strays as u64);
+        assert_eq!(dirty["epsg"], 32632);
+        // The extent of the data, not of the strays: as the clean extract's to a few pixels
+        // (the two kept nodes of the broken road move the quantiles a little at most).
+        for k in ["width", "height"] {
+            let (c, d) = (clean[k].as_i64().unwrap(), dirty[k].as_i64().unwrap());
+            assert!((c - d).abs() <= c / 100 + 2, "{k}: clean {c}, contaminated {d}");
+        }
+        assert_eq!(dirty["world"]["buildings"], clean["world"]["buildings"]);
     }
 }

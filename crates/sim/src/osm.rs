@@ -377,6 +377,72 @@ impl OsmData {
         self.ways.sort_unstable_by_key(|w| w.id);
     }
 
+    /// For an extract without a header box: drops the nodes that lie more than `margin_m`
+    /// outside the dense core of the data (the 1–99 % quantile box of the way nodes of the
+    /// dominant UTM zone), and the parts of ways that run there. Such extracts can hold a few
+    /// nodes on another continent, which would otherwise stretch the raster across the globe.
+    /// A way keeps its longest run of remaining nodes (never a chord across the gap), and is
+    /// dropped when fewer than two remain. With a header box nothing changes (the box bounds
+    /// the world). Returns how many nodes were dropped.
+    pub fn drop_stray_nodes(&mut self, margin_m: f64) -> usize {
+        if self.header_bbox.is_some_and(|h| h.0 < h.2 && h.1 < h.3) {
+            return 0;
+        }
+        let Some((min_lon, min_lat, max_lon, max_lat)) = self.core_box() else { return 0 };
+        let lat_m = 111_320.0;
+        let lon_m = lat_m * ((min_lat + max_lat) / 2.0).to_radians().cos().max(0.05);
+        let (dlon, dlat) = (margin_m / lon_m, margin_m / lat_m);
+        let inside = |lon: f64, lat: f64| {
+            lon >= min_lon - dlon && lon <= max_lon + dlon && lat >= min_lat - dlat && lat <= max_lat + dlat
+        };
+        let before = self.nodes.len();
+        self.nodes.retain(|&(_, lon, lat)| inside(lon, lat));
+        let dropped = before - self.nodes.len();
+        if dropped > 0 {
+            let nodes = &self.nodes;
+            let known = |id: &i64| nodes.binary_search_by_key(id, |n| n.0).is_ok();
+            for w in &mut self.ways {
+                let (mut best, mut start) = (0..0, 0);
+                for i in 0..=w.nodes.len() {
+                    if i == w.nodes.len() || !known(&w.nodes[i]) {
+                        if i - start > best.len() {
+                            best = start..i;
+                        }
+                        start = i + 1;
+                    }
+                }
+                if best.len() < w.nodes.len() {
+                    w.nodes = w.nodes[best].to_vec();
+                }
+            }
+            self.ways.retain(|w| w.nodes.len() >= 2);
+            self.tagged_nodes.retain(|(id, _)| known(id));
+        }
+        dropped
+    }
+
+    /// The 1–99 % quantile box of the way nodes in the dominant UTM zone.
+    fn core_box(&self) -> Option<(f64, f64, f64, f64)> {
+        let zone = self.dominant_zone()?;
+        let (mut lons, mut lats) = (Vec::new(), Vec::new());
+        for w in &self.ways {
+            for (lon, lat) in w.nodes.iter().filter_map(|&id| self.node(id)) {
+                if UtmCrs::for_lon_lat(lon, lat) == zone {
+                    lons.push(lon);
+                    lats.push(lat);
+                }
+            }
+        }
+        if lons.is_empty() {
+            return None;
+        }
+        lons.sort_unstable_by(f64::total_cmp);
+        lats.sort_unstable_by(f64::total_cmp);
+        let n = lons.len() - 1;
+        let q = |v: &[f64], f: f64| v[(f * n as f64).round() as usize];
+        Some((q(&lons, 0.01), q(&lats, 0.01), q(&lons, 0.99), q(&lats, 0.99)))
+    }
+
     /// `(lon, lat)` of a node.
     pub fn node(&self, id: i64) -> Option<(f64, f64)> {
         self.nodes.binary_search_by_key(&id, |n| n.0).ok().map(|i| (self.nodes[i].1, self.nodes[i].2))
@@ -702,5 +768,16 @@ mod tests {
         // With a header box the header decides, as before.
         d.header_bbox = Some((-180.0, -90.0, 180.0, 90.0));
         assert!(d.data_extent().unwrap().0 < -122.0);
+        // Dropping the strays (no header box): the two far ways go, and a Monaco way with one
+        // node misplaced far away keeps its longest part (nodes 11..=50), not a chord over it.
+        d.header_bbox = None;
+        let misplaced = d.nodes.iter().position(|n| n.0 == 10).unwrap();
+        d.nodes[misplaced] = (10, 151.2, -33.9); // Sydney
+        let (nodes, ways) = (d.nodes.len(), d.ways.len());
+        assert_eq!(d.drop_stray_nodes(5_000.0), 61);
+        assert_eq!((d.nodes.len(), d.ways.len()), (nodes - 61, ways - 2));
+        assert_eq!(d.ways[0].nodes, (11..=50).collect::<Vec<i64>>());
+        assert!(d.ways[1..].iter().all(|w| w.nodes.len() == 50));
+        assert_eq!(d.drop_stray_nodes(5_000.0), 0, "idempotent");
     }
 }
