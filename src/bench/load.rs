@@ -1,7 +1,11 @@
-//! `l2rsi bench sessions-load`: a closed-loop load generator for `POST /v1/sessions/{id}/queries`.
+//! `l2rsi bench sessions-load`: a load generator for `POST /v1/sessions/{id}/queries`.
 //!
-//! Each simulated vehicle owns one session and posts one BEV at a time, waiting for the answer
-//! before sending the next (as a vehicle does), so `sessions` is the concurrency. BEVs are cut
+//! Each simulated vehicle owns one session and posts one BEV at a time. Closed loop (the
+//! default): it sends the next as soon as the answer is back, so `sessions` is the concurrency.
+//! Open loop (`rate_hz > 0`): it posts on a fixed schedule (vehicles staggered over the period),
+//! and latency is measured from the scheduled time, so a server that falls behind shows it
+//! (no coordinated omission); a query still unanswered at the next slot delays that one (a
+//! session's queries are sequential) and counts as a late send. BEVs are cut
 //! from the map's own raster along a northward drive and PNG-encoded before the clock starts, so
 //! the figures are the service's, not the generator's.
 
@@ -29,6 +33,8 @@ pub struct LoadOptions {
     /// Metres driven between queries.
     pub step_m: f64,
     pub seed: u64,
+    /// Queries per second per vehicle (open loop); 0 = closed loop.
+    pub rate_hz: f64,
 }
 
 /// One vehicle's pre-encoded queries: (base64 PNG, odometry x).
@@ -66,7 +72,16 @@ fn make_drives(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Vec<D
 struct SessionFigures {
     latency_ms: Vec<f64>,
     stages: Vec<[f64; 4]>,
+    /// Failed posts (open loop: counted and re-sent; closed loop: the run stops).
+    errors: usize,
+    /// Open loop: sends that left more than 1 ms after their slot.
+    late: usize,
+    /// The first error, for the report.
+    first_error: Option<String>,
 }
+
+/// Open-loop attempts per query before the vehicle gives up.
+const OPEN_LOOP_ATTEMPTS: usize = 3;
 
 async fn post_query(
     client: &reqwest::Client,
@@ -113,6 +128,9 @@ pub async fn run(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Str
     if o.sessions == 0 || o.queries == 0 {
         bail!("--sessions and --queries must be at least 1");
     }
+    if !(o.rate_hz.is_finite() && o.rate_hz >= 0.0) {
+        bail!("--rate-hz must be a finite number ≥ 0 (0 = closed loop), not {}", o.rate_hz);
+    }
     let drives = make_drives(raster, o)?;
     let base = o.url.trim_end_matches('/').to_string();
     let mut headers = reqwest::header::HeaderMap::new();
@@ -144,18 +162,48 @@ pub async fn run(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Str
     }
 
     let started = Instant::now();
+    let (vehicles, rate_hz) = (o.sessions, o.rate_hz);
     let tasks: Vec<_> = drives
         .into_iter()
         .zip(&ids)
-        .map(|(d, id)| {
+        .enumerate()
+        .map(|(v, (d, id))| {
             let client = client.clone();
             let url = format!("{base}/v1/sessions/{id}/queries");
             tokio::spawn(async move {
                 let mut f = SessionFigures::default();
-                for (seq, (bev, x)) in d.queries.iter().enumerate().skip(1) {
-                    let (ms, stages) = post_query(&client, &url, seq as u64, bev, *x).await?;
-                    f.latency_ms.push(ms);
-                    f.stages.push(stages);
+                if rate_hz <= 0.0 {
+                    for (seq, (bev, x)) in d.queries.iter().enumerate().skip(1) {
+                        let (ms, stages) = post_query(&client, &url, seq as u64, bev, *x).await?;
+                        f.latency_ms.push(ms);
+                        f.stages.push(stages);
+                    }
+                    return anyhow::Ok(f);
+                }
+                let period = Duration::from_secs_f64(1.0 / rate_hz);
+                let first = started + period.mul_f64(v as f64 / vehicles as f64);
+                for (i, (seq, (bev, x))) in d.queries.iter().enumerate().skip(1).enumerate() {
+                    let due = first + period * i as u32;
+                    tokio::time::sleep_until(due.into()).await;
+                    f.late += (Instant::now() > due + Duration::from_millis(1)) as usize;
+                    let mut attempts = 0;
+                    loop {
+                        match post_query(&client, &url, seq as u64, bev, *x).await {
+                            Ok((_, stages)) => {
+                                f.latency_ms.push(due.elapsed().as_secs_f64() * 1e3);
+                                f.stages.push(stages);
+                                break;
+                            }
+                            Err(e) => {
+                                f.errors += 1;
+                                f.first_error.get_or_insert_with(|| format!("{e:#}"));
+                                attempts += 1;
+                                if attempts == OPEN_LOOP_ATTEMPTS {
+                                    return Err(e.context(format!("{OPEN_LOOP_ATTEMPTS} attempts failed")));
+                                }
+                            }
+                        }
+                    }
                 }
                 anyhow::Ok(f)
             })
@@ -166,6 +214,9 @@ pub async fn run(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Str
         let f = t.await??;
         all.latency_ms.extend(f.latency_ms);
         all.stages.extend(f.stages);
+        all.errors += f.errors;
+        all.late += f.late;
+        all.first_error = all.first_error.or(f.first_error);
     }
     let wall_s = started.elapsed().as_secs_f64();
     for id in &ids {
@@ -175,10 +226,24 @@ pub async fn run(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Str
     let n = all.latency_ms.len();
     all.latency_ms.sort_by(f64::total_cmp);
     let stage = |i: usize| median_of(all.stages.iter().map(|s| s[i]).collect());
+    let mode = if o.rate_hz > 0.0 {
+        format!("open loop at {} Hz per vehicle, latency from the scheduled send", o.rate_hz)
+    } else {
+        "closed loop".to_string()
+    };
+    let open_loop = if o.rate_hz > 0.0 {
+        let first = all.first_error.as_deref().map(|e| format!(" (first: {e})")).unwrap_or_default();
+        format!(
+            "open loop: {} errors (re-sent){first}, {} of {n} sends left more than 1 ms after their slot\n",
+            all.errors, all.late
+        )
+    } else {
+        String::new()
+    };
     Ok(format!(
-        "sessions load: {} sessions × {} queries (refiner {}, one {}-px BEV per POST, closed loop) against {base}, map {}\n\
+        "sessions load: {} sessions × {} queries (refiner {}, one {}-px BEV per POST, {mode}) against {base}, map {}\n\
          requests {n} in {wall_s:.2} s: {:.1} queries/s; latency p50 {:.2} ms, p90 {:.2} ms, p99 {:.2} ms, max {:.2} ms\n\
-         server stage medians: bev {:.3} ms, embed {:.3} ms, search {:.3} ms, refine {:.3} ms\n",
+         {open_loop}server stage medians: bev {:.3} ms, embed {:.3} ms, search {:.3} ms, refine {:.3} ms\n",
         o.sessions,
         o.queries,
         o.refiner,

@@ -178,7 +178,7 @@ pub async fn run_session_store_bench(
 ) -> anyhow::Result<String> {
     let sql = crate::storage::connect(db_url, 40).await?;
     sql.migrate().await?;
-    let store = crate::storage::connect_sessions(store_url, &sql, 3_600_000).await?;
+    let store = crate::storage::connect_sessions(store_url, &sql, 3_600_000, 256).await?;
     let mut report = format!(
         "session store bench ({}): state {state_bytes} B, one answer of 4000 B per update\n",
         store.session_backend()

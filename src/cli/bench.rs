@@ -97,6 +97,11 @@ pub enum BenchCommand {
         step_m: f64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Open loop: each vehicle posts at this rate (Hz) whatever the answers do, latency
+        /// measured from the scheduled send; 0 = closed loop (the next query when the answer
+        /// is back).
+        #[arg(long, default_value_t = 0.0)]
+        rate_hz: f64,
     },
     /// Write a generated city as a uint8 GeoTIFF (for import time and memory measurements).
     SyntheticMap {
@@ -182,6 +187,7 @@ pub async fn run(config: &Config, command: BenchCommand) -> anyhow::Result<()> {
             input_px,
             step_m,
             seed,
+            rate_hz,
         } => {
             let raster = read_raster(&raster, epsg, world_file.as_deref())?;
             let (url, key, server) = match url {
@@ -213,6 +219,7 @@ pub async fn run(config: &Config, command: BenchCommand) -> anyhow::Result<()> {
                 input_px,
                 step_m,
                 seed,
+                rate_hz,
             };
             let report = crate::bench::load::run(&raster, &opts).await;
             if let Some((server, service, key_id)) = server {

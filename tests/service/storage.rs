@@ -190,7 +190,7 @@ fn session(id: &str, last_result: Option<&str>) -> SessionRecord {
 async fn session_store(db: &str, store: &str) -> DynSessionStore {
     let sql = storage::connect(db, 4).await.unwrap();
     sql.migrate().await.unwrap();
-    storage::connect_sessions(store, &sql, 3_600_000).await.unwrap()
+    storage::connect_sessions(store, &sql, 3_600_000, 256).await.unwrap()
 }
 
 fn row(seq: u64) -> QueryRow {
@@ -378,6 +378,52 @@ async fn sessions_are_listed_counted_and_expired(db: String, store: String, _dir
     assert_eq!(store.expire_sessions(now - 3_600_000).await.unwrap(), 0);
 }
 
+/// A Redis session keeps its newest answers only (memory bounded by the state, not by the
+/// length of the session): an older re-sent number finds no stored answer.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn redis_sessions_keep_their_newest_answers() {
+    let Some(redis) = common::TestRedis::node("redis_sessions_keep_their_newest_answers") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let sql = storage::connect(&common::TestDb::sqlite(dir.path()).url, 1).await.unwrap();
+    sql.migrate().await.unwrap();
+    let store = storage::connect_sessions(&redis.url, &sql, 3_600_000, 3).await.unwrap();
+    store.create_session(&session("k", None)).await.unwrap();
+    for seq in 0..6u64 {
+        store
+            .update_session(
+                "k",
+                &[seq],
+                Box::new(move |mut rec, _| {
+                    Box::pin(async move {
+                        rec.last_seq = Some(seq);
+                        rec.query_count += 1;
+                        Ok((rec, vec![row(seq)]))
+                    })
+                }),
+            )
+            .await
+            .unwrap();
+    }
+    let seqs: Vec<u64> = (0..6).collect();
+    store
+        .update_session(
+            "k",
+            &seqs,
+            Box::new(|rec, stored| {
+                Box::pin(async move {
+                    let kept: Vec<bool> = stored.iter().map(Option::is_some).collect();
+                    assert_eq!(kept, [false, false, false, true, true, true]);
+                    Ok((rec, vec![]))
+                })
+            }),
+        )
+        .await
+        .unwrap();
+    let got = store.get_session("k").await.unwrap().unwrap();
+    assert_eq!(got.last_result.as_deref(), Some("{\"seq\":5}"));
+    assert_eq!(store.session_track("k").await.unwrap().len(), 6, "the track is kept whole");
+}
+
 session_backends!(sessions, sessions_keep_their_last_answer_once);
 session_backends!(session_races, concurrent_posts_apply_each_query_once);
 session_backends!(session_refusals, refused_updates_change_nothing);
@@ -394,7 +440,7 @@ async fn unknown_url_scheme_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let sql = storage::connect(&common::TestDb::sqlite(dir.path()).url, 1).await.unwrap();
     for bad in ["memcached://x", "redis+cluster://", "localhost:6379"] {
-        let r = storage::connect_sessions(bad, &sql, 1000).await;
+        let r = storage::connect_sessions(bad, &sql, 1000, 256).await;
         assert!(matches!(r, Err(StorageError::BadSessionUrl(_))), "{bad}");
     }
 }

@@ -73,6 +73,13 @@ impl Default for SessionConfig {
     }
 }
 
+impl SessionConfig {
+    /// Answers a Redis session keeps for replays: four batches (a client re-sends its last one).
+    pub fn answers_kept(&self) -> u64 {
+        4 * self.max_batch.max(1) as u64
+    }
+}
+
 /// Map imports over HTTP (`POST /v1/maps`, admin).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]

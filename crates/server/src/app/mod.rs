@@ -63,7 +63,12 @@ impl Service {
         let (sessions, shared_rate): (DynSessionStore, _) = if config.sessions.store.is_empty() {
             (store.clone(), None)
         } else {
-            let redis = crate::storage::RedisSessionStore::connect(&config.sessions.store, idle_ms).await?;
+            let redis = crate::storage::RedisSessionStore::connect(
+                &config.sessions.store,
+                idle_ms,
+                config.sessions.answers_kept(),
+            )
+            .await?;
             let conn = redis.connection();
             (Arc::new(redis), Some(conn))
         };

@@ -325,16 +325,18 @@ pub async fn connect_with(url: &str, pool: &PoolSettings) -> StorageResult<DynSt
 
 /// The session store named by `sessions.store`: `""` keeps sessions in `database` (the SQL
 /// store), `redis://host:port[/db]` on one Redis node, `redis+cluster://host:port,host:port,…`
-/// on a Redis Cluster. `idle_timeout_ms` is the TTL of a Redis session's keys.
+/// on a Redis Cluster. `idle_timeout_ms` is the TTL of a Redis session's keys, `answers_kept`
+/// how many of its newest answers it keeps for replays (the SQL stores keep all).
 pub async fn connect_sessions(
     url: &str,
     database: &DynStore,
     idle_timeout_ms: u64,
+    answers_kept: u64,
 ) -> StorageResult<DynSessionStore> {
     if url.is_empty() {
         return Ok(database.clone());
     }
-    Ok(Arc::new(RedisSessionStore::connect(url, idle_timeout_ms).await?))
+    Ok(Arc::new(RedisSessionStore::connect(url, idle_timeout_ms, answers_kept).await?))
 }
 
 /// Little-endian f32 blob of a descriptor row.

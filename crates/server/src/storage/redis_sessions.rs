@@ -149,11 +149,21 @@ pub struct RedisSessionStore {
     conn: RedisConn,
     /// TTL of a session's keys: the session idle timeout.
     ttl_ms: u64,
+    /// Stored answers kept per session: the newest this many sequence numbers.
+    answers_kept: u64,
 }
 
 impl RedisSessionStore {
-    pub async fn connect(url: &str, idle_timeout_ms: u64) -> StorageResult<Self> {
-        Ok(Self { conn: RedisConn::connect(url).await?, ttl_ms: idle_timeout_ms.max(1) })
+    /// `answers_kept`: how many of the newest answers a session keeps for replays. A client
+    /// re-sends at most its last batch, so a few batches suffice; an older number re-sent is
+    /// answered 409 `sequence_conflict` (never with a recomputed answer). Memory per session is
+    /// then bounded by the state, these answers and the track, not by the session's length.
+    pub async fn connect(url: &str, idle_timeout_ms: u64, answers_kept: u64) -> StorageResult<Self> {
+        Ok(Self {
+            conn: RedisConn::connect(url).await?,
+            ttl_ms: idle_timeout_ms.max(1),
+            answers_kept: answers_kept.max(1),
+        })
     }
 
     /// The shared connection (for the rate limit).
@@ -226,7 +236,7 @@ return {2, s, stored}
 /// Writes an update if the post still holds the lease and `last_seq` is still ARGV[2]:
 /// 1 written, 0 lease lost or raced, -1 session gone. KEYS: session, answers, track, lock.
 /// ARGV: token, expected last_seq, ttl ms, state, last_seq, query_count, updated_at_ms, rows,
-/// then (seq, answer, track) per row.
+/// then (seq, answer, track, seq whose answer to drop or "") per row.
 static WRITE: std::sync::LazyLock<Script> = std::sync::LazyLock::new(|| {
     Script::new(
         r#"
@@ -238,9 +248,10 @@ redis.call('HSET', KEYS[1], 'state', ARGV[4], 'last_seq', ARGV[5], 'query_count'
 redis.call('HDEL', KEYS[1], 'last_result')
 local n = tonumber(ARGV[8])
 for i = 0, n - 1 do
-  local b = 9 + i * 3
+  local b = 9 + i * 4
   redis.call('HSET', KEYS[2], ARGV[b], ARGV[b + 1])
   redis.call('HSET', KEYS[3], ARGV[b], ARGV[b + 2])
+  if ARGV[b + 3] ~= '' then redis.call('HDEL', KEYS[2], ARGV[b + 3]) end
 end
 for i = 1, 3 do redis.call('PEXPIRE', KEYS[i], ARGV[3]) end
 redis.call('DEL', KEYS[4])
@@ -586,7 +597,9 @@ impl SessionStore for RedisSessionStore {
             .arg(session.updated_at_ms)
             .arg(rows.len());
         for r in &rows {
-            inv.arg(r.seq).arg(&r.result).arg(track_text(r.track));
+            // Sequence numbers are consecutive: each new answer retires the one `answers_kept` older.
+            let retired = r.seq.checked_sub(self.answers_kept).map(|s| s.to_string()).unwrap_or_default();
+            inv.arg(r.seq).arg(&r.result).arg(track_text(r.track)).arg(retired);
         }
         let written: i64 = inv.invoke_async(&mut self.conn.clone()).await?;
         match written {
