@@ -161,6 +161,95 @@ pub fn run_index_recall(
     Ok(report)
 }
 
+pub struct EncoderBenchOptions {
+    pub dylib: std::path::PathBuf,
+    pub models: Vec<std::path::PathBuf>,
+    pub batch: usize,
+    pub n: usize,
+    pub threads: usize,
+    pub repeats: usize,
+}
+
+/// This process's CPU time (user + system, all threads) in seconds, from /proc/self/stat.
+fn process_cpu_s() -> anyhow::Result<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat")?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or(&stat);
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11).and_then(|v| v.parse().ok()).unwrap_or(0.0)
+        + f.get(12).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    Ok(ticks / 100.0) // USER_HZ is 100 on Linux
+}
+
+/// Encoder CPU and wall ms per BEV for each model, side by side (see `bench encoder`).
+pub fn run_encoder_bench(o: &EncoderBenchOptions) -> anyhow::Result<String> {
+    use crate::encoder::{Encoder, EncoderOptions};
+    anyhow::ensure!(o.batch > 0 && o.n > 0 && o.repeats > 0, "--batch, --n and --repeats must be at least 1");
+    let encoders = o
+        .models
+        .iter()
+        .map(|m| {
+            Encoder::load(&EncoderOptions {
+                model: m.clone(),
+                dylib: o.dylib.clone(),
+                threads: o.threads,
+                batch_size: o.batch,
+                spin_wait: false,
+            })
+            .map_err(|e| anyhow::anyhow!("{}: {e}", m.display()))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let px = encoders[0].input_px();
+    anyhow::ensure!(encoders.iter().all(|e| e.input_px() == px), "the models take different input sizes");
+    let raster = crate::raster::synthetic::city(&crate::raster::synthetic::CityParams {
+        width_m: 1000.0,
+        height_m: 1000.0,
+        ..Default::default()
+    });
+    let centres = crate::submap::grid_centres(&raster, &crate::submap::SubmapParams::default());
+    anyhow::ensure!(!centres.is_empty(), "no submaps");
+    let images: Vec<_> = (0..o.n)
+        .map(|i| {
+            let c = centres[i % centres.len()];
+            crate::submap::cut_submap(&raster, c.e, c.n, 60.0, px)
+        })
+        .collect();
+    for e in &encoders {
+        e.embed(&images[..o.batch.min(images.len())])?; // warm-up
+    }
+    let mut cpu = vec![Vec::new(); encoders.len()];
+    let mut wall = vec![Vec::new(); encoders.len()];
+    for _ in 0..o.repeats {
+        for (i, e) in encoders.iter().enumerate() {
+            let (c0, t0) = (process_cpu_s()?, Instant::now());
+            for chunk in images.chunks(o.batch) {
+                e.embed(chunk)?;
+            }
+            cpu[i].push((process_cpu_s()? - c0) * 1e3 / o.n as f64);
+            wall[i].push(t0.elapsed().as_secs_f64() * 1e3 / o.n as f64);
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut report = format!(
+        "encoder bench: {} BEVs of {px} px per model and repeat, batch {}, {} thread(s), median of {} repeats\n",
+        o.n, o.batch, o.threads, o.repeats
+    );
+    let base_cpu = median(&mut cpu[0].clone());
+    for (i, m) in o.models.iter().enumerate() {
+        let c = median(&mut cpu[i]);
+        report += &format!(
+            "  {}: CPU {c:.3} ms/BEV, wall {:.3} ms/BEV, CPU {:.2}× the first model\n",
+            m.display(),
+            median(&mut wall[i]),
+            c / base_cpu
+        );
+    }
+    Ok(report)
+}
+
 fn rayon_threads() -> usize {
     std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
 }

@@ -103,6 +103,23 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 0.0)]
         rate_hz: f64,
     },
+    /// Encoder CPU and wall time per BEV (process CPU from /proc/self/stat), several models
+    /// side by side: each repeat runs every model once, in turn; medians over the repeats.
+    Encoder {
+        /// A model to compare (repeatable; default: the configured encoder).
+        #[arg(long = "model")]
+        models: Vec<PathBuf>,
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        /// BEVs per model and repeat (submaps of a generated city).
+        #[arg(long, default_value_t = 1024)]
+        n: usize,
+        /// ONNX Runtime intra-op threads.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+    },
     /// Write a generated city as a uint8 GeoTIFF (for import time and memory measurements).
     SyntheticMap {
         #[arg(long, default_value_t = 10_000.0)]
@@ -134,6 +151,7 @@ pub fn bench_command(command: BenchCommand) -> anyhow::Result<()> {
         }
         BenchCommand::SessionStore { .. }
         | BenchCommand::SessionsLoad { .. }
+        | BenchCommand::Encoder { .. }
         | BenchCommand::IndexRecall { .. } => {
             bail!("this benchmark runs on the async runtime")
         }
@@ -162,6 +180,18 @@ pub fn bench_command(command: BenchCommand) -> anyhow::Result<()> {
 /// Runs a benchmark: the session-store and load benchmarks on the async runtime, the others on a blocking thread.
 pub async fn run(config: &Config, command: BenchCommand) -> anyhow::Result<()> {
     match command {
+        BenchCommand::Encoder { models, batch, n, threads, repeats } => {
+            let models = if models.is_empty() { vec![config.encoder.model.clone()] } else { models };
+            let opts = crate::bench::EncoderBenchOptions {
+                dylib: config.onnxruntime.dylib_path.clone(),
+                models,
+                batch,
+                n,
+                threads,
+                repeats,
+            };
+            print!("{}", tokio::task::spawn_blocking(move || crate::bench::run_encoder_bench(&opts)).await??);
+        }
         BenchCommand::SessionStore { n, state_bytes, concurrency, store } => {
             let store = store.unwrap_or_else(|| config.sessions.store.clone());
             let report = crate::bench::run_session_store_bench(

@@ -62,12 +62,18 @@ fn shipped_models_match_their_pytorch_descriptors() {
 }
 
 /// A descriptor does not depend on the batch it is computed in: the same BEV alone, first or
-/// last of a batch of 8, or inside a full batch of 32 gives the same bits. Batching requests
+/// last of a batch of 8, or inside a full batch of 32 gives the same bits (fp32 and int8). Batching requests
 /// from different vehicles together is only safe because of this.
 #[test]
 fn descriptors_do_not_depend_on_their_batch() {
+    for name in ["l2rsi-cnn-v2.onnx", "l2rsi-cnn-v2-int8.onnx"] {
+        descriptors_of(name);
+    }
+}
+
+fn descriptors_of(name: &str) {
     use l2rsi::raster::synthetic::{city, CityParams};
-    let model = common::root().join("models/l2rsi-cnn-v2.onnx");
+    let model = common::root().join("models").join(name);
     let encoder = Encoder::load(&EncoderOptions {
         model,
         dylib: common::ort_dylib(),
@@ -93,7 +99,7 @@ fn descriptors_do_not_depend_on_their_batch() {
         for (k, row) in got.chunks_exact(dim).enumerate() {
             assert!(
                 row == alone[offset + k].as_slice(),
-                "image {} in a batch of {batch} differs from alone",
+                "{name}: image {} in a batch of {batch} differs from alone",
                 offset + k
             );
         }
@@ -146,4 +152,62 @@ async fn the_encoder_worker_batches_requests_without_mixing_them() {
     }
     let e = bad.await.err().expect("a wrong-size BEV is refused");
     assert_eq!(e.code, "image_size");
+}
+
+/// Every shipped int8 model (`NAME-int8.onnx`, made by `training/quantize.py`) loads through the
+/// service's binding with the metadata of its fp32 source and gives descriptors within cosine
+/// 0.99 of it on the source's parity images; its `.sha256` file matches.
+#[test]
+fn int8_models_stay_close_to_their_fp32_source() {
+    let load = |model: &std::path::Path| {
+        Encoder::load(&EncoderOptions {
+            model: model.to_path_buf(),
+            dylib: common::ort_dylib(),
+            threads: 1,
+            batch_size: 8,
+            spin_wait: false,
+        })
+        .unwrap()
+    };
+    let mut checked = 0;
+    for entry in std::fs::read_dir(common::root().join("models")).unwrap() {
+        let path = entry.unwrap().path();
+        let Some(name) = path.file_name().and_then(|n| n.to_str()) else { continue };
+        let Some(source) = name.strip_suffix("-int8.onnx") else { continue };
+        let sha_line = std::fs::read_to_string(path.with_file_name(format!("{name}.sha256"))).unwrap();
+        assert_eq!(sha_line.split_whitespace().next(), Some(sha256_file(&path).unwrap().as_str()), "{name}");
+        let (q, f) = (load(&path), load(&path.with_file_name(format!("{source}.onnx"))));
+        assert_eq!(q.info().name, format!("{}-int8", f.info().name));
+        assert_eq!((q.dim(), q.input_px()), (f.dim(), f.input_px()));
+        let fixture: Value = serde_json::from_slice(
+            &std::fs::read(path.with_file_name(format!("{source}.parity.json"))).unwrap(),
+        )
+        .unwrap();
+        let px = f.input_px();
+        let images: Vec<SemanticImage> = fixture["images_u8_base64"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|b| {
+                let mut img = SemanticImage::empty(px, px);
+                img.data = base64::engine::general_purpose::STANDARD.decode(b.as_str().unwrap()).unwrap();
+                img
+            })
+            .collect();
+        let (dq, df) = (q.embed(&images).unwrap(), f.embed(&images).unwrap());
+        let dim = f.dim();
+        let worst = dq
+            .chunks_exact(dim)
+            .zip(df.chunks_exact(dim))
+            .map(|(a, b)| {
+                let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+                let norm = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
+                dot / (norm(a) * norm(b))
+            })
+            .fold(1f32, f32::min);
+        eprintln!("{name}: {} images, worst cosine to {source} = {worst:.5}", images.len());
+        assert!(worst >= 0.99, "{name}: worst cosine {worst}");
+        checked += 1;
+    }
+    assert!(checked >= 1, "no int8 model in models/");
 }
