@@ -306,6 +306,7 @@ pub struct TestRedis {
     /// `redis://…` or `redis+cluster://…`, for `sessions.store`.
     pub url: String,
     nodes: Vec<Child>,
+    ports: Vec<u16>,
     _dir: tempfile::TempDir,
 }
 
@@ -369,7 +370,12 @@ impl TestRedis {
         let dir = tempfile::tempdir().unwrap();
         let port = free_port();
         let node = start_redis_node(dir.path(), port, false);
-        Some(Self { url: format!("redis://127.0.0.1:{port}"), nodes: vec![node], _dir: dir })
+        Some(Self {
+            url: format!("redis://127.0.0.1:{port}"),
+            nodes: vec![node],
+            ports: vec![port],
+            _dir: dir,
+        })
     }
 
     pub fn cluster(test: &str) -> Option<Self> {
@@ -394,7 +400,21 @@ impl TestRedis {
             assert!(Instant::now() < deadline, "the Redis cluster did not become ready");
             std::thread::sleep(Duration::from_millis(50));
         }
-        Some(Self { url: format!("redis+cluster://{}", addrs.join(",")), nodes, _dir: dir })
+        Some(Self { url: format!("redis+cluster://{}", addrs.join(",")), nodes, ports, _dir: dir })
+    }
+
+    /// Kills a single node with SIGKILL (nothing is kept on disk: its data is gone).
+    pub fn kill(&mut self) {
+        for n in &mut self.nodes {
+            let _ = n.kill();
+            let _ = n.wait();
+        }
+    }
+
+    /// Starts a killed single node again on its port, empty.
+    pub fn restart(&mut self) {
+        assert_eq!(self.ports.len(), 1, "restart is for a single node");
+        self.nodes = vec![start_redis_node(self._dir.path(), self.ports[0], false)];
     }
 }
 

@@ -350,6 +350,53 @@ async fn two_replicas_on_redis_cluster_serialise_one_session() {
     two_replicas_serialise_one_session(&db.url, &redis.url).await;
 }
 
+/// Redis dies under a session: posts and readiness answer 503 in time (no hang, no wrong answer);
+/// when an empty Redis comes back, the lost session answers 404 `session_not_found` and a new
+/// session works at once.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lost_redis_gives_clear_answers() {
+    let Some(mut redis) = common::TestRedis::node("a_lost_redis_gives_clear_answers") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let db = common::TestDb::sqlite(dir.path());
+    let mut config = common::test_config(dir.path(), &db.url);
+    config.sessions.store = redis.url.clone();
+    let raster = city(&CityParams { width_m: 800.0, height_m: 800.0, seed: 4, ..Default::default() });
+    common::import_city(&config, &raster).await;
+    let route = drive(&raster, 4, 2);
+    let server = common::Server::start(&config, dir.path());
+    let client = server.client();
+    let id = new_session(&client, &server.base, "stpe").await;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let queries: Vec<Value> = (0..4).map(|k| query_json(&raster, &route, k, k as u64, &mut rng)).collect();
+    let url = server.url(&format!("/v1/sessions/{id}/queries"));
+    let (s, b) = post(&client, &url, &json!({"queries": [queries[0]]})).await;
+    assert_eq!(s, 200, "{b}");
+
+    redis.kill();
+    let t = std::time::Instant::now();
+    let (s, b) = post(&client, &url, &json!({"queries": [queries[1]]})).await;
+    assert_eq!((s, b["error"]["code"].as_str()), (503, Some("storage_unavailable")), "{b}");
+    assert!(t.elapsed() < std::time::Duration::from_secs(15), "answered in {:?}", t.elapsed());
+    assert_eq!(client.get(server.url("/readyz")).send().await.unwrap().status(), 503);
+
+    redis.restart();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while client.get(server.url("/readyz")).send().await.unwrap().status() != 200 {
+        assert!(std::time::Instant::now() < deadline, "not ready again after Redis came back");
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    let (s, b) = post(&client, &url, &json!({"queries": [queries[1]]})).await;
+    assert_eq!((s, b["error"]["code"].as_str()), (404, Some("session_not_found")), "{b}");
+    let again = new_session(&client, &server.base, "stpe").await;
+    let (s, b) = post(
+        &client,
+        &server.url(&format!("/v1/sessions/{again}/queries")),
+        &json!({"queries": [queries[2]]}),
+    )
+    .await;
+    assert_eq!(s, 200, "{b}");
+}
+
 /// With sessions on Redis, a key's rate limit holds across replicas: two servers together
 /// accept what one key may send, not twice that.
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
