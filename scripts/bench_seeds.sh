@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# The benchmark's test drive over several drive seeds: SEEDS (default "1 2 3 4") 5 km drives
+# around Vaduz that route between distant points (`--route shortest-paths`, not a random walk),
+# each evaluated on the maps MAPS (default "li-S li-G") of the configured database with the
+# configured encoder, then mean / min / max per map and refiner (scripts/summarize_seeds.py).
+# Needs the Liechtenstein world and the maps of scripts/bench_accuracy.sh (or bench_int8.sh).
+# Env: SEEDS, MAPS, OUT (var/bench), REPORT (var/bench/seeds/<model>), plus L2RSI_* settings.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=target/release/l2rsi
+OUT=${OUT:-var/bench}
+LI=$OUT/liechtenstein
+SEEDS=${SEEDS:-1 2 3 4}
+MAPS=${MAPS:-li-S li-G}
+MODEL_NAME=$(basename "${L2RSI_ENCODER__MODEL:-$(sed -n 's/^model *= *"\(.*\)"/\1/p' config.toml | head -1)}" .onnx)
+REPORT=${REPORT:-$OUT/seeds/$MODEL_NAME}
+CE=539500; CN=5221000
+BOX="$((CE - 800)),$((CN - 800)),$((CE + 800)),$((CN + 800))"
+export L2RSI_LOG__LEVEL=${L2RSI_LOG__LEVEL:-warn}
+[ -f "$LI/world_drive.json" ] || { echo "bench_seeds: $LI is missing (scripts/bench_accuracy.sh makes it)" >&2; exit 1; }
+for s in $SEEDS; do
+  d=$OUT/drives/li-test-route-$s
+  [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$LI/world_drive.json" --out-dir "$d" --length-m 5000 \
+    --seed $((s * 100 + 1)) --bbox-utm "$BOX" --route shortest-paths >/dev/null
+  for m in $MAPS; do
+    "$BIN" eval --drive "$d" --map "$m" --out-dir "$REPORT/$m/seed-$s" --seed "$s" >/dev/null
+  done
+done
+args=()
+for m in $MAPS; do args+=("$m=$REPORT/$m"); done
+python3 scripts/summarize_seeds.py "${args[@]}" | tee "$REPORT/summary.md"

@@ -1,0 +1,53 @@
+#!/usr/bin/env python3
+"""Mean, min and max over drive seeds of `l2rsi eval` reports (report.json), per map and refiner.
+
+Usage: scripts/summarize_seeds.py LABEL=DIR [LABEL=DIR ...] > summary.md
+Each DIR holds one sub-folder per seed with a report.json (e.g. var/bench/seeds/li-S/seed-3/).
+Recall@1 and the robustness figures are averaged over seeds; trusted precision and recall are
+also pooled over every answer of every seed (the share a fleet would see).
+"""
+
+import glob
+import json
+import os
+import statistics
+import sys
+
+
+def fmt(values, scale=100.0, digits=1):
+    if not values:
+        return "–"
+    v = [x * scale for x in values]
+    return f"{statistics.mean(v):.{digits}f} ({min(v):.{digits}f}–{max(v):.{digits}f})"
+
+
+def main():
+    if len(sys.argv) < 2:
+        sys.exit(__doc__)
+    print("| map | refiner | seeds | R@1 % mean (min–max) | longest wrong stretch m | trusted precision % | trusted recall % | pooled trusted precision / recall % |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    for arg in sys.argv[1:]:
+        label, _, folder = arg.partition("=")
+        reports = [json.load(open(p)) for p in sorted(glob.glob(os.path.join(folder, "*", "report.json")))]
+        if not reports:
+            sys.exit(f"no */report.json under {folder}")
+        for refiner in [r["refiner"] for r in reports[0]["results"]]:
+            rows = [next(x for x in rep["results"] if x["refiner"] == refiner) for rep in reports]
+            r1 = [next(a["recall"] for a in row["recall"] if a["n"] == 1) for row in rows]
+            rob = [row.get("robustness", {}) for row in rows]
+            wrong = [b.get("longest_wrong_m", 0.0) for b in rob]
+            prec = [b["trusted_precision"] for b in rob if b.get("trusted_precision") is not None]
+            rec = [b["trusted_recall"] for b in rob if b.get("trusted_recall") is not None]
+            trusted = sum(b.get("trusted", 0) for b in rob)
+            good = sum(b.get("trusted_correct", 0) for b in rob)
+            correct = sum(b.get("correct", 0) for b in rob)
+            pooled = (
+                f"{100 * good / trusted:.2f} / {100 * good / correct:.1f}" if trusted and correct else "–"
+            )
+            print(
+                f"| {label} | {refiner} | {len(rows)} | {fmt(r1)} | {fmt(wrong, 1.0, 0)} | {fmt(prec)} | {fmt(rec)} | {pooled} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
