@@ -4,7 +4,9 @@
 # each evaluated on the maps MAPS (default "li-S li-G") of the configured database with the
 # configured encoder, then mean / min / max per map and refiner (scripts/summarize_seeds.py).
 # Needs the Liechtenstein world and the maps of scripts/bench_accuracy.sh (or bench_int8.sh).
-# Env: SEEDS, MAPS, OUT (var/bench), REPORT (var/bench/seeds/<model>), plus L2RSI_* settings.
+# CITIES (e.g. "porto monaco munich", default none) adds the cross-scene cities: their world
+# and map are made if missing, and SEEDS 2 km routes are driven in each.
+# Env: SEEDS, MAPS, CITIES, OUT (var/bench), REPORT (var/bench/seeds/<model>), plus L2RSI_* settings.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=target/release/l2rsi
@@ -26,6 +28,18 @@ for s in $SEEDS; do
     "$BIN" eval --drive "$d" --map "$m" --out-dir "$REPORT/$m/seed-$s" --seed "$s" >/dev/null
   done
 done
+declare -A OSM=([porto]=porto-2020 [monaco]=monaco-2016 [munich]=munchen-2020)
+for city in ${CITIES:-}; do
+  [ -f "$OUT/$city/satellite.tif" ] || "$BIN" sim world --osm "../shared/data/osm/${OSM[$city]}.osm.pbf" \
+    --out-dir "$OUT/$city" --seed 1 >/dev/null
+  "$BIN" map list 2>/dev/null | grep -q "^$city\b" || "$BIN" map import "$OUT/$city/satellite.tif" --name "$city" --replace >/dev/null
+  for s in $SEEDS; do
+    d=$OUT/drives/$city-route-$s
+    [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$OUT/$city/world_drive.json" --out-dir "$d" --length-m 2000 \
+      --seed $((s * 100 + 3)) --route shortest-paths >/dev/null
+    "$BIN" eval --drive "$d" --map "$city" --out-dir "$REPORT/$city/seed-$s" --seed "$s" >/dev/null
+  done
+done
 args=()
-for m in $MAPS; do args+=("$m=$REPORT/$m"); done
+for m in $MAPS ${CITIES:-}; do args+=("$m=$REPORT/$m"); done
 python3 scripts/summarize_seeds.py "${args[@]}" | tee "$REPORT/summary.md"
