@@ -23,18 +23,10 @@ PG=${PG:-postgres://postgres@127.0.0.1:5432}
 [ -x "$BIN" ] || { echo "bench_scaleout: $BIN is missing (cargo build --release)" >&2; exit 1; }
 command -v haproxy >/dev/null || { echo "bench_scaleout: haproxy is missing (apt-get install haproxy)" >&2; exit 1; }
 W=var/bench-scaleout
-mkdir -p "$W"
 DB=l2rsi_bench_scaleout
-psql -q "$PG/postgres" -c "DROP DATABASE IF EXISTS $DB" -c "CREATE DATABASE $DB" >/dev/null
-export L2RSI_DATABASE__URL="$PG/$DB"
 export L2RSI_SESSIONS__STORE="$STORE"
-export L2RSI_INDEX__CACHE_DIR="$W/index"
-export L2RSI_AUTH__REQUESTS_PER_S=0
-export L2RSI_LOG=warn
-TIF=$W/map.tif
-[ -f "$TIF" ] || "$BIN" bench synthetic-map --width-m 2000 --height-m 2000 --out "$TIF" >/dev/null
-"$BIN" map import "$TIF" --name bench --replace >/dev/null
-KEY=$("$BIN" key create --name bench-scaleout --scope query)
+. scripts/bench_map.sh
+bench_map
 port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
 PIDS=()
 ADDRS=()

@@ -22,18 +22,9 @@ RUNS=${RUNS:-3}
 PG=${PG:-postgres://postgres@127.0.0.1:5432}
 [ -x "$BIN" ] || { echo "bench_server: $BIN is missing (cargo build --release)" >&2; exit 1; }
 W=var/bench-server
-mkdir -p "$W"
 DB=l2rsi_bench_server
-psql -q "$PG/postgres" -c "DROP DATABASE IF EXISTS $DB" -c "CREATE DATABASE $DB" >/dev/null
-export L2RSI_DATABASE__URL="$PG/$DB"
-export L2RSI_INDEX__CACHE_DIR="$W/index"
-export L2RSI_AUTH__REQUESTS_PER_S=0
-export L2RSI_LOG=warn
-for kv in "$@"; do export "${kv?}"; done
-TIF=${MAP_TIF:-$W/map.tif}
-[ -f "$TIF" ] || "$BIN" bench synthetic-map --width-m 2000 --height-m 2000 --out "$TIF" >/dev/null
-"$BIN" map import "$TIF" --name bench --replace >/dev/null
-KEY=$("$BIN" key create --name bench-server --scope query)
+. scripts/bench_map.sh
+bench_map "$@"
 rm -f "$W/addr"
 "$BIN" serve --bind 127.0.0.1:0 --addr-file "$W/addr" 2> "$W/server.log" &
 SERVER=$!

@@ -9,6 +9,7 @@
 //! from the map's own raster along a northward drive and PNG-encoded before the clock starts, so
 //! the figures are the service's, not the generator's.
 
+use super::{median_of, percentile};
 use crate::bev::png::encode_class_png;
 use crate::raster::SemanticRaster;
 use crate::submap::{cut_submap, grid_centres, SubmapParams};
@@ -108,19 +109,6 @@ async fn post_query(
     let t = &v["results"][0]["timings"];
     let f = |k: &str| t[k].as_f64().unwrap_or(f64::NAN);
     Ok((ms, [f("bev_ms"), f("embed_ms"), f("search_ms"), f("refine_ms")]))
-}
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
-}
-
-fn median_of(mut v: Vec<f64>) -> f64 {
-    v.retain(|x| x.is_finite());
-    v.sort_by(f64::total_cmp);
-    percentile(&v, 0.5)
 }
 
 /// Runs the load and returns a printable report.

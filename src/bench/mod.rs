@@ -29,11 +29,19 @@ pub fn clustered_descriptors(
     DescriptorMatrix::new(dim, data)
 }
 
+/// The `p` quantile (nearest rank) of a sorted sample; NaN for none.
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+/// The median of the finite values of a sample.
+fn median_of(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| x.is_finite());
+    v.sort_by(f64::total_cmp);
+    percentile(&v, 0.5)
 }
 
 pub struct IndexBenchOptions {
@@ -229,21 +237,17 @@ pub fn run_encoder_bench(o: &EncoderBenchOptions) -> anyhow::Result<String> {
             wall[i].push(t0.elapsed().as_secs_f64() * 1e3 / o.n as f64);
         }
     }
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
     let mut report = format!(
         "encoder bench: {} BEVs of {px} px per model and repeat, batch {}, {} thread(s), median of {} repeats\n",
         o.n, o.batch, o.threads, o.repeats
     );
-    let base_cpu = median(&mut cpu[0].clone());
+    let base_cpu = median_of(cpu[0].clone());
     for (i, m) in o.models.iter().enumerate() {
-        let c = median(&mut cpu[i]);
+        let c = median_of(cpu[i].clone());
         report += &format!(
             "  {}: CPU {c:.3} ms/BEV, wall {:.3} ms/BEV, CPU {:.2}× the first model\n",
             m.display(),
-            median(&mut wall[i]),
+            median_of(wall[i].clone()),
             c / base_cpu
         );
     }

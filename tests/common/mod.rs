@@ -167,6 +167,11 @@ impl Server {
     }
 }
 
+/// GET `url` and its JSON body (panics on a transport error or a body that is not JSON).
+pub async fn get_json(client: &reqwest::Client, url: &str) -> serde_json::Value {
+    client.get(url).send().await.unwrap().json().await.unwrap()
+}
+
 impl Drop for Server {
     fn drop(&mut self) {
         let _ = self.child.kill();

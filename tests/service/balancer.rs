@@ -232,24 +232,15 @@ async fn replicas_behind_haproxy_survive_a_kill() {
     // Exactly once: each session applied each query once, whichever replica is asked.
     for id in &stormy {
         for server in [&a, &b] {
-            let info: Value = client
-                .get(server.url(&format!("/v1/sessions/{id}?track=true")))
-                .send()
-                .await
-                .unwrap()
-                .json()
-                .await
-                .unwrap();
+            let info = common::get_json(&client, &server.url(&format!("/v1/sessions/{id}?track=true"))).await;
             assert_eq!(info["query_count"], QUERIES, "{info}");
             assert_eq!(info["track"].as_array().unwrap().len(), QUERIES);
         }
     }
     // The dashboard's session list is the same from both replicas.
-    let list = |s: &common::Server| {
-        let (client, url) = (client.clone(), s.url("/v1/maps/city/sessions?limit=100"));
-        async move { client.get(url).send().await.unwrap().json::<Value>().await.unwrap() }
-    };
-    let (la, lb) = (list(&a).await, list(&b).await);
+    let list = "/v1/maps/city/sessions?limit=100";
+    let (la, lb) =
+        (common::get_json(&client, &a.url(list)).await, common::get_json(&client, &b.url(list)).await);
     assert_eq!(la, lb);
     assert_eq!(la["sessions"].as_array().map(Vec::len), Some(2 * VEHICLES), "{la}");
     drop((a, b));

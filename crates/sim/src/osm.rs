@@ -423,11 +423,19 @@ impl OsmData {
 
     /// The 1–99 % quantile box of the way nodes in the dominant UTM zone.
     fn core_box(&self) -> Option<(f64, f64, f64, f64)> {
-        let zone = self.dominant_zone()?;
+        let (lons, lats) = self.sorted_way_coords(Some(self.dominant_zone()?))?;
+        let n = lons.len() - 1;
+        let q = |v: &[f64], f: f64| v[(f * n as f64).round() as usize];
+        Some((q(&lons, 0.01), q(&lats, 0.01), q(&lons, 0.99), q(&lats, 0.99)))
+    }
+
+    /// Longitudes and latitudes (each sorted) of the nodes that ways use, only those in `zone`
+    /// when one is given; `None` when there are none.
+    fn sorted_way_coords(&self, zone: Option<UtmCrs>) -> Option<(Vec<f64>, Vec<f64>)> {
         let (mut lons, mut lats) = (Vec::new(), Vec::new());
         for w in &self.ways {
             for (lon, lat) in w.nodes.iter().filter_map(|&id| self.node(id)) {
-                if UtmCrs::for_lon_lat(lon, lat) == zone {
+                if zone.is_none_or(|z| UtmCrs::for_lon_lat(lon, lat) == z) {
                     lons.push(lon);
                     lats.push(lat);
                 }
@@ -438,9 +446,7 @@ impl OsmData {
         }
         lons.sort_unstable_by(f64::total_cmp);
         lats.sort_unstable_by(f64::total_cmp);
-        let n = lons.len() - 1;
-        let q = |v: &[f64], f: f64| v[(f * n as f64).round() as usize];
-        Some((q(&lons, 0.01), q(&lats, 0.01), q(&lons, 0.99), q(&lats, 0.99)))
+        Some((lons, lats))
     }
 
     /// `(lon, lat)` of a node.
@@ -452,9 +458,6 @@ impl OsmData {
         self.ways.binary_search_by_key(&id, |w| w.id).ok().map(|i| &self.ways[i])
     }
 
-    /// The area the extract covers, `(min_lon, min_lat, max_lon, max_lat)`: the header box
-    /// clipped to the nodes that ways use. Without a header box, the 0.5–99.5 % quantiles of
-    /// those nodes, because extracts keep whole ways and a few run far outside the area.
     /// The UTM zone (and hemisphere) that holds the most way nodes: where the data is, even
     /// when a few of its ways lie somewhere else entirely.
     pub fn dominant_zone(&self) -> Option<UtmCrs> {
@@ -470,28 +473,14 @@ impl OsmData {
         counts.into_iter().max_by_key(|&(z, n)| (n, std::cmp::Reverse(z.epsg()))).map(|(z, _)| z)
     }
 
+    /// The area the extract covers, `(min_lon, min_lat, max_lon, max_lat)`: the header box
+    /// clipped to the nodes that ways use. Without a header box, the 0.5–99.5 % quantiles of
+    /// those nodes, because extracts keep whole ways and a few run far outside the area.
     pub fn data_extent(&self) -> Option<(f64, f64, f64, f64)> {
-        let mut lons = Vec::new();
-        let mut lats = Vec::new();
         // Without a header box, stray data far away (another zone, another continent) must not
         // stretch the extent: only the way nodes of the dominant UTM zone count.
         let zone = if self.header_bbox.is_none() { self.dominant_zone() } else { None };
-        for w in &self.ways {
-            for &id in &w.nodes {
-                if let Some((lon, lat)) = self.node(id) {
-                    if zone.is_some_and(|z| UtmCrs::for_lon_lat(lon, lat) != z) {
-                        continue;
-                    }
-                    lons.push(lon);
-                    lats.push(lat);
-                }
-            }
-        }
-        if lons.is_empty() {
-            return None;
-        }
-        lons.sort_unstable_by(f64::total_cmp);
-        lats.sort_unstable_by(f64::total_cmp);
+        let (lons, lats) = self.sorted_way_coords(zone)?;
         let n = lons.len() - 1;
         let full = (lons[0], lats[0], lons[n], lats[n]);
         match self.header_bbox {

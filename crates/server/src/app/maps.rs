@@ -170,7 +170,11 @@ impl crate::app::Service {
         let limit = std::time::Duration::from_millis(self.config.server.readiness_timeout_ms.max(1));
         let both = async {
             self.store.ping().await?;
-            self.sessions.session_ping().await
+            // Sessions kept in the same database were just pinged with it.
+            if !self.sessions_in_database() {
+                self.sessions.session_ping().await?;
+            }
+            Ok::<_, crate::storage::StorageError>(())
         };
         match tokio::time::timeout(limit, both).await {
             Ok(r) => Ok(r?),

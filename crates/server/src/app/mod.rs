@@ -108,6 +108,11 @@ impl Service {
         }))
     }
 
+    /// Whether the session store is the SQL store itself (`sessions.store` empty).
+    pub fn sessions_in_database(&self) -> bool {
+        std::ptr::addr_eq(Arc::as_ptr(&self.store), Arc::as_ptr(&self.sessions))
+    }
+
     /// How point clouds become BEVs for this service's encoder (SPEC §3).
     pub fn bev_params(&self) -> l2rsi_core::lidar::BevParams {
         let lidar = &self.config.lidar;

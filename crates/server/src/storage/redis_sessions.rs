@@ -295,12 +295,14 @@ return map
     )
 });
 
-/// Deletes the session if it was last updated before ARGV[1]: 1 deleted, 0 not.
+/// Deletes the session if it was last updated before ARGV[1]: 1 deleted, 0 kept (still live),
+/// -1 already gone (expired by its TTL or deleted).
 static DELETE_IF_IDLE: std::sync::LazyLock<Script> = std::sync::LazyLock::new(|| {
     Script::new(
         r#"
 local u = redis.call('HGET', KEYS[1], 'updated_at_ms')
-if u and tonumber(u) < tonumber(ARGV[1]) then
+if not u then return -1 end
+if tonumber(u) < tonumber(ARGV[1]) then
   redis.call('DEL', KEYS[1], KEYS[2], KEYS[3], KEYS[4])
   return 1
 end
@@ -645,10 +647,9 @@ impl SessionStore for RedisSessionStore {
                     .arg(before_ms)
                     .invoke_async(&mut self.conn.clone())
                     .await?;
-                deleted += n as u64;
-                let exists: bool =
-                    redis::cmd("EXISTS").arg(&k.session).query_async(&mut self.conn.clone()).await?;
-                if !exists {
+                deleted += (n == 1) as u64;
+                // Deleted now or gone before: the index forgets it.
+                if n != 0 {
                     let _: () =
                         redis::cmd("ZREM").arg(&index).arg(&id).query_async(&mut self.conn.clone()).await?;
                 }

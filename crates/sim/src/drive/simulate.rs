@@ -61,15 +61,9 @@ impl Sensor {
                 height_m: 1.8,
                 range_noise_m: 0.02,
             },
-            SensorPreset::Hdl64e => Self {
-                beams: 64,
-                vfov_up_deg: 2.0,
-                vfov_down_deg: 24.8,
-                azimuth_steps: 1024,
-                max_range_m: 100.0,
-                height_m: 1.8,
-                range_noise_m: 0.02,
-            },
+            SensorPreset::Hdl64e => {
+                Self { vfov_up_deg: 2.0, vfov_down_deg: 24.8, ..Self::preset(SensorPreset::Os1_64) }
+            }
             SensorPreset::Vlp32c => Self {
                 beams: 32,
                 vfov_up_deg: 15.0,
@@ -79,15 +73,8 @@ impl Sensor {
                 height_m: 1.8,
                 range_noise_m: 0.03,
             },
-            SensorPreset::Os1_128 => Self {
-                beams: 128,
-                vfov_up_deg: 22.5,
-                vfov_down_deg: 22.5,
-                azimuth_steps: 1024,
-                max_range_m: 100.0,
-                height_m: 1.8,
-                range_noise_m: 0.02,
-            },
+            // The OS1-64 with twice the beams over the same field of view.
+            SensorPreset::Os1_128 => Self { beams: 128, ..Self::preset(SensorPreset::Os1_64) },
         }
     }
 
