@@ -8,10 +8,11 @@
 #        TRAIN_KM (30: km of training drives written for training/), STEPS ("world drives maps eval")
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/shared_dir.sh
 scripts/setup.sh
 cargo build --release --locked
 BIN=$PWD/target/release/l2rsi
-DATA=${L2RSI_DATA:-../shared/data/osm}
+DATA=${L2RSI_DATA:-${L2RSI_SHARED_DIR:-../shared}/data/osm}
 SEED=${SEED:-1}
 OUT=${OUT:-var/bench}
 TRAIN_KM=${TRAIN_KM:-30}

@@ -9,6 +9,7 @@
 # without re-making it. Takes about 10 minutes on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/shared_dir.sh
 scripts/setup.sh
 cargo build --release --locked
 BIN=target/release/l2rsi
@@ -19,7 +20,7 @@ CE=539500; CN=5221000
 box() { echo "$((CE - $1)),$((CN - $1)),$((CE + $1)),$((CN + $1))"; }
 export L2RSI_LOG__LEVEL=warn
 mkdir -p "$W" "$OUT/drives"
-[ -f "$LI/satellite.tif" ] || "$BIN" sim world --osm ../shared/data/osm/liechtenstein-2024-03.osm.pbf --out-dir "$LI" --seed 1
+[ -f "$LI/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/liechtenstein-2024-03.osm.pbf" --out-dir "$LI" --seed 1
 [ -f "$OUT/drives/li-test/drive.json" ] || "$BIN" sim drive --world "$LI/world_drive.json" --out-dir "$OUT/drives/li-test" \
   --length-m 5000 --seed 101 --bbox-utm "$(box 800)" --raster "$LI/satellite.tif" --side-by-side 6
 if [ "${QUANTIZE:-1}" = 1 ]; then

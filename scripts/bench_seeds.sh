@@ -9,6 +9,7 @@
 # Env: SEEDS, MAPS, CITIES, OUT (var/bench), REPORT (var/bench/seeds/<model>), plus L2RSI_* settings.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/shared_dir.sh
 BIN=target/release/l2rsi
 OUT=${OUT:-var/bench}
 LI=$OUT/liechtenstein
@@ -30,7 +31,7 @@ for s in $SEEDS; do
 done
 declare -A OSM=([porto]=porto-2020 [monaco]=monaco-2016 [munich]=munchen-2020)
 for city in ${CITIES:-}; do
-  [ -f "$OUT/$city/satellite.tif" ] || "$BIN" sim world --osm "../shared/data/osm/${OSM[$city]}.osm.pbf" \
+  [ -f "$OUT/$city/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/${OSM[$city]}.osm.pbf" \
     --out-dir "$OUT/$city" --seed 1 >/dev/null
   "$BIN" map list 2>/dev/null | grep -q "^$city\b" || "$BIN" map import "$OUT/$city/satellite.tif" --name "$city" --replace >/dev/null
   for s in $SEEDS; do

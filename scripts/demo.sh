@@ -7,10 +7,11 @@
 #        L2RSI_DEMO_RATE_HZ the replay pace, default 4 queries/s)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/shared_dir.sh
 scripts/setup.sh
 cargo build --release --locked
 BIN=target/release/l2rsi
-OSM=${L2RSI_DEMO_OSM:-../shared/data/osm/munchen-2020.osm.pbf}
+OSM=${L2RSI_DEMO_OSM:-${L2RSI_SHARED_DIR:-../shared}/data/osm/munchen-2020.osm.pbf}
 NAME=${L2RSI_DEMO_MAP:-munich}
 OUT=var/demo/$NAME
 if [ ! -f "$OSM" ]; then

@@ -5,6 +5,7 @@
 # Benchmarks are compiled and linted by clippy, not run: their figures come from `cargo bench`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/shared_dir.sh
 scripts/setup.sh
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --locked -- -D warnings

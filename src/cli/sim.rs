@@ -725,6 +725,13 @@ mod tests {
     }
 
     /// `l2rsi sim world --osm ARGS…` through the real command-line parser and runner.
+    /// An extract of the shared data folder (`L2RSI_SHARED_DIR`, else `shared` beside the repository).
+    fn shared_osm(name: &str) -> String {
+        let dir = std::env::var("L2RSI_SHARED_DIR")
+            .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../shared").to_string());
+        format!("{dir}/data/osm/{name}")
+    }
+
     fn sim_world(args: &[&str]) -> anyhow::Result<()> {
         use clap::Parser;
         #[derive(Parser)]
@@ -746,7 +753,7 @@ mod tests {
         let e = format!("{:#}", e.unwrap_err());
         assert!(e.contains(".osm.pbf") && e.contains(".osm.gz"), "{e}");
 
-        let pbf = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/osm/monaco-2016.osm.pbf");
+        let pbf = &shared_osm("monaco-2016.osm.pbf");
         if !Path::new(pbf).exists() {
             assert!(
                 std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
@@ -774,7 +781,7 @@ mod tests {
     /// empty world; `--bbox-utm` without `--epsg` crops in the zone of the data.
     #[test]
     fn an_empty_crop_is_refused_and_bbox_utm_uses_the_data_zone() {
-        let pbf = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/osm/monaco-2016.osm.pbf");
+        let pbf = &shared_osm("monaco-2016.osm.pbf");
         if !Path::new(pbf).exists() {
             assert!(
                 std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
@@ -816,9 +823,7 @@ mod tests {
     /// counted, the world is Monaco's, in its zone, at its size.
     #[test]
     fn a_contaminated_extract_builds_the_world_of_its_data() {
-        let dir_osm = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/osm/");
-        let (monaco, andorra) =
-            (format!("{dir_osm}monaco-2016.osm.pbf"), format!("{dir_osm}andorra-2020.osm.pbf"));
+        let (monaco, andorra) = (shared_osm("monaco-2016.osm.pbf"), shared_osm("andorra-2020.osm.pbf"));
         if !Path::new(&monaco).exists() || !Path::new(&andorra).exists() {
             assert!(
                 std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),

@@ -11,6 +11,16 @@ pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// A file of the shared data folder (`L2RSI_SHARED_DIR`, set by scripts/test.sh, else the
+/// `shared` folder beside the repository), e.g. `shared_data("osm/munchen-2020.osm.pbf")`.
+pub fn shared_data(rel: &str) -> PathBuf {
+    std::env::var_os("L2RSI_SHARED_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("../shared"))
+        .join("data")
+        .join(rel)
+}
+
 pub fn ort_dylib() -> PathBuf {
     std::env::var_os("L2RSI_ONNXRUNTIME__DYLIB_PATH")
         .map(PathBuf::from)
@@ -250,7 +260,7 @@ pub fn run_ok(mut c: Command) {
 /// The OpenStreetMap extract of central Munich, or `None` (loudly) when the shared data folder
 /// is not beside the repository.
 pub fn munich_osm() -> Option<PathBuf> {
-    let osm = root().join("../shared/data/osm/munchen-2020.osm.pbf");
+    let osm = shared_data("osm/munchen-2020.osm.pbf");
     if !osm.exists() {
         assert!(
             std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),

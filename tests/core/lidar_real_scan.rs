@@ -1,5 +1,5 @@
 //! A real SemanticKITTI scan (sequence 00, frame 0) through the parser and the BEV.
-//! The data lives outside the repository (`../shared/data/`); without it the test says so
+//! The data lives outside the repository (`L2RSI_SHARED_DIR`, else `../shared/data/`); without it the test says so
 //! loudly and passes.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
@@ -12,18 +12,19 @@ use l2rsi::lidar::{
 use l2rsi::semantics::{BUILDING, ROAD, SIDEWALK, UNKNOWN, VEGETATION};
 use std::f64::consts::FRAC_PI_2;
 
-const BIN: &str =
-    concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/semantickitti/sequences/00/velodyne/000000.bin");
-const LABEL: &str =
-    concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/semantickitti/sequences/00/labels/000000.label");
-
 fn load() -> Option<ParsedCloud> {
-    let (Ok(bin), Ok(label)) = (std::fs::read(BIN), std::fs::read(LABEL)) else {
+    let bin_path = crate::common::shared_data("semantickitti/sequences/00/velodyne/000000.bin");
+    let label_path = crate::common::shared_data("semantickitti/sequences/00/labels/000000.label");
+    let (Ok(bin), Ok(label)) = (std::fs::read(&bin_path), std::fs::read(&label_path)) else {
         assert!(
             std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
             "L2RSI_TEST_DATA=require but the shared data is missing"
         );
-        eprintln!("\n*** SKIPPED: SemanticKITTI scan not found at {BIN} / {LABEL} ***\n");
+        eprintln!(
+            "\n*** SKIPPED: SemanticKITTI scan not found at {} / {} ***\n",
+            bin_path.display(),
+            label_path.display()
+        );
         return None;
     };
     Some(parse_kitti(&bin, &label, &ParseOptions::default()).expect("the real scan parses"))

@@ -3,6 +3,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
 
+use crate::common;
 use indicatif::ProgressBar;
 use l2rsi::geo::UtmCrs;
 use l2rsi::raster::Bounds;
@@ -370,16 +371,16 @@ fn geotiff_round_trip_of_a_rendered_world() {
 
 #[test]
 fn munich_extract_gives_plausible_world_and_shares() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/osm/munchen-2020.osm.pbf");
-    if !std::path::Path::new(path).exists() {
+    let path = common::shared_data("osm/munchen-2020.osm.pbf");
+    if !path.exists() {
         assert!(
             std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
             "L2RSI_TEST_DATA=require but the shared data is missing"
         );
-        eprintln!("SKIPPED munich_extract_gives_plausible_world_and_shares: {path} is missing");
+        eprintln!("SKIPPED munich_extract_gives_plausible_world_and_shares: {} is missing", path.display());
         return;
     }
-    let data = OsmData::read_pbf(std::path::Path::new(path), |_| {}).unwrap();
+    let data = OsmData::read_pbf(&path, |_| {}).unwrap();
     let w = World::from_osm(&data, &WorldConfig::default()).unwrap();
     assert_eq!(w.crs.epsg(), 32632);
     let area_km2 = (w.bounds.max_e - w.bounds.min_e) * (w.bounds.max_n - w.bounds.min_n) / 1e6;

@@ -641,7 +641,10 @@ mod tests {
 
     #[test]
     fn monaco_pbf_written_as_xml_reads_back_identical() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/osm/monaco-2016.osm.pbf");
+        // The shared data folder: L2RSI_SHARED_DIR, else `shared` beside the repository.
+        let dir = std::env::var("L2RSI_SHARED_DIR")
+            .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared").to_string());
+        let path = &format!("{dir}/data/osm/monaco-2016.osm.pbf");
         if !Path::new(path).exists() {
             assert!(
                 std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
