@@ -6,7 +6,11 @@
 # Needs the Liechtenstein world and the maps of scripts/bench_accuracy.sh (or bench_int8.sh).
 # CITIES (e.g. "porto monaco munich", default none) adds the cross-scene cities: their world
 # and map are made if missing, and SEEDS 2 km routes are driven in each.
-# Env: SEEDS, MAPS, CITIES, OUT (var/bench), REPORT (var/bench/seeds/<model>), plus L2RSI_* settings.
+# SENSOR (e.g. hdl64e, default os1-64) drives the same routes with another LiDAR preset
+# (drives li-test-route-<seed>-<sensor>, report folders <map>-<sensor>). STEPS ("drives eval")
+# picks the steps: "drives" alone only simulates (scripts/train_robust.sh keeps away from them).
+# Env: SEEDS, MAPS, CITIES, SENSOR, STEPS, OUT (var/bench), REPORT (var/bench/seeds/<model>),
+#      plus L2RSI_* settings.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
@@ -19,15 +23,23 @@ MODEL_NAME=$(basename "${L2RSI_ENCODER__MODEL:-$(sed -n 's/^model *= *"\(.*\)"/\
 REPORT=${REPORT:-$OUT/seeds/$MODEL_NAME}
 CE=539500; CN=5221000
 BOX="$((CE - 800)),$((CN - 800)),$((CE + 800)),$((CN + 800))"
+SENSOR=${SENSOR:-os1-64}
+STEPS=${STEPS:-drives eval}
+has() { [[ " $STEPS " == *" $1 "* ]]; }
+# Drive and report names carry the sensor unless it is the default.
+sfx=""
+if [ "$SENSOR" != os1-64 ]; then sfx=-$SENSOR; fi
 export L2RSI_LOG__LEVEL=${L2RSI_LOG__LEVEL:-warn}
 [ -f "$LI/world_drive.json" ] || { echo "bench_seeds: $LI is missing (scripts/bench_accuracy.sh makes it)" >&2; exit 1; }
 for s in $SEEDS; do
-  d=$OUT/drives/li-test-route-$s
+  d=$OUT/drives/li-test-route-$s$sfx
   [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$LI/world_drive.json" --out-dir "$d" --length-m 5000 \
-    --seed $((s * 100 + 1)) --bbox-utm "$BOX" --route shortest-paths >/dev/null
-  for m in $MAPS; do
-    "$BIN" eval --drive "$d" --map "$m" --out-dir "$REPORT/$m/seed-$s" --seed "$s" >/dev/null
-  done
+    --seed $((s * 100 + 1)) --bbox-utm "$BOX" --route shortest-paths --sensor "$SENSOR" >/dev/null
+  if has eval; then
+    for m in $MAPS; do
+      "$BIN" eval --drive "$d" --map "$m" --out-dir "$REPORT/$m$sfx/seed-$s" --seed "$s" >/dev/null
+    done
+  fi
 done
 declare -A OSM=([porto]=porto-2020 [monaco]=monaco-2016 [munich]=munchen-2020)
 for city in ${CITIES:-}; do
@@ -35,12 +47,15 @@ for city in ${CITIES:-}; do
     --out-dir "$OUT/$city" --seed 1 >/dev/null
   "$BIN" map list 2>/dev/null | grep -q "^$city\b" || "$BIN" map import "$OUT/$city/satellite.tif" --name "$city" --replace >/dev/null
   for s in $SEEDS; do
-    d=$OUT/drives/$city-route-$s
+    d=$OUT/drives/$city-route-$s$sfx
     [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$OUT/$city/world_drive.json" --out-dir "$d" --length-m 2000 \
-      --seed $((s * 100 + 3)) --route shortest-paths >/dev/null
-    "$BIN" eval --drive "$d" --map "$city" --out-dir "$REPORT/$city/seed-$s" --seed "$s" >/dev/null
+      --seed $((s * 100 + 3)) --route shortest-paths --sensor "$SENSOR" >/dev/null
+    if has eval; then
+      "$BIN" eval --drive "$d" --map "$city" --out-dir "$REPORT/$city$sfx/seed-$s" --seed "$s" >/dev/null
+    fi
   done
 done
+has eval || exit 0
 args=()
-for m in $MAPS ${CITIES:-}; do args+=("$m=$REPORT/$m"); done
+for m in $MAPS ${CITIES:-}; do args+=("$m$sfx=$REPORT/$m$sfx"); done
 python3 scripts/summarize_seeds.py "${args[@]}" | tee "$REPORT/summary.md"

@@ -22,8 +22,8 @@ pub struct EvalArgs {
     /// Name of the imported map.
     #[arg(long)]
     pub map: String,
-    /// Comma-separated refiners to run: none, pf, stpe.
-    #[arg(long, value_delimiter = ',', default_value = "none,pf,stpe")]
+    /// Comma-separated refiners to run: none, pf, stpe, stpe-recover.
+    #[arg(long, value_delimiter = ',', default_value = "none,pf,stpe,stpe-recover")]
     pub refiners: Vec<String>,
     /// Refinement parameters as a JSON object (inline, or the path of a .json file); missing
     /// ones take their defaults, unknown ones are refused.
@@ -66,7 +66,7 @@ pub fn parse_refiners(names: &[String]) -> anyhow::Result<Vec<Refiner>> {
         out.push(r);
     }
     if out.is_empty() {
-        bail!("--refiners names no refiner: use none, pf and/or stpe");
+        bail!("--refiners names no refiner: use none, pf, stpe and/or stpe-recover");
     }
     Ok(out)
 }

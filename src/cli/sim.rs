@@ -7,7 +7,7 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use l2rsi_sim::drive::labels::LabelNoise;
 use l2rsi_sim::drive::route::{RouteLimits, RouteMode};
-use l2rsi_sim::drive::simulate::{DriveConfig, OdomNoise, Sensor, SensorPreset};
+use l2rsi_sim::drive::simulate::{DriveConfig, OdomNoise, Sensor, SensorPreset, SensorRandomisation};
 use l2rsi_sim::gap::TemporalGap;
 use l2rsi_sim::osm::OsmData;
 use l2rsi_sim::satellite::{self, FlawConfig, SatelliteConfig};
@@ -60,6 +60,10 @@ pub struct WorldArgs {
     pub flaws: FlawArgs,
     #[command(flatten)]
     pub gap: GapArgs,
+    /// Leave every building out of the world and the raster (a roads-only map: a region whose map
+    /// source holds few buildings).
+    #[arg(long)]
+    pub no_buildings: bool,
     /// Do not add sidewalk bands beside urban roads that OSM leaves untagged.
     #[arg(long)]
     pub no_synthetic_sidewalks: bool,
@@ -254,6 +258,11 @@ pub struct SensorArgs {
     /// Range noise σ, metres.
     #[arg(long, default_value_t = 0.02)]
     pub range_noise_m: f64,
+    /// For training data: draw a new LiDAR every this many metres (beams 16–128, any preset's
+    /// field of view ±3°, 512–2048 columns, range 60–120 m, mounting height 1.5–2.2 m, label
+    /// accuracy 0.80–0.95; the drawn sensors are listed in drive.json). 0 = the one sensor above.
+    #[arg(long, default_value_t = 0.0)]
+    pub randomise_sensor_every_m: f64,
 }
 
 impl From<&SensorArgs> for Sensor {
@@ -361,8 +370,12 @@ fn run_world(a: &WorldArgs) -> anyhow::Result<()> {
         garden_share: a.garden_share,
         ..WorldConfig::default()
     };
-    let world = build_world(&data, &wcfg)?;
+    let mut world = build_world(&data, &wcfg)?;
     drop(data);
+    if a.no_buildings {
+        println!("--no-buildings: leaving out {} buildings", world.buildings.len());
+        world.buildings.clear();
+    }
     if world.roads.is_empty() {
         anyhow::bail!(
             "the world has no roads ({} buildings): nothing drivable of the extract lies inside its \
@@ -602,6 +615,10 @@ fn run_drive(a: &DriveArgs) -> anyhow::Result<()> {
         scan_every_m: a.scan_every_m,
         speed_mps: a.speed_mps,
         sensor: Sensor::from(&a.sensor),
+        randomise_sensor: (a.sensor.randomise_sensor_every_m != 0.0).then(|| SensorRandomisation {
+            every_m: a.sensor.randomise_sensor_every_m,
+            ..SensorRandomisation::default()
+        }),
         labels: LabelNoise::from(&a.labels),
         heading_error_deg: a.heading_error_deg,
         odom: OdomNoise::from(&a.odom),

@@ -58,6 +58,46 @@ def load(data_dir: str) -> Dataset:
     return Dataset(maps, centres, queries, truths, splits, meta, qs)
 
 
+REGION_OFFSET_M = 1.0e7  # easting offset between merged regions: far beyond any radius or batch separation
+
+
+def load_many(data_dirs: list) -> Dataset:
+    """Several exported datasets (e.g. one per region, each in its own UTM zone) as one. Region k's
+    coordinates are shifted by k x 10,000 km in easting, so no pair, negative or validation database
+    ever spans two regions. One folder is returned as loaded (memory-mapped); several are copied
+    into memory (16 KB per image)."""
+    parts = [load(d) for d in data_dirs]
+    if len(parts) == 1:
+        return parts[0]
+    px = parts[0].px
+    for d, p in zip(data_dirs, parts):
+        if p.px != px:
+            raise ValueError(f"{d}: px {p.px} != {px}")
+    off = lambda k, a: a + np.asarray([k * REGION_OFFSET_M, 0.0])  # noqa: E731
+    meta = dict(parts[0].meta)
+    meta["regions"] = [{"data": d, "epsg": p.meta.get("epsg"), "easting_offset_m": k * REGION_OFFSET_M,
+                        "maps": len(p.maps), "queries": len(p.queries)} for k, (d, p) in enumerate(zip(data_dirs, parts))]
+    return Dataset(
+        maps=np.concatenate([np.asarray(p.maps) for p in parts]),
+        centres=np.concatenate([off(k, p.centres) for k, p in enumerate(parts)]),
+        queries=np.concatenate([np.asarray(p.queries) for p in parts]),
+        truths=np.concatenate([off(k, p.truths) for k, p in enumerate(parts)]),
+        splits=np.concatenate([p.splits for p in parts]),
+        meta=meta,
+        query_meta=[q for p in parts for q in p.query_meta],
+    )
+
+
+def drop_class(img: torch.Tensor, cls: int, mask: torch.Tensor) -> torch.Tensor:
+    """Sets class `cls` to 0 (unknown) in the images [N, P, P] where `mask` [N] is true: a pair seen
+    without its buildings teaches the encoder the road layout alone (a map whose source holds few
+    buildings)."""
+    out = img.clone()
+    sel = mask.view(-1, 1, 1) & (out == cls)
+    out[sel] = 0
+    return out
+
+
 class GridIndex:
     """Buckets points on a square grid for radius queries (no scipy needed)."""
 

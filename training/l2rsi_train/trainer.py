@@ -16,6 +16,8 @@ from . import data as D
 from .metrics import recall_at_n, symmetric_info_nce
 from .model import build, one_hot, param_count
 
+BUILDING = 4  # class index of building (contracts §1: 0 unknown, 1 road, 2 sidewalk, 3 vegetation, 4 building)
+
 
 
 def cpu_has_bf16() -> bool:
@@ -28,7 +30,8 @@ def cpu_has_bf16() -> bool:
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description="Train the L2RSI shared semantic encoder (see training/README.md).")
-    p.add_argument("--data", required=True, help="dataset folder (map.u8/map.json/queries.u8/queries.json)")
+    p.add_argument("--data", required=True, nargs="+",
+                   help="dataset folder(s) (map.u8/map.json/queries.u8/queries.json); several are merged, one region each")
     p.add_argument("--out", required=True, help="output folder: log.jsonl, last.pt, best.pt")
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--batch", type=int, default=64, help="pairs per batch (paper: 64)")
@@ -44,6 +47,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--warmup-steps", type=int, default=None, help="default: one epoch, at most 500 steps")
     p.add_argument("--tau", type=float, default=0.1, help="InfoNCE temperature (paper: 0.1)")
     p.add_argument("--rot-deg", type=float, default=10.0, help="query rotation augmentation, uniform +-deg")
+    p.add_argument("--drop-buildings-p", type=float, default=0.0,
+                   help="share of pairs whose buildings are removed from both views (road-layout augmentation)")
     p.add_argument("--no-batch-separation", action="store_true",
                    help="do not keep the queries of a batch >= 60 m apart (allows false negatives)")
     p.add_argument("--blocks", default="1,1,1,1", help="residual blocks per stage")
@@ -146,6 +151,9 @@ def train_step(model, opt, sched, ds, qidx, pidx, rng, args, device, amp: bool =
         ang = torch.from_numpy(rng.uniform(-args.rot_deg, args.rot_deg, len(qidx)) * math.pi / 180.0)
         q = D.rotate_classes(q, ang)
     p = D.gather(ds.maps, pidx)
+    if args.drop_buildings_p > 0:
+        drop = torch.from_numpy(rng.random(len(qidx)) < args.drop_buildings_p)
+        q, p = D.drop_class(q, BUILDING, drop), D.drop_class(p, BUILDING, drop)
     x = one_hot(torch.cat([q, p])).to(device).contiguous(memory_format=memory_format_of(model))
     with torch.autocast(device, dtype=torch.bfloat16, enabled=amp):
         f = model(x)
@@ -170,7 +178,7 @@ def main(argv=None) -> int:
     last_path, best_path = os.path.join(args.out, "last.pt"), os.path.join(args.out, "best.pt")
     log_path = os.path.join(args.out, "log.jsonl")
 
-    ds = D.load(args.data)
+    ds = D.load_many(args.data)
     pos = D.positives(ds.centres, ds.truths)
     train_all = ds.split_indices("train")
     train_idx = np.asarray([i for i in train_all if len(pos[i]) > 0], np.int64)

@@ -10,8 +10,10 @@
 //! 8 bytes per submap of the largest map seen; it is reset after each call and never affects
 //! results.)
 //!
-//! Refiners ([`Refiner`]): `none` (the similarity ranking as is), `stpe` (module [`stpe`]) and
-//! `pf` (module [`pf`]). All three keep the dead-reckoned track (module [`track`]).
+//! Refiners ([`Refiner`]): `none` (the similarity ranking as is), `stpe` (module [`stpe`]), `pf`
+//! (module [`pf`]) and `stpe-recover` (module [`recover`]: STPE with a window cut when its
+//! estimate loses the support of the latest queries; not part of SPEC §5). All keep the
+//! dead-reckoned track (module [`track`]).
 //!
 //! Equations are cited by their number in the paper, in order of appearance: (1) the retrieval
 //! problem, (2) the contrastive loss, (3) the particle state transition, (4) a query's Gaussian
@@ -42,6 +44,7 @@ pub mod dbscan;
 pub mod mixture;
 pub mod pf;
 mod rank;
+pub mod recover;
 pub mod spatial;
 pub mod stpe;
 #[cfg(any(test, feature = "testing"))]
@@ -55,6 +58,7 @@ use serde::{Deserialize, Serialize};
 
 pub use mixture::Component;
 pub use pf::PfState;
+pub use recover::RecoverState;
 pub use spatial::MapIndex;
 pub use stpe::{StpeState, WindowQuery};
 pub use track::{Alignment, Track};
@@ -74,6 +78,11 @@ pub enum Refiner {
     Stpe,
     /// Particle-filter baseline.
     Pf,
+    /// STPE whose window is cut when its estimate loses the support of the latest queries
+    /// (module [`recover`]).
+    #[serde(rename = "stpe-recover")]
+    #[cfg_attr(feature = "openapi", schema(rename = "stpe-recover"))]
+    StpeRecover,
 }
 
 impl std::fmt::Display for Refiner {
@@ -82,6 +91,7 @@ impl std::fmt::Display for Refiner {
             Refiner::None => "none",
             Refiner::Stpe => "stpe",
             Refiner::Pf => "pf",
+            Refiner::StpeRecover => "stpe-recover",
         })
     }
 }
@@ -89,13 +99,14 @@ impl std::fmt::Display for Refiner {
 impl std::str::FromStr for Refiner {
     type Err = String;
 
-    /// `none`, `stpe` or `pf` (any case).
+    /// `none`, `stpe`, `pf` or `stpe-recover` (any case).
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s.to_ascii_lowercase().as_str() {
             "none" => Ok(Refiner::None),
             "stpe" => Ok(Refiner::Stpe),
             "pf" => Ok(Refiner::Pf),
-            other => Err(format!("unknown refiner {other:?}; use none, stpe or pf")),
+            "stpe-recover" => Ok(Refiner::StpeRecover),
+            other => Err(format!("unknown refiner {other:?}; use none, stpe, pf or stpe-recover")),
         }
     }
 }
@@ -157,6 +168,11 @@ pub struct RefineParams {
     pub trust_min_used: usize,
     /// Trust rule: minimum ratio of the top score to the best rival's.
     pub trust_min_ratio: f64,
+    /// `stpe-recover`: travel (m) with the top submap more than `2r` from every one of the
+    /// current query's first `k` candidates after which the window is cut.
+    pub recover_disagree_m: f64,
+    /// `stpe-recover`: metres of the latest queries a cut window keeps.
+    pub recover_keep_m: f64,
 }
 
 impl Default for RefineParams {
@@ -179,6 +195,8 @@ impl Default for RefineParams {
             pf_noise_m: 1.0,
             trust_min_used: 5,
             trust_min_ratio: 2.0,
+            recover_disagree_m: 25.0,
+            recover_keep_m: 40.0,
         }
     }
 }
@@ -223,6 +241,8 @@ impl RefineParams {
         real("pf_r_m", self.pf_r_m, 0.0, true, 200.0)?;
         real("pf_noise_m", self.pf_noise_m, 0.0, false, 100.0)?;
         real("trust_min_ratio", self.trust_min_ratio, 1.0, false, 1e6)?;
+        real("recover_disagree_m", self.recover_disagree_m, 0.0, false, 100_000.0)?;
+        real("recover_keep_m", self.recover_keep_m, 0.0, false, 100_000.0)?;
         // A query's STPE cost grows with the mixture components it sums: at most ⌈λ·L⌉ used
         // queries × K components each. Bounding the product bounds every session's CPU per query
         // (defaults: 15 × 30 = 450).
@@ -244,7 +264,7 @@ impl RefineParams {
     pub fn candidates_needed(&self, refiner: Refiner) -> usize {
         match refiner {
             Refiner::None => self.top_c,
-            Refiner::Stpe => self.top_c.max(self.k),
+            Refiner::Stpe | Refiner::StpeRecover => self.top_c.max(self.k),
             Refiner::Pf => self.top_c.max(self.pf_k),
         }
     }
@@ -389,6 +409,20 @@ pub enum FilterState {
     Stpe(StpeState),
     /// PF: the particle cloud.
     Pf(PfState),
+    /// `stpe-recover`: the STPE window and its support check.
+    #[serde(rename = "stpe-recover")]
+    StpeRecover(RecoverState),
+}
+
+impl FilterState {
+    /// The STPE window of `stpe` and `stpe-recover` sessions (what the density map draws).
+    pub fn stpe_window(&self) -> Option<&StpeState> {
+        match self {
+            FilterState::Stpe(st) => Some(st),
+            FilterState::StpeRecover(st) => Some(&st.stpe),
+            FilterState::None | FilterState::Pf(_) => None,
+        }
+    }
 }
 
 /// Everything a session carries from one query to the next. Compact: STPE keeps only the window
@@ -413,6 +447,7 @@ impl SessionState {
             Refiner::None => FilterState::None,
             Refiner::Stpe => FilterState::Stpe(StpeState::default()),
             Refiner::Pf => FilterState::Pf(PfState::default()),
+            Refiner::StpeRecover => FilterState::StpeRecover(RecoverState::default()),
         };
         Self { seed, last_seq: None, track: Track::default(), filter }
     }
@@ -423,6 +458,7 @@ impl SessionState {
             FilterState::None => Refiner::None,
             FilterState::Stpe(_) => Refiner::Stpe,
             FilterState::Pf(_) => Refiner::Pf,
+            FilterState::StpeRecover(_) => Refiner::StpeRecover,
         }
     }
 }
@@ -539,11 +575,11 @@ pub fn step(
         }
         FilterState::Stpe(st) => {
             let s = stpe::step(st, map, params, input.seq, cands, (state.track.pos, state.track.dist));
-            let top = s.top.first().map(|t| (t.centre, t.score));
-            out.ranking = rank::to_ranked(&s.top, s.total, true);
-            out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
-            (out.trusted, out.margin) = trust(params, s.used, top.map_or(0.0, |t| t.1), s.rival);
-            (out.window_queries, out.used_queries, out.scored) = (s.window_len, s.used, s.scored);
+            stpe_output(&mut out, params, s);
+        }
+        FilterState::StpeRecover(st) => {
+            let s = recover::step(st, map, params, input.seq, cands, (state.track.pos, state.track.dist));
+            stpe_output(&mut out, params, s);
         }
         FilterState::Pf(st) => {
             let s = pf::step(st, params, cands, inc, (state.seed, input.seq), map.grid_m());
@@ -555,4 +591,13 @@ pub fn step(
         }
     }
     Ok(out)
+}
+
+/// Fills a step's output from an STPE outcome (`stpe` and `stpe-recover`).
+fn stpe_output(out: &mut StepOutput, params: &RefineParams, s: stpe::StpeOutcome) {
+    let top = s.top.first().map(|t| (t.centre, t.score));
+    out.ranking = rank::to_ranked(&s.top, s.total, true);
+    out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
+    (out.trusted, out.margin) = trust(params, s.used, top.map_or(0.0, |t| t.1), s.rival);
+    (out.window_queries, out.used_queries, out.scored) = (s.window_len, s.used, s.scored);
 }

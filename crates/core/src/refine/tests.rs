@@ -547,3 +547,83 @@ fn window_components_are_bounded() {
     assert!(RefineParams::default().validate().is_ok());
     assert!(RefineParams { k: 500, ..Default::default() }.validate().is_ok());
 }
+
+/// `stpe-recover` is STPE while its estimate stays supported: with the cut out of reach and a
+/// map large enough that `k` is not capped, every ranking equals `stpe`'s bit for bit.
+#[test]
+fn stpe_recover_without_a_cut_is_stpe() {
+    let model = CandidateModel { c: 120, k: 30, p_hit: 0.6, p_top1: 0.4, neighbours: 2 };
+    let d = drive(200, model, 12);
+    let p = RefineParams { top_c: 120, recover_disagree_m: 100_000.0, ..Default::default() };
+    let (stpe, _) = run(Refiner::Stpe, &p, &d.map, &d.route, &d.sens, &d.cands, 1);
+    let (rec, s) = run(Refiner::StpeRecover, &p, &d.map, &d.route, &d.sens, &d.cands, 1);
+    for (a, b) in stpe.iter().zip(&rec) {
+        assert_eq!(a.ranking, b.ranking);
+        assert_eq!((a.trusted, a.estimate), (b.trusted, b.estimate));
+    }
+    let FilterState::StpeRecover(st) = &s.filter else { panic!() };
+    assert_eq!(st.cuts, 0);
+    assert_eq!(rec[0].refiner, Refiner::StpeRecover);
+}
+
+/// A look-alike lock-in: for 300 m (a query every 5 m) the candidates show only the parallel
+/// street, then only the true one. STPE needs about half of its 250 m window to turn over;
+/// `stpe-recover` cuts its window once its estimate has gone unsupported for more than 25 m.
+#[test]
+fn stpe_recover_leaves_a_look_alike_sooner_than_stpe() {
+    let map = two_streets();
+    let p = RefineParams::default();
+    let switch = 60u64;
+    let first_right = |refiner: Refiner| -> (u64, SessionState) {
+        let mut s = SessionState::new(refiner, 1);
+        let mut first = None;
+        for t in 0..160u64 {
+            let x = 5.0 * t as f64;
+            let node = (x / 20.0).round() as u32;
+            let c = if t < switch { [cand(&map, 101 + node, 0.9)] } else { [cand(&map, node, 0.9)] };
+            let out = step(&mut s, &map, &p, &query(t, x, &c)).unwrap();
+            let on_truth = out.ranking.first().is_some_and(|r| r.centre[1] == 0.0);
+            if t < switch {
+                assert!(!on_truth, "query {t}: the look-alike is all there is");
+            } else if on_truth && first.is_none() {
+                first = Some(t - switch);
+            } else if first.is_some() {
+                assert!(on_truth, "query {t}: {refiner} stays right once recovered");
+            }
+        }
+        (first.expect("recovers within 100 queries"), s)
+    };
+    let (stpe, _) = first_right(Refiner::Stpe);
+    let (rec, s) = first_right(Refiner::StpeRecover);
+    eprintln!("queries after the switch until right: stpe {stpe}, stpe-recover {rec}");
+    assert!(rec <= 7, "stpe-recover took {rec} queries");
+    assert!(stpe >= rec + 8, "stpe took {stpe} queries, stpe-recover {rec}");
+    let FilterState::StpeRecover(st) = &s.filter else { panic!() };
+    assert_eq!(st.cuts, 1, "one cut, at the switch");
+}
+
+#[test]
+fn stpe_recover_caps_k_on_small_maps_and_round_trips() {
+    assert_eq!(recover::effective_k(30, 71), 7);
+    assert_eq!(recover::effective_k(30, 20), 3);
+    assert_eq!(recover::effective_k(30, 77_602), 30);
+    assert_eq!(recover::effective_k(2, 71), 2);
+    // On a 71-submap street the window's mixtures come from 7 candidates per query.
+    let c: Vec<[f64; 2]> = (0..71).map(|i| [20.0 * i as f64, 0.0]).collect();
+    let map = MapIndex::new(&c, 20.0).unwrap();
+    let cands: Vec<Candidate> = (0..30u32).map(|i| cand(&map, i, 0.9 - i as f32 * 0.01)).collect();
+    let mut s = SessionState::new(Refiner::StpeRecover, 1);
+    step(&mut s, &map, &RefineParams::default(), &query(0, 0.0, &cands)).unwrap();
+    let w = s.filter.stpe_window().unwrap();
+    let weight: f64 = w.window[0].comps.iter().map(|c| c.a).sum();
+    assert!((weight - 1.0).abs() < 1e-9, "A_m = N_m / K sums to one");
+    let n: usize = w.window[0].comps.len();
+    assert!(n <= 7, "{n} components from 7 candidates");
+    assert!(w.window[0].comps.iter().all(|c| c.mu[0] <= 20.0 * 6.0 + 1e-9), "only the first 7 candidates");
+    // The name and the state serialise and read back.
+    assert_eq!(serde_json::to_string(&Refiner::StpeRecover).unwrap(), "\"stpe-recover\"");
+    assert_eq!("STPE-Recover".parse::<Refiner>().unwrap(), Refiner::StpeRecover);
+    let json = serde_json::to_string(&s).unwrap();
+    assert_eq!(serde_json::from_str::<SessionState>(&json).unwrap(), s);
+    assert_eq!(s.refiner(), Refiner::StpeRecover);
+}

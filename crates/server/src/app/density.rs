@@ -51,7 +51,7 @@ fn density_values(
     height: usize,
 ) -> Result<Vec<f32>, AppError> {
     Ok(match &state.filter {
-        FilterState::Stpe(_) => {
+        FilterState::Stpe(_) | FilterState::StpeRecover(_) => {
             let points: Vec<[f64; 2]> = (0..height)
                 .flat_map(|r| {
                     (0..width)
@@ -79,13 +79,13 @@ fn density_values(
 
 /// Components of the used queries of an STPE state (0 for other refiners).
 fn stpe_component_count(state: &SessionState, params: &RefineParams) -> usize {
-    let FilterState::Stpe(st) = &state.filter else { return 0 };
+    let Some(st) = state.filter.stpe_window() else { return 0 };
     subsample(st.window.len(), params.lambda).iter().map(|&j| st.window[j].comps.len()).sum()
 }
 
 /// `P_t(x, y)` (eq. 9) at arbitrary points, from an STPE state after its last step.
 pub fn stpe_density(state: &SessionState, params: &RefineParams, points: &[[f64; 2]]) -> Vec<f64> {
-    let FilterState::Stpe(st) = &state.filter else { return vec![0.0; points.len()] };
+    let Some(st) = state.filter.stpe_window() else { return vec![0.0; points.len()] };
     l2rsi_core::refine::stpe::density(&st.window, params.lambda, points)
 }
 

@@ -120,6 +120,105 @@ impl Sensor {
     }
 }
 
+/// Sensor randomisation for training drives (issue 17): every `every_m` metres of the route a new
+/// LiDAR is drawn, so one drive shows the encoder many sensors. The scan pattern is one preset's
+/// vertical field of view (each edge jittered by up to ±`vfov_jitter_deg`), the beams are
+/// log-uniform, the rest uniform in their ranges.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SensorRandomisation {
+    pub every_m: f64,
+    pub beams: (usize, usize),
+    pub vfov_jitter_deg: f64,
+    pub azimuth_steps: (usize, usize),
+    pub max_range_m: (f64, f64),
+    pub height_m: (f64, f64),
+    pub range_noise_m: (f64, f64),
+    pub label_accuracy: (f64, f64),
+}
+
+impl Default for SensorRandomisation {
+    fn default() -> Self {
+        Self {
+            every_m: 100.0,
+            beams: (16, 128),
+            vfov_jitter_deg: 3.0,
+            azimuth_steps: (512, 2048),
+            max_range_m: (60.0, 120.0),
+            height_m: (1.5, 2.2),
+            range_noise_m: (0.01, 0.04),
+            label_accuracy: (0.80, 0.95),
+        }
+    }
+}
+
+/// One drawn sensor and the stretch of the route it scanned (recorded in drive.json).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SensorSegment {
+    pub from_m: f64,
+    pub pattern: SensorPreset,
+    pub sensor: Sensor,
+    pub label_accuracy: f64,
+}
+
+impl SensorRandomisation {
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let range = |lo: f64, hi: f64, what: &str| -> anyhow::Result<()> {
+            anyhow::ensure!(lo.is_finite() && hi.is_finite() && lo <= hi, "{what}: empty range {lo}..{hi}");
+            Ok(())
+        };
+        anyhow::ensure!(
+            self.every_m.is_finite() && self.every_m > 0.0,
+            "the randomisation segment must be > 0 m"
+        );
+        range(self.beams.0 as f64, self.beams.1 as f64, "beams")?;
+        range(self.azimuth_steps.0 as f64, self.azimuth_steps.1 as f64, "azimuth steps")?;
+        range(self.max_range_m.0, self.max_range_m.1, "range")?;
+        range(self.height_m.0, self.height_m.1, "mounting height")?;
+        range(self.range_noise_m.0, self.range_noise_m.1, "range noise")?;
+        range(self.label_accuracy.0, self.label_accuracy.1, "label accuracy")?;
+        anyhow::ensure!(
+            self.vfov_jitter_deg.is_finite() && (0.0..10.0).contains(&self.vfov_jitter_deg),
+            "the field-of-view jitter must be in [0, 10)°"
+        );
+        // The extremes must make valid sensors.
+        for (b, a, r, h) in [
+            (self.beams.0, self.azimuth_steps.0, self.max_range_m.0, self.height_m.0),
+            (self.beams.1, self.azimuth_steps.1, self.max_range_m.1, self.height_m.1),
+        ] {
+            Sensor {
+                beams: b,
+                azimuth_steps: a,
+                max_range_m: r,
+                height_m: h,
+                ..Sensor::preset(SensorPreset::Os1_64)
+            }
+            .validate()?;
+        }
+        Ok(())
+    }
+
+    /// The sensor of `segment` (a pure function of the drive seed and the segment).
+    pub fn draw(&self, seed: u64, segment: u64) -> SensorSegment {
+        let mut rng = noise::rng_for(seed, 0x5E5, segment);
+        let pattern = SensorPreset::ALL[rng.random_range(0..SensorPreset::ALL.len())];
+        let mut uniform = |lo: f64, hi: f64| if hi > lo { rng.random_range(lo..=hi) } else { lo };
+        let base = Sensor::preset(pattern);
+        let j = self.vfov_jitter_deg;
+        let beams = uniform((self.beams.0 as f64).ln(), (self.beams.1 as f64).ln()).exp().round() as usize;
+        let sensor = Sensor {
+            beams: beams.clamp(self.beams.0, self.beams.1),
+            vfov_up_deg: base.vfov_up_deg + uniform(-j, j),
+            vfov_down_deg: base.vfov_down_deg + uniform(-j, j),
+            azimuth_steps: uniform(self.azimuth_steps.0 as f64, self.azimuth_steps.1 as f64).round() as usize,
+            max_range_m: uniform(self.max_range_m.0, self.max_range_m.1),
+            height_m: uniform(self.height_m.0, self.height_m.1),
+            range_noise_m: uniform(self.range_noise_m.0, self.range_noise_m.1),
+        };
+        let label_accuracy = uniform(self.label_accuracy.0, self.label_accuracy.1);
+        SensorSegment { from_m: segment as f64 * self.every_m, pattern, sensor, label_accuracy }
+    }
+}
+
 /// Odometry drift (scan matching).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct OdomNoise {
@@ -156,6 +255,9 @@ pub struct DriveConfig {
     pub scan_every_m: f64,
     pub speed_mps: f64,
     pub sensor: Sensor,
+    /// When set, `sensor` and the label accuracy are redrawn every so many metres (training).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub randomise_sensor: Option<SensorRandomisation>,
     pub labels: LabelNoise,
     /// Magnetometer error: uniform ± this many degrees.
     pub heading_error_deg: f64,
@@ -182,6 +284,7 @@ impl Default for DriveConfig {
             scan_every_m: 1.0,
             speed_mps: 10.0,
             sensor: Sensor::preset(SensorPreset::Os1_64),
+            randomise_sensor: None,
             labels: LabelNoise::default(),
             heading_error_deg: 10.0,
             odom: OdomNoise::default(),
@@ -198,6 +301,9 @@ impl Default for DriveConfig {
 impl DriveConfig {
     pub fn validate(&self) -> anyhow::Result<()> {
         self.sensor.validate()?;
+        if let Some(r) = &self.randomise_sensor {
+            r.validate()?;
+        }
         let pos = |v: f64, what: &str| -> anyhow::Result<()> {
             anyhow::ensure!(v.is_finite() && v > 0.0, "{what} must be a positive number, got {v}");
             Ok(())
@@ -237,7 +343,11 @@ impl DriveConfig {
 
     pub fn scene_config(&self) -> SceneConfig {
         SceneConfig {
-            reach_m: self.sensor.max_range_m.max(self.crop_m) + 5.0,
+            reach_m: self
+                .randomise_sensor
+                .map_or(self.sensor.max_range_m, |r| r.max_range_m.1.max(self.sensor.max_range_m))
+                .max(self.crop_m)
+                + 5.0,
             parked_cars_per_km: self.parked_cars_per_km,
             moving_cars_per_km: self.moving_cars_per_km,
             crown_porosity: self.crown_porosity,
@@ -470,6 +580,9 @@ pub struct DriveReport {
     pub cast_seconds: f64,
     /// Measured label accuracy (noisy == true label) over all scan points.
     pub label_accuracy: f64,
+    /// The sensors drawn along the route (only with sensor randomisation).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub sensor_segments: Vec<SensorSegment>,
 }
 
 /// Simulates a drive and writes `out_dir/drive.json` and `out_dir/clouds/`.
@@ -515,7 +628,12 @@ pub fn simulate(
     let hist_scans = (cfg.submap_history_m / cfg.scan_every_m).floor() as usize;
     let refs: Vec<usize> = (first..n_scans).step_by(per_query).collect();
     let total = refs.len() as u64;
-    let table = RayTable::new(&cfg.sensor, &cfg.labels);
+    // One ray table per sensor segment (one segment when the sensor is fixed), built when the
+    // casting reaches it and dropped once every scan of it is cast.
+    let segment_of = |k: usize| -> u64 {
+        cfg.randomise_sensor.map_or(0, |r| ((k as f64 * cfg.scan_every_m) / r.every_m).floor() as u64)
+    };
+    let mut tables: std::collections::BTreeMap<u64, RayTable> = std::collections::BTreeMap::new();
     let threads = if cfg.threads == 0 {
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     } else {
@@ -537,7 +655,25 @@ pub fn simulate(
         while next_cast <= last {
             let end = (next_cast + chunk).min(n_scans);
             let ids: Vec<usize> = (next_cast..end).collect();
-            let out = cast_scans(&scene, &table, &truth, &ids, &mut scratches, cfg.seed)?;
+            let first_segment = segment_of(next_cast);
+            tables.retain(|seg, _| *seg >= first_segment);
+            for seg in first_segment..=segment_of(end - 1) {
+                if tables.contains_key(&seg) {
+                    continue;
+                }
+                let table = match cfg.randomise_sensor {
+                    None => RayTable::new(&cfg.sensor, &cfg.labels),
+                    Some(r) => {
+                        let drawn = r.draw(cfg.seed, seg);
+                        let labels = LabelNoise { accuracy: drawn.label_accuracy, ..cfg.labels };
+                        let table = RayTable::new(&drawn.sensor, &labels);
+                        report.sensor_segments.push(drawn);
+                        table
+                    }
+                };
+                tables.insert(seg, table);
+            }
+            let out = cast_scans(&scene, &tables, &segment_of, &truth, &ids, &mut scratches, cfg.seed)?;
             for (k, s) in out {
                 for (a, b) in s.labels.iter().zip(&s.truth_labels) {
                     correct += (a == b) as u64;
@@ -676,7 +812,8 @@ fn odometry(truth: &[Pose2], cfg: &DriveConfig) -> Vec<Pose2> {
 /// Casts the scans `ids`, spread over one thread per scratch buffer; returns them in `ids` order.
 fn cast_scans(
     scene: &Scene,
-    table: &RayTable,
+    tables: &std::collections::BTreeMap<u64, RayTable>,
+    segment_of: &(dyn Fn(usize) -> u64 + Sync),
     truth: &[Pose2],
     ids: &[usize],
     scratches: &mut [RayScratch],
@@ -689,12 +826,15 @@ fn cast_scans(
             .iter_mut()
             .enumerate()
             .map(|(ti, sc)| {
-                let (scene, table, truth) = (&scene, &table, &truth);
+                let (scene, truth) = (&scene, &truth);
                 s.spawn(move || {
                     ids.iter()
                         .skip(ti)
                         .step_by(threads)
-                        .map(|&k| (k, cast_scan(scene, table, truth[k], seed, k as u64, sc)))
+                        .filter_map(|&k| {
+                            let table = tables.get(&segment_of(k))?;
+                            Some((k, cast_scan(scene, table, truth[k], seed, k as u64, sc)))
+                        })
                         .collect::<Vec<_>>()
                 })
             })

@@ -3,7 +3,9 @@
 use super::labels::LabelNoise;
 use super::route::{LineGraph, RouteLimits, RouteMode, Trajectory, MAX_TURN_DEG};
 use super::scene::{kitti, Scene, SceneConfig};
-use super::simulate::{cast_scan, simulate, DriveConfig, OdomNoise, RayTable, Sensor, SensorPreset};
+use super::simulate::{
+    cast_scan, simulate, DriveConfig, OdomNoise, RayTable, Sensor, SensorPreset, SensorRandomisation,
+};
 use crate::draw::{dist_to_segment, P2};
 use crate::world::{
     Building, GraphEdge, GraphNode, HeightSource, Origin, Polygon, Road, RoadKind, Tree, World,
@@ -489,4 +491,44 @@ fn label_noise_hits_its_target_and_concentrates_on_boundaries() {
     }
     let (r_in, r_edge) = (e_in as f64 / n_in as f64, e_edge as f64 / n_edge as f64);
     assert!(r_edge > 2.0 * r_in, "edge error {r_edge} vs interior {r_in}");
+}
+
+#[test]
+fn randomised_sensors_change_along_the_drive_and_stay_in_their_ranges() {
+    let w = block_world();
+    let r = SensorRandomisation { every_m: 20.0, ..SensorRandomisation::default() };
+    let cfg = DriveConfig { randomise_sensor: Some(r), ..small_cfg(9) };
+    let (d1, d2) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (m1, r1) = simulate(&w, &cfg, &RouteLimits::default(), d1.path(), |_, _| {}).unwrap();
+    let (m2, r2) = simulate(&w, &cfg, &RouteLimits::default(), d2.path(), |_, _| {}).unwrap();
+    assert_eq!(m1, m2, "deterministic for a seed");
+    assert_eq!(r1.sensor_segments, r2.sensor_segments);
+    // 120 m of queries plus the history: a new sensor every 20 m.
+    assert!(r1.sensor_segments.len() >= 6, "{} segments", r1.sensor_segments.len());
+    for (i, seg) in r1.sensor_segments.iter().enumerate() {
+        assert!((seg.from_m - i as f64 * 20.0).abs() < 1e-9, "segments in route order");
+        let s = &seg.sensor;
+        assert!((16..=128).contains(&s.beams) && (512..=2048).contains(&s.azimuth_steps), "{s:?}");
+        assert!((60.0..=120.0).contains(&s.max_range_m) && (1.5..=2.2).contains(&s.height_m), "{s:?}");
+        assert!((0.80..=0.95).contains(&seg.label_accuracy));
+        let base = Sensor::preset(seg.pattern);
+        assert!((s.vfov_up_deg - base.vfov_up_deg).abs() <= 3.0 + 1e-9);
+        s.validate().unwrap();
+    }
+    let beams: std::collections::BTreeSet<usize> =
+        r1.sensor_segments.iter().map(|s| s.sensor.beams).collect();
+    assert!(beams.len() >= 3, "the beams vary: {beams:?}");
+    // The clouds differ from the fixed-sensor drive on the same route, and their density varies.
+    let (fixed, _) = simulate(&w, &small_cfg(9), &RouteLimits::default(), d2.path(), |_, _| {}).unwrap();
+    assert_eq!(fixed.queries.len(), m1.queries.len());
+    assert_eq!(fixed.queries[3].truth, m1.queries[3].truth, "the same route");
+    let points: Vec<usize> = m1.queries.iter().map(|q| q.points).collect();
+    let (lo, hi) = (points.iter().min().unwrap(), points.iter().max().unwrap());
+    assert!(*hi > lo * 3 / 2, "points per submap vary with the sensor: {lo}..{hi}");
+    let drawn = m1.params.get("report").and_then(|r| r.get("sensor_segments")).and_then(|s| s.as_array());
+    assert_eq!(drawn.map(Vec::len), Some(r1.sensor_segments.len()), "drive.json lists the sensors");
+    // Validation: an inverted range is refused.
+    let bad =
+        DriveConfig { randomise_sensor: Some(SensorRandomisation { beams: (64, 16), ..r }), ..small_cfg(9) };
+    assert!(bad.validate().is_err());
 }

@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# Issue 17: the sensor-robust encoder (models/$NAME.onnx and its int8 quantisation).
+#   1. the benchmark's worlds and test drives (bench_accuracy.sh, bench_seeds.sh), so that
+#      training stays away from every test drive;
+#   2. training drives that draw a new simulated LiDAR every 100 m (`sim drive
+#      --randomise-sensor-every-m`: beams 16–128, any preset's field of view ±3°, 512–2048
+#      columns, range 60–120 m, mounting height 1.5–2.2 m, label accuracy 0.80–0.95) in two
+#      regions: Liechtenstein (≥ 200 m from every test query) and Baltimore (a US street grid with
+#      few mapped buildings). Andorra is the rural *test* and the cross-scene cities are never
+#      trained on;
+#   3. one `dataset export` per region, merged by training/train.py (one region per UTM zone);
+#   4. training with the road-layout augmentation (`--drop-buildings-p`), export, SHA-256,
+#      static int8 quantisation calibrated on the Liechtenstein training BEVs and submaps.
+# Usage: scripts/train_robust.sh [--data-only]
+# Env: OUT (var/bench), NAME (l2rsi-cnn-v3), EPOCHS (12), LI_DRIVES (3), BAL_DRIVES (2),
+#      RANDOMISE_EVERY_M (100), TRAIN_ARGS (extra train.py arguments), DEVICE (cpu)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+. scripts/shared_dir.sh
+OUT=${OUT:-var/bench}
+NAME=${NAME:-l2rsi-cnn-v3}
+EPOCHS=${EPOCHS:-12}
+LI_DRIVES=${LI_DRIVES:-3}
+BAL_DRIVES=${BAL_DRIVES:-2}
+EVERY=${RANDOMISE_EVERY_M:-100}
+RUN=var/runs/$NAME
+BIN=target/release/l2rsi
+DATA=${L2RSI_SHARED_DIR:-../shared}/data/osm
+DRIVES=$OUT/drives
+export L2RSI_LOG__LEVEL=${L2RSI_LOG__LEVEL:-warn}
+
+# 1. Worlds and every test drive (Vaduz test drive, Schaan development drive, the route seeds).
+OUT=$OUT STEPS="world drives" TRAIN_KM=0 scripts/bench_accuracy.sh
+OUT=$OUT STEPS=drives scripts/bench_seeds.sh
+tests=("$DRIVES/li-test" "$DRIVES/li-dev")
+for d in "$DRIVES"/li-test-route-*; do tests+=("$d"); done
+BAL=$OUT/baltimore
+[ -f "$BAL/satellite.tif" ] || "$BIN" sim world --osm "$DATA/baltimore-2020.osm.pbf" --out-dir "$BAL" --seed 1
+
+# 2. Sensor-randomised training drives.
+li_train=()
+for i in $(seq 1 "$LI_DRIVES"); do
+  d=$DRIVES/li-rtrain-$i
+  [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$OUT/liechtenstein/world_drive.json" --out-dir "$d" \
+    --length-m 10000 --seed $((120 + i)) --randomise-sensor-every-m "$EVERY" --exclude-near "${tests[@]}"
+  li_train+=(--train "$d")
+done
+bal_train=()
+for i in $(seq 1 "$BAL_DRIVES"); do
+  d=$DRIVES/bal-rtrain-$i
+  [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$BAL/world_drive.json" --out-dir "$d" \
+    --length-m 10000 --seed $((130 + i)) --randomise-sensor-every-m "$EVERY"
+  bal_train+=(--train "$d")
+done
+
+# 3. One dataset per region (no map submap or query within 200 m of a test query).
+excl=()
+for d in "${tests[@]}"; do [ "$d" = "$DRIVES/li-dev" ] || excl+=(--exclude-near "$d"); done
+LI_DATA=$OUT/train-data-$NAME-li
+BAL_DATA=$OUT/train-data-$NAME-baltimore
+[ -f "$LI_DATA/queries.json" ] || "$BIN" dataset export --raster "$OUT/liechtenstein/satellite.tif" "${li_train[@]}" \
+  --val "$DRIVES/li-dev" "${excl[@]}" --exclude-radius-m 200 --margin-m 100 --out "$LI_DATA"
+[ -f "$BAL_DATA/queries.json" ] || "$BIN" dataset export --raster "$BAL/satellite.tif" "${bal_train[@]}" \
+  --margin-m 100 --out "$BAL_DATA"
+if [ "${1:-}" = "--data-only" ]; then exit 0; fi
+
+# 4. Train, export, quantise.
+bash training/setup.sh
+PY=.deps/train-venv/bin/python
+mkdir -p "$RUN"
+resume=()
+if [ -f "$RUN/last.pt" ]; then resume=(--resume); fi
+# shellcheck disable=SC2086
+$PY training/train.py --data "$LI_DATA" "$BAL_DATA" --out "$RUN" --epochs "$EPOCHS" --device "${DEVICE:-cpu}" \
+  --drop-buildings-p 0.15 "${resume[@]}" ${TRAIN_ARGS:-} | tee -a "$RUN/train.log"
+$PY training/export.py --checkpoint "$RUN/best.pt" --out "models/$NAME.onnx" --data "$LI_DATA"
+PYTHONPATH=.deps/python python3 training/quantize.py --model "models/$NAME.onnx" --data "$LI_DATA" \
+  --out "models/$NAME-int8.onnx"
+(cd models && sha256sum "$NAME-int8.onnx" > "$NAME-int8.onnx.sha256")
+echo "exported models/$NAME.onnx and models/$NAME-int8.onnx"
