@@ -3056,6 +3056,23 @@ components:
           format: double
           description: A component reaches submaps within `r + reach_sigmas·σ` of its mean on each axis.
           default: 5.0
+        recover_disagree_m:
+          type: number
+          format: double
+          description: '`stpe-recover`: travel (m) with the top submap unsupported after which a cut is tried.'
+          default: 25.0
+        recover_keep_m:
+          type: number
+          format: double
+          description: '`stpe-recover`: metres of the latest queries a cut window keeps.'
+          default: 60.0
+        recover_support_k:
+          type: integer
+          description: |-
+            `stpe-recover`: the top submap is supported when it lies within `2r` of one of the
+            current query's first this many candidates.
+          default: 10
+          minimum: 0
         scope:
           oneOf:
           - $ref: '#/components/schemas/StpeScope'
@@ -3157,6 +3174,7 @@ components:
       - none
       - stpe
       - pf
+      - stpe-recover
     Scope:
       type: string
       description: 'What a key may do. Scopes are independent: `admin` does not imply `read`.'

@@ -4,8 +4,9 @@
 # each evaluated on the maps MAPS (default "li-S li-G") of the configured database with the
 # configured encoder, then mean / min / max per map and refiner (scripts/summarize_seeds.py).
 # Needs the Liechtenstein world and the maps of scripts/bench_accuracy.sh (or bench_int8.sh).
-# CITIES (e.g. "porto monaco munich", default none) adds the cross-scene cities: their world
-# and map are made if missing, and SEEDS 2 km routes are driven in each.
+# CITIES (e.g. "porto monaco munich", default none) adds the cross-scene cities (and "andorra",
+# the rural test): their world and map are made if missing, and SEEDS 2 km routes are driven in
+# each.
 # SENSOR (e.g. hdl64e, default os1-64) drives the same routes with another LiDAR preset
 # (drives li-test-route-<seed>-<sensor>, report folders <map>-<sensor>). STEPS ("drives eval")
 # picks the steps: "drives" alone only simulates (scripts/train_robust.sh keeps away from them).
@@ -41,10 +42,14 @@ for s in $SEEDS; do
     done
   fi
 done
-declare -A OSM=([porto]=porto-2020 [monaco]=monaco-2016 [munich]=munchen-2020)
+# andorra is the rural test (never trained on): the valley from Sant Julià de Lòria to Encamp,
+# villages, mountain roads and forest, about 9 × 11 km.
+declare -A OSM=([porto]=porto-2020 [monaco]=monaco-2016 [munich]=munchen-2020 [andorra]=andorra-2020)
+declare -A CROP=([andorra]="--bbox 1.47,42.45,1.58,42.55")
 for city in ${CITIES:-}; do
+  # shellcheck disable=SC2086
   [ -f "$OUT/$city/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/${OSM[$city]}.osm.pbf" \
-    --out-dir "$OUT/$city" --seed 1 >/dev/null
+    --out-dir "$OUT/$city" --seed 1 ${CROP[$city]:-} >/dev/null
   "$BIN" map list 2>/dev/null | grep -q "^$city\b" || "$BIN" map import "$OUT/$city/satellite.tif" --name "$city" --replace >/dev/null
   for s in $SEEDS; do
     d=$OUT/drives/$city-route-$s$sfx

@@ -24,8 +24,8 @@ def fmt(values, scale=100.0, digits=1):
 def main():
     if len(sys.argv) < 2:
         sys.exit(__doc__)
-    print("| map | refiner | seeds | R@1 % mean (min–max) | longest wrong stretch m | trusted precision % | trusted recall % | pooled trusted precision / recall % |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    print("| map | refiner | seeds | R@1 % mean (min–max) | longest wrong stretch m | trusted precision % | trusted recall % | pooled trusted precision / recall % | R@30 % | R@1 reachable % |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for arg in sys.argv[1:]:
         label, _, folder = arg.partition("=")
         reports = [json.load(open(p)) for p in sorted(glob.glob(os.path.join(folder, "*", "report.json")))]
@@ -34,6 +34,8 @@ def main():
         for refiner in [r["refiner"] for r in reports[0]["results"]]:
             rows = [next(x for x in rep["results"] if x["refiner"] == refiner) for rep in reports]
             r1 = [next(a["recall"] for a in row["recall"] if a["n"] == 1) for row in rows]
+            r30 = [next((a["recall"] for a in row["recall"] if a["n"] == 30), None) for row in rows]
+            r1_reach = [next((a["recall"] for a in row.get("recall_reachable", []) if a["n"] == 1), None) for row in rows]
             rob = [row.get("robustness", {}) for row in rows]
             wrong = [b.get("longest_wrong_m", 0.0) for b in rob]
             prec = [b["trusted_precision"] for b in rob if b.get("trusted_precision") is not None]
@@ -45,7 +47,8 @@ def main():
                 f"{100 * good / trusted:.2f} / {100 * good / correct:.1f}" if trusted and correct else "–"
             )
             print(
-                f"| {label} | {refiner} | {len(rows)} | {fmt(r1)} | {fmt(wrong, 1.0, 0)} | {fmt(prec)} | {fmt(rec)} | {pooled} |"
+                f"| {label} | {refiner} | {len(rows)} | {fmt(r1)} | {fmt(wrong, 1.0, 0)} | {fmt(prec)} | {fmt(rec)} | {pooled} "
+                f"| {fmt([v for v in r30 if v is not None])} | {fmt([v for v in r1_reach if v is not None])} |"
             )
 
 

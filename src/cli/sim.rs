@@ -139,16 +139,50 @@ pub struct GapArgs {
     /// Share of trees planted between map and drive.
     #[arg(long, default_value_t = TemporalGap::default().trees_added)]
     pub gap_trees_added: f64,
+    /// Share of road ways built between map and drive (missing from the map).
+    #[arg(long, default_value_t = 0.0)]
+    pub gap_roads_added: f64,
+    /// Share of road ways removed between map and drive (still on the map).
+    #[arg(long, default_value_t = 0.0)]
+    pub gap_roads_removed: f64,
+    /// Share of road ways re-aligned (drawn up to 4 m off on the map).
+    #[arg(long, default_value_t = 0.0)]
+    pub gap_roads_realigned: f64,
+    /// The whole gap as one severity: 1 = two real OpenStreetMap snapshots three years apart
+    /// (5 % of buildings and 15 % of road ways differ), 0 = none, 2 = twice that. Overrides
+    /// every --gap-* share.
+    #[arg(long)]
+    pub gap_severity: Option<f64>,
+    /// Put the whole gap on the map side: the drive-time world is the extract as it is and the
+    /// raster shows the changed one (buildings and trees too), so drives of one world serve maps
+    /// of every gap severity (the benchmark's gap table).
+    #[arg(long)]
+    pub gap_on_map: bool,
 }
 
-impl From<&GapArgs> for TemporalGap {
-    fn from(a: &GapArgs) -> Self {
-        TemporalGap {
-            buildings_removed: a.gap_buildings_removed,
-            buildings_added: a.gap_buildings_added,
-            trees_removed: a.gap_trees_removed,
-            trees_added: a.gap_trees_added,
-        }
+impl GapArgs {
+    fn gap(&self) -> anyhow::Result<TemporalGap> {
+        let gap = match self.gap_severity {
+            Some(s) => {
+                anyhow::ensure!(
+                    s.is_finite() && (0.0..=10.0).contains(&s),
+                    "--gap-severity must be in [0, 10]"
+                );
+                TemporalGap::with_severity(s)
+            }
+            None => TemporalGap {
+                buildings_removed: self.gap_buildings_removed,
+                buildings_added: self.gap_buildings_added,
+                trees_removed: self.gap_trees_removed,
+                trees_added: self.gap_trees_added,
+                roads_added: self.gap_roads_added,
+                roads_removed: self.gap_roads_removed,
+                roads_realigned: self.gap_roads_realigned,
+                ..TemporalGap::none()
+            },
+        };
+        gap.validate()?;
+        Ok(gap)
     }
 }
 
@@ -384,8 +418,15 @@ fn run_world(a: &WorldArgs) -> anyhow::Result<()> {
             crs.epsg()
         );
     }
-    let gap = TemporalGap::from(&a.gap);
-    write_worlds(&world, &gap, a.seed, &a.out_dir)?;
+    let gap = a.gap.gap()?;
+    // The map is painted from the map-time roads; the drive keeps the roads it is routed on.
+    let (world, drive) = if a.gap.gap_on_map {
+        (gap.apply(&gap.map_roads(&world, a.seed), a.seed), world)
+    } else {
+        let drive = gap.apply(&world, a.seed);
+        (gap.map_roads(&world, a.seed), drive)
+    };
+    write_worlds(&world, &drive, &a.out_dir)?;
     let scfg = SatelliteConfig { pixel_m: a.pixel_m, seed: a.seed, flaws: FlawConfig::from(&a.flaws) };
     let raster =
         paint_satellite(&world, &scfg, a.write_clean.then(|| a.out_dir.join("satellite_clean.tif")))?;
@@ -539,17 +580,18 @@ fn build_world(data: &OsmData, wcfg: &WorldConfig) -> anyhow::Result<World> {
 }
 
 /// Writes world.json and the drive-time world after the temporal gap, world_drive.json.
-fn write_worlds(world: &World, gap: &TemporalGap, seed: u64, out_dir: &Path) -> anyhow::Result<()> {
+fn write_worlds(world: &World, drive: &World, out_dir: &Path) -> anyhow::Result<()> {
     let t = Instant::now();
-    let drive = gap.apply(world, seed);
     world.save_json(&out_dir.join("world.json"))?;
     drive.save_json(&out_dir.join("world_drive.json"))?;
     println!(
-        "drive-time world: {} → {} buildings, {} → {} trees; worlds written in {:.1} s",
+        "drive-time world: {} → {} buildings, {} → {} trees, {} → {} road ways; worlds written in {:.1} s",
         world.buildings.len(),
         drive.buildings.len(),
         world.trees.len(),
         drive.trees.len(),
+        world.roads.len(),
+        drive.roads.len(),
         t.elapsed().as_secs_f64()
     );
     Ok(())

@@ -340,8 +340,13 @@ fn temporal_gap_removes_and_adds_deterministically() {
     }
     let w = osm.build(&WorldConfig { street_tree_share: 0.0, ..cfg() });
     assert_eq!(w.buildings.len(), 100);
-    let gap =
-        TemporalGap { buildings_removed: 0.2, buildings_added: 0.1, trees_removed: 0.0, trees_added: 0.0 };
+    let gap = TemporalGap {
+        buildings_removed: 0.2,
+        buildings_added: 0.1,
+        trees_removed: 0.0,
+        trees_added: 0.0,
+        ..TemporalGap::none()
+    };
     let d1 = gap.apply(&w, 5);
     let d2 = gap.apply(&w, 5);
     assert_eq!(d1, d2);
@@ -350,6 +355,49 @@ fn temporal_gap_removes_and_adds_deterministically() {
     assert!((65..=92).contains(&kept), "kept {kept}");
     assert!((1..=10).contains(&added), "added {added}");
     assert_eq!(TemporalGap::none().apply(&w, 5), w);
+}
+
+/// The road part of the gap: on a 1 km square with 200 short ways, severity 1 leaves about 5 %
+/// of the ways off the map, draws about 6 % shifted by at most 4 m and adds about 4 % copies;
+/// severity 0 changes nothing and the drive side keeps every road.
+#[test]
+fn temporal_gap_changes_roads_on_the_map_side() {
+    let mut w =
+        World::empty(crs(), Bounds { min_e: E0, min_n: N0, max_e: E0 + 1000.0, max_n: N0 + 1000.0 }, 7);
+    for k in 0..200 {
+        let (e, n) = (E0 + 100.0 + 40.0 * (k % 20) as f64, N0 + 100.0 + 40.0 * (k / 20) as f64);
+        let mut r = road(vec![[e, n], [e + 30.0, n]], 6.0);
+        r.osm_id = k as i64 + 1;
+        w.roads.push(r);
+    }
+    let gap = TemporalGap::with_severity(1.0);
+    gap.validate().unwrap();
+    let map = gap.map_roads(&w, 3);
+    assert_eq!(map, gap.map_roads(&w, 3), "deterministic");
+    let by_id: std::collections::HashMap<i64, &Road> = map.roads.iter().map(|r| (r.osm_id, r)).collect();
+    let (mut missing, mut moved) = (0, 0);
+    for r in &w.roads {
+        match by_id.get(&r.osm_id) {
+            None => missing += 1,
+            Some(m) if m.line != r.line => {
+                moved += 1;
+                let d = (m.line[0][0] - r.line[0][0]).hypot(m.line[0][1] - r.line[0][1]);
+                assert!(d > 0.0 && d <= 4.0 + 1e-9, "a re-aligned way moves at most 4 m, got {d}");
+                assert!((m.line[0][0] - r.line[0][0]).abs() < 1e-9, "perpendicular to an east-west way");
+            }
+            Some(_) => {}
+        }
+    }
+    let copies = map.roads.iter().filter(|r| r.osm_id < 0).count();
+    assert!((3..=20).contains(&missing), "{missing} ways built after the map");
+    assert!((4..=24).contains(&moved), "{moved} ways re-aligned");
+    assert_eq!(copies, 8, "4 % of 200 ways removed since the map are still drawn");
+    assert_eq!(gap.apply(&w, 3).roads, w.roads, "the drive keeps its roads");
+    assert_eq!(TemporalGap::with_severity(0.0).map_roads(&w, 3), w);
+    assert_eq!(TemporalGap::default().map_roads(&w, 3), w, "the default gap leaves roads alone");
+    let twice = TemporalGap::with_severity(2.0);
+    assert!((twice.roads_added - 0.10).abs() < 1e-12 && (twice.buildings_removed - 0.06).abs() < 1e-12);
+    assert!(TemporalGap { roads_added: 1.5, ..TemporalGap::none() }.validate().is_err());
 }
 
 #[test]

@@ -1,7 +1,8 @@
 //! The method end to end through HTTP, as a vehicle uses it: a ray-cast LiDAR drive through the
 //! OpenStreetMap world of central Munich (`l2rsi sim world` + `sim drive`), the map imported with
 //! the shipped trained encoder, and every submap posted as a KITTI point cloud to sessions with
-//! the refiners `none`, `stpe` and `pf`. STPE must beat single queries by a wide margin.
+//! the refiners `none`, `stpe`, `pf` and `stpe-recover`. STPE must beat single queries by a wide
+//! margin, and `stpe-recover` must keep that margin through the HTTP path.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
 
@@ -35,7 +36,7 @@ async fn stpe_beats_single_queries_on_a_simulated_lidar_drive() {
     let server = common::Server::start(&config, d);
     let client = server.client();
     let mut recall = std::collections::BTreeMap::new();
-    for refiner in ["none", "stpe", "pf"] {
+    for refiner in ["none", "stpe", "pf", "stpe-recover"] {
         let r = client
             .post(server.url("/v1/sessions"))
             .json(&json!({"map": "munich", "refiner": refiner}))
@@ -91,4 +92,9 @@ async fn stpe_beats_single_queries_on_a_simulated_lidar_drive() {
     assert!(stpe >= 0.6, "STPE {stpe}");
     // PF lies between them on the benchmark; here it must at least not fall below `none`.
     assert!(pf >= none, "PF {pf} vs none {none}");
+    let recover = recall["stpe-recover"];
+    assert!(
+        recover >= none + 0.25 && recover >= stpe - 0.1,
+        "stpe-recover {recover} vs STPE {stpe}, none {none}"
+    );
 }

@@ -1,6 +1,16 @@
 //! The temporal gap between the satellite map and the drive: buildings demolished or built,
-//! trees felled or planted. A pure world → world function of the seed, so the drive
-//! simulator can rebuild the drive-time world from the map-time one.
+//! trees felled or planted, road ways built, removed or re-aligned. Pure world → world functions
+//! of the seed.
+//!
+//! Buildings and trees change from the map-time world to the drive-time one ([`TemporalGap::apply`]).
+//! Roads change on the map side ([`TemporalGap::map_roads`]): the drive keeps the road graph it is
+//! routed on, and the map loses the ways built since (`roads_added`), shows ways that have gone
+//! since (`roads_removed`: a copy of a nearby way, shifted off the streets) and draws some ways a
+//! few metres off (`roads_realigned`).
+//!
+//! [`TemporalGap::with_severity`] scales one set of shares measured between two real
+//! OpenStreetMap snapshots three years apart (issue 17: inside a 2 km square about 5 % of the
+//! buildings and 15 % of the road ways differed): severity 1 is that gap, 0 none, 2 twice it.
 
 use super::draw::{self, P2};
 use super::noise::{self, rng_for};
@@ -15,17 +25,166 @@ pub struct TemporalGap {
     pub buildings_added: f64,
     pub trees_removed: f64,
     pub trees_added: f64,
+    /// Share of road ways built after the map (missing from it).
+    #[serde(default)]
+    pub roads_added: f64,
+    /// Share of road ways removed after the map (still on it).
+    #[serde(default)]
+    pub roads_removed: f64,
+    /// Share of road ways re-aligned (drawn shifted on the map).
+    #[serde(default)]
+    pub roads_realigned: f64,
+    /// Largest shift of a re-aligned way, metres.
+    #[serde(default = "default_realign_m")]
+    pub realign_max_m: f64,
+}
+
+fn default_realign_m() -> f64 {
+    4.0
 }
 
 impl Default for TemporalGap {
     fn default() -> Self {
-        Self { buildings_removed: 0.03, buildings_added: 0.02, trees_removed: 0.10, trees_added: 0.05 }
+        Self {
+            buildings_removed: 0.03,
+            buildings_added: 0.02,
+            trees_removed: 0.10,
+            trees_added: 0.05,
+            roads_added: 0.0,
+            roads_removed: 0.0,
+            roads_realigned: 0.0,
+            realign_max_m: default_realign_m(),
+        }
     }
 }
 
 impl TemporalGap {
     pub fn none() -> Self {
-        Self { buildings_removed: 0.0, buildings_added: 0.0, trees_removed: 0.0, trees_added: 0.0 }
+        Self {
+            buildings_removed: 0.0,
+            buildings_added: 0.0,
+            trees_removed: 0.0,
+            trees_added: 0.0,
+            roads_added: 0.0,
+            roads_removed: 0.0,
+            roads_realigned: 0.0,
+            realign_max_m: default_realign_m(),
+        }
+    }
+
+    /// The gap of two real snapshots three years apart, times `severity`: buildings 3 % removed
+    /// and 2 % added (5 % differ), trees 10 % / 5 %, road ways 5 % added, 4 % removed and 6 %
+    /// re-aligned (15 % differ). Shares are capped at 1.
+    pub fn with_severity(severity: f64) -> Self {
+        let s = |v: f64| (v * severity).clamp(0.0, 1.0);
+        Self {
+            buildings_removed: s(0.03),
+            buildings_added: s(0.02),
+            trees_removed: s(0.10),
+            trees_added: s(0.05),
+            roads_added: s(0.05),
+            roads_removed: s(0.04),
+            roads_realigned: s(0.06),
+            realign_max_m: default_realign_m(),
+        }
+    }
+
+    pub fn validate(&self) -> anyhow::Result<()> {
+        for (name, v) in [
+            ("buildings removed", self.buildings_removed),
+            ("buildings added", self.buildings_added),
+            ("trees removed", self.trees_removed),
+            ("trees added", self.trees_added),
+            ("roads added", self.roads_added),
+            ("roads removed", self.roads_removed),
+            ("roads re-aligned", self.roads_realigned),
+        ] {
+            anyhow::ensure!(
+                v.is_finite() && (0.0..=1.0).contains(&v),
+                "gap share of {name} must be in [0, 1], got {v}"
+            );
+        }
+        anyhow::ensure!(
+            self.realign_max_m.is_finite() && (0.0..=50.0).contains(&self.realign_max_m),
+            "the re-alignment shift must be in [0, 50] m"
+        );
+        Ok(())
+    }
+
+    /// The world the map is painted from: `world` with the road changes (see the module doc).
+    /// Sidewalks on a road follow it. Tunnels, which the map cannot show, are left alone.
+    pub fn map_roads(&self, world: &World, seed: u64) -> World {
+        let mut w = world.clone();
+        if self.roads_added <= 0.0 && self.roads_removed <= 0.0 && self.roads_realigned <= 0.0 {
+            return w;
+        }
+        let draw = |salt: u64, i: usize| noise::unit(noise::hash3(seed, salt, i as u64));
+        // One decision per way: built after the map, re-aligned, or unchanged (in that order of
+        // the unit draw, so the shares do not overlap).
+        let mut gone: std::collections::HashSet<i64> = std::collections::HashSet::new();
+        let mut shifted: std::collections::HashMap<i64, P2> = std::collections::HashMap::new();
+        let mut roads = Vec::with_capacity(w.roads.len());
+        for (i, r) in w.roads.iter().enumerate() {
+            let u = draw(0x9b01, i);
+            if r.tunnel || r.line.len() < 2 {
+                roads.push(r.clone());
+            } else if u < self.roads_added {
+                gone.insert(r.osm_id);
+            } else if u < self.roads_added + self.roads_realigned {
+                // A rigid shift perpendicular to the way's overall direction.
+                let (a, b) = (r.line[0], r.line[r.line.len() - 1]);
+                let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt().max(1e-9);
+                let d = (draw(0x9b02, i) * 2.0 - 1.0) * self.realign_max_m;
+                let off = [-(b[1] - a[1]) / len * d, (b[0] - a[0]) / len * d];
+                shifted.insert(r.osm_id, off);
+                let mut r = r.clone();
+                r.line.iter_mut().for_each(|p| *p = [p[0] + off[0], p[1] + off[1]]);
+                roads.push(r);
+            } else {
+                roads.push(r.clone());
+            }
+        }
+        w.paths.retain(|s| !gone.contains(&s.osm_id));
+        for s in w.paths.iter_mut() {
+            if let Some(off) = shifted.get(&s.osm_id) {
+                s.line.iter_mut().for_each(|p| *p = [p[0] + off[0], p[1] + off[1]]);
+            }
+        }
+        // Ways removed since the map: copies of existing ways moved 40–120 m off, where they
+        // cross no building (a demolished lane the map still shows).
+        let bgrid = world.building_grid();
+        let n_add = (world.roads.len() as f64 * self.roads_removed).round() as usize;
+        let mut rng = rng_for(seed, 0x9b03, 0);
+        let candidates: Vec<&super::world::Road> =
+            world.roads.iter().filter(|r| !r.tunnel && r.line.len() >= 2).collect();
+        for k in 0..n_add {
+            if candidates.is_empty() {
+                break;
+            }
+            for _attempt in 0..20 {
+                let t = candidates[rng.random_range(0..candidates.len())];
+                let ang = rng.random_range(0.0..std::f64::consts::TAU);
+                let d = rng.random_range(40.0..120.0);
+                let (dx, dy) = (d * ang.cos(), d * ang.sin());
+                let line: Vec<P2> = t.line.iter().map(|p| [p[0] + dx, p[1] + dy]).collect();
+                let inside = line.iter().all(|p| {
+                    p[0] >= world.bounds.min_e
+                        && p[0] <= world.bounds.max_e
+                        && p[1] >= world.bounds.min_n
+                        && p[1] <= world.bounds.max_n
+                });
+                let hits_building = line.iter().any(|&p| {
+                    bgrid.any_near(p, t.width_m, |i| world.buildings[i as usize].polygon.contains(p))
+                });
+                if !inside || hits_building {
+                    continue;
+                }
+                roads.push(super::world::Road { osm_id: -(k as i64) - 2_000_000_000_000, line, ..t.clone() });
+                break;
+            }
+        }
+        w.roads = roads;
+        w
     }
 
     /// The drive-time world. Removal is decided per entity (hash of seed and index), additions

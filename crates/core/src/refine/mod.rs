@@ -168,8 +168,10 @@ pub struct RefineParams {
     pub trust_min_used: usize,
     /// Trust rule: minimum ratio of the top score to the best rival's.
     pub trust_min_ratio: f64,
-    /// `stpe-recover`: travel (m) with the top submap more than `2r` from every one of the
-    /// current query's first `k` candidates after which the window is cut.
+    /// `stpe-recover`: the top submap is supported when it lies within `2r` of one of the
+    /// current query's first this many candidates.
+    pub recover_support_k: usize,
+    /// `stpe-recover`: travel (m) with the top submap unsupported after which a cut is tried.
     pub recover_disagree_m: f64,
     /// `stpe-recover`: metres of the latest queries a cut window keeps.
     pub recover_keep_m: f64,
@@ -195,8 +197,9 @@ impl Default for RefineParams {
             pf_noise_m: 1.0,
             trust_min_used: 5,
             trust_min_ratio: 2.0,
+            recover_support_k: 10,
             recover_disagree_m: 25.0,
-            recover_keep_m: 40.0,
+            recover_keep_m: 60.0,
         }
     }
 }
@@ -231,6 +234,7 @@ impl RefineParams {
         count("window_len", self.window_len, 1_000)?;
         count("pf_k", self.pf_k, 5_000)?;
         count("trust_min_used", self.trust_min_used, 1_000)?;
+        count("recover_support_k", self.recover_support_k, 5_000)?;
         real("window_m", self.window_m, 0.0, false, 100_000.0)?;
         real("lambda", self.lambda, 0.0, true, 1.0)?;
         real("r_m", self.r_m, 0.0, true, 200.0)?;

@@ -8,12 +8,20 @@
 //! even after the vehicle has reached streets whose candidates point only at the truth.
 //!
 //! **The check.** After each STPE step the top submap is *supported* when it lies within `2r` of
-//! one of the current query's first `k` candidates (the candidates that formed its mixture,
-//! eqs. 4–7). Travel since the last supported query accumulates; once it exceeds
-//! `recover_disagree_m` the window is cut to the queries of the last `recover_keep_m` metres
-//! (those that disagreed) and the query is scored again on that window, which then grows back
-//! as usual. A correct estimate is rarely unsupported for long: the truth is among a query's
-//! top-30 candidates most of the time, and single misses do not add up.
+//! one of the current query's first `recover_support_k` candidates (10: a look-alike that STPE
+//! has settled on is often somewhere among a query's top 30, far less often among its top 10).
+//! Travel since the last supported query accumulates; once it exceeds `recover_disagree_m`,
+//! the query is scored again on the queries of the last `recover_keep_m` metres only. If that
+//! short window's top is supported, it replaces the window (a *cut*), which then grows back as
+//! usual; if not, nothing better is on offer and the full window stays. A correct estimate is
+//! rarely unsupported for long (the truth is among a query's top 10 most of the time), a trusted
+//! answer is never second-guessed, and a cut needs a supported alternative, so a hard stretch
+//! where nothing is supported does not throw the window away.
+//!
+//! **Parameters** (`recover_support_k` 10, `recover_disagree_m` 25 m, `recover_keep_m` 60 m)
+//! were chosen over four 5 km route drives around Vaduz on the S and G maps (int8 v2 encoder):
+//! mean Recall@1 over S and G 92.8 % against STPE's 91.3 %; support 5 / 30 and keep 25 / 40 m
+//! gave 91.3–92.5 % (`reports/accuracy/robust/`).
 //!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
@@ -57,24 +65,38 @@ pub(crate) fn step(
     let out = stpe::step(&mut st.stpe, map, &params, seq, cands, (pos, dist));
     let travelled = st.last_dist.map_or(0.0, |d| (dist - d).max(0.0));
     st.last_dist = Some(dist);
-    let supported = out.top.first().is_none_or(|t| {
-        let reach = 2.0 * p.r_m;
-        cands.iter().take(k).any(|c| (c.centre[0] - t.centre[0]).hypot(c.centre[1] - t.centre[1]) <= reach)
-    });
-    if supported {
+    let supported_by = |top: Option<&super::rank::Scored>| {
+        top.is_none_or(|t| {
+            let reach = 2.0 * p.r_m;
+            cands
+                .iter()
+                .take(p.recover_support_k)
+                .any(|c| (c.centre[0] - t.centre[0]).hypot(c.centre[1] - t.centre[1]) <= reach)
+        })
+    };
+    if supported_by(out.top.first()) {
         st.unsupported_m = 0.0;
         return out;
     }
     st.unsupported_m += travelled;
-    if st.unsupported_m <= p.recover_disagree_m {
+    // A trusted answer (a clear winner over enough queries) is not second-guessed.
+    let (trusted, _) = super::trust(p, out.used, out.top.first().map_or(0.0, |t| t.score), out.rival);
+    if st.unsupported_m <= p.recover_disagree_m || trusted {
         return out;
     }
-    // Cut: take query t out again, keep the queries of the last `recover_keep_m` metres and
-    // score t on that window (the trimming of the first step only dropped older queries).
-    st.stpe.window.pop_back();
-    st.stpe.window.retain(|q| dist - q.dist <= p.recover_keep_m);
-    let out = stpe::step(&mut st.stpe, map, &params, seq, cands, (pos, dist));
+    // A trial cut: query t scored on the queries of the last `recover_keep_m` metres only (the
+    // trimming of the first step dropped only older queries, so taking t out again leaves the
+    // window as it was). It is kept only when its top is supported by the current candidates,
+    // so a hard stretch where no place is supported does not throw the window away.
+    let mut trial = st.stpe.clone();
+    trial.window.pop_back();
+    trial.window.retain(|q| dist - q.dist <= p.recover_keep_m);
+    let alt = stpe::step(&mut trial, map, &params, seq, cands, (pos, dist));
+    if !supported_by(alt.top.first()) {
+        return out;
+    }
+    st.stpe = trial;
     st.unsupported_m = 0.0;
     st.cuts = st.cuts.saturating_add(1);
-    out
+    alt
 }

@@ -566,9 +566,10 @@ fn stpe_recover_without_a_cut_is_stpe() {
     assert_eq!(rec[0].refiner, Refiner::StpeRecover);
 }
 
-/// A look-alike lock-in: for 300 m (a query every 5 m) the candidates show only the parallel
-/// street, then only the true one. STPE needs about half of its 250 m window to turn over;
-/// `stpe-recover` cuts its window once its estimate has gone unsupported for more than 25 m.
+/// A look-alike lock-in: for 300 m (a query every 5 m) the candidates show only two places on
+/// the parallel street (so the wrong estimate is never trusted), then only the true one. STPE
+/// needs about half of its 250 m window to turn over; `stpe-recover` cuts its window once its
+/// estimate has gone unsupported for more than 25 m.
 #[test]
 fn stpe_recover_leaves_a_look_alike_sooner_than_stpe() {
     let map = two_streets();
@@ -580,11 +581,17 @@ fn stpe_recover_leaves_a_look_alike_sooner_than_stpe() {
         for t in 0..160u64 {
             let x = 5.0 * t as f64;
             let node = (x / 20.0).round() as u32;
-            let c = if t < switch { [cand(&map, 101 + node, 0.9)] } else { [cand(&map, node, 0.9)] };
+            let alias = 101 + (node + 30) % 101;
+            let c = if t < switch {
+                vec![cand(&map, 101 + node, 0.9), cand(&map, alias, 0.89)]
+            } else {
+                vec![cand(&map, node, 0.9)]
+            };
             let out = step(&mut s, &map, &p, &query(t, x, &c)).unwrap();
             let on_truth = out.ranking.first().is_some_and(|r| r.centre[1] == 0.0);
             if t < switch {
                 assert!(!on_truth, "query {t}: the look-alike is all there is");
+                assert!(t < 10 || !out.trusted, "query {t}: two look-alikes are never a clear winner");
             } else if on_truth && first.is_none() {
                 first = Some(t - switch);
             } else if first.is_some() {

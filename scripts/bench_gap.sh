@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# The gap table (issue 17): Recall@1 per refiner against the severity of the temporal gap
+# between the map and the drive. One Liechtenstein world (6 × 6 km around Vaduz) per severity
+# with the whole gap on the map side (`sim world --gap-on-map --gap-severity S`: buildings and
+# trees removed and added, road ways built, removed and re-aligned), so one set of drives (the
+# extract as it is) serves every map. Severity 1 is two real OpenStreetMap snapshots three
+# years apart (5 % of buildings and 15 % of road ways differ), 0 is none. Each map is the
+# benchmark's S square (2 × 2 km, 3,273 submaps); SEEDS route drives of 5 km each
+# (`--route shortest-paths`, as scripts/bench_seeds.sh) are evaluated on every map.
+# Env: SEVERITIES ("0 0.5 1 2"), SEEDS ("1 2 3 4"), OUT (var/bench), REPORT, plus L2RSI_*.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+. scripts/shared_dir.sh
+cargo build --release --locked
+BIN=target/release/l2rsi
+OUT=${OUT:-var/bench}
+G=$OUT/gap
+SEVERITIES=${SEVERITIES:-0 0.5 1 2}
+SEEDS=${SEEDS:-1 2 3 4}
+MODEL_NAME=$(basename "${L2RSI_ENCODER__MODEL:-$(sed -n 's/^model *= *"\(.*\)"/\1/p' config.toml | head -1)}" .onnx)
+REPORT=${REPORT:-$G/report-$MODEL_NAME}
+export L2RSI_DATABASE__URL=${L2RSI_DATABASE__URL:-sqlite://$G/$MODEL_NAME.db}
+export L2RSI_INDEX__CACHE_DIR=${L2RSI_INDEX__CACHE_DIR:-$G/index-$MODEL_NAME}
+export L2RSI_LOG__LEVEL=${L2RSI_LOG__LEVEL:-warn}
+CE=539500; CN=5221000
+box() { echo "$((CE - $1)),$((CN - $1)),$((CE + $1)),$((CN + $1))"; }
+mkdir -p "$G" "$REPORT"
+for sev in $SEVERITIES; do
+  w=$G/severity-$sev
+  [ -f "$w/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/liechtenstein-2024-03.osm.pbf" \
+    --out-dir "$w" --seed 1 --bbox-utm "$(box 3000)" --epsg 32632 --gap-on-map --gap-severity "$sev" >/dev/null
+  "$BIN" map list 2>/dev/null | grep -q "^gap-$sev\b" \
+    || "$BIN" map import "$w/satellite.tif" --name "gap-$sev" --replace --crop-utm "$(box 1000)" >/dev/null
+done
+first=$(echo "$SEVERITIES" | awk '{print $1}')
+for s in $SEEDS; do
+  d=$G/drives/route-$s
+  [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$G/severity-$first/world_drive.json" --out-dir "$d" \
+    --length-m 5000 --seed $((s * 100 + 1)) --bbox-utm "$(box 800)" --route shortest-paths >/dev/null
+  for sev in $SEVERITIES; do
+    "$BIN" eval --drive "$d" --map "gap-$sev" --out-dir "$REPORT/gap-$sev/seed-$s" --seed "$s" >/dev/null
+  done
+done
+args=()
+for sev in $SEVERITIES; do args+=("gap-$sev=$REPORT/gap-$sev"); done
+python3 scripts/summarize_seeds.py "${args[@]}" | tee "$REPORT/summary.md"

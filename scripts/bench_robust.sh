@@ -1,0 +1,78 @@
+#!/usr/bin/env bash
+# Issue 17's benchmark for one encoder, every row over SEEDS (four) drive seeds, means with min
+# and max (scripts/summarize_seeds.py), written to reports/accuracy/robust/<model>.md:
+#   - the test routes around Vaduz on S and G (OS1-64, the training sensor), and the same routes
+#     driven with the HDL-64E, VLP-32C and OS1-128 presets;
+#   - the cross-scene cities (Porto, Monaco, Munich) and the rural test (Andorra; never trained on);
+#   - a tiny map (±90 m around the Vaduz centre, 81 submaps): refined against single queries;
+#   - a roads-only map and world (`sim world --no-buildings`, 6 × 6 km around Vaduz);
+#   - the gap table (scripts/bench_gap.sh).
+# Drives are shared by every model (made once, under var/bench/drives and var/bench/gap).
+# Usage: scripts/bench_robust.sh [MODEL.onnx]   (default: the configured encoder)
+# Env: SEEDS ("1 2 3 4"), SENSORS ("hdl64e vlp32c os1-128"), STEPS ("maps seeds sensors cities
+#      tiny roads gap"), OUT (var/bench).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+. scripts/shared_dir.sh
+cargo build --release --locked
+BIN=$PWD/target/release/l2rsi
+OUT=${OUT:-var/bench}
+export SEEDS=${SEEDS:-1 2 3 4}
+SENSORS=${SENSORS:-hdl64e vlp32c os1-128}
+STEPS=${STEPS:-maps seeds sensors cities tiny roads gap}
+has() { [[ " $STEPS " == *" $1 "* ]]; }
+MODEL=${1:-}
+if [ -n "$MODEL" ]; then export L2RSI_ENCODER__MODEL=$MODEL; fi
+MODEL_NAME=$(basename "${MODEL:-$(sed -n 's/^model *= *"\(.*\)"/\1/p' config.toml | head -1)}" .onnx)
+export L2RSI_DATABASE__URL=${L2RSI_DATABASE__URL:-sqlite://$OUT/$MODEL_NAME.db}
+export L2RSI_INDEX__CACHE_DIR=${L2RSI_INDEX__CACHE_DIR:-$OUT/index-$MODEL_NAME}
+export L2RSI_LOG__LEVEL=${L2RSI_LOG__LEVEL:-warn}
+SEEDREPORT=$OUT/seeds/$MODEL_NAME
+export REPORT=$SEEDREPORT
+CE=539500; CN=5221000
+box() { echo "$((CE - $1)),$((CN - $1)),$((CE + $1)),$((CN + $1))"; }
+mkdir -p reports/accuracy/robust
+
+if has maps; then
+  # S, M, L, G, the development map and the cross-scene cities (skips the worlds and drives).
+  OUT=$OUT STEPS=maps REPORT=$OUT/maps-$MODEL_NAME scripts/bench_accuracy.sh "${MODEL:-}" >/dev/null
+fi
+if has seeds; then OUT=$OUT MAPS="li-S li-G" scripts/bench_seeds.sh >/dev/null; fi
+if has sensors; then
+  for s in $SENSORS; do OUT=$OUT MAPS="li-S li-G" SENSOR=$s scripts/bench_seeds.sh >/dev/null; done
+fi
+if has cities; then OUT=$OUT MAPS="" CITIES="porto monaco munich andorra" scripts/bench_seeds.sh >/dev/null; fi
+if has tiny; then
+  "$BIN" map list 2>/dev/null | grep -q "^li-tiny\b" \
+    || "$BIN" map import "$OUT/liechtenstein/satellite.tif" --name li-tiny --replace --crop-utm "$(box 90)" >/dev/null
+  for s in $SEEDS; do
+    "$BIN" eval --drive "$OUT/drives/li-test-route-$s" --map li-tiny --out-dir "$SEEDREPORT/li-tiny/seed-$s" --seed "$s" >/dev/null
+  done
+fi
+if has roads; then
+  R=$OUT/roads-only
+  [ -f "$R/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/liechtenstein-2024-03.osm.pbf" \
+    --out-dir "$R" --seed 1 --bbox-utm "$(box 3000)" --epsg 32632 --no-buildings >/dev/null
+  "$BIN" map list 2>/dev/null | grep -q "^roads-only\b" \
+    || "$BIN" map import "$R/satellite.tif" --name roads-only --replace --crop-utm "$(box 1000)" >/dev/null
+  for s in $SEEDS; do
+    d=$OUT/drives/roads-only-route-$s
+    [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$R/world_drive.json" --out-dir "$d" --length-m 5000 \
+      --seed $((s * 100 + 1)) --bbox-utm "$(box 800)" --route shortest-paths >/dev/null
+    "$BIN" eval --drive "$d" --map roads-only --out-dir "$SEEDREPORT/roads-only/seed-$s" --seed "$s" >/dev/null
+  done
+fi
+if has gap; then OUT=$OUT REPORT=$OUT/gap/report-$MODEL_NAME scripts/bench_gap.sh >/dev/null; fi
+
+rows=()
+for m in li-S li-G; do
+  rows+=("$m=$SEEDREPORT/$m")
+  for s in $SENSORS; do [ -d "$SEEDREPORT/$m-$s" ] && rows+=("$m $s=$SEEDREPORT/$m-$s"); done
+done
+for m in porto monaco munich andorra li-tiny roads-only; do [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m"); done
+for g in "$OUT"/gap/report-"$MODEL_NAME"/gap-*; do [ -d "$g" ] && rows+=("$(basename "$g")=$g"); done
+{
+  echo "# $MODEL_NAME: robustness benchmark (scripts/bench_robust.sh, $(echo "$SEEDS" | wc -w) drive seeds per row)"
+  echo
+  python3 scripts/summarize_seeds.py "${rows[@]}"
+} | tee "reports/accuracy/robust/$MODEL_NAME.md"
