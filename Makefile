@@ -1,5 +1,5 @@
 # Shortcuts for the scripts (each script installs what it needs).
-.PHONY: demo test bench-accuracy train-data train
+.PHONY: demo test bench-accuracy bench-robust train-data train train-robust
 
 demo:
 	scripts/demo.sh
@@ -12,6 +12,11 @@ test:
 bench-accuracy:
 	scripts/bench_accuracy.sh $(MODEL)
 
+# Issue 17's robustness benchmark over four drive seeds per row (sensors, cities, rural test,
+# tiny and roads-only maps, gap table); report in reports/accuracy/robust/<model>.md.
+bench-robust:
+	scripts/bench_robust.sh $(MODEL)
+
 # Optional: the trained encoder (needs PyTorch; see training/README.md).
 train-data:
 	STEPS="world drives" scripts/bench_accuracy.sh
@@ -19,3 +24,7 @@ train-data:
 
 train:
 	scripts/train_encoder.sh
+
+# Optional: the sensor-robust encoder l2rsi-cnn-v3 (sensor-randomised drives in two regions).
+train-robust:
+	scripts/train_robust.sh

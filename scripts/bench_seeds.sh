@@ -19,7 +19,7 @@ BIN=target/release/l2rsi
 OUT=${OUT:-var/bench}
 LI=$OUT/liechtenstein
 SEEDS=${SEEDS:-1 2 3 4}
-MAPS=${MAPS:-li-S li-G}
+MAPS=${MAPS-li-S li-G}  # MAPS="" runs the cities only
 MODEL_NAME=$(basename "${L2RSI_ENCODER__MODEL:-$(sed -n 's/^model *= *"\(.*\)"/\1/p' config.toml | head -1)}" .onnx)
 REPORT=${REPORT:-$OUT/seeds/$MODEL_NAME}
 CE=539500; CN=5221000

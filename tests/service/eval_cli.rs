@@ -193,7 +193,7 @@ async fn eval_reports_recall_timings_and_noise_table() {
     assert_eq!(report.per_query.len(), n_queries);
     assert_eq!(report.params.top_n, 30);
     let names: Vec<String> = report.results.iter().map(|r| r.refiner.to_string()).collect();
-    assert_eq!(names, ["none", "pf", "stpe"]);
+    assert_eq!(names, ["none", "pf", "stpe", "stpe-recover"]);
     for r in &report.results {
         let v: Vec<f64> = r.recall.recall.iter().map(|x| x.recall).collect();
         assert_eq!(r.recall.recall.iter().map(|x| x.n).collect::<Vec<_>>(), [1, 5, 10, 30]);
@@ -216,12 +216,12 @@ async fn eval_reports_recall_timings_and_noise_table() {
         assert_eq!(t.samples, n_queries);
         assert!(t.median_ms >= 0.0 && t.p90_ms >= t.median_ms);
     }
-    assert_eq!(report.times.refine.len(), 3);
+    assert_eq!(report.times.refine.len(), 4);
 
-    // Noise table: 25 settings × pf, stpe, 2 runs each; the noise-free pf/stpe cell's first run
-    // repeats the main result.
+    // Noise table: 25 settings × pf, stpe, stpe-recover, 2 runs each; each refiner's noise-free
+    // cell's first run repeats the main result.
     let noise = report.noise.as_ref().unwrap();
-    assert_eq!(noise.cells.len(), 50);
+    assert_eq!(noise.cells.len(), 75);
     for c in &noise.cells {
         assert_eq!(c.runs.len(), 2);
         assert!((0.0..=1.0).contains(&c.recall_at_1));
