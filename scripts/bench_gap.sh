@@ -13,6 +13,9 @@ cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
 cargo build --release --locked
 BIN=target/release/l2rsi
+# Whether the configured database holds map $1. (Not `map list | grep -q`: under pipefail grep's
+# early exit fails the pipeline, so that check never matched and every call re-imported.)
+has_map() { "$BIN" map list 2>/dev/null | awk -v m="$1" '$1 == m { found = 1 } END { exit !found }'; }
 OUT=${OUT:-var/bench}
 G=$OUT/gap
 SEVERITIES=${SEVERITIES:-0 0.5 1 2}
@@ -29,7 +32,7 @@ for sev in $SEVERITIES; do
   w=$G/severity-$sev
   [ -f "$w/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/liechtenstein-2024-03.osm.pbf" \
     --out-dir "$w" --seed 1 --bbox-utm "$(box 3000)" --epsg 32632 --gap-on-map --gap-severity "$sev" >/dev/null
-  "$BIN" map list 2>/dev/null | grep -q "^gap-$sev\b" \
+  has_map "gap-$sev" \
     || "$BIN" map import "$w/satellite.tif" --name "gap-$sev" --replace --crop-utm "$(box 1000)" >/dev/null
 done
 first=$(echo "$SEVERITIES" | awk '{print $1}')

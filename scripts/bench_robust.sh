@@ -16,6 +16,9 @@ cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
 cargo build --release --locked
 BIN=$PWD/target/release/l2rsi
+# Whether the configured database holds map $1. (Not `map list | grep -q`: under pipefail grep's
+# early exit fails the pipeline, so that check never matched and every call re-imported.)
+has_map() { "$BIN" map list 2>/dev/null | awk -v m="$1" '$1 == m { found = 1 } END { exit !found }'; }
 OUT=${OUT:-var/bench}
 export SEEDS=${SEEDS:-1 2 3 4}
 SENSORS=${SENSORS:-hdl64e vlp32c os1-128}
@@ -43,7 +46,7 @@ if has sensors; then
 fi
 if has cities; then OUT=$OUT MAPS="" CITIES="porto monaco munich andorra" scripts/bench_seeds.sh >/dev/null; fi
 if has tiny; then
-  "$BIN" map list 2>/dev/null | grep -q "^li-tiny\b" \
+  has_map "li-tiny" \
     || "$BIN" map import "$OUT/liechtenstein/satellite.tif" --name li-tiny --replace --crop-utm "$(box 90)" >/dev/null
   for s in $SEEDS; do
     "$BIN" eval --drive "$OUT/drives/li-test-route-$s" --map li-tiny --out-dir "$SEEDREPORT/li-tiny/seed-$s" --seed "$s" >/dev/null
@@ -53,7 +56,7 @@ if has roads; then
   R=$OUT/roads-only
   [ -f "$R/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/liechtenstein-2024-03.osm.pbf" \
     --out-dir "$R" --seed 1 --bbox-utm "$(box 3000)" --epsg 32632 --no-buildings >/dev/null
-  "$BIN" map list 2>/dev/null | grep -q "^roads-only\b" \
+  has_map "roads-only" \
     || "$BIN" map import "$R/satellite.tif" --name roads-only --replace --crop-utm "$(box 1000)" >/dev/null
   for s in $SEEDS; do
     d=$OUT/drives/roads-only-route-$s

@@ -16,6 +16,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
 BIN=target/release/l2rsi
+# Whether the configured database holds map $1. (Not `map list | grep -q`: under pipefail grep's
+# early exit fails the pipeline, so that check never matched and every call re-imported.)
+has_map() { "$BIN" map list 2>/dev/null | awk -v m="$1" '$1 == m { found = 1 } END { exit !found }'; }
 OUT=${OUT:-var/bench}
 LI=$OUT/liechtenstein
 SEEDS=${SEEDS:-1 2 3 4}
@@ -50,7 +53,7 @@ for city in ${CITIES:-}; do
   # shellcheck disable=SC2086
   [ -f "$OUT/$city/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/${OSM[$city]}.osm.pbf" \
     --out-dir "$OUT/$city" --seed 1 ${CROP[$city]:-} >/dev/null
-  "$BIN" map list 2>/dev/null | grep -q "^$city\b" || "$BIN" map import "$OUT/$city/satellite.tif" --name "$city" --replace >/dev/null
+  has_map "$city" || "$BIN" map import "$OUT/$city/satellite.tif" --name "$city" --replace >/dev/null
   for s in $SEEDS; do
     d=$OUT/drives/$city-route-$s$sfx
     [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$OUT/$city/world_drive.json" --out-dir "$d" --length-m 2000 \
