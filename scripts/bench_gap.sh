@@ -13,9 +13,7 @@ cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
 cargo build --release --locked
 BIN=target/release/l2rsi
-# Whether the configured database holds map $1. (Not `map list | grep -q`: under pipefail grep's
-# early exit fails the pipeline, so that check never matched and every call re-imported.)
-has_map() { "$BIN" map list 2>/dev/null | awk -v m="$1" '$1 == m { found = 1 } END { exit !found }'; }
+. scripts/has_map.sh
 OUT=${OUT:-var/bench}
 G=$OUT/gap
 SEVERITIES=${SEVERITIES:-0 0.5 1 2}

@@ -124,10 +124,10 @@ impl TemporalGap {
         let mut gone: std::collections::HashSet<i64> = std::collections::HashSet::new();
         let mut shifted: std::collections::HashMap<i64, P2> = std::collections::HashMap::new();
         let mut roads = Vec::with_capacity(w.roads.len());
-        for (i, r) in w.roads.iter().enumerate() {
+        for (i, mut r) in std::mem::take(&mut w.roads).into_iter().enumerate() {
             let u = draw(0x9b01, i);
             if r.tunnel || r.line.len() < 2 {
-                roads.push(r.clone());
+                roads.push(r);
             } else if u < self.roads_added {
                 gone.insert(r.osm_id);
             } else if u < self.roads_added + self.roads_realigned {
@@ -137,11 +137,10 @@ impl TemporalGap {
                 let d = (draw(0x9b02, i) * 2.0 - 1.0) * self.realign_max_m;
                 let off = [-(b[1] - a[1]) / len * d, (b[0] - a[0]) / len * d];
                 shifted.insert(r.osm_id, off);
-                let mut r = r.clone();
                 r.line.iter_mut().for_each(|p| *p = [p[0] + off[0], p[1] + off[1]]);
                 roads.push(r);
             } else {
-                roads.push(r.clone());
+                roads.push(r);
             }
         }
         w.paths.retain(|s| !gone.contains(&s.osm_id));
