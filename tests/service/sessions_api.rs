@@ -252,6 +252,26 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
     let (s, _) =
         post(&client, &server.url("/v1/sessions"), &json!({"map": "city", "params": {"lamda": 0.3}})).await;
     assert_eq!(s, 422, "misspelt parameter");
+    // The stpe-recover parameters: out of bounds, wrong types and overflow are 422 with a JSON body.
+    for params in [
+        json!({"recover_support_k": 0}),
+        json!({"recover_support_k": 1e30}),
+        json!({"recover_disagree_m": -1.0}),
+        json!({"recover_keep_m": "far"}),
+        json!({"recover_keep_m": 1e300}),
+    ] {
+        let body = json!({"map": "city", "refiner": "stpe-recover", "params": params});
+        let (s, b) = post(&client, &server.url("/v1/sessions"), &body).await;
+        assert_eq!(s, 422, "{params}: {b}");
+        assert!(b["error"]["code"].is_string(), "{params}: {b}");
+    }
+    let (s, b) =
+        post(&client, &server.url("/v1/sessions"), &json!({"map": "city", "refiner": "stpe-recovery"})).await;
+    assert!((400..500).contains(&s) && b["error"]["code"].is_string(), "unknown refiner: {s} {b}");
+    let (s, b) =
+        post(&client, &server.url("/v1/sessions"), &json!({"map": "city", "refiner": "stpe-recover"})).await;
+    assert_eq!(s, 201, "{b}");
+    assert_eq!(b["refiner"], "stpe-recover");
     let (s, _) = post(&client, &server.url("/v1/sessions"), &json!({"map": "elsewhere"})).await;
     assert_eq!(s, 404);
 

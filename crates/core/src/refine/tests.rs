@@ -634,3 +634,17 @@ fn stpe_recover_caps_k_on_small_maps_and_round_trips() {
     assert_eq!(serde_json::from_str::<SessionState>(&json).unwrap(), s);
     assert_eq!(s.refiner(), Refiner::StpeRecover);
 }
+
+#[test]
+fn stpe_recover_parameters_are_bounded() {
+    for p in [
+        RefineParams { recover_support_k: 0, ..Default::default() },
+        RefineParams { recover_support_k: 5_001, ..Default::default() },
+        RefineParams { recover_disagree_m: f64::NAN, ..Default::default() },
+        RefineParams { recover_disagree_m: -1.0, ..Default::default() },
+        RefineParams { recover_keep_m: f64::INFINITY, ..Default::default() },
+        RefineParams { recover_keep_m: 1e9, ..Default::default() },
+    ] {
+        assert!(matches!(p.validate(), Err(RefineError::InvalidParam { .. })), "{p:?}");
+    }
+}
