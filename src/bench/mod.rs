@@ -320,6 +320,8 @@ async fn update_one_session(
             refiner: "stpe".into(),
             params: "{}".into(),
             state: vec![b'0'; state_bytes],
+            window_from_seq: None,
+            window_rows: Vec::new(),
             last_seq: None,
             query_count: 0,
             last_result: None,
@@ -341,7 +343,10 @@ async fn update_one_session(
                         rec.state[0] = rec.state[0].wrapping_add(1);
                         rec.last_seq = Some(seq);
                         rec.query_count += 1;
-                        Ok((rec, vec![QueryRow { seq, track: [seq as f64, 0.0], result }]))
+                        Ok((
+                            rec,
+                            vec![QueryRow { seq, track: [seq as f64, 0.0], result, window_entry: None }],
+                        ))
                     })
                 }),
             )

@@ -291,6 +291,11 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         assert_eq!(s, 200);
     }
     drop(server);
+    if config.sessions.store.is_empty() {
+        // The SQL stores keep the window in the query rows. Store this session as an earlier
+        // version did, its whole window in its state: the next query must migrate it exactly.
+        store_whole_state(&url, &resumed).await;
+    }
     let server = common::Server::start(&config, &dir);
     let mut second = Vec::new();
     for chunk in all[60..].chunks(6) {
@@ -319,6 +324,40 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
 }
 
 session_backends!(drive, drive_session);
+
+/// Rewrites session `id` of database `url` the way versions before the window rows stored it:
+/// the whole state (window included) in `postcard`, no `window_from_seq`.
+async fn store_whole_state(url: &str, id: &str) {
+    use l2rsi::app::session_state;
+    let store = l2rsi::storage::connect(url, 1).await.unwrap();
+    let rec = store.get_session_with_window(id).await.unwrap().unwrap();
+    assert!(rec.window_from_seq.is_some() && !rec.window_rows.is_empty(), "the window lives in rows");
+    let state = session_state::decode(&rec.state, &rec.window_rows).unwrap();
+    let whole = session_state::encode(&state).unwrap();
+    assert!(
+        whole.len() > 10 * rec.state.len(),
+        "whole {} B against split {} B",
+        whole.len(),
+        rec.state.len()
+    );
+    store
+        .update_session(
+            id,
+            &[],
+            Box::new(move |mut rec, _| {
+                Box::pin(async move {
+                    rec.state = whole;
+                    rec.window_from_seq = None;
+                    Ok((rec, vec![]))
+                })
+            }),
+        )
+        .await
+        .unwrap();
+    let back = store.get_session_with_window(id).await.unwrap().unwrap();
+    assert_eq!((back.window_from_seq, back.window_rows.len()), (None, 0));
+    assert_eq!(session_state::decode(&back.state, &[]).unwrap(), state);
+}
 
 /// Two server processes sharing their sessions, the same queries posted to both at once:
 /// every query is applied exactly once and both answer identically.

@@ -178,6 +178,8 @@ fn session(id: &str, last_result: Option<&str>) -> SessionRecord {
         refiner: "stpe".into(),
         params: "{}".into(),
         state: vec![1, 2, 3],
+        window_from_seq: None,
+        window_rows: Vec::new(),
         last_seq: last_result.map(|_| 0),
         query_count: 0,
         last_result: last_result.map(String::from),
@@ -194,7 +196,12 @@ async fn session_store(db: &str, store: &str) -> DynSessionStore {
 }
 
 fn row(seq: u64) -> QueryRow {
-    QueryRow { seq, track: [seq as f64 + 0.1, -0.5 * seq as f64], result: format!("{{\"seq\":{seq}}}") }
+    QueryRow {
+        seq,
+        track: [seq as f64 + 0.1, -0.5 * seq as f64],
+        result: format!("{{\"seq\":{seq}}}"),
+        window_entry: None,
+    }
 }
 
 /// A session's last answer is written once, in its query row, and read back from there; a
@@ -248,6 +255,73 @@ async fn sessions_keep_their_last_answer_once(db: String, store: String, _dir: P
         Some("{\"old\":true}")
     );
     assert!(store.create_session(&session("s0", None)).await.is_err(), "an id is created once");
+}
+
+/// An update writes `entries` (seq → window entry) into new query rows `seqs` and moves the
+/// window start to `from`; it asserts the rows it was handed.
+async fn window_update(
+    store: &DynSessionStore,
+    seqs: Vec<u64>,
+    from: Option<u64>,
+    expect: Vec<(u64, Vec<u8>)>,
+) -> Result<(), StorageError> {
+    let ids = seqs.clone();
+    store
+        .update_session(
+            "w",
+            &ids,
+            Box::new(move |mut rec, _stored| {
+                Box::pin(async move {
+                    assert_eq!(rec.window_rows, expect, "the update is handed the window rows");
+                    rec.window_from_seq = from;
+                    rec.last_seq = seqs.last().copied();
+                    rec.query_count += seqs.len() as u64;
+                    // Every third query is left without an entry (out of the window already).
+                    let rows = seqs
+                        .iter()
+                        .map(|&s| QueryRow {
+                            window_entry: (s % 3 != 2).then(|| vec![s as u8; 40]),
+                            ..row(s)
+                        })
+                        .collect();
+                    Ok((rec, rows))
+                })
+            }),
+        )
+        .await
+        .map(|_| ())
+}
+
+/// SQL stores keep each query's window entry in its row and hand back those from the session's
+/// `window_from_seq` on, with the update (under its lock) and with `get_session_with_window`
+/// (one snapshot); a plain read leaves them out. Redis keeps whole states and refuses a split one
+/// without changing anything.
+async fn session_windows_live_in_their_query_rows(db: String, store: String, _dir: PathBuf) {
+    let store = session_store(&db, &store).await;
+    store.create_session(&session("w", None)).await.unwrap();
+    let entry = |s: u64| (s, vec![s as u8; 40]);
+    if !store.keeps_window_rows() {
+        let e = window_update(&store, vec![0, 1], Some(0), vec![]).await.unwrap_err();
+        assert!(e.to_string().contains("whole states"), "{e}");
+        let got = store.get_session_with_window("w").await.unwrap().unwrap();
+        assert_eq!((got.last_seq, got.query_count, got.window_from_seq), (None, 0, None));
+        assert!(store.session_track("w").await.unwrap().is_empty());
+        return;
+    }
+    window_update(&store, vec![0, 1, 2, 3], Some(1), vec![]).await.unwrap();
+    let plain = store.get_session("w").await.unwrap().unwrap();
+    assert_eq!((plain.window_from_seq, plain.window_rows.len()), (Some(1), 0));
+    let full = store.get_session_with_window("w").await.unwrap().unwrap();
+    // Rows before window_from_seq (0) and rows without an entry (2) are not handed back.
+    assert_eq!(full.window_rows, vec![entry(1), entry(3)]);
+    assert_eq!(full.state, plain.state);
+    window_update(&store, vec![4, 5, 6], Some(3), vec![entry(1), entry(3)]).await.unwrap();
+    window_update(&store, vec![7], None, vec![entry(3), entry(4), entry(6)]).await.unwrap();
+    let full = store.get_session_with_window("w").await.unwrap().unwrap();
+    assert_eq!((full.window_from_seq, full.window_rows.len(), full.query_count), (None, 0, 8));
+    assert!(store.list_sessions("m", 10).await.unwrap()[0].window_rows.is_empty());
+    assert!(store.delete_session("w").await.unwrap());
+    assert!(store.get_session_with_window("w").await.unwrap().is_none());
 }
 
 /// Two stores on one backend (two replicas) post every sequence number at once: each is
@@ -429,6 +503,7 @@ session_backends!(session_races, concurrent_posts_apply_each_query_once);
 session_backends!(session_refusals, refused_updates_change_nothing);
 session_backends!(session_unknown, unknown_sessions_are_absent);
 session_backends!(session_listing, sessions_are_listed_counted_and_expired);
+session_backends!(session_windows, session_windows_live_in_their_query_rows);
 
 both_backends!(maps, maps_round_trip);
 both_backends!(import_jobs, import_jobs_lifecycle);

@@ -427,6 +427,15 @@ impl FilterState {
             FilterState::None | FilterState::Pf(_) => None,
         }
     }
+
+    /// [`Self::stpe_window`], to change (the stores split the window off into rows).
+    pub fn stpe_window_mut(&mut self) -> Option<&mut StpeState> {
+        match self {
+            FilterState::Stpe(st) => Some(st),
+            FilterState::StpeRecover(st) => Some(&mut st.stpe),
+            FilterState::None | FilterState::Pf(_) => None,
+        }
+    }
 }
 
 /// Everything a session carries from one query to the next. Compact: STPE keeps only the window

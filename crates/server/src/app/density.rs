@@ -119,10 +119,10 @@ impl Service {
         bbox: Option<[f64; 4]>,
         cell_m: f64,
     ) -> Result<DensityGrid, AppError> {
-        let rec = self.session(id).await?;
+        let rec = self.session_with_window(id).await?;
         let map = self.store.get_map(&rec.map_name).await?;
         let epsg = map.map(|m| m.epsg).unwrap_or(0);
-        let state = super::session_state::decode(&rec.state)?;
+        let state = super::session_state::decode(&rec.state, &rec.window_rows)?;
         let params: RefineParams =
             serde_json::from_str(&rec.params).map_err(|e| AppError::internal(e.to_string()))?;
         let [min_e, min_n, max_e, max_n] = match bbox {

@@ -1,31 +1,134 @@
-//! How a session's refinement state is stored: one format byte, then the state in `postcard`
-//! (every `f64` kept bit for bit, so a session continues exactly after a restart or on another
-//! replica). States written before the format byte existed are JSON objects (they start with
-//! `{`): they are read as such and rewritten compactly by the session's next query, so stored
-//! sessions migrate without a pause.
+//! How a session's refinement state is stored. Three formats, told apart by their first byte:
 //!
-//! A full STPE window (L = 50 queries of 30 components each) is 61 KB here against 102 KB of
-//! JSON (the test below prints both).
+//! - **Split** (`2`, the SQL stores): the STPE window is not in the state. Each window query
+//!   is written once, in `postcard`, into the row of the query that made it
+//!   (`session_queries.window_entry`), and the state keeps the rest: the track, the filter's
+//!   scalars and the sequence numbers of its window rows. A query then writes its own ~1.2 KB
+//!   entry and a small state instead of rewriting the whole window (61 KB at L = 50); the window
+//!   is read back from at most `L` rows. Window entries are never changed once pushed (STPE
+//!   pushes, trims from the front and cuts; none edits an entry), which is what makes this exact.
+//! - **Whole** (`1`, the Redis store, and a state before its first query): the whole state in
+//!   `postcard`.
+//! - **JSON** (`{`, written by earlier versions): read as such.
+//!
+//! Every `f64` is kept bit for bit in all three, so a session continues exactly after a restart
+//! or on another replica. Sessions stored whole or as JSON migrate without a pause: their next
+//! query writes a split state that keeps their older window queries *inline* (in the state)
+//! until they leave the window, and puts every new one in its row.
 
 use super::AppError;
+use l2rsi_core::refine::stpe::WindowQuery;
 use l2rsi_core::refine::SessionState;
+use serde::{Deserialize, Serialize};
 
-/// Format byte of a `postcard` state.
+/// Format byte of a whole `postcard` state.
 const POSTCARD_V1: u8 = 1;
+/// Format byte of a split state (window queries in their rows).
+const SPLIT_V1: u8 = 2;
 
-/// The bytes stored for `state`.
-pub fn encode(state: &SessionState) -> Result<Vec<u8>, AppError> {
-    let out = vec![POSTCARD_V1];
-    postcard::to_extend(state, out)
-        .map_err(|e| AppError::internal(format!("cannot encode a session state: {e}")))
+/// What is stored for a state: its bytes, and for a split state the first sequence number whose
+/// row may hold a window entry (where the store starts reading them) and the entries to write.
+#[derive(Debug, Default)]
+pub struct EncodedState {
+    pub state: Vec<u8>,
+    pub window_from_seq: Option<u64>,
+    /// `(seq, entry)` for the new queries still in the window, ascending.
+    pub entries: Vec<(u64, Vec<u8>)>,
 }
 
-/// The state stored as `bytes`, in either format.
-pub fn decode(bytes: &[u8]) -> Result<SessionState, AppError> {
-    let unreadable =
-        |e: &dyn std::fmt::Display| AppError::internal(format!("stored session state is unreadable: {e}"));
+/// A split state as stored: the state with only its inline window queries (those older than
+/// `rows_from`), and the offsets from `rows_from` of the window queries kept in rows.
+#[derive(Serialize)]
+struct SplitRef<'a> {
+    state: &'a SessionState,
+    rows_from: u64,
+    row_offsets: &'a [u64],
+}
+
+#[derive(Deserialize)]
+struct Split {
+    state: SessionState,
+    rows_from: u64,
+    row_offsets: Vec<u64>,
+}
+
+fn internal(e: impl std::fmt::Display) -> AppError {
+    AppError::internal(format!("cannot encode a session state: {e}"))
+}
+
+fn unreadable(e: &dyn std::fmt::Display) -> AppError {
+    AppError::internal(format!("stored session state is unreadable: {e}"))
+}
+
+/// The whole state, for stores that keep no window rows.
+pub fn encode(state: &SessionState) -> Result<Vec<u8>, AppError> {
+    postcard::to_extend(state, vec![POSTCARD_V1]).map_err(internal)
+}
+
+/// The split form of `state` after an update that applied the queries `new_seqs` (ascending).
+/// `prev_from` is the session's stored `window_from_seq` (`None` before its first split state).
+/// States without a window (refiners `none`, `pf`) are stored whole.
+pub fn encode_split(
+    state: &mut SessionState,
+    prev_from: Option<u64>,
+    new_seqs: &[u64],
+) -> Result<EncodedState, AppError> {
+    let whole = |state: &SessionState| Ok(EncodedState { state: encode(state)?, ..Default::default() });
+    let Some(st) = state.filter.stpe_window_mut() else { return whole(state) };
+    let (Some(front), Some(&first_new)) = (st.window.front().map(|q| q.seq), new_seqs.first()) else {
+        return whole(state);
+    };
+    // Rows start at the first window query written to a row; queries before it (from a state
+    // stored whole) stay inline until they leave the window. Once the inline ones are gone the
+    // start follows the window's front, so the store reads at most the window's rows.
+    let from = prev_from.unwrap_or(first_new).max(front);
+    let split_at = st.window.partition_point(|q| q.seq < from);
+    let rows = st.window.split_off(split_at);
+    let mut entries = Vec::new();
+    let mut offsets = Vec::with_capacity(rows.len());
+    for q in &rows {
+        offsets.push(q.seq - from);
+        if new_seqs.binary_search(&q.seq).is_ok() {
+            entries.push((q.seq, postcard::to_allocvec(q).map_err(internal)?));
+        }
+    }
+    let bytes =
+        postcard::to_extend(&SplitRef { state, rows_from: from, row_offsets: &offsets }, vec![SPLIT_V1]);
+    // Put the window back whole before reporting any error: the caller's state is unchanged.
+    if let Some(st) = state.filter.stpe_window_mut() {
+        st.window.extend(rows);
+    }
+    Ok(EncodedState { state: bytes.map_err(internal)?, window_from_seq: Some(from), entries })
+}
+
+/// The state stored as `bytes`, in any format; `rows` are the session's `(seq, window entry)`
+/// rows from its `window_from_seq` on, ascending (ignored by the whole and JSON formats).
+pub fn decode(bytes: &[u8], rows: &[(u64, Vec<u8>)]) -> Result<SessionState, AppError> {
     match bytes.first() {
         Some(&POSTCARD_V1) => postcard::from_bytes(&bytes[1..]).map_err(|e| unreadable(&e)),
+        Some(&SPLIT_V1) => {
+            let split: Split = postcard::from_bytes(&bytes[1..]).map_err(|e| unreadable(&e))?;
+            let mut state = split.state;
+            let Some(st) = state.filter.stpe_window_mut() else {
+                return Err(unreadable(&"a split state of a refiner without a window"));
+            };
+            let mut rows = rows.iter().peekable();
+            for off in split.row_offsets {
+                let seq =
+                    split.rows_from.checked_add(off).ok_or_else(|| unreadable(&"window row past u64"))?;
+                // Rows come ascending; skip those the window no longer holds.
+                while rows.next_if(|(s, _)| *s < seq).is_some() {}
+                let Some((_, entry)) = rows.next_if(|(s, _)| *s == seq) else {
+                    return Err(unreadable(&format!("the window entry of query {seq} is missing")));
+                };
+                let q: WindowQuery = postcard::from_bytes(entry).map_err(|e| unreadable(&e))?;
+                if q.seq != seq || st.window.back().is_some_and(|b| b.seq >= seq) {
+                    return Err(unreadable(&format!("the window entry of query {seq} is out of place")));
+                }
+                st.window.push_back(q);
+            }
+            Ok(state)
+        }
         Some(b'{') => serde_json::from_slice(bytes).map_err(|e| unreadable(&e)),
         Some(other) => Err(unreadable(&format!("unknown format byte {other}"))),
         None => Err(unreadable(&"empty")),
@@ -35,7 +138,30 @@ pub fn decode(bytes: &[u8]) -> Result<SessionState, AppError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use l2rsi_core::refine::stpe::trim_window;
     use l2rsi_core::refine::{FilterState, Refiner};
+    use std::collections::BTreeMap;
+
+    /// Window query `j` with 30 components of awkward floats.
+    fn window_query(j: u64) -> WindowQuery {
+        WindowQuery {
+            seq: j,
+            pos: [j as f64 / 3.0, -(j as f64) * 1.1],
+            dist: j as f64 * 5.000_000_000_1,
+            comps: (0..30)
+                .map(|k| {
+                    [
+                        1.0 / 30.0,
+                        691_000.0 + k as f64 / 7.0,
+                        5_334_000.0 - k as f64 / 9.0,
+                        20.0,
+                        20.0 + f64::EPSILON,
+                    ]
+                    .into()
+                })
+                .collect(),
+        }
+    }
 
     /// A state with every kind of value: the track, the alignment, an STPE window of mixtures
     /// with awkward floats.
@@ -47,25 +173,7 @@ mod tests {
         s.track.align.theta = -std::f64::consts::PI;
         s.track.align.sum = [0.1 + 0.2, -0.0];
         if let FilterState::Stpe(st) = &mut s.filter {
-            for j in 0..50u64 {
-                st.window.push_back(l2rsi_core::refine::stpe::WindowQuery {
-                    seq: j,
-                    pos: [j as f64 / 3.0, -(j as f64) * 1.1],
-                    dist: j as f64 * 5.000_000_000_1,
-                    comps: (0..30)
-                        .map(|k| {
-                            [
-                                1.0 / 30.0,
-                                691_000.0 + k as f64 / 7.0,
-                                5_334_000.0 - k as f64 / 9.0,
-                                20.0,
-                                20.0 + f64::EPSILON,
-                            ]
-                            .into()
-                        })
-                        .collect(),
-                });
-            }
+            st.window.extend((0..50u64).map(window_query));
         }
         s
     }
@@ -75,7 +183,7 @@ mod tests {
         let s = busy_state();
         let bytes = encode(&s).unwrap();
         assert_eq!(bytes[0], POSTCARD_V1);
-        assert_eq!(decode(&bytes).unwrap(), s);
+        assert_eq!(decode(&bytes, &[]).unwrap(), s);
         let json = serde_json::to_vec(&s).unwrap();
         eprintln!("state at L = 50, 30 components each: postcard {} B, JSON {} B", bytes.len(), json.len());
         // 8 bytes per f64 instead of ~17 characters and the field names.
@@ -86,17 +194,123 @@ mod tests {
     fn json_states_of_earlier_versions_still_read() {
         let s = busy_state();
         let json = serde_json::to_vec(&s).unwrap();
-        assert_eq!(decode(&json).unwrap(), s);
+        assert_eq!(decode(&json, &[]).unwrap(), s);
         // Rewritten compactly, it reads back the same.
-        assert_eq!(decode(&encode(&decode(&json).unwrap()).unwrap()).unwrap(), s);
+        assert_eq!(decode(&encode(&decode(&json, &[]).unwrap()).unwrap(), &[]).unwrap(), s);
     }
 
     #[test]
     fn damaged_states_are_refused_not_misread() {
         let bytes = encode(&busy_state()).unwrap();
         for bad in [&b""[..], &b"\x07abc"[..], &bytes[..bytes.len() / 2], &b"{not json"[..]] {
-            let e = decode(bad).unwrap_err();
+            let e = decode(bad, &[]).unwrap_err();
             assert!(e.to_string().contains("unreadable"), "{e}");
+        }
+    }
+
+    /// A session's rows as a SQL store keeps them: the window entry each query wrote, by seq.
+    #[derive(Default)]
+    struct Rows(BTreeMap<u64, Vec<u8>>);
+
+    impl Rows {
+        fn from(&self, from: Option<u64>) -> Vec<(u64, Vec<u8>)> {
+            from.map(|f| self.0.range(f..).map(|(s, e)| (*s, e.clone())).collect()).unwrap_or_default()
+        }
+    }
+
+    /// Drives a window through `steps` queries (trimming by count and distance, with a cut like
+    /// stpe-recover's now and then) and stores each state split, as the SQL stores do; every
+    /// stored state must read back equal to the live one.
+    fn drive(mut state: SessionState, first_seq: u64, steps: u64, batch: u64) -> (Rows, usize) {
+        let mut rows = Rows::default();
+        let mut from = None;
+        let mut max_state = 0;
+        let mut seq = first_seq;
+        let mut stored = encode(&state).unwrap();
+        while seq < first_seq + steps {
+            let news: Vec<u64> = (seq..(seq + batch).min(first_seq + steps)).collect();
+            // What the store hands the update: the state and the rows from `window_from_seq`.
+            let mut live = decode(&stored, &rows.from(from)).unwrap();
+            assert_eq!(live, state, "state read back at seq {seq}");
+            for &j in &news {
+                let st = live.filter.stpe_window_mut().unwrap();
+                st.window.push_back(window_query(j));
+                trim_window(&mut st.window, j, j as f64 * 5.000_000_000_1, 50, 250.0);
+                if j % 37 == 0 {
+                    // A cut: keep the last 60 m only.
+                    let d = j as f64 * 5.000_000_000_1;
+                    st.window.retain(|q| d - q.dist <= 60.0);
+                }
+            }
+            let enc = encode_split(&mut live, from, &news).unwrap();
+            assert_eq!(enc.state[0], SPLIT_V1);
+            for (s, e) in enc.entries {
+                assert!(news.contains(&s));
+                rows.0.insert(s, e);
+            }
+            max_state = max_state.max(enc.state.len());
+            stored = enc.state;
+            from = enc.window_from_seq;
+            state = live;
+            seq += batch;
+        }
+        assert_eq!(decode(&stored, &rows.from(from)).unwrap(), state);
+        (rows, max_state)
+    }
+
+    #[test]
+    fn split_states_continue_bit_for_bit_and_stay_small() {
+        let fresh = SessionState::new(Refiner::Stpe, 7);
+        for batch in [1, 3, 16] {
+            let (rows, max_state) = drive(fresh.clone(), 100, 200, batch);
+            // One query per update: each writes its entry. In larger batches a cut can drop a
+            // batch's first queries before they are stored: those write none.
+            let written = rows.0.len();
+            assert!(
+                written == 200 || (batch > 1 && (180..200).contains(&written)),
+                "{written} (batch {batch})"
+            );
+            // The state no longer grows with the window: the track, scalars and ≤ 50 offsets.
+            assert!(max_state < 200, "split state of {max_state} B (batch {batch})");
+        }
+        let mut recover = SessionState::new(Refiner::StpeRecover, 7);
+        recover.track.pos = [1.5, -2.5];
+        drive(recover, 0, 120, 2);
+    }
+
+    #[test]
+    fn whole_states_migrate_keeping_their_window_inline_until_it_leaves() {
+        // A session stored whole (or as JSON) by an earlier version, with 50 window queries.
+        let (rows, max_state) = drive(busy_state(), 50, 120, 1);
+        assert_eq!(rows.0.keys().next(), Some(&50), "old window queries are not rewritten as rows");
+        assert!(max_state > 50_000, "the first split state still holds the old window inline");
+        // With the old window gone, the state is small again (checked inside `drive` by equality).
+    }
+
+    #[test]
+    fn a_missing_or_misplaced_window_row_is_refused_not_misread() {
+        let (rows, _) = drive(SessionState::new(Refiner::Stpe, 1), 0, 30, 1);
+        let mut state = decode(&encode(&SessionState::new(Refiner::Stpe, 1)).unwrap(), &[]).unwrap();
+        state.filter.stpe_window_mut().unwrap().window.extend((0..30).map(window_query));
+        let enc = encode_split(&mut state, Some(0), &[29]).unwrap();
+        let all = rows.from(Some(0));
+        assert_eq!(decode(&enc.state, &all).unwrap(), state);
+        let mut missing = all.clone();
+        missing.remove(12);
+        assert!(decode(&enc.state, &missing).unwrap_err().to_string().contains("query 12 is missing"));
+        let mut swapped = all.clone();
+        swapped[3].1 = swapped[4].1.clone();
+        assert!(decode(&enc.state, &swapped).unwrap_err().to_string().contains("out of place"));
+        assert!(decode(&enc.state, &[]).unwrap_err().to_string().contains("unreadable"));
+    }
+
+    #[test]
+    fn states_without_a_window_are_stored_whole() {
+        for refiner in [Refiner::None, Refiner::Pf] {
+            let mut s = SessionState::new(refiner, 3);
+            let enc = encode_split(&mut s, None, &[0]).unwrap();
+            assert_eq!((enc.state[0], enc.window_from_seq, enc.entries.len()), (POSTCARD_V1, None, 0));
+            assert_eq!(decode(&enc.state, &[]).unwrap(), s);
         }
     }
 }

@@ -214,9 +214,17 @@ impl Service {
         (self.config.sessions.idle_timeout_s as i64).saturating_mul(1000)
     }
 
-    /// The session `id` unless missing or idle past its expiry.
+    /// The session `id` unless missing or idle past its expiry (without its window rows).
     pub async fn session(&self, id: &str) -> Result<SessionRecord, AppError> {
-        let rec = self.sessions.get_session(id).await?;
+        self.live_session(self.sessions.get_session(id).await?, id)
+    }
+
+    /// [`Self::session`] with its window rows, to decode its state.
+    pub async fn session_with_window(&self, id: &str) -> Result<SessionRecord, AppError> {
+        self.live_session(self.sessions.get_session_with_window(id).await?, id)
+    }
+
+    fn live_session(&self, rec: Option<SessionRecord>, id: &str) -> Result<SessionRecord, AppError> {
         match rec {
             Some(r) if now_ms() - r.updated_at_ms <= self.session_idle_ms() => Ok(r),
             _ => Err(AppError::not_found(
@@ -244,6 +252,8 @@ impl Service {
             refiner: refiner.to_string(),
             params: serde_json::to_string(&params).map_err(|e| AppError::internal(e.to_string()))?,
             state: super::session_state::encode(&state)?,
+            window_from_seq: None,
+            window_rows: Vec::new(),
             last_seq: None,
             query_count: 0,
             last_result: None,
@@ -376,10 +386,11 @@ impl Service {
         let seqs: Vec<u64> = batch.iter().map(|q| q.seq).collect();
         let (tx, rx) = tokio::sync::oneshot::channel::<Vec<QueryResult>>();
         let compute = self.compute.clone();
+        let split = self.sessions.keeps_window_rows();
         let update: crate::storage::SessionUpdate = Box::new(move |rec, stored| {
             Box::pin(async move {
                 let applied = compute
-                    .run(move || apply_batch(rec, &stored, &batch, &searched, &map, &params))
+                    .run(move || apply_batch(rec, &stored, &batch, &searched, &map, &params, split))
                     .await
                     .map_err(rejected)?;
                 let (rec, rows, results) = applied.map_err(rejected)?;
@@ -446,7 +457,8 @@ fn check_batch_size(n: usize, max_batch: usize) -> Result<(), AppError> {
 }
 
 /// Advances the session through the batch inside its locked transaction (CPU work: refinement
-/// and serialisation). Re-sent sequence numbers return their stored answers.
+/// and serialisation). Re-sent sequence numbers return their stored answers. With
+/// `split_window`, the STPE window goes into the query rows (`session_state::encode_split`).
 #[allow(clippy::type_complexity)]
 fn apply_batch(
     mut rec: SessionRecord,
@@ -455,8 +467,9 @@ fn apply_batch(
     searched: &[Searched],
     map: &LoadedMap,
     params: &RefineParams,
+    split_window: bool,
 ) -> Result<(SessionRecord, Vec<QueryRow>, Vec<QueryResult>), AppError> {
-    let mut state = super::session_state::decode(&rec.state)?;
+    let mut state = super::session_state::decode(&rec.state, &std::mem::take(&mut rec.window_rows))?;
     let index = map.refine_index()?;
     let mut rows = Vec::new();
     let mut results = Vec::with_capacity(batch.len());
@@ -517,12 +530,26 @@ fn apply_batch(
         };
         let json = serde_json::to_string(&result).map_err(|e| AppError::internal(e.to_string()))?;
         // The store reads the session's last answer back from this row.
-        rows.push(QueryRow { seq: q.seq, track: step.track, result: json });
+        rows.push(QueryRow { seq: q.seq, track: step.track, result: json, window_entry: None });
         rec.last_seq = Some(q.seq);
         rec.query_count += 1;
         results.push(result);
     }
-    rec.state = super::session_state::encode(&state)?;
+    if rows.is_empty() {
+        // All replays: nothing changed.
+    } else if split_window {
+        let new_seqs: Vec<u64> = rows.iter().map(|r| r.seq).collect();
+        let enc = super::session_state::encode_split(&mut state, rec.window_from_seq, &new_seqs)?;
+        for (seq, entry) in enc.entries {
+            if let Some(row) = rows.iter_mut().find(|r| r.seq == seq) {
+                row.window_entry = Some(entry);
+            }
+        }
+        rec.state = enc.state;
+        rec.window_from_seq = enc.window_from_seq;
+    } else {
+        rec.state = super::session_state::encode(&state)?;
+    }
     Ok((rec, rows, results))
 }
 

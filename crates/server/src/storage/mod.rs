@@ -76,8 +76,15 @@ pub struct SessionRecord {
     pub refiner: String,
     /// JSON refinement parameters.
     pub params: String,
-    /// Serialised refinement state.
+    /// Serialised refinement state (`app::session_state`).
     pub state: Vec<u8>,
+    /// SQL stores: the first sequence number whose query row may hold an STPE window entry
+    /// (`None`: the state holds its whole window). Written by an update, read back by every read.
+    pub window_from_seq: Option<u64>,
+    /// `(seq, window entry)` of the query rows from `window_from_seq` on that hold one, ascending.
+    /// Loaded by [`SessionStore::update_session`] and [`SessionStore::get_session_with_window`]
+    /// only (empty elsewhere); what an update sets here is not written.
+    pub window_rows: Vec<(u64, Vec<u8>)>,
     pub last_seq: Option<u64>,
     pub query_count: u64,
     /// JSON answer of the last query. Read from the query row at `last_seq` (the session row
@@ -93,6 +100,8 @@ pub struct QueryRow {
     pub seq: u64,
     pub track: [f64; 2],
     pub result: String,
+    /// The query's STPE window entry, written once with the row (stores that keep window rows).
+    pub window_entry: Option<Vec<u8>>,
 }
 
 /// An API key as stored: never its secret, only the secret's SHA-256.
@@ -199,14 +208,27 @@ pub trait SessionStore: Send + Sync + 'static {
     /// Whether the session store answers (readiness).
     async fn session_ping(&self) -> StorageResult<()>;
     async fn create_session(&self, session: &SessionRecord) -> StorageResult<()>;
+    /// The session row: its `window_rows` are left empty (cheap; enough for everything but
+    /// decoding a split state).
     async fn get_session(&self, id: &str) -> StorageResult<Option<SessionRecord>>;
+    /// Whether the store keeps each query's STPE window entry in its query row
+    /// ([`QueryRow::window_entry`], read back as [`SessionRecord::window_rows`]), so that a
+    /// state need not carry its window. The SQL stores do; Redis keeps whole states.
+    fn keeps_window_rows(&self) -> bool {
+        false
+    }
+    /// The session with its `window_rows`, read from one snapshot.
+    async fn get_session_with_window(&self, id: &str) -> StorageResult<Option<SessionRecord>> {
+        self.get_session(id).await
+    }
     /// Sessions of a map, most recently updated first.
     async fn list_sessions(&self, map_name: &str, limit: u32) -> StorageResult<Vec<SessionRecord>>;
     async fn delete_session(&self, id: &str) -> StorageResult<bool>;
     /// `(seq, track x, track y)` of every applied query, in order.
     async fn session_track(&self, id: &str) -> StorageResult<Vec<(u64, [f64; 2])>>;
     /// Locks the session (serialising concurrent posts, also across processes), runs `update`
-    /// and writes the session and the new query rows in one transaction.
+    /// on it (with its `window_rows`) and writes the session and the new query rows in one
+    /// transaction.
     async fn update_session(
         &self,
         id: &str,
@@ -291,7 +313,7 @@ pub enum RevokeOutcome {
 }
 
 /// The newest migration of `migrations/{sqlite,postgres}/` (a test keeps it in step).
-pub const SCHEMA_VERSION: i64 = 4;
+pub const SCHEMA_VERSION: i64 = 5;
 
 /// Connection-pool settings of a store.
 #[derive(Debug, Clone)]

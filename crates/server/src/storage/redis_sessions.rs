@@ -357,6 +357,9 @@ fn record(id: &str, v: Vec<Value>) -> StorageResult<SessionRecord> {
         state: bytes(&v[4])
             .ok_or_else(|| StorageError::Corrupt("session field state is missing".into()))?
             .to_vec(),
+        // Redis keeps whole states (see `SessionStore::keeps_window_rows`).
+        window_from_seq: None,
+        window_rows: Vec::new(),
         last_seq: if last_seq.is_empty() {
             None
         } else {
@@ -585,6 +588,12 @@ impl SessionStore for RedisSessionStore {
                 return Err(StorageError::Rejected(e));
             }
         };
+        // A split state would lose its window here: the service only splits for SQL stores.
+        if session.window_from_seq.is_some() || rows.iter().any(|r| r.window_entry.is_some()) {
+            return Err(StorageError::Corrupt(format!(
+                "session {id:?}: the Redis store keeps whole states, not window rows"
+            )));
+        }
         session.updated_at_ms = now_ms();
         let mut inv = WRITE.key(&k.session);
         inv.key(&k.answers)

@@ -103,7 +103,8 @@ const MAP_COLUMNS: &str = "id, name, epsg, min_e, min_n, max_e, max_n, raster, m
 
 // The last answer is read from its query row, not written a second time with every query
 // (sessions written before that kept it in their own column, which still wins).
-const SESSION_COLUMNS: &str = "id, map_name, map_import_id, refiner, params, state, last_seq, query_count, \
+const SESSION_COLUMNS: &str =
+    "id, map_name, map_import_id, refiner, params, state, window_from_seq, last_seq, query_count, \
      COALESCE(last_result, (SELECT q.result FROM session_queries q \
      WHERE q.session_id = sessions.id AND q.seq = sessions.last_seq)) AS last_result, \
      created_at_ms, updated_at_ms";
@@ -124,6 +125,8 @@ where
         refiner: row.try_get("refiner")?,
         params: row.try_get("params")?,
         state: row.try_get("state")?,
+        window_from_seq: row.try_get::<Option<i64>, _>("window_from_seq")?.map(|v| v as u64),
+        window_rows: Vec::new(),
         last_seq: row.try_get::<Option<i64>, _>("last_seq")?.map(|v| v as u64),
         query_count: row.try_get::<i64, _>("query_count")? as u64,
         last_result: row.try_get("last_result")?,
@@ -133,7 +136,27 @@ where
 }
 
 macro_rules! impl_store {
-    ($store:ty, $db:ty, $backend:literal, $migrations:literal, $begin_locked:literal, $lock_clause:literal) => {
+    ($store:ty, $db:ty, $backend:literal, $migrations:literal, $begin_locked:literal, $lock_clause:literal, $begin_snapshot:literal) => {
+        impl $store {
+            /// `(seq, window entry)` of session `id`'s query rows from `from` on that hold one.
+            async fn window_rows(
+                conn: &mut <$db as sqlx::Database>::Connection,
+                id: &str,
+                from: Option<u64>,
+            ) -> StorageResult<Vec<(u64, Vec<u8>)>> {
+                let Some(from) = from else { return Ok(Vec::new()) };
+                let rows = sqlx::query(
+                    "SELECT seq, window_entry FROM session_queries \
+                     WHERE session_id = $1 AND seq >= $2 AND window_entry IS NOT NULL ORDER BY seq",
+                )
+                .bind(id)
+                .bind(from as i64)
+                .fetch_all(&mut *conn)
+                .await?;
+                rows.iter().map(|r| Ok((r.try_get::<i64, _>("seq")? as u64, r.try_get("window_entry")?))).collect()
+            }
+        }
+
         #[async_trait]
         impl Store for $store {
             fn backend(&self) -> &'static str {
@@ -508,9 +531,9 @@ macro_rules! impl_store {
 
             async fn create_session(&self, s: &SessionRecord) -> StorageResult<()> {
                 sqlx::query(
-                    "INSERT INTO sessions (id, map_name, map_import_id, refiner, params, state, last_seq, \
-                     query_count, last_result, created_at_ms, updated_at_ms) \
-                     VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11)",
+                    "INSERT INTO sessions (id, map_name, map_import_id, refiner, params, state, window_from_seq, \
+                     last_seq, query_count, last_result, created_at_ms, updated_at_ms) \
+                     VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12)",
                 )
                 .bind(&s.id)
                 .bind(&s.map_name)
@@ -518,6 +541,7 @@ macro_rules! impl_store {
                 .bind(&s.refiner)
                 .bind(&s.params)
                 .bind(&s.state)
+                .bind(s.window_from_seq.map(|v| v as i64))
                 .bind(s.last_seq.map(|v| v as i64))
                 .bind(s.query_count as i64)
                 .bind(&s.last_result)
@@ -534,6 +558,25 @@ macro_rules! impl_store {
                     .fetch_optional(&self.pool)
                     .await?;
                 row.as_ref().map(session_from_row).transpose()
+            }
+
+            fn keeps_window_rows(&self) -> bool {
+                true
+            }
+
+            async fn get_session_with_window(&self, id: &str) -> StorageResult<Option<SessionRecord>> {
+                // One snapshot for the session row and its window rows, so a concurrent update
+                // cannot slip between them.
+                let mut tx = self.pool.begin_with($begin_snapshot).await?;
+                let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1"))
+                    .bind(id)
+                    .fetch_optional(&mut *tx)
+                    .await?;
+                let Some(row) = row else { return Ok(None) };
+                let mut session = session_from_row(&row)?;
+                session.window_rows = Self::window_rows(&mut tx, id, session.window_from_seq).await?;
+                tx.commit().await?;
+                Ok(Some(session))
             }
 
             async fn list_sessions(&self, map_name: &str, limit: u32) -> StorageResult<Vec<SessionRecord>> {
@@ -583,9 +626,15 @@ macro_rules! impl_store {
                 let Some(row) = row else {
                     return Err(StorageError::NotFound(format!("no session {id:?}")));
                 };
-                let session = session_from_row(&row)?;
+                let mut session = session_from_row(&row)?;
+                session.window_rows = Self::window_rows(&mut tx, id, session.window_from_seq).await?;
                 let mut stored = Vec::with_capacity(seqs.len());
                 for &seq in seqs {
+                    // Only applied numbers have rows, and none is past `last_seq`.
+                    if session.last_seq.is_none_or(|last| seq > last) {
+                        stored.push(None);
+                        continue;
+                    }
                     let r: Option<String> =
                         sqlx::query_scalar("SELECT result FROM session_queries WHERE session_id = $1 AND seq = $2")
                             .bind(id)
@@ -598,24 +647,26 @@ macro_rules! impl_store {
                 let now = now_ms();
                 for q in &rows {
                     sqlx::query(
-                        "INSERT INTO session_queries (session_id, seq, track_x, track_y, result, created_at_ms) \
-                         VALUES ($1, $2, $3, $4, $5, $6)",
+                        "INSERT INTO session_queries (session_id, seq, track_x, track_y, result, window_entry, \
+                         created_at_ms) VALUES ($1, $2, $3, $4, $5, $6, $7)",
                     )
                     .bind(id)
                     .bind(q.seq as i64)
                     .bind(q.track[0])
                     .bind(q.track[1])
                     .bind(&q.result)
+                    .bind(&q.window_entry)
                     .bind(now)
                     .execute(&mut *tx)
                     .await?;
                 }
                 session.updated_at_ms = now;
                 sqlx::query(
-                    "UPDATE sessions SET state = $1, last_seq = $2, query_count = $3, last_result = NULL, \
-                     updated_at_ms = $4 WHERE id = $5",
+                    "UPDATE sessions SET state = $1, window_from_seq = $2, last_seq = $3, query_count = $4, \
+                     last_result = NULL, updated_at_ms = $5 WHERE id = $6",
                 )
                 .bind(&session.state)
+                .bind(session.window_from_seq.map(|v| v as i64))
                 .bind(session.last_seq.map(|v| v as i64))
                 .bind(session.query_count as i64)
                 .bind(now)
@@ -623,6 +674,7 @@ macro_rules! impl_store {
                 .execute(&mut *tx)
                 .await?;
                 tx.commit().await?;
+                session.window_rows = Vec::new();
                 // What a later read gives: the answer of the query row at `last_seq`.
                 session.last_result = match session.last_seq {
                     Some(last) => rows.iter().rev().find(|r| r.seq == last).map(|r| r.result.clone()).or(session.last_result),
@@ -714,5 +766,15 @@ where
 
 // SQLite: BEGIN IMMEDIATE takes the database write lock up front (a deferred transaction that
 // reads first would fail to upgrade under contention). PostgreSQL: a row lock on the session.
-impl_store!(SqliteStore, sqlx::Sqlite, "sqlite", "../../migrations/sqlite", "BEGIN IMMEDIATE", "");
-impl_store!(PgStore, sqlx::Postgres, "postgres", "../../migrations/postgres", "BEGIN", " FOR UPDATE");
+// A read of several statements: SQLite's deferred transaction reads one snapshot (WAL mode);
+// PostgreSQL's default READ COMMITTED would give each statement its own.
+impl_store!(SqliteStore, sqlx::Sqlite, "sqlite", "../../migrations/sqlite", "BEGIN IMMEDIATE", "", "BEGIN");
+impl_store!(
+    PgStore,
+    sqlx::Postgres,
+    "postgres",
+    "../../migrations/postgres",
+    "BEGIN",
+    " FOR UPDATE",
+    "BEGIN ISOLATION LEVEL REPEATABLE READ READ ONLY"
+);
