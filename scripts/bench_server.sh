@@ -5,11 +5,12 @@
 #     before and after the load, divided by the queries answered;
 #   - bytes written per query: the PostgreSQL WAL position (pg_current_wal_lsn) before and
 #     after, divided by the queries (other writers to the same cluster add to it: run it on a
-#     quiet machine).
+#     quiet machine); with DATABASE=sqlite (the server's own SQLite file instead of PostgreSQL)
+#     the server's write_bytes in /proc/PID/io (the pages it dirtied: database and its WAL).
 # Each figure is printed per run; RUNS (default 3) runs give the median.
 # Usage: scripts/bench_server.sh [extra `serve` environment, e.g. L2RSI_ENCODER__THREADS=1]
 # Environment: L2RSI_BIN (default target/release/l2rsi), SESSIONS (32), QUERIES (25 per session),
-# REFINER (stpe), RUNS (3), PG (postgres://postgres@127.0.0.1:5432), MAP_TIF (a map raster to use
+# REFINER (stpe), RUNS (3), DATABASE (postgres, or sqlite), PG (postgres://postgres@127.0.0.1:5432), MAP_TIF (a map raster to use
 # instead of the generated city, e.g. var/li/satellite.tif of `sim world`); PERF=1 also records a `perf`
 # profile of the server during the timed runs into var/bench-server/perf.data and prints its top.
 set -euo pipefail
@@ -32,7 +33,15 @@ trap 'kill $SERVER 2>/dev/null || true' EXIT
 for _ in $(seq 300); do [ -s "$W/addr" ] && break; sleep 0.1; done
 URL="http://$(cat "$W/addr")"
 cpu() { awk '{print $14 + $15}' "/proc/$SERVER/stat"; }
-lsn() { psql -qtA "$PG/$DB" -c "SELECT pg_current_wal_lsn()"; }
+if [ "${DATABASE:-postgres}" = sqlite ]; then
+  WRITTEN="written"
+  lsn() { awk '/^write_bytes/ {print $2}' "/proc/$SERVER/io"; }
+  bytes_between() { echo $(($2 - $1)); }
+else
+  WRITTEN="WAL"
+  lsn() { psql -qtA "$PG/$DB" -c "SELECT pg_current_wal_lsn()"; }
+  bytes_between() { psql -qtA "$PG/$DB" -c "SELECT pg_wal_lsn_diff('$2', '$1')"; }
+fi
 tck=$(getconf CLK_TCK)
 n=$((SESSIONS * QUERIES))
 # One warm-up run (the map is loaded and its index read on the first query).
@@ -47,12 +56,12 @@ for run in $(seq "$RUNS"); do
   out=$("$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$TIF" \
     --sessions "$SESSIONS" --queries "$QUERIES" --refiner "$REFINER" --seed "$run")
   c1=$(cpu); l1=$(lsn)
-  wal=$(psql -qtA "$PG/$DB" -c "SELECT pg_wal_lsn_diff('$l1', '$l0')")
-  python3 - "$c0" "$c1" "$tck" "$n" "$wal" "$out" <<'EOF'
+  wal=$(bytes_between "$l0" "$l1")
+  python3 - "$c0" "$c1" "$tck" "$n" "$wal" "$WRITTEN" "$out" <<'EOF'
 import sys
 c0, c1, tck, n, wal = (float(v) for v in sys.argv[1:6])
-summary = " ".join(l.strip() for l in sys.argv[6].splitlines() if "q/s" in l or "p50" in l)
-print(f"server CPU {1000 * (c1 - c0) / tck / n:.2f} ms/query, WAL {wal / n / 1024:.1f} KiB/query over {int(n)} queries; {summary}")
+summary = " ".join(l.strip() for l in sys.argv[7].splitlines() if "q/s" in l or "p50" in l)
+print(f"server CPU {1000 * (c1 - c0) / tck / n:.2f} ms/query, {sys.argv[6]} {wal / n / 1024:.1f} KiB/query over {int(n)} queries; {summary}")
 EOF
 done
 if [ -n "${PERF_PID:-}" ]; then
