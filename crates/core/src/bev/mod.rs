@@ -147,6 +147,8 @@ impl SemanticImage {
         // `body_to_enu` turns vehicle axes (x forward, y left) into ENU (east, north). Image
         // axes about the centre are "right, up": north-up = (E, N), heading-up = (-y, x).
         let body_to_enu = Rotation2::new(yaw);
+        // The inverse of a rotation is its transpose: exact, so hoisting it changes no pixel.
+        let enu_to_body = body_to_enu.inverse();
         let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
         for r in 0..h {
             for col in 0..w {
@@ -154,14 +156,16 @@ impl SemanticImage {
                 let out_cell = Vector2::new(col as f64 + 0.5 - cx, cy - (r as f64 + 0.5));
                 let src = if to_north_up {
                     // Output is north-up (ENU); the source pixel is the same point in body axes.
-                    let body = body_to_enu.inverse() * out_cell;
+                    let body = enu_to_body * out_cell;
                     Vector2::new(-body.y, body.x)
                 } else {
                     // Output is heading-up; the source pixel is the same point in ENU.
                     body_to_enu * Vector2::new(out_cell.y, -out_cell.x)
                 };
-                let sc = (src.x + cx).floor();
-                let sr = (cy - src.y).floor();
+                // The source pixel is ⌊·⌋ of these. For a value ≥ 0 (NaN is not) that is the
+                // truncating cast, and ⌊v⌋ ≥ 0 exactly when v ≥ 0: no call to libm's `floor`
+                // (the baseline x86-64 target has no rounding instruction), same pixels.
+                let (sc, sr) = (src.x + cx, cy - src.y);
                 if sc >= 0.0 && sr >= 0.0 && (sc as usize) < w && (sr as usize) < h {
                     out.data[r * w + col] = self.data[sr as usize * w + sc as usize];
                 }
