@@ -1,5 +1,6 @@
 //! `cargo bench --bench lidar`: BEV of a ~125,000-point submap and parsing the same cloud as
-//! PCD (binary, the target; ascii and binary_compressed for reference), KITTI and PLY.
+//! PCD (binary, the target; ascii and binary_compressed for reference), KITTI and PLY, and
+//! the service's one-pass KITTI BEV against parsing then projecting.
 //! Uses the real SemanticKITTI scan when `../shared/data` has it, else a synthetic cloud.
 //! Prints median and p99 of plain repeated timings first (targets on one core: BEV ≤ 2 ms,
 //! binary PCD ≤ 5 ms), then runs the same cases under criterion.
@@ -8,8 +9,8 @@
 
 use criterion::Criterion;
 use l2rsi::lidar::{
-    bev_from_points, parse_kitti, parse_pcd, parse_ply, write_kitti, write_pcd, write_ply, BevParams,
-    LabelLut, ParseOptions, PcdEncoding, PlyEncoding, PointCloud,
+    bev_from_kitti, bev_from_points, parse_kitti, parse_pcd, parse_ply, write_kitti, write_pcd, write_ply,
+    BevParams, LabelLut, ParseOptions, PcdEncoding, PlyEncoding, PointCloud,
 };
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -91,6 +92,14 @@ fn main() {
     time("parse pcd binary + bev", None, 300, || {
         parse_pcd(&pcd_bin, &opts).map(|p| bev_from_points(&p.cloud, 0.7, &lut, &params))
     });
+    // The service's KITTI path before and after it stopped building the cloud, alternated so
+    // that both see the same machine.
+    for _ in 0..2 {
+        time("parse kitti + bev (two passes)", None, 300, || {
+            parse_kitti(&kb, &kl, &opts).map(|p| bev_from_points(&p.cloud, 0.7, &lut, &params))
+        });
+        time("bev from kitti (one pass)", None, 300, || bev_from_kitti(&kb, &kl, &opts, 0.7, &lut, &params));
+    }
     println!();
 
     let mut c = Criterion::default()

@@ -144,54 +144,94 @@ pub fn bev_from_points(
     lut: &LabelLut,
     params: &BevParams,
 ) -> Result<(SemanticImage, BevStats), LidarError> {
-    params.validate()?;
-    if !yaw_enu.is_finite() {
-        return Err(LidarError::InvalidParams(format!("heading must be finite, got {yaw_enu}")));
-    }
-    let px = params.input_px;
-    let half = params.submap_m / 2.0;
-    let inv_cell = px as f64 / params.submap_m;
-    let (s, c) = yaw_enu.sin_cos();
-    let mut top = vec![f32::NEG_INFINITY; px * px];
-    let mut img = SemanticImage::empty(px, px);
-    let mut st = BevStats { points_in: cloud.len(), ..BevStats::default() };
-    let pxf = px as f64;
+    let mut acc = BevAccumulator::new(yaw_enu, lut, params)?;
     for (p, &label) in cloud.xyz.iter().zip(&cloud.labels) {
-        let [x, y, z] = *p;
+        acc.push(p[0], p[1], p[2], label);
+    }
+    Ok(acc.finish(cloud.len()))
+}
+
+/// The loop of [`bev_from_points`], one point at a time, so that a parser can feed the points
+/// of an upload straight in without building a cloud first (`kitti::bev_from_kitti`).
+pub(crate) struct BevAccumulator<'a> {
+    lut: &'a LabelLut,
+    params: BevParams,
+    half: f64,
+    inv_cell: f64,
+    pxf: f64,
+    sin: f64,
+    cos: f64,
+    top: Vec<f32>,
+    img: SemanticImage,
+    st: BevStats,
+}
+
+impl<'a> BevAccumulator<'a> {
+    pub(crate) fn new(yaw_enu: f64, lut: &'a LabelLut, params: &BevParams) -> Result<Self, LidarError> {
+        params.validate()?;
+        if !yaw_enu.is_finite() {
+            return Err(LidarError::InvalidParams(format!("heading must be finite, got {yaw_enu}")));
+        }
+        let px = params.input_px;
+        let (sin, cos) = yaw_enu.sin_cos();
+        Ok(Self {
+            lut,
+            params: *params,
+            half: params.submap_m / 2.0,
+            inv_cell: px as f64 / params.submap_m,
+            pxf: px as f64,
+            sin,
+            cos,
+            top: vec![f32::NEG_INFINITY; px * px],
+            img: SemanticImage::empty(px, px),
+            st: BevStats::default(),
+        })
+    }
+
+    /// One point in `base_link`; counted in the first [`BevStats`] bucket that applies.
+    #[inline]
+    pub(crate) fn push(&mut self, x: f32, y: f32, z: f32, label: u32) {
+        let st = &mut self.st;
         if !(x.is_finite() && y.is_finite() && z.is_finite()) {
             st.non_finite += 1;
-            continue;
+            return;
         }
-        let class = lut.class_of(label);
+        let class = self.lut.class_of(label);
         if class == UNKNOWN {
             st.ignored_class += 1;
-            continue;
+            return;
         }
-        if z < params.min_z || z > params.max_z {
+        if z < self.params.min_z || z > self.params.max_z {
             st.z_filtered += 1;
-            continue;
+            return;
         }
         let (x, y) = (x as f64, y as f64);
-        let e = x * c - y * s;
-        let n = x * s + y * c;
+        let e = x * self.cos - y * self.sin;
+        let n = x * self.sin + y * self.cos;
         // Continuous cell coordinates; the half-open ranges follow the module doc.
-        let u = (e + half) * inv_cell;
-        let v = (half - n) * inv_cell;
+        let u = (e + self.half) * self.inv_cell;
+        let v = (self.half - n) * self.inv_cell;
+        let pxf = self.pxf;
         if !(u >= 0.0 && u < pxf && v >= 0.0 && v < pxf) {
             st.out_of_square += 1;
-            continue;
+            return;
         }
-        let i = (v as usize) * px + (u as usize);
+        let i = (v as usize) * self.params.input_px + (u as usize);
         st.kept += 1;
-        if let (Some(t), Some(cell)) = (top.get_mut(i), img.data.get_mut(i)) {
+        if let (Some(t), Some(cell)) = (self.top.get_mut(i), self.img.data.get_mut(i)) {
             if z > *t {
                 *t = z;
                 *cell = class;
             }
         }
     }
-    st.occupied_cells = img.data.iter().filter(|&&v| v != UNKNOWN).count();
-    Ok((img, st))
+
+    /// The image and its statistics; `points_in` is every point of the input.
+    pub(crate) fn finish(mut self, points_in: usize) -> (SemanticImage, BevStats) {
+        self.st.points_in = points_in;
+        self.st.occupied_cells = self.img.data.iter().filter(|&&v| v != UNKNOWN).count();
+        (self.img, self.st)
+    }
 }
 
 #[cfg(test)]

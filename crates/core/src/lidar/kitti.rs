@@ -2,12 +2,15 @@
 //! `labels/NNNNNN.label` (one uint32 per point: class id in the low 16 bits, instance id in
 //! the high 16). Remission is not kept.
 
+use super::bev::{BevAccumulator, BevParams, BevStats, LabelLut};
 use super::{CloudBuilder, LidarError, ParseOptions, ParsedCloud, PointCloud};
+use crate::bev::SemanticImage;
 
 const POINT_BYTES: usize = 16;
 
-/// Parses a `.bin` scan and its `.label` file.
-pub fn parse_kitti(bin: &[u8], labels: &[u8], opts: &ParseOptions) -> Result<ParsedCloud, LidarError> {
+/// Refuses a `.bin` that is not whole records, has more than `opts.max_points` points or does
+/// not match its `.label` file; the number of points otherwise.
+fn check(bin: &[u8], labels: &[u8], opts: &ParseOptions) -> Result<usize, LidarError> {
     if bin.len() % POINT_BYTES != 0 {
         return Err(LidarError::Truncated {
             what: format!(
@@ -30,13 +33,46 @@ pub fn parse_kitti(bin: &[u8], labels: &[u8], opts: &ParseOptions) -> Result<Par
             expected: 4 * n as u64,
         });
     }
-    let mut b = CloudBuilder::new(n, bin.len(), POINT_BYTES);
-    for (rec, lab) in bin.chunks_exact(POINT_BYTES).zip(labels.chunks_exact(4)) {
+    Ok(n)
+}
+
+/// `(x, y, z, label)` of every record.
+fn records<'a>(bin: &'a [u8], labels: &'a [u8]) -> impl Iterator<Item = (f32, f32, f32, u32)> + 'a {
+    bin.chunks_exact(POINT_BYTES).zip(labels.chunks_exact(4)).map(|(rec, lab)| {
         let word = |o: usize| rec.get(o..o + 4).and_then(|s| <[u8; 4]>::try_from(s).ok()).unwrap_or([0; 4]);
         let label = <[u8; 4]>::try_from(lab).map(u32::from_le_bytes).unwrap_or(0);
-        b.push(f32::from_le_bytes(word(0)), f32::from_le_bytes(word(4)), f32::from_le_bytes(word(8)), label);
+        (f32::from_le_bytes(word(0)), f32::from_le_bytes(word(4)), f32::from_le_bytes(word(8)), label)
+    })
+}
+
+/// Parses a `.bin` scan and its `.label` file.
+pub fn parse_kitti(bin: &[u8], labels: &[u8], opts: &ParseOptions) -> Result<ParsedCloud, LidarError> {
+    let n = check(bin, labels, opts)?;
+    let mut b = CloudBuilder::new(n, bin.len(), POINT_BYTES);
+    for (x, y, z, label) in records(bin, labels) {
+        b.push(x, y, z, label);
     }
     Ok(b.finish())
+}
+
+/// [`parse_kitti`] then [`bev_from_points`] in one pass, without building the cloud (the
+/// service's path for KITTI uploads: ~2 MB less to write and read back per query). The same
+/// image, statistics and errors as the two calls, with the points the parser would have
+/// skipped as non-finite counted by the BEV instead (as `bev_from_upload` adds them).
+pub fn bev_from_kitti(
+    bin: &[u8],
+    labels: &[u8],
+    opts: &ParseOptions,
+    yaw_enu: f64,
+    lut: &LabelLut,
+    params: &BevParams,
+) -> Result<(SemanticImage, BevStats), LidarError> {
+    let n = check(bin, labels, opts)?;
+    let mut acc = BevAccumulator::new(yaw_enu, lut, params)?;
+    for (x, y, z, label) in records(bin, labels) {
+        acc.push(x, y, z, label);
+    }
+    Ok(acc.finish(n))
 }
 
 /// Writes a cloud as a KITTI `.bin` (remission 0) and `.label` pair.
@@ -97,5 +133,82 @@ mod tests {
         let e = parse_kitti(&[bin.clone(), bin].concat(), &[0; 8], &small).unwrap_err();
         assert_eq!(e, LidarError::TooManyPoints { points: 2, limit: 1 });
         assert_eq!(parse_kitti(&[], &[], &o).unwrap(), ParsedCloud::default());
+    }
+
+    /// The two-step path the one-pass BEV replaces: parse, then project, then add the
+    /// parser's skipped points (as `bev_from_upload` did).
+    fn two_steps(
+        bin: &[u8],
+        labels: &[u8],
+        o: &ParseOptions,
+        yaw: f64,
+        p: &BevParams,
+    ) -> Result<(SemanticImage, BevStats), LidarError> {
+        let parsed = parse_kitti(bin, labels, o)?;
+        let (img, mut st) = super::super::bev_from_points(&parsed.cloud, yaw, &LabelLut::default(), p)?;
+        st.points_in += parsed.skipped_non_finite;
+        st.non_finite += parsed.skipped_non_finite;
+        Ok((img, st))
+    }
+
+    #[test]
+    fn the_one_pass_bev_equals_parse_then_project() {
+        // The real SemanticKITTI scan where the shared data folder is (scripts/test.sh sets
+        // L2RSI_SHARED_DIR); tests/core/lidar_real_scan.rs requires it in CI.
+        let shared = std::env::var_os("L2RSI_SHARED_DIR")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared"))
+            .join("data/semantickitti/sequences/00");
+        let mut scans = Vec::new();
+        if let (Ok(b), Ok(l)) = (
+            std::fs::read(shared.join("velodyne/000000.bin")),
+            std::fs::read(shared.join("labels/000000.label")),
+        ) {
+            scans.push((b, l));
+        }
+        // A synthetic scan with non-finite coordinates, unknown labels, instance ids and ties.
+        let mut s = 0x2545_F491_4F6C_DD1Du64;
+        let (mut bin, mut labels) = (Vec::new(), Vec::new());
+        for i in 0..20_000u32 {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            let v = |k: u64| ((s >> k) % 10_000) as f32 / 100.0 - 50.0;
+            let x = if i % 101 == 0 { f32::NAN } else { v(3) };
+            let z = if i % 89 == 0 {
+                f32::INFINITY
+            } else if i % 7 == 0 {
+                1.0
+            } else {
+                v(40) * 0.3
+            };
+            bin.extend(record(x, v(20), z, 0.5));
+            let label = [40u32, 44, 48, 50, 70, 72, 0, 252, (7 << 16) | 40][(s >> 50) as usize % 9];
+            labels.extend(label.to_le_bytes());
+        }
+        scans.push((bin, labels));
+        let o = ParseOptions::default();
+        for (bin, labels) in &scans {
+            for (yaw, px) in [(0.0, 128), (0.7, 128), (-2.5, 64), (1e3, 7)] {
+                let p = BevParams::with_px(px);
+                let one = bev_from_kitti(bin, labels, &o, yaw, &LabelLut::default(), &p).unwrap();
+                assert_eq!(one, two_steps(bin, labels, &o, yaw, &p).unwrap(), "yaw {yaw}, {px} px");
+                assert!(one.1.kept > 0 && one.1.points_in == bin.len() / 16);
+            }
+        }
+        // The same refusals, in the same order (the file before the heading).
+        let (bin, labels) = &scans[scans.len() - 1];
+        let p = BevParams::default();
+        let mut small = o.clone();
+        small.max_points = 10;
+        for (b, l, o, yaw) in [
+            (&bin[..15], &labels[..4], &o, 0.0),
+            (&bin[..], &labels[..8], &o, f64::NAN),
+            (&bin[..], &labels[..], &small, 0.0),
+            (&bin[..32], &labels[..8], &o, f64::INFINITY),
+        ] {
+            let one = bev_from_kitti(b, l, o, yaw, &LabelLut::default(), &p).unwrap_err();
+            assert_eq!(one, two_steps(b, l, o, yaw, &p).unwrap_err());
+        }
     }
 }

@@ -20,7 +20,7 @@ pub mod render;
 mod scalar;
 
 pub use bev::{bev_from_points, BevParams, BevStats, LabelLut};
-pub use kitti::{parse_kitti, write_kitti};
+pub use kitti::{bev_from_kitti, parse_kitti, write_kitti};
 pub use pcd::{parse_pcd, write_pcd, PcdEncoding};
 pub use ply::{parse_ply, write_ply, PlyEncoding};
 pub use render::{encode_index_png, render_color_png, PALETTE};
@@ -312,6 +312,10 @@ pub fn bev_from_upload(
 ) -> Result<UploadBev, LidarError> {
     // Check the cheap things before parsing a large upload.
     params.validate()?;
+    if let (CloudFormat::Kitti, Some(l)) = (format, labels) {
+        let (image, stats) = bev_from_kitti(data, l, opts, yaw_enu, lut, params)?;
+        return Ok(UploadBev { image, stats });
+    }
     let parsed = parse_cloud(format, data, labels, opts)?;
     let (image, mut stats) = bev_from_points(&parsed.cloud, yaw_enu, lut, params)?;
     stats.points_in += parsed.skipped_non_finite;
