@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# Server CPU per KITTI-cloud session query, measured from outside the server: `l2rsi serve` on
+# an existing database (a map already imported), `l2rsi replay --rate-hz 0` posting a simulated
+# drive's clouds (KITTI .bin + .label, multipart) as fast as the server answers, and the
+# server's utime + stime (fields 14 and 15 of /proc/PID/stat) before and after each run, divided
+# by the queries. One session per run; RUNS (3) runs, each printed.
+# Usage: scripts/bench_replay.sh DATABASE_URL MAP DRIVE_DIR [KEY=VALUE serve settings …]
+# Environment: L2RSI_BIN (target/release/l2rsi), RUNS (3), LIMIT (all the drive's queries).
+# Example (reports/throughput.md): a 2.2 km crop of the Liechtenstein world around Vaduz and a
+# 1.5 km drive through it, see the KITTI section there.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=${L2RSI_BIN:-target/release/l2rsi}
+RUNS=${RUNS:-3}
+[ $# -ge 3 ] || { sed -n '2,10p' "$0" >&2; exit 2; }
+DB=$1 MAP=$2 DRIVE=$3
+shift 3
+[ -x "$BIN" ] || { echo "bench_replay: $BIN is missing (cargo build --release)" >&2; exit 1; }
+W=var/bench-replay
+mkdir -p "$W"
+export L2RSI_DATABASE__URL="$DB" L2RSI_INDEX__CACHE_DIR="$W/index" L2RSI_AUTH__REQUESTS_PER_S=0 L2RSI_LOG=warn
+for kv in "$@"; do export "${kv?}"; done
+KEY=$("$BIN" key create --name "bench-replay" --scope query 2>/dev/null | tail -1)
+rm -f "$W/addr"
+"$BIN" serve --bind 127.0.0.1:0 --addr-file "$W/addr" 2> "$W/server.log" &
+SERVER=$!
+trap 'kill $SERVER 2>/dev/null || true' EXIT
+for _ in $(seq 300); do [ -s "$W/addr" ] && break; sleep 0.1; done
+URL="http://$(cat "$W/addr")"
+limit=()
+[ -n "${LIMIT:-}" ] && limit=(--limit "$LIMIT")
+# Warm-up: the map is loaded and its index read on the first query.
+"$BIN" replay --server "$URL" --map "$MAP" --key "$KEY" --rate-hz 0 --limit 5 "$DRIVE" >/dev/null
+cpu() { awk '{print $14 + $15}' "/proc/$SERVER/stat"; }
+tck=$(getconf CLK_TCK)
+for _ in $(seq "$RUNS"); do
+  c0=$(cpu)
+  out=$("$BIN" replay --server "$URL" --map "$MAP" --key "$KEY" --rate-hz 0 "${limit[@]}" "$DRIVE" 2>&1)
+  c1=$(cpu)
+  # replay's last line: "N queries; estimate within 30 m … for P % of them …"
+  summary=$(tail -1 <<<"$out")
+  n=${summary%% queries*}
+  [[ "$n" =~ ^[0-9]+$ ]] && [ "$n" -gt 0 ] || { echo "bench_replay: replay said: $summary" >&2; exit 1; }
+  python3 -c "import sys; c0, c1, t, n = map(float, sys.argv[1:5]); print(f'server CPU {1000 * (c1 - c0) / t / n:.2f} ms/query over {int(n)} queries; {sys.argv[5]}')" \
+    "$c0" "$c1" "$tck" "$n" "${summary#*; }"
+done
