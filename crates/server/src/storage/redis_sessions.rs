@@ -342,6 +342,20 @@ fn array(v: Value) -> StorageResult<Vec<Value>> {
     }
 }
 
+/// Session `id` as the READ script gives it (`None`: no such session, or not a session id).
+async fn read_session(mut conn: RedisConn, id: impl AsRef<str>) -> StorageResult<Option<SessionRecord>> {
+    let id = id.as_ref();
+    if !valid_id(id) {
+        return Ok(None);
+    }
+    let k = keys(id);
+    let v: Value = READ.key(&k.session).key(&k.answers).invoke_async(&mut conn).await?;
+    match v {
+        Value::Nil => Ok(None),
+        v => record(id, array(v)?).map(Some),
+    }
+}
+
 /// A session record from the 11 values of the READ script.
 fn record(id: &str, v: Vec<Value>) -> StorageResult<SessionRecord> {
     if v.len() < 11 {
@@ -451,15 +465,7 @@ impl SessionStore for RedisSessionStore {
     }
 
     async fn get_session(&self, id: &str) -> StorageResult<Option<SessionRecord>> {
-        if !valid_id(id) {
-            return Ok(None);
-        }
-        let k = keys(id);
-        let v: Value = READ.key(&k.session).key(&k.answers).invoke_async(&mut self.conn.clone()).await?;
-        match v {
-            Value::Nil => Ok(None),
-            v => record(id, array(v)?).map(Some),
-        }
+        read_session(self.conn.clone(), id).await
     }
 
     async fn list_sessions(&self, map_name: &str, limit: u32) -> StorageResult<Vec<SessionRecord>> {
@@ -478,8 +484,16 @@ impl SessionStore for RedisSessionStore {
                 break;
             }
             start += ids.len() as i64;
-            for id in ids {
-                match self.get_session(&id).await? {
+            // The page's sessions are read at once: the connection pipelines the reads, so a
+            // page costs about one round trip, not one per session.
+            let reads: Vec<_> =
+                ids.iter().map(|id| tokio::spawn(read_session(self.conn.clone(), id.clone()))).collect();
+            let mut records = Vec::with_capacity(reads.len());
+            for read in reads {
+                records.push(read.await.map_err(|e| StorageError::Corrupt(format!("session read: {e}")))??);
+            }
+            for (id, rec) in ids.into_iter().zip(records) {
+                match rec {
                     Some(r) if r.map_name == map_name => out.push(r),
                     // Expired (TTL) or deleted: the index forgets it.
                     _ => {
