@@ -21,17 +21,12 @@ mkdir -p "$W"
 export L2RSI_DATABASE__URL="$DB" L2RSI_INDEX__CACHE_DIR="$W/index" L2RSI_AUTH__REQUESTS_PER_S=0 L2RSI_LOG=warn
 for kv in "$@"; do export "${kv?}"; done
 KEY=$("$BIN" key create --name "bench-replay" --scope query 2>/dev/null | tail -1)
-rm -f "$W/addr"
-"$BIN" serve --bind 127.0.0.1:0 --addr-file "$W/addr" 2> "$W/server.log" &
-SERVER=$!
-trap 'kill $SERVER 2>/dev/null || true' EXIT
-for _ in $(seq 300); do [ -s "$W/addr" ] && break; sleep 0.1; done
-URL="http://$(cat "$W/addr")"
+. scripts/serve_bg.sh
+serve_bg
 limit=()
 [ -n "${LIMIT:-}" ] && limit=(--limit "$LIMIT")
 # Warm-up: the map is loaded and its index read on the first query.
 "$BIN" replay --server "$URL" --map "$MAP" --key "$KEY" --rate-hz 0 --limit 5 "$DRIVE" >/dev/null
-cpu() { awk '{print $14 + $15}' "/proc/$SERVER/stat"; }
 tck=$(getconf CLK_TCK)
 for _ in $(seq "$RUNS"); do
   c0=$(cpu)

@@ -26,13 +26,8 @@ W=var/bench-server
 DB=l2rsi_bench_server
 . scripts/bench_map.sh
 bench_map "$@"
-rm -f "$W/addr"
-"$BIN" serve --bind 127.0.0.1:0 --addr-file "$W/addr" 2> "$W/server.log" &
-SERVER=$!
-trap 'kill $SERVER 2>/dev/null || true' EXIT
-for _ in $(seq 300); do [ -s "$W/addr" ] && break; sleep 0.1; done
-URL="http://$(cat "$W/addr")"
-cpu() { awk '{print $14 + $15}' "/proc/$SERVER/stat"; }
+. scripts/serve_bg.sh
+serve_bg
 if [ "${DATABASE:-postgres}" = sqlite ]; then
   WRITTEN="written"
   lsn() { awk '/^write_bytes/ {print $2}' "/proc/$SERVER/io"; }

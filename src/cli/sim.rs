@@ -421,10 +421,10 @@ fn run_world(a: &WorldArgs) -> anyhow::Result<()> {
     let gap = a.gap.gap()?;
     // The map is painted from the map-time roads; the drive keeps the roads it is routed on.
     let (world, drive) = if a.gap.gap_on_map {
-        (gap.apply(&gap.map_roads(&world, a.seed), a.seed), world)
+        (gap.apply(&gap.map_roads(world.clone(), a.seed), a.seed), world)
     } else {
         let drive = gap.apply(&world, a.seed);
-        (gap.map_roads(&world, a.seed), drive)
+        (gap.map_roads(world, a.seed), drive)
     };
     write_worlds(&world, &drive, &a.out_dir)?;
     let scfg = SatelliteConfig { pixel_m: a.pixel_m, seed: a.seed, flaws: FlawConfig::from(&a.flaws) };

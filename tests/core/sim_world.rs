@@ -372,8 +372,8 @@ fn temporal_gap_changes_roads_on_the_map_side() {
     }
     let gap = TemporalGap::with_severity(1.0);
     gap.validate().unwrap();
-    let map = gap.map_roads(&w, 3);
-    assert_eq!(map, gap.map_roads(&w, 3), "deterministic");
+    let map = gap.map_roads(w.clone(), 3);
+    assert_eq!(map, gap.map_roads(w.clone(), 3), "deterministic");
     let by_id: std::collections::HashMap<i64, &Road> = map.roads.iter().map(|r| (r.osm_id, r)).collect();
     let (mut missing, mut moved) = (0, 0);
     for r in &w.roads {
@@ -393,8 +393,8 @@ fn temporal_gap_changes_roads_on_the_map_side() {
     assert!((4..=24).contains(&moved), "{moved} ways re-aligned");
     assert_eq!(copies, 8, "4 % of 200 ways removed since the map are still drawn");
     assert_eq!(gap.apply(&w, 3).roads, w.roads, "the drive keeps its roads");
-    assert_eq!(TemporalGap::with_severity(0.0).map_roads(&w, 3), w);
-    assert_eq!(TemporalGap::default().map_roads(&w, 3), w, "the default gap leaves roads alone");
+    assert_eq!(TemporalGap::with_severity(0.0).map_roads(w.clone(), 3), w);
+    assert_eq!(TemporalGap::default().map_roads(w.clone(), 3), w, "the default gap leaves roads alone");
     let twice = TemporalGap::with_severity(2.0);
     assert!((twice.roads_added - 0.10).abs() < 1e-12 && (twice.buildings_removed - 0.06).abs() < 1e-12);
     assert!(TemporalGap { roads_added: 1.5, ..TemporalGap::none() }.validate().is_err());

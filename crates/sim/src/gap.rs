@@ -113,11 +113,13 @@ impl TemporalGap {
 
     /// The world the map is painted from: `world` with the road changes (see the module doc).
     /// Sidewalks on a road follow it. Tunnels, which the map cannot show, are left alone.
-    pub fn map_roads(&self, world: &World, seed: u64) -> World {
-        let mut w = world.clone();
+    /// Takes the world by value: the default gap changes no road and hands it back as it is.
+    pub fn map_roads(&self, mut w: World, seed: u64) -> World {
         if self.roads_added <= 0.0 && self.roads_removed <= 0.0 && self.roads_realigned <= 0.0 {
             return w;
         }
+        // The ways as they were: the removed ways the map still shows are copies of these.
+        let original: Vec<super::world::Road> = w.roads.clone();
         let draw = |salt: u64, i: usize| noise::unit(noise::hash3(seed, salt, i as u64));
         // One decision per way: built after the map, re-aligned, or unchanged (in that order of
         // the unit draw, so the shares do not overlap).
@@ -151,11 +153,11 @@ impl TemporalGap {
         }
         // Ways removed since the map: copies of existing ways moved 40–120 m off, where they
         // cross no building (a demolished lane the map still shows).
-        let bgrid = world.building_grid();
-        let n_add = (world.roads.len() as f64 * self.roads_removed).round() as usize;
+        let bgrid = w.building_grid();
+        let n_add = (original.len() as f64 * self.roads_removed).round() as usize;
         let mut rng = rng_for(seed, 0x9b03, 0);
         let candidates: Vec<&super::world::Road> =
-            world.roads.iter().filter(|r| !r.tunnel && r.line.len() >= 2).collect();
+            original.iter().filter(|r| !r.tunnel && r.line.len() >= 2).collect();
         for k in 0..n_add {
             if candidates.is_empty() {
                 break;
@@ -167,14 +169,14 @@ impl TemporalGap {
                 let (dx, dy) = (d * ang.cos(), d * ang.sin());
                 let line: Vec<P2> = t.line.iter().map(|p| [p[0] + dx, p[1] + dy]).collect();
                 let inside = line.iter().all(|p| {
-                    p[0] >= world.bounds.min_e
-                        && p[0] <= world.bounds.max_e
-                        && p[1] >= world.bounds.min_n
-                        && p[1] <= world.bounds.max_n
+                    p[0] >= w.bounds.min_e
+                        && p[0] <= w.bounds.max_e
+                        && p[1] >= w.bounds.min_n
+                        && p[1] <= w.bounds.max_n
                 });
-                let hits_building = line.iter().any(|&p| {
-                    bgrid.any_near(p, t.width_m, |i| world.buildings[i as usize].polygon.contains(p))
-                });
+                let hits_building = line
+                    .iter()
+                    .any(|&p| bgrid.any_near(p, t.width_m, |i| w.buildings[i as usize].polygon.contains(p)));
                 if !inside || hits_building {
                     continue;
                 }

@@ -88,9 +88,10 @@ pub(crate) fn step(
     // trimming of the first step dropped only older queries, so taking t out again leaves the
     // window as it was). It is kept only when its top is supported by the current candidates,
     // so a hard stretch where no place is supported does not throw the window away.
-    let mut trial = st.stpe.clone();
-    trial.window.pop_back();
-    trial.window.retain(|q| dist - q.dist <= p.recover_keep_m);
+    let before_t = st.stpe.window.len().saturating_sub(1);
+    let window =
+        st.stpe.window.iter().take(before_t).filter(|q| dist - q.dist <= p.recover_keep_m).cloned().collect();
+    let mut trial = StpeState { window };
     let alt = stpe::step(&mut trial, map, &params, seq, cands, (pos, dist));
     if !supported_by(alt.top.first()) {
         return out;
