@@ -325,6 +325,60 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
 
 session_backends!(drive, drive_session);
 
+/// A replica keeps each session's header (map, refiner, parameters) after its first post and
+/// reads the session only inside the locked update from then on: a session deleted through
+/// another replica, or gone idle past `sessions.idle_timeout_s`, must still be a 404
+/// `session_not_found` there, and nothing may be applied to it.
+async fn cached_sessions_still_end(url: String, session_store: String, dir: PathBuf) {
+    let mut config = common::test_config(&dir, &url);
+    config.sessions.store = session_store;
+    config.sessions.idle_timeout_s = 1;
+    let raster = city(&CityParams { width_m: 800.0, height_m: 800.0, seed: 4, ..Default::default() });
+    common::import_city(&config, &raster).await;
+    let route = drive(&raster, 6, 2);
+    let (a, b) = (common::Server::start(&config, &dir), common::Server::start(&config, &dir));
+    let client = a.client();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let queries: Vec<Value> = (0..6).map(|k| query_json(&raster, &route, k, k as u64, &mut rng)).collect();
+    let post_to = |server: &common::Server, id: &str, k: usize| {
+        let (client, url, q) =
+            (client.clone(), server.url(&format!("/v1/sessions/{id}/queries")), queries[k].clone());
+        async move { post(&client, &url, &json!({"queries": [q]})).await }
+    };
+
+    // Both replicas load the map first, so that no post below waits for it past the timeout.
+    for server in [&a, &b] {
+        let warm = new_session(&client, &server.base, "stpe").await;
+        assert_eq!(post_to(server, &warm, 0).await.0, 200);
+    }
+
+    // Deleted through replica a after replica b has posted to it.
+    let id = new_session(&client, &a.base, "stpe").await;
+    assert_eq!(post_to(&a, &id, 0).await.0, 200);
+    assert_eq!(post_to(&b, &id, 1).await.0, 200);
+    assert_eq!(client.delete(a.url(&format!("/v1/sessions/{id}"))).send().await.unwrap().status(), 204);
+    let (s, body) = post_to(&b, &id, 2).await;
+    assert_eq!((s, body["error"]["code"].as_str()), (404, Some("session_not_found")), "{body}");
+    // A new session with the next number still works on b (its cache holds no stale answer).
+    let other = new_session(&client, &b.base, "stpe").await;
+    assert_eq!(post_to(&b, &other, 2).await.0, 200);
+
+    // Idle past the timeout after a post cached it: refused, and its state is not advanced.
+    let id = new_session(&client, &a.base, "stpe").await;
+    assert_eq!(post_to(&b, &id, 0).await.0, 200);
+    tokio::time::sleep(std::time::Duration::from_millis(2200)).await;
+    let (s, body) = post_to(&b, &id, 1).await;
+    assert_eq!((s, body["error"]["code"].as_str()), (404, Some("session_not_found")), "{body}");
+    let store = l2rsi::storage::connect(&url, 1).await.unwrap();
+    if config.sessions.store.is_empty() {
+        if let Some(rec) = store.get_session(&id).await.unwrap() {
+            assert_eq!((rec.query_count, rec.last_seq), (1, Some(0)), "an expired session was advanced");
+        }
+    }
+}
+
+session_backends!(cached_headers, cached_sessions_still_end);
+
 /// Rewrites session `id` of database `url` the way versions before the window rows stored it:
 /// the whole state (window included) in `postcard`, no `window_from_seq`.
 async fn store_whole_state(url: &str, id: &str) {

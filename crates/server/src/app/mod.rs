@@ -13,6 +13,7 @@ pub mod keys;
 pub mod localize;
 pub mod maps;
 pub mod query;
+pub mod session_headers;
 pub mod session_state;
 pub mod sessions;
 pub mod tiles;
@@ -37,6 +38,8 @@ pub struct Service {
     /// The encoder worker that batches the BEVs of concurrent queries.
     pub embedder: embedder::Embedder,
     pub maps: MapRegistry,
+    /// The immutable part of recently posted-to sessions (one session read per post, not two).
+    pub session_headers: session_headers::SessionHeaders,
     pub metrics: crate::metrics::Metrics,
     pub rate_limiter: Option<keys::KeyRateLimiter>,
     /// Where every CPU-bound step of a request runs (bounded; sheds load when full).
@@ -46,6 +49,10 @@ pub struct Service {
     /// Import jobs that may run at once (`import.max_running`); the rest wait, queued.
     pub import_slots: Arc<tokio::sync::Semaphore>,
 }
+
+/// Session headers a replica keeps (about 300 bytes each); a session past it costs one more
+/// read per post, nothing else.
+const SESSION_HEADERS_KEPT: usize = 16_384;
 
 /// The unit of [`Service::body_budget`].
 pub const BODY_UNIT: u64 = 64 << 10;
@@ -100,6 +107,7 @@ impl Service {
             encoder,
             embedder,
             maps,
+            session_headers: session_headers::SessionHeaders::new(SESSION_HEADERS_KEPT),
             metrics,
             rate_limiter,
             compute,

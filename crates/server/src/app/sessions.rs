@@ -5,12 +5,14 @@
 
 use super::localize::{rank_hits, RankedSubmap, StageTimings};
 use super::query::{self, Parts};
+use super::session_headers::SessionHeader;
 use super::{AppError, LoadedMap, Service};
 use crate::storage::{now_ms, QueryRow, SessionRecord, StorageError};
 use l2rsi_core::bev::SemanticImage;
 use l2rsi_core::refine::{self, Candidate, OdomPose, QueryInput, RefineParams, Refiner, SessionState};
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 use std::time::Instant;
 use utoipa::ToSchema;
 
@@ -168,6 +170,10 @@ fn from_storage(e: StorageError) -> AppError {
     }
 }
 
+fn session_gone(id: &str) -> AppError {
+    AppError::not_found("session_not_found", format!("no session {id:?} (unknown or expired)"))
+}
+
 pub fn new_session_id() -> String {
     let mut bytes = [0u8; 24];
     rand::rng().fill_bytes(&mut bytes);
@@ -227,10 +233,7 @@ impl Service {
     fn live_session(&self, rec: Option<SessionRecord>, id: &str) -> Result<SessionRecord, AppError> {
         match rec {
             Some(r) if now_ms() - r.updated_at_ms <= self.session_idle_ms() => Ok(r),
-            _ => Err(AppError::not_found(
-                "session_not_found",
-                format!("no session {id:?} (unknown or expired)"),
-            )),
+            _ => Err(session_gone(id)),
         }
     }
 
@@ -330,35 +333,56 @@ impl Service {
     }
 
     pub async fn delete_session(&self, id: &str) -> Result<(), AppError> {
+        self.session_headers.forget(id);
         if !self.sessions.delete_session(id).await? {
             return Err(AppError::not_found("session_not_found", format!("no session {id:?}")));
         }
         Ok(())
     }
 
-    /// Applies a posted batch in driving order (see the module documentation): the session and
-    /// its map are looked up first, then one compute job parses, checks and decodes the batch,
-    /// embeds it and searches each query; the refinement runs in a second job inside the
-    /// session's locked transaction.
-    pub async fn post_query_batch(&self, id: &str, body: BatchBody) -> Result<Vec<QueryResult>, AppError> {
+    /// The immutable part of session `id`: from this replica's cache, or read (and checked
+    /// live) when the session is not in it. Also gives the session's `last_seq` when it was read.
+    async fn session_header(&self, id: &str) -> Result<(Arc<SessionHeader>, Option<Option<u64>>), AppError> {
+        if let Some(h) = self.session_headers.get(id) {
+            return Ok((h, None));
+        }
         let rec = self.session(id).await?;
         let params: RefineParams = serde_json::from_str(&rec.params)
             .map_err(|e| AppError::internal(format!("stored session parameters are unreadable: {e}")))?;
-        let map = self.maps.get(&self.store, &self.encoder, &rec.map_name).await?;
-        if map.record.import_id != rec.map_import_id {
+        let refiner: Refiner =
+            rec.refiner.parse().map_err(|e| AppError::internal(format!("stored refiner: {e}")))?;
+        let header = Arc::new(SessionHeader {
+            map_name: rec.map_name,
+            map_import_id: rec.map_import_id,
+            refiner,
+            params,
+        });
+        self.session_headers.insert(id, header.clone());
+        Ok((header, Some(rec.last_seq)))
+    }
+
+    /// Applies a posted batch in driving order (see the module documentation): the session's
+    /// header (cached: it never changes) and its map are looked up first, then one compute job
+    /// parses, checks and decodes the batch, embeds it and searches each query; the refinement
+    /// runs in a second job inside the session's locked transaction, which is also where a
+    /// deleted or expired session and a sequence gap are found.
+    pub async fn post_query_batch(&self, id: &str, body: BatchBody) -> Result<Vec<QueryResult>, AppError> {
+        let (header, read_last_seq) = self.session_header(id).await?;
+        let map = self.maps.get(&self.store, &self.encoder, &header.map_name).await?;
+        if map.record.import_id != header.map_import_id {
             return Err(AppError::conflict(
                 "map_changed",
                 format!(
                     "map {:?} was re-imported after this session began; start a new session",
-                    rec.map_name
+                    header.map_name
                 ),
             ));
         }
-        let refiner: Refiner =
-            rec.refiner.parse().map_err(|e| AppError::internal(format!("stored refiner: {e}")))?;
+        let (refiner, params) = (header.refiner, header.params.clone());
         let c = params.candidates_needed(refiner);
         let (config, bev) = (self.config.clone(), self.bev_params());
-        let last_seq = rec.last_seq;
+        // Known only when the session was just read (a cached header says nothing of it).
+        let last_seq = read_last_seq.flatten();
         let batch = self
             .compute
             .run(move || -> Result<_, AppError> {
@@ -387,8 +411,12 @@ impl Service {
         let (tx, rx) = tokio::sync::oneshot::channel::<Vec<QueryResult>>();
         let compute = self.compute.clone();
         let split = self.sessions.keeps_window_rows();
+        let idle_ms = self.session_idle_ms();
         let update: crate::storage::SessionUpdate = Box::new(move |rec, stored| {
             Box::pin(async move {
+                if now_ms() - rec.updated_at_ms > idle_ms {
+                    return Err(rejected(session_gone(&rec.id)));
+                }
                 let applied = compute
                     .run(move || apply_batch(rec, &stored, &batch, &searched, &map, &params, split))
                     .await
@@ -399,7 +427,12 @@ impl Service {
                 Ok((rec, rows))
             })
         });
-        self.sessions.update_session(id, &seqs, update).await.map_err(from_storage)?;
+        if let Err(e) = self.sessions.update_session(id, &seqs, update).await.map_err(from_storage) {
+            if e.code == "session_not_found" {
+                self.session_headers.forget(id);
+            }
+            return Err(e);
+        }
         let results = rx.await.map_err(|_| AppError::internal("the session update gave no answer"))?;
         for r in results.iter().filter(|r| !r.replayed) {
             self.metrics.observe_stages(&r.timings, true);
