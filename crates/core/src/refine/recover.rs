@@ -23,6 +23,14 @@
 //! mean Recall@1 over S and G 92.8 % against STPE's 91.3 %; support 5 / 30 and keep 25 / 40 m
 //! gave 91.3–92.5 % (`reports/accuracy/robust/`).
 //!
+//! **Off the map.** Before the check, the window is pruned of the queries that the track puts
+//! off the map if the vehicle is at the estimate now (see [`prune_off_map`]). On a map much
+//! larger than the window nothing is pruned; on a map not much larger than the window a
+//! vehicle that drove onto it carries 250 m of queries made off it, whose candidates are
+//! noise, and STPE sat on that noise for the first 100 m on the map (the tiny map of
+//! `scripts/bench_robust.sh`, ±90 m: Recall@1 of reachable queries 67.9 % → 82.8 %, mean of
+//! four seeds; S, G and the cross-scene cities unchanged within 0.7 points, issue 17).
+//!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
 //! of the map's submaps (at least 3), so a 71-submap map clusters 7 candidates per query.
@@ -51,6 +59,37 @@ pub fn effective_k(k: usize, submaps: usize) -> usize {
     k.min((submaps / 10).max(3))
 }
 
+/// Off-map pruning: were the vehicle at `out`'s top `h` now, the track puts each window query
+/// `j` at `h − (p̂_t − p̂_j)`. Queries it puts off the map (no submap centre within `r`) cannot
+/// have seen the map, so their candidates are noise; they leave the window, and query `t` is
+/// scored again without them. `None` when every query stays on the map (always on a map much
+/// larger than the window, around the drive).
+fn prune_off_map(
+    st: &RecoverState,
+    map: &MapIndex,
+    p: &RefineParams,
+    (seq, cands): (u64, &[Candidate]),
+    (pos, dist): ([f64; 2], f64),
+    out: &StpeOutcome,
+) -> Option<(StpeState, StpeOutcome)> {
+    let h = out.top.first()?.centre;
+    let cur = st.stpe.window.back()?.pos;
+    // Query t itself is pushed again by the rescoring step.
+    let before_t = st.stpe.window.len().saturating_sub(1);
+    let on_map = |q: &&super::stpe::WindowQuery| {
+        let (e, n) = (h[0] - (cur[0] - q.pos[0]), h[1] - (cur[1] - q.pos[1]));
+        map.any_within(e, n, p.r_m)
+    };
+    let window: std::collections::VecDeque<_> =
+        st.stpe.window.iter().take(before_t).filter(on_map).cloned().collect();
+    if window.len() == before_t {
+        return None;
+    }
+    let mut trial = StpeState { window };
+    let alt = stpe::step(&mut trial, map, p, seq, cands, (pos, dist));
+    Some((trial, alt))
+}
+
 /// One `stpe-recover` step; returns the STPE outcome of the (possibly cut) window.
 pub(crate) fn step(
     st: &mut RecoverState,
@@ -62,7 +101,11 @@ pub(crate) fn step(
 ) -> StpeOutcome {
     let k = effective_k(p.k, map.len());
     let params = RefineParams { k, ..p.clone() };
-    let out = stpe::step(&mut st.stpe, map, &params, seq, cands, (pos, dist));
+    let mut out = stpe::step(&mut st.stpe, map, &params, seq, cands, (pos, dist));
+    if let Some((trial, alt)) = prune_off_map(st, map, &params, (seq, cands), (pos, dist), &out) {
+        st.stpe = trial;
+        out = alt;
+    }
     let travelled = st.last_dist.map_or(0.0, |d| (dist - d).max(0.0));
     st.last_dist = Some(dist);
     let supported_by = |top: Option<&super::rank::Scored>| {

@@ -209,6 +209,27 @@ impl MapIndex {
         (cols.get(k).copied().map(i64::from) == Some(ix as i64)).then(|| self.ids[base + k])
     }
 
+    /// Whether any submap centre is within `radius` (Euclidean, inclusive) of `(e, n)`: the
+    /// test of [`Self::within`] without collecting the ids.
+    pub fn any_within(&self, e: f64, n: f64, radius: f64) -> bool {
+        if !(e.is_finite() && n.is_finite() && radius.is_finite() && radius >= 0.0) {
+            return false;
+        }
+        let Some((iy0, iy1)) = self.row_span(n - radius, n + radius) else { return false };
+        let Some((ix0, ix1)) = self.col_span(e - radius, e + radius) else { return false };
+        let mut found = false;
+        for iy in iy0..=iy1 {
+            self.for_each_in_row(iy, (ix0, ix1), |p, _| {
+                let q = self.centres[self.ids[p] as usize];
+                found |= (q[0] - e).powi(2) + (q[1] - n).powi(2) <= radius * radius;
+            });
+            if found {
+                return true;
+            }
+        }
+        false
+    }
+
     /// Ids of the submaps whose centre is within `radius` (Euclidean, inclusive) of `(e, n)`, ascending.
     pub fn within(&self, e: f64, n: f64, radius: f64) -> Vec<u32> {
         let mut out = Vec::new();

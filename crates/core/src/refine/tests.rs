@@ -1,5 +1,6 @@
 //! End-to-end tests of `refine::step`.
 
+use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -548,15 +549,30 @@ fn window_components_are_bounded() {
     assert!(RefineParams { k: 500, ..Default::default() }.validate().is_ok());
 }
 
-/// `stpe-recover` is STPE while its estimate stays supported: with the cut out of reach and a
-/// map large enough that `k` is not capped, every ranking equals `stpe`'s bit for bit.
+/// `stpe-recover` is STPE while its estimate stays supported and the track on the map: with the
+/// cut out of reach and the road map's holes and margins filled with submaps (so no window
+/// query is ever put off the map), every ranking equals `stpe`'s bit for bit.
 #[test]
 fn stpe_recover_without_a_cut_is_stpe() {
     let model = CandidateModel { c: 120, k: 30, p_hit: 0.6, p_top1: 0.4, neighbours: 2 };
     let d = drive(200, model, 12);
+    // The same ids for the road map's centres (the candidates), then every other node of its
+    // extent and of a 400 m margin.
+    let mut centres = d.map.centres().to_vec();
+    let on_road: std::collections::HashSet<(i64, i64)> =
+        centres.iter().map(|c| ((c[0] / 20.0).round() as i64, (c[1] / 20.0).round() as i64)).collect();
+    let (x1, y1) = centres.iter().fold((0.0f64, 0.0f64), |(x, y), c| (x.max(c[0]), y.max(c[1])));
+    for iy in -20..=(y1 / 20.0) as i64 + 20 {
+        for ix in -20..=(x1 / 20.0) as i64 + 20 {
+            if !on_road.contains(&(ix, iy)) {
+                centres.push([20.0 * ix as f64, 20.0 * iy as f64]);
+            }
+        }
+    }
+    let full = MapIndex::new(&centres, 20.0).unwrap();
     let p = RefineParams { top_c: 120, recover_disagree_m: 100_000.0, ..Default::default() };
-    let (stpe, _) = run(Refiner::Stpe, &p, &d.map, &d.route, &d.sens, &d.cands, 1);
-    let (rec, s) = run(Refiner::StpeRecover, &p, &d.map, &d.route, &d.sens, &d.cands, 1);
+    let (stpe, _) = run(Refiner::Stpe, &p, &full, &d.route, &d.sens, &d.cands, 1);
+    let (rec, s) = run(Refiner::StpeRecover, &p, &full, &d.route, &d.sens, &d.cands, 1);
     for (a, b) in stpe.iter().zip(&rec) {
         assert_eq!(a.ranking, b.ranking);
         assert_eq!((a.trusted, a.estimate), (b.trusted, b.estimate));
@@ -607,6 +623,68 @@ fn stpe_recover_leaves_a_look_alike_sooner_than_stpe() {
     assert!(stpe >= rec + 8, "stpe took {stpe} queries, stpe-recover {rec}");
     let FilterState::StpeRecover(st) = &s.filter else { panic!() };
     assert_eq!(st.cuts, 1, "one cut, at the switch");
+}
+
+/// A map not much larger than the window: a 180 m square (81 submaps) that the vehicle
+/// enters after 250 m of driving off it, where every query's candidates were noise spread over
+/// the square. On the map the true submap and its neighbours are the first candidates. STPE keeps the noise of the
+/// queries made off the map for most of the way across; `stpe-recover` drops the queries the
+/// track puts off the map and is right from 45 m on the map.
+#[test]
+fn stpe_recover_prunes_queries_made_off_a_small_map() {
+    let centres: Vec<[f64; 2]> =
+        (0..81).map(|i| [1000.0 + 20.0 * (i % 9) as f64, 20.0 * (i / 9) as f64]).collect();
+    let map = MapIndex::new(&centres, 20.0).unwrap();
+    // The disagreement cut out of reach: the pruning alone.
+    let p = RefineParams { recover_disagree_m: 100_000.0, ..Default::default() };
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let queries: Vec<(f64, Vec<Candidate>)> = (0..86u64)
+        .map(|t| {
+            let x = 5.0 * t as f64 + 750.0; // on the map (x ≥ 1000 − 10) from t = 48
+            let mut ids: Vec<u32> = (0..81).collect();
+            ids.shuffle(&mut rng);
+            if x >= 990.0 {
+                // The true submap and its four neighbours first, as a real query's look.
+                let truth = [x.clamp(1000.0, 1160.0), 80.0];
+                let d =
+                    |i: &u32| (centres[*i as usize][0] - truth[0]).hypot(centres[*i as usize][1] - truth[1]);
+                let mut near: Vec<u32> = (0..81).filter(|i| d(i) <= 20.5).collect();
+                near.sort_by(|a, b| d(a).total_cmp(&d(b)));
+                ids.retain(|i| !near.contains(i));
+                ids.splice(0..0, near);
+            }
+            let c = ids
+                .iter()
+                .take(30)
+                .enumerate()
+                .map(|(r, &i)| cand(&map, i, 0.9 - r as f32 * 0.005))
+                .collect();
+            (x, c)
+        })
+        .collect();
+    let right_on_map = |refiner: Refiner| -> Vec<bool> {
+        let mut s = SessionState::new(refiner, 1);
+        let mut right = Vec::new();
+        for (t, (x, c)) in queries.iter().enumerate() {
+            let q = QueryInput {
+                seq: t as u64,
+                mag_yaw: 0.0,
+                odom: OdomPose { x: *x - 750.0, y: 80.0, yaw: 0.0 },
+                candidates: c,
+            };
+            let out = step(&mut s, &map, &p, &q).unwrap();
+            if *x >= 990.0 {
+                let top = out.ranking.first().map(|r| r.centre).unwrap();
+                right.push((top[0] - x).hypot(top[1] - 80.0) <= 30.0);
+            }
+        }
+        right
+    };
+    let (stpe, rec) = (right_on_map(Refiner::Stpe), right_on_map(Refiner::StpeRecover));
+    let share = |v: &[bool]| v.iter().filter(|&&b| b).count() as f64 / v.len() as f64;
+    eprintln!("right on the map: stpe {:.2}, stpe-recover {:.2} of {}", share(&stpe), share(&rec), rec.len());
+    assert!(rec.iter().skip(9).all(|&b| b), "stpe-recover from the tenth query on the map (45 m): {rec:?}");
+    assert!(share(&stpe) < 0.6 && share(&rec) > share(&stpe) + 0.3, "stpe {stpe:?}");
 }
 
 #[test]
