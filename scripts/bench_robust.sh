@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Issue 17's benchmark for one encoder, every row over SEEDS (four) drive seeds, means with min
 # and max (scripts/summarize_seeds.py), written to reports/accuracy/robust/<model>.md:
-#   - the test routes around Vaduz on S and G (OS1-64, the training sensor), and the same routes
-#     driven with the HDL-64E, VLP-32C and OS1-128 presets;
+#   - the test routes around Vaduz on S, M, L and G (OS1-64, the training sensor), and the same
+#     routes driven with the HDL-64E, VLP-32C and OS1-128 presets on S and G;
 #   - the cross-scene cities (Porto, Monaco, Munich) and the rural test (Andorra; never trained on);
 #   - a tiny map (±90 m around the Vaduz centre, 81 submaps): refined against single queries;
 #   - a roads-only map and world (`sim world --no-buildings`, 6 × 6 km around Vaduz);
@@ -38,7 +38,7 @@ if has maps; then
   # S, M, L, G, the development map and the cross-scene cities (skips the worlds and drives).
   OUT=$OUT STEPS=maps REPORT=$OUT/maps-$MODEL_NAME scripts/bench_accuracy.sh "${MODEL:-}" >/dev/null
 fi
-if has seeds; then OUT=$OUT MAPS="li-S li-G" scripts/bench_seeds.sh >/dev/null; fi
+if has seeds; then OUT=$OUT MAPS="li-S li-M li-L li-G" scripts/bench_seeds.sh >/dev/null; fi
 if has sensors; then
   for s in $SENSORS; do OUT=$OUT MAPS="li-S li-G" SENSOR=$s scripts/bench_seeds.sh >/dev/null; done
 fi
@@ -66,8 +66,8 @@ fi
 if has gap; then OUT=$OUT REPORT=$OUT/gap/report-$MODEL_NAME scripts/bench_gap.sh >/dev/null; fi
 
 rows=()
-for m in li-S li-G; do
-  rows+=("$m=$SEEDREPORT/$m")
+for m in li-S li-M li-L li-G; do
+  [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m")
   for s in $SENSORS; do [ -d "$SEEDREPORT/$m-$s" ] && rows+=("$m $s=$SEEDREPORT/$m-$s"); done
 done
 for m in porto monaco munich andorra li-tiny roads-only; do [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m"); done
