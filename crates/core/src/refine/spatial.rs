@@ -417,6 +417,18 @@ mod tests {
                 .collect();
             assert_eq!(fast.within(e, n, rad), brute);
         }
+        // `any_within` is `within` without the ids, on both row layouts, road map and holes.
+        for k in 0..2000 {
+            let (e, n, rad) =
+                ((k * 37 % 1500) as f64 - 100.0, (k * 53 % 1700) as f64 - 100.0, (k % 7) as f64 * 9.0);
+            let expect = !fast.within(e, n, rad).is_empty();
+            assert_eq!(
+                (fast.any_within(e, n, rad), slow.any_within(e, n, rad)),
+                (expect, expect),
+                "{e} {n} {rad}"
+            );
+        }
+        assert!(!fast.any_within(f64::NAN, 0.0, 10.0) && !fast.any_within(0.0, 0.0, -1.0));
         // Far-apart parts, or two submaps on one node: no dense table.
         let sparse = MapIndex::new(&[[0.0, 0.0], [4_000_000.0, 0.0], [20.0, 0.0]], 20.0).unwrap();
         assert!(sparse.dense.is_empty());
