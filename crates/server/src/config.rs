@@ -170,7 +170,8 @@ pub struct EncoderConfig {
     pub batch_size: usize,
     /// ONNX Runtime's intra-op threads spin while waiting for work (`session.intra_op.allow_spinning`).
     pub spin_wait: bool,
-    /// How long the encoder worker waits for more requests' BEVs before it runs a batch (µs).
+    /// How long the encoder worker waits for more requests' BEVs before it runs a batch (µs); it
+    /// always takes those already queued. 0 (the default): no wait.
     pub max_wait_us: u64,
     /// Requests that may wait for the encoder worker; beyond that 503 `overloaded`.
     pub queue: usize,
@@ -255,7 +256,7 @@ impl Default for EncoderConfig {
             threads: 1,
             batch_size: 32,
             spin_wait: false,
-            max_wait_us: 500,
+            max_wait_us: 0,
             queue: 256,
         }
     }

@@ -1,8 +1,9 @@
 //! One encoder worker that embeds the BEVs of concurrent requests together.
 //!
 //! Requests put their images on a bounded queue and await a oneshot answer. The worker takes
-//! the first job, then whatever else arrives within `encoder.max_wait_us` until the batch holds
-//! `encoder.batch_size` images, and runs them through the encoder in one call. Under load the
+//! the first job, then whatever else is queued or arrives within `encoder.max_wait_us` (0 by
+//! default: no wait) until the batch holds `encoder.batch_size` images, and runs them through
+//! the encoder in one call. Under load the
 //! encoder then sees batches of many vehicles' BEVs instead of one BEV per call, and the
 //! requests no longer queue on the encoder's lock from blocking threads. A descriptor does not
 //! depend on the batch it is computed in (`tests/core/model_parity.rs` checks it bit for bit),
