@@ -207,6 +207,12 @@ async fn eval_reports_recall_timings_and_noise_table() {
         let b = &r.robustness;
         assert_eq!(b.correct, r.recall.recall[0].hits, "{}", r.refiner);
         assert!(b.trusted_correct <= b.trusted.min(b.correct));
+        // The per-query trust flags and ranks add up to the same counts.
+        let name = r.refiner.to_string();
+        let flags: Vec<(bool, bool)> =
+            report.per_query.iter().map(|q| (q.trusted[&name], q.first_correct[&name] == Some(1))).collect();
+        assert_eq!(flags.iter().filter(|f| f.0).count(), b.trusted, "{name}");
+        assert_eq!(flags.iter().filter(|f| f.0 && f.1).count(), b.trusted_correct, "{name}");
         // The two far queries at the end are wrong: the drive ends on a wrong stretch.
         assert!(b.ends_wrong && b.longest_wrong_m >= 0.0, "{}: {b:?}", r.refiner);
         assert!(b.first_correct_m.is_some() == (b.correct > 0));

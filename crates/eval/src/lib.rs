@@ -402,6 +402,7 @@ pub fn evaluate(
             points: q.points,
             occupied_cells: q.occupied_cells,
             first_correct: runs.iter().map(|(r, run)| (r.to_string(), run.ranks[i])).collect(),
+            trusted: runs.iter().map(|(r, run)| (r.to_string(), run.trusted[i])).collect(),
         })
         .collect();
     let candidates = opts.refiners.iter().map(|&r| params.candidates_needed(r)).max().unwrap_or(params.top_c);

@@ -116,6 +116,9 @@ pub struct PerQuery {
     pub occupied_cells: usize,
     /// Refiner name → rank (1-based) of the first result within the radius, if any.
     pub first_correct: BTreeMap<String, Option<usize>>,
+    /// Refiner name → the answer's trust flag (the per-query view of the trusted precision and
+    /// recall of each result).
+    pub trusted: BTreeMap<String, bool>,
 }
 
 fn pct(v: f64) -> String {
