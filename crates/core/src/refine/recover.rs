@@ -37,7 +37,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::stpe::{self, StpeOutcome, StpeState};
+use super::stpe::{self, StpeOutcome, StpeState, WindowQuery};
 use super::{Candidate, MapIndex, RefineParams};
 
 /// `stpe-recover` session state: the STPE window and the travel since the estimate was last
@@ -59,35 +59,46 @@ pub fn effective_k(k: usize, submaps: usize) -> usize {
     k.min((submaps / 10).max(3))
 }
 
-/// Off-map pruning: were the vehicle at `out`'s top `h` now, the track puts each window query
-/// `j` at `h − (p̂_t − p̂_j)`. Queries it puts off the map (no submap centre within `r`) cannot
-/// have seen the map, so their candidates are noise; they leave the window, and query `t` is
-/// scored again without them. `None` when every query stays on the map (always on a map much
-/// larger than the window, around the drive).
-fn prune_off_map(
+/// Query `t` scored again on the window queries before it that `keep` keeps (the trimming of
+/// the first step dropped only older queries, so taking `t` out leaves the window as it was;
+/// the rescoring step pushes `t` back). The trial window and its outcome.
+fn rescore_keeping(
     st: &RecoverState,
     map: &MapIndex,
     p: &RefineParams,
     (seq, cands): (u64, &[Candidate]),
     (pos, dist): ([f64; 2], f64),
+    keep: impl Fn(&WindowQuery) -> bool,
+) -> (StpeState, StpeOutcome) {
+    let before_t = st.stpe.window.len().saturating_sub(1);
+    let window = st.stpe.window.iter().take(before_t).filter(|q| keep(q)).cloned().collect();
+    let mut trial = StpeState { window };
+    let alt = stpe::step(&mut trial, map, p, seq, cands, (pos, dist));
+    (trial, alt)
+}
+
+/// Off-map pruning: were the vehicle at `out`'s top `h` now, the track puts each window query
+/// `j` at `h − (p̂_t − p̂_j)`. Queries it puts off the map (no submap centre within `r`) cannot
+/// have seen the map, so their candidates are noise; they leave the window, and query `t` is
+/// scored again without them. `None` when every query stays on the map (always on a map much
+/// larger than the window, around the drive): then nothing is copied.
+fn prune_off_map(
+    st: &RecoverState,
+    map: &MapIndex,
+    p: &RefineParams,
+    query: (u64, &[Candidate]),
+    track: ([f64; 2], f64),
     out: &StpeOutcome,
 ) -> Option<(StpeState, StpeOutcome)> {
     let h = out.top.first()?.centre;
     let cur = st.stpe.window.back()?.pos;
-    // Query t itself is pushed again by the rescoring step.
+    let on_map =
+        |q: &WindowQuery| map.any_within(h[0] - (cur[0] - q.pos[0]), h[1] - (cur[1] - q.pos[1]), p.r_m);
     let before_t = st.stpe.window.len().saturating_sub(1);
-    let on_map = |q: &&super::stpe::WindowQuery| {
-        let (e, n) = (h[0] - (cur[0] - q.pos[0]), h[1] - (cur[1] - q.pos[1]));
-        map.any_within(e, n, p.r_m)
-    };
-    let window: std::collections::VecDeque<_> =
-        st.stpe.window.iter().take(before_t).filter(on_map).cloned().collect();
-    if window.len() == before_t {
+    if st.stpe.window.iter().take(before_t).all(on_map) {
         return None;
     }
-    let mut trial = StpeState { window };
-    let alt = stpe::step(&mut trial, map, p, seq, cands, (pos, dist));
-    Some((trial, alt))
+    Some(rescore_keeping(st, map, p, query, track, on_map))
 }
 
 /// One `stpe-recover` step; returns the STPE outcome of the (possibly cut) window.
@@ -127,15 +138,11 @@ pub(crate) fn step(
     if st.unsupported_m <= p.recover_disagree_m || trusted {
         return out;
     }
-    // A trial cut: query t scored on the queries of the last `recover_keep_m` metres only (the
-    // trimming of the first step dropped only older queries, so taking t out again leaves the
-    // window as it was). It is kept only when its top is supported by the current candidates,
-    // so a hard stretch where no place is supported does not throw the window away.
-    let before_t = st.stpe.window.len().saturating_sub(1);
-    let window =
-        st.stpe.window.iter().take(before_t).filter(|q| dist - q.dist <= p.recover_keep_m).cloned().collect();
-    let mut trial = StpeState { window };
-    let alt = stpe::step(&mut trial, map, &params, seq, cands, (pos, dist));
+    // A trial cut: query t scored on the queries of the last `recover_keep_m` metres only. It
+    // is kept only when its top is supported by the current candidates, so a hard stretch
+    // where no place is supported does not throw the window away.
+    let (trial, alt) =
+        rescore_keeping(st, map, &params, (seq, cands), (pos, dist), |q| dist - q.dist <= p.recover_keep_m);
     if !supported_by(alt.top.first()) {
         return out;
     }

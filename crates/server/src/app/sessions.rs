@@ -341,8 +341,9 @@ impl Service {
     }
 
     /// The immutable part of session `id`: from this replica's cache, or read (and checked
-    /// live) when the session is not in it. Also gives the session's `last_seq` when it was read.
-    async fn session_header(&self, id: &str) -> Result<(Arc<SessionHeader>, Option<Option<u64>>), AppError> {
+    /// live) when the session is not in it. Also gives the session's `last_seq` when it was just
+    /// read and has one (a cached header says nothing of it).
+    async fn session_header(&self, id: &str) -> Result<(Arc<SessionHeader>, Option<u64>), AppError> {
         if let Some(h) = self.session_headers.get(id) {
             return Ok((h, None));
         }
@@ -358,7 +359,7 @@ impl Service {
             params,
         });
         self.session_headers.insert(id, header.clone());
-        Ok((header, Some(rec.last_seq)))
+        Ok((header, rec.last_seq))
     }
 
     /// Applies a posted batch in driving order (see the module documentation): the session's
@@ -367,7 +368,7 @@ impl Service {
     /// runs in a second job inside the session's locked transaction, which is also where a
     /// deleted or expired session and a sequence gap are found.
     pub async fn post_query_batch(&self, id: &str, body: BatchBody) -> Result<Vec<QueryResult>, AppError> {
-        let (header, read_last_seq) = self.session_header(id).await?;
+        let (header, last_seq) = self.session_header(id).await?;
         let map = self.maps.get(&self.store, &self.encoder, &header.map_name).await?;
         if map.record.import_id != header.map_import_id {
             return Err(AppError::conflict(
@@ -381,8 +382,6 @@ impl Service {
         let (refiner, params) = (header.refiner, header.params.clone());
         let c = params.candidates_needed(refiner);
         let (config, bev) = (self.config.clone(), self.bev_params());
-        // Known only when the session was just read (a cached header says nothing of it).
-        let last_seq = read_last_seq.flatten();
         let batch = self
             .compute
             .run(move || -> Result<_, AppError> {
