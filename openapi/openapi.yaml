@@ -3099,10 +3099,24 @@ components:
           description: Entries in the returned ranking.
           default: 10
           minimum: 0
+        trust_early_m:
+          type: number
+          format: double
+          description: |-
+            Trust rule: travel (m) from the session's first query during which `trust_early_ratio`
+            applies instead of `trust_min_ratio` (0: never).
+          default: 300.0
+        trust_early_ratio:
+          type: number
+          format: double
+          description: 'Trust rule: minimum ratio of the top score to the best rival''s before `trust_early_m`.'
+          default: 4.0
         trust_min_ratio:
           type: number
           format: double
-          description: 'Trust rule: minimum ratio of the top score to the best rival''s.'
+          description: |-
+            Trust rule: minimum ratio of the top score to the best rival's, once the session has
+            travelled `trust_early_m`.
           default: 2.0
         trust_min_used:
           type: integer

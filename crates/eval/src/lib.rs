@@ -112,6 +112,11 @@ pub struct RefinedRun {
     pub ranks: Vec<Option<usize>>,
     /// The trust flag of each answer.
     pub trusted: Vec<bool>,
+    /// What the trust rule weighed (module `l2rsi_core::refine`): the evidence (STPE used
+    /// queries, PF age), the top-to-rival ratio and the session's odometry travel (m).
+    pub trust_evidence: Vec<usize>,
+    pub trust_margin: Vec<Option<f64>>,
+    pub travelled_m: Vec<f64>,
     pub refine_ms: Vec<f64>,
 }
 
@@ -248,8 +253,14 @@ pub fn refine_drive(
 ) -> anyhow::Result<RefinedRun> {
     let mut state = SessionState::new(refiner, seed);
     let c = params.candidates_needed(refiner);
-    let mut run =
-        RefinedRun { ranks: Vec::with_capacity(queries.len()), trusted: Vec::new(), refine_ms: Vec::new() };
+    let mut run = RefinedRun {
+        ranks: Vec::with_capacity(queries.len()),
+        trusted: Vec::new(),
+        trust_evidence: Vec::new(),
+        trust_margin: Vec::new(),
+        travelled_m: Vec::new(),
+        refine_ms: Vec::new(),
+    };
     for (q, o) in queries.iter().zip(odom) {
         let cands = &q.candidates[..q.candidates.len().min(c)];
         let input = QueryInput { seq: q.seq, mag_yaw: q.mag_yaw, odom: *o, candidates: cands };
@@ -258,6 +269,12 @@ pub fn refine_drive(
             .with_context(|| format!("{refiner}: query {}", q.seq))?;
         run.refine_ms.push(ms(t.elapsed()));
         run.trusted.push(step.trusted);
+        run.trust_evidence.push(match refiner {
+            Refiner::Pf => step.pf_age as usize,
+            _ => step.used_queries,
+        });
+        run.trust_margin.push(step.margin);
+        run.travelled_m.push(state.track.dist);
         run.ranks.push(first_correct_rank(step.ranking.iter().map(|r| r.centre), q.truth, RECALL_RADIUS_M));
     }
     Ok(run)
@@ -403,6 +420,9 @@ pub fn evaluate(
             occupied_cells: q.occupied_cells,
             first_correct: runs.iter().map(|(r, run)| (r.to_string(), run.ranks[i])).collect(),
             trusted: runs.iter().map(|(r, run)| (r.to_string(), run.trusted[i])).collect(),
+            trust_evidence: runs.iter().map(|(r, run)| (r.to_string(), run.trust_evidence[i])).collect(),
+            trust_margin: runs.iter().map(|(r, run)| (r.to_string(), run.trust_margin[i])).collect(),
+            travelled_m: runs.first().map_or(0.0, |(_, run)| run.travelled_m[i]),
         })
         .collect();
     let candidates = opts.refiners.iter().map(|&r| params.candidates_needed(r)).max().unwrap_or(params.top_c);

@@ -28,7 +28,11 @@
 //!   submap more than `2r` from the top one (PF: particle counts and `2R`). Two submaps more than
 //!   `2r` apart cannot both be within `r` of the truth (SPEC §6 counts a result as correct within
 //!   30 m), so that rival is a different place, while the winner's overlapping neighbours share
-//!   its mode and are not rivals.
+//!   its mode and are not rivals. While the session has travelled less than `trust_early_m`
+//!   (300 m) the ratio is `trust_early_ratio` (4) instead: over the benchmark most wrong trusted
+//!   answers came in a drive's first 300 m, where a short window can lock onto a look-alike that
+//!   leads its rivals by 2–4×, while later a longer window makes a lower ratio safe
+//!   (`reports/accuracy/robust/`).
 //!
 //! A ratio rather than a threshold on `share`: the top submap's share is diluted by its own
 //! overlapping neighbours (a perfectly concentrated density leaves it only about 1/9 of the total
@@ -166,8 +170,14 @@ pub struct RefineParams {
     pub pf_noise_m: f64,
     /// Trust rule: minimum STPE used queries / PF queries survived.
     pub trust_min_used: usize,
-    /// Trust rule: minimum ratio of the top score to the best rival's.
+    /// Trust rule: minimum ratio of the top score to the best rival's, once the session has
+    /// travelled `trust_early_m`.
     pub trust_min_ratio: f64,
+    /// Trust rule: travel (m) from the session's first query during which `trust_early_ratio`
+    /// applies instead of `trust_min_ratio` (0: never).
+    pub trust_early_m: f64,
+    /// Trust rule: minimum ratio of the top score to the best rival's before `trust_early_m`.
+    pub trust_early_ratio: f64,
     /// `stpe-recover`: the top submap is supported when it lies within `2r` of one of the
     /// current query's first this many candidates.
     pub recover_support_k: usize,
@@ -197,6 +207,8 @@ impl Default for RefineParams {
             pf_noise_m: 1.0,
             trust_min_used: 5,
             trust_min_ratio: 2.0,
+            trust_early_m: 300.0,
+            trust_early_ratio: 4.0,
             recover_support_k: 10,
             recover_disagree_m: 25.0,
             recover_keep_m: 60.0,
@@ -245,6 +257,8 @@ impl RefineParams {
         real("pf_r_m", self.pf_r_m, 0.0, true, 200.0)?;
         real("pf_noise_m", self.pf_noise_m, 0.0, false, 100.0)?;
         real("trust_min_ratio", self.trust_min_ratio, 1.0, false, 1e6)?;
+        real("trust_early_m", self.trust_early_m, 0.0, false, 100_000.0)?;
+        real("trust_early_ratio", self.trust_early_ratio, 1.0, false, 1e6)?;
         real("recover_disagree_m", self.recover_disagree_m, 0.0, false, 100_000.0)?;
         real("recover_keep_m", self.recover_keep_m, 0.0, false, 100_000.0)?;
         // A query's STPE cost grows with the mixture components it sums: at most ⌈λ·L⌉ used
@@ -532,10 +546,11 @@ fn square_estimate(c: [f64; 2], r: f64) -> Estimate {
     Estimate { position: c, cov: [[v, 0.0], [0.0, v]] }
 }
 
-/// The trust rule of the module documentation.
-fn trust(p: &RefineParams, evidence: usize, top: f64, rival: f64) -> (bool, Option<f64>) {
+/// The trust rule of the module documentation; `travelled` is the session's travel (m).
+fn trust(p: &RefineParams, travelled: f64, evidence: usize, top: f64, rival: f64) -> (bool, Option<f64>) {
     let margin = (rival > 0.0).then(|| top / rival);
-    let clear = top > 0.0 && margin.is_none_or(|m| m >= p.trust_min_ratio);
+    let ratio = if travelled < p.trust_early_m { p.trust_early_ratio } else { p.trust_min_ratio };
+    let clear = top > 0.0 && margin.is_none_or(|m| m >= ratio);
     (evidence >= p.trust_min_used && clear, margin)
 }
 
@@ -588,18 +603,19 @@ pub fn step(
         }
         FilterState::Stpe(st) => {
             let s = stpe::step(st, map, params, input.seq, cands, (state.track.pos, state.track.dist));
-            stpe_output(&mut out, params, s);
+            stpe_output(&mut out, params, state.track.dist, s);
         }
         FilterState::StpeRecover(st) => {
             let s = recover::step(st, map, params, input.seq, cands, (state.track.pos, state.track.dist));
-            stpe_output(&mut out, params, s);
+            stpe_output(&mut out, params, state.track.dist, s);
         }
         FilterState::Pf(st) => {
             let s = pf::step(st, params, cands, inc, (state.seed, input.seq), map.grid_m());
             let top = s.top.first().map(|t| (t.centre, t.score));
             out.ranking = rank::to_ranked(&s.top, s.total, true);
             out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
-            (out.trusted, out.margin) = trust(params, st.age as usize, top.map_or(0.0, |t| t.1), s.rival);
+            (out.trusted, out.margin) =
+                trust(params, state.track.dist, st.age as usize, top.map_or(0.0, |t| t.1), s.rival);
             (out.particles, out.pf_age, out.scored) = (st.particles.len(), st.age, s.scored);
         }
     }
@@ -607,10 +623,10 @@ pub fn step(
 }
 
 /// Fills a step's output from an STPE outcome (`stpe` and `stpe-recover`).
-fn stpe_output(out: &mut StepOutput, params: &RefineParams, s: stpe::StpeOutcome) {
+fn stpe_output(out: &mut StepOutput, params: &RefineParams, travelled: f64, s: stpe::StpeOutcome) {
     let top = s.top.first().map(|t| (t.centre, t.score));
     out.ranking = rank::to_ranked(&s.top, s.total, true);
     out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
-    (out.trusted, out.margin) = trust(params, s.used, top.map_or(0.0, |t| t.1), s.rival);
+    (out.trusted, out.margin) = trust(params, travelled, s.used, top.map_or(0.0, |t| t.1), s.rival);
     (out.window_queries, out.used_queries, out.scored) = (s.window_len, s.used, s.scored);
 }

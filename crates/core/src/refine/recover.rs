@@ -134,7 +134,7 @@ pub(crate) fn step(
     }
     st.unsupported_m += travelled;
     // A trusted answer (a clear winner over enough queries) is not second-guessed.
-    let (trusted, _) = super::trust(p, out.used, out.top.first().map_or(0.0, |t| t.score), out.rival);
+    let (trusted, _) = super::trust(p, dist, out.used, out.top.first().map_or(0.0, |t| t.score), out.rival);
     if st.unsupported_m <= p.recover_disagree_m || trusted {
         return out;
     }

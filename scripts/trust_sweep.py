@@ -1,0 +1,95 @@
+#!/usr/bin/env python3
+"""Replays trust rules offline over `l2rsi eval` reports and prints pooled precision and recall.
+
+Usage: scripts/trust_sweep.py [--refiner stpe] [--rule U:D:R_EARLY:R_LATE ...] LABEL=GLOB ...
+Each GLOB matches report.json files (e.g. 'var/bench/seeds/l2rsi-cnn-v3-int8/*/seed-[1-4]/report.json').
+A rule trusts an answer when the evidence (STPE used queries, PF age) is ≥ U and the top score is
+≥ R_EARLY × the best rival's while the session has travelled less than D m, ≥ R_LATE × after
+(no rival: clear). Without --rule a grid around the defaults is swept. Every report's own rule
+(its `params`) is replayed first and must reproduce the report's `trusted` flags exactly, or the
+script stops: that is the check that the replay is the rule the service runs.
+
+Precision: share of trusted answers that are correct (Recall@1 within 30 m); recall: share of
+correct answers that are trusted. Pooled over every answer of every report, per label and over
+all labels; the worst label's precision is shown too (the cities are the hard rows).
+"""
+
+import argparse
+import glob
+import itertools
+import json
+import sys
+
+
+def trusted(q, refiner, u, d, r_early, r_late):
+    ev = q["trust_evidence"][refiner]
+    margin = q["trust_margin"][refiner]
+    ratio = r_early if q["travelled_m"] < d else r_late
+    return ev >= u and (margin is None or margin >= ratio)
+
+
+def load(groups, refiner):
+    out = {}
+    for label, pattern in groups:
+        paths = sorted(glob.glob(pattern))
+        if not paths:
+            sys.exit(f"trust_sweep: no report matches {pattern}")
+        rows = []
+        for p in paths:
+            rep = json.load(open(p))
+            qs = rep["per_query"]
+            if not qs or "trust_margin" not in qs[0] or refiner not in qs[0]["trust_margin"]:
+                sys.exit(f"trust_sweep: {p} has no {refiner} trust_margin (made before l2rsi eval wrote it)")
+            pr = rep["params"]
+            own = (pr["trust_min_used"], pr.get("trust_early_m", 0.0), pr.get("trust_early_ratio", 1.0), pr["trust_min_ratio"])
+            for q in qs:
+                # A zero top score is never trusted and has no margin either: the only case the
+                # replay cannot see, so it is refused rather than guessed.
+                if trusted(q, refiner, *own) != q["trusted"][refiner]:
+                    sys.exit(f"trust_sweep: {p} query {q['seq']}: the replayed rule {own} disagrees with the report")
+                rows.append((q, q["first_correct"][refiner] == 1))
+        out[label] = rows
+    return out
+
+
+def score(rows, refiner, rule):
+    t = c = tc = 0
+    for q, correct in rows:
+        tr = trusted(q, refiner, *rule)
+        t += tr
+        c += correct
+        tc += tr and correct
+    return t, c, tc
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--refiner", default="stpe")
+    ap.add_argument("--rule", action="append", default=[], help="U:D:R_EARLY:R_LATE")
+    ap.add_argument("groups", nargs="+", metavar="LABEL=GLOB")
+    a = ap.parse_args()
+    groups = [g.partition("=")[::2] for g in a.groups]
+    data = load(groups, a.refiner)
+    if a.rule:
+        rules = [tuple(float(x) for x in r.split(":")) for r in a.rule]
+    else:
+        rules = [(5, 0, 2.0, 2.0)] + list(
+            itertools.product([5], [200, 300, 400, 500], [3.0, 4.0, 5.0], [1.6, 1.7, 1.75, 1.8, 1.85, 2.0])
+        )
+    labels = [g[0] for g in groups]
+    print("| U | D m | early ratio | ratio | precision % | recall % | worst row precision % | " + " | ".join(labels) + " |")
+    print("|" + "---:|" * (7 + len(labels)))
+    for rule in rules:
+        per = {lb: score(data[lb], a.refiner, rule) for lb in labels}
+        t = sum(x[0] for x in per.values())
+        c = sum(x[1] for x in per.values())
+        tc = sum(x[2] for x in per.values())
+        prec = {lb: (x[2] / x[0] if x[0] else float("nan")) for lb, x in per.items()}
+        worst = min(prec.values())
+        cells = " | ".join(f"{100 * prec[lb]:.2f} / {100 * per[lb][2] / max(per[lb][1], 1):.1f}" for lb in labels)
+        u, d, re, rl = rule
+        print(f"| {u:g} | {d:g} | {re:g} | {rl:g} | {100 * tc / max(t, 1):.2f} | {100 * tc / max(c, 1):.1f} | {100 * worst:.2f} | {cells} |")
+
+
+if __name__ == "__main__":
+    main()
