@@ -3099,25 +3099,19 @@ components:
           description: Entries in the returned ranking.
           default: 10
           minimum: 0
-        trust_early_m:
+        trust_max_spread:
           type: number
           format: double
           description: |-
-            Trust rule: travel (m) from the session's first query during which `trust_early_ratio`
-            applies instead of `trust_min_ratio` (0: never).
-          default: 300.0
-        trust_early_ratio:
-          type: number
-          format: double
-          description: 'Trust rule: minimum ratio of the top score to the best rival''s before `trust_early_m`.'
-          default: 4.0
+            Trust rule (STPE, not PF): the estimate's larger standard deviation at most this times
+            `r/√3`, that of a uniform distribution over the top submap's square (the widest an STPE
+            estimate can be, so 1 turns the check off).
+          default: 0.96
         trust_min_ratio:
           type: number
           format: double
-          description: |-
-            Trust rule: minimum ratio of the top score to the best rival's, once the session has
-            travelled `trust_early_m`.
-          default: 2.0
+          description: 'Trust rule: minimum ratio of the top score to the best rival''s.'
+          default: 1.8
         trust_min_used:
           type: integer
           description: 'Trust rule: minimum STPE used queries / PF queries survived.'

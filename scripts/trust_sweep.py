@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
 """Replays trust rules offline over `l2rsi eval` reports and prints pooled precision and recall.
 
-Usage: scripts/trust_sweep.py [--refiner stpe] [--rule U:D:R_EARLY:R_LATE ...] LABEL=GLOB ...
-Each GLOB matches report.json files (e.g. 'var/bench/seeds/l2rsi-cnn-v3-int8/*/seed-[1-4]/report.json').
-A rule trusts an answer when the evidence (STPE used queries, PF age) is ≥ U and the top score is
-≥ R_EARLY × the best rival's while the session has travelled less than D m, ≥ R_LATE × after
-(no rival: clear). Without --rule a grid around the defaults is swept. Every report's own rule
+Usage: scripts/trust_sweep.py [--refiner stpe] [--rule U:R:S ...] LABEL=GLOB ...
+Each GLOB matches report.json files (e.g. 'var/bench/seeds/l2rsi-cnn-v3-int8/li-S/seed-[1-4]/report.json').
+A rule trusts an answer when the evidence (STPE used queries, PF age) is ≥ U, the top score is
+≥ R × the best rival's (no rival: clear) and, for the STPE refiners, the estimate's spread is
+≤ S (`trust_min_used`, `trust_min_ratio`, `trust_max_spread`). Without --rule a grid around the defaults is swept. Every report's own rule
 (its `params`) is replayed first and must reproduce the report's `trusted` flags exactly, or the
 script stops: that is the check that the replay is the rule the service runs.
 
@@ -21,11 +21,14 @@ import json
 import sys
 
 
-def trusted(q, refiner, u, d, r_early, r_late):
-    ev = q["trust_evidence"][refiner]
+def trusted(q, refiner, u, ratio, max_spread):
     margin = q["trust_margin"][refiner]
-    ratio = r_early if q["travelled_m"] < d else r_late
-    return ev >= u and (margin is None or margin >= ratio)
+    spread = q["trust_spread"][refiner]
+    return (
+        q["trust_evidence"][refiner] >= u
+        and (margin is None or margin >= ratio)
+        and (spread is None or spread <= max_spread)
+    )
 
 
 def load(groups, refiner):
@@ -38,10 +41,10 @@ def load(groups, refiner):
         for p in paths:
             rep = json.load(open(p))
             qs = rep["per_query"]
-            if not qs or "trust_margin" not in qs[0] or refiner not in qs[0]["trust_margin"]:
-                sys.exit(f"trust_sweep: {p} has no {refiner} trust_margin (made before l2rsi eval wrote it)")
+            if not qs or "trust_spread" not in qs[0] or refiner not in qs[0]["trust_spread"]:
+                sys.exit(f"trust_sweep: {p} has no {refiner} trust_spread (made before l2rsi eval wrote it)")
             pr = rep["params"]
-            own = (pr["trust_min_used"], pr.get("trust_early_m", 0.0), pr.get("trust_early_ratio", 1.0), pr["trust_min_ratio"])
+            own = (pr["trust_min_used"], pr["trust_min_ratio"], pr["trust_max_spread"])
             for q in qs:
                 # A zero top score is never trusted and has no margin either: the only case the
                 # replay cannot see, so it is refused rather than guessed.
@@ -65,7 +68,7 @@ def score(rows, refiner, rule):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--refiner", default="stpe")
-    ap.add_argument("--rule", action="append", default=[], help="U:D:R_EARLY:R_LATE")
+    ap.add_argument("--rule", action="append", default=[], help="U:R:S")
     ap.add_argument("groups", nargs="+", metavar="LABEL=GLOB")
     a = ap.parse_args()
     groups = [g.partition("=")[::2] for g in a.groups]
@@ -73,12 +76,10 @@ def main():
     if a.rule:
         rules = [tuple(float(x) for x in r.split(":")) for r in a.rule]
     else:
-        rules = [(5, 0, 2.0, 2.0)] + list(
-            itertools.product([5], [200, 300, 400, 500], [3.0, 4.0, 5.0], [1.6, 1.7, 1.75, 1.8, 1.85, 2.0])
-        )
+        rules = list(itertools.product([5], [1.6, 1.7, 1.75, 1.8, 1.85, 1.9, 2.0], [0.94, 0.95, 0.96, 0.97, 1.1]))
     labels = [g[0] for g in groups]
-    print("| U | D m | early ratio | ratio | precision % | recall % | worst row precision % | " + " | ".join(labels) + " |")
-    print("|" + "---:|" * (7 + len(labels)))
+    print("| U | ratio | spread | precision % | recall % | worst row precision % | " + " | ".join(labels) + " |")
+    print("|" + "---:|" * (6 + len(labels)))
     for rule in rules:
         per = {lb: score(data[lb], a.refiner, rule) for lb in labels}
         t = sum(x[0] for x in per.values())
@@ -87,8 +88,8 @@ def main():
         prec = {lb: (x[2] / x[0] if x[0] else float("nan")) for lb, x in per.items()}
         worst = min(prec.values())
         cells = " | ".join(f"{100 * prec[lb]:.2f} / {100 * per[lb][2] / max(per[lb][1], 1):.1f}" for lb in labels)
-        u, d, re, rl = rule
-        print(f"| {u:g} | {d:g} | {re:g} | {rl:g} | {100 * tc / max(t, 1):.2f} | {100 * tc / max(c, 1):.1f} | {100 * worst:.2f} | {cells} |")
+        u, ratio, max_spread = rule
+        print(f"| {u:g} | {ratio:g} | {max_spread:g} | {100 * tc / max(t, 1):.2f} | {100 * tc / max(c, 1):.1f} | {100 * worst:.2f} | {cells} |")
 
 
 if __name__ == "__main__":

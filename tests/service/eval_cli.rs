@@ -217,21 +217,16 @@ async fn eval_reports_recall_timings_and_noise_table() {
         // flag back (what scripts/trust_sweep.py relies on to try other rules offline).
         let p = &report.params;
         for q in &report.per_query {
-            let ratio = if q.travelled_m < p.trust_early_m { p.trust_early_ratio } else { p.trust_min_ratio };
             let replayed = name != "none"
                 && q.trust_evidence[&name] >= p.trust_min_used
-                && q.trust_margin[&name].is_none_or(|m| m >= ratio);
+                && q.trust_margin[&name].is_none_or(|m| m >= p.trust_min_ratio)
+                && q.trust_spread[&name].is_none_or(|s| s <= p.trust_max_spread);
             assert_eq!(replayed, q.trusted[&name], "{name} query {}", q.seq);
         }
         // The two far queries at the end are wrong: the drive ends on a wrong stretch.
         assert!(b.ends_wrong && b.longest_wrong_m >= 0.0, "{}: {b:?}", r.refiner);
         assert!(b.first_correct_m.is_some() == (b.correct > 0));
     }
-    // The session's odometry travel, the early trust rule's clock: it grows along the drive and
-    // passes trust_early_m, so both ratios were replayed above.
-    let travel: Vec<f64> = report.per_query.iter().map(|q| q.travelled_m).collect();
-    assert!(travel[0] == 0.0 && travel.windows(2).all(|w| w[0] <= w[1]), "{travel:?}");
-    assert!(travel[travel.len() - 1] > report.params.trust_early_m, "{travel:?}");
     assert!(stdout.contains("| longest wrong stretch (m) |"), "{stdout}");
     for t in [&report.times.bev, &report.times.embed, &report.times.search] {
         assert_eq!(t.samples, n_queries);

@@ -113,10 +113,10 @@ pub struct RefinedRun {
     /// The trust flag of each answer.
     pub trusted: Vec<bool>,
     /// What the trust rule weighed (module `l2rsi_core::refine`): the evidence (STPE used
-    /// queries, PF age), the top-to-rival ratio and the session's odometry travel (m).
+    /// queries, PF age), the top-to-rival ratio and the estimate's spread.
     pub trust_evidence: Vec<usize>,
     pub trust_margin: Vec<Option<f64>>,
-    pub travelled_m: Vec<f64>,
+    pub trust_spread: Vec<Option<f64>>,
     pub refine_ms: Vec<f64>,
 }
 
@@ -258,7 +258,7 @@ pub fn refine_drive(
         trusted: Vec::new(),
         trust_evidence: Vec::new(),
         trust_margin: Vec::new(),
-        travelled_m: Vec::new(),
+        trust_spread: Vec::new(),
         refine_ms: Vec::new(),
     };
     for (q, o) in queries.iter().zip(odom) {
@@ -274,7 +274,11 @@ pub fn refine_drive(
             _ => step.used_queries,
         });
         run.trust_margin.push(step.margin);
-        run.travelled_m.push(state.track.dist);
+        // What STPE's rule compares with trust_max_spread (PF's rule does not look at it).
+        run.trust_spread.push(match refiner {
+            Refiner::Stpe | Refiner::StpeRecover => Some(refine::spread(params, step.estimate.as_ref())),
+            _ => None,
+        });
         run.ranks.push(first_correct_rank(step.ranking.iter().map(|r| r.centre), q.truth, RECALL_RADIUS_M));
     }
     Ok(run)
@@ -422,7 +426,7 @@ pub fn evaluate(
             trusted: runs.iter().map(|(r, run)| (r.to_string(), run.trusted[i])).collect(),
             trust_evidence: runs.iter().map(|(r, run)| (r.to_string(), run.trust_evidence[i])).collect(),
             trust_margin: runs.iter().map(|(r, run)| (r.to_string(), run.trust_margin[i])).collect(),
-            travelled_m: runs.first().map_or(0.0, |(_, run)| run.travelled_m[i]),
+            trust_spread: runs.iter().map(|(r, run)| (r.to_string(), run.trust_spread[i])).collect(),
         })
         .collect();
     let candidates = opts.refiners.iter().map(|&r| params.candidates_needed(r)).max().unwrap_or(params.top_c);

@@ -120,16 +120,17 @@ pub struct PerQuery {
     /// recall of each result).
     pub trusted: BTreeMap<String, bool>,
     /// Refiner name → the trust rule's evidence (STPE used queries, PF age); with
-    /// `trust_margin` and `travelled_m` it lets another rule be replayed offline
+    /// `trust_margin` and `trust_spread` it lets another rule be replayed offline
     /// (`scripts/trust_sweep.py`).
     #[serde(default)]
     pub trust_evidence: BTreeMap<String, usize>,
     /// Refiner name → the top score over the best rival's (`None`: no rival).
     #[serde(default)]
     pub trust_margin: BTreeMap<String, Option<f64>>,
-    /// The session's odometry travel (m) at this query.
+    /// Refiner name → the estimate's spread (`l2rsi_core::refine::spread`) for the STPE
+    /// refiners; `None` for PF and `none`, whose rule does not check it.
     #[serde(default)]
-    pub travelled_m: f64,
+    pub trust_spread: BTreeMap<String, Option<f64>>,
 }
 
 fn pct(v: f64) -> String {

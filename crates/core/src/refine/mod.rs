@@ -20,19 +20,24 @@
 //! mixture, (5) `A_m`, (6) the centroid, (7) `σ`, (8) the propagated mixture `P̃_j`, (9) the
 //! mixture `P_t`, (10) the square integral.
 //!
-//! **Trust rule.** `trusted` is true when both hold:
+//! **Trust rule.** `trusted` is true when all three hold:
 //! - enough evidence: STPE uses at least `trust_min_used` (5) queries (with λ = 0.3 that takes a
 //!   window of 14 queries, about 70 m at a query every 5 m); PF's cloud has survived at least
 //!   `trust_min_used` consecutive queries since its last (re)start;
-//! - a clear winner: the top score is at least `trust_min_ratio` (2) times the best score of any
+//! - a clear winner: the top score is at least `trust_min_ratio` (1.8) times the best score of any
 //!   submap more than `2r` from the top one (PF: particle counts and `2R`). Two submaps more than
 //!   `2r` apart cannot both be within `r` of the truth (SPEC §6 counts a result as correct within
 //!   30 m), so that rival is a different place, while the winner's overlapping neighbours share
-//!   its mode and are not rivals. While the session has travelled less than `trust_early_m`
-//!   (300 m) the ratio is `trust_early_ratio` (4) instead: over the benchmark most wrong trusted
-//!   answers came in a drive's first 300 m, where a short window can lock onto a look-alike that
-//!   leads its rivals by 2–4×, while later a longer window makes a lower ratio safe
-//!   (`reports/accuracy/robust/`).
+//!   its mode and are not rivals;
+//! - STPE only, a sharp estimate: its larger standard deviation is at most `trust_max_spread`
+//!   (0.96) times `r/√3`, that of a uniform distribution over the top submap's square (the most
+//!   an STPE estimate, restricted to that square, can have). Half of the wrong trusted answers of
+//!   the benchmark were near misses (the truth just beyond 30 m, the correct submap ranked
+//!   second) whose density was spread flat over the top square; with this check the ratio can
+//!   be 1.8 instead of 2 and the rule is better on both precision and recall over drives it was
+//!   not chosen on (`reports/accuracy/robust/`). PF's estimate (the particles in the top square
+//!   plus the grid's quantisation) is not checked: there the check cost 15 points of trusted
+//!   recall and gained no precision.
 //!
 //! A ratio rather than a threshold on `share`: the top submap's share is diluted by its own
 //! overlapping neighbours (a perfectly concentrated density leaves it only about 1/9 of the total
@@ -170,14 +175,12 @@ pub struct RefineParams {
     pub pf_noise_m: f64,
     /// Trust rule: minimum STPE used queries / PF queries survived.
     pub trust_min_used: usize,
-    /// Trust rule: minimum ratio of the top score to the best rival's, once the session has
-    /// travelled `trust_early_m`.
+    /// Trust rule: minimum ratio of the top score to the best rival's.
     pub trust_min_ratio: f64,
-    /// Trust rule: travel (m) from the session's first query during which `trust_early_ratio`
-    /// applies instead of `trust_min_ratio` (0: never).
-    pub trust_early_m: f64,
-    /// Trust rule: minimum ratio of the top score to the best rival's before `trust_early_m`.
-    pub trust_early_ratio: f64,
+    /// Trust rule (STPE, not PF): the estimate's larger standard deviation at most this times
+    /// `r/√3`, that of a uniform distribution over the top submap's square (the widest an STPE
+    /// estimate can be, so 1 turns the check off).
+    pub trust_max_spread: f64,
     /// `stpe-recover`: the top submap is supported when it lies within `2r` of one of the
     /// current query's first this many candidates.
     pub recover_support_k: usize,
@@ -206,9 +209,8 @@ impl Default for RefineParams {
             pf_r_m: 30.0,
             pf_noise_m: 1.0,
             trust_min_used: 5,
-            trust_min_ratio: 2.0,
-            trust_early_m: 300.0,
-            trust_early_ratio: 4.0,
+            trust_min_ratio: 1.8,
+            trust_max_spread: 0.96,
             recover_support_k: 10,
             recover_disagree_m: 25.0,
             recover_keep_m: 60.0,
@@ -257,8 +259,7 @@ impl RefineParams {
         real("pf_r_m", self.pf_r_m, 0.0, true, 200.0)?;
         real("pf_noise_m", self.pf_noise_m, 0.0, false, 100.0)?;
         real("trust_min_ratio", self.trust_min_ratio, 1.0, false, 1e6)?;
-        real("trust_early_m", self.trust_early_m, 0.0, false, 100_000.0)?;
-        real("trust_early_ratio", self.trust_early_ratio, 1.0, false, 1e6)?;
+        real("trust_max_spread", self.trust_max_spread, 0.0, true, 1e6)?;
         real("recover_disagree_m", self.recover_disagree_m, 0.0, false, 100_000.0)?;
         real("recover_keep_m", self.recover_keep_m, 0.0, false, 100_000.0)?;
         // A query's STPE cost grows with the mixture components it sums: at most ⌈λ·L⌉ used
@@ -546,12 +547,20 @@ fn square_estimate(c: [f64; 2], r: f64) -> Estimate {
     Estimate { position: c, cov: [[v, 0.0], [0.0, v]] }
 }
 
-/// The trust rule of the module documentation; `travelled` is the session's travel (m).
-fn trust(p: &RefineParams, travelled: f64, evidence: usize, top: f64, rival: f64) -> (bool, Option<f64>) {
+/// The estimate's larger standard deviation over `r/√3`, that of a uniform distribution over
+/// the top submap's square (the trust rule's spread). `None` (no mass of `P_t` in the top
+/// square) counts as that uniform distribution: 1.
+pub fn spread(p: &RefineParams, e: Option<&Estimate>) -> f64 {
+    e.map_or(1.0, |e| e.cov[0][0].max(e.cov[1][1]).max(0.0).sqrt() / (p.r_m / 3f64.sqrt()))
+}
+
+/// The trust rule of the module documentation; `spread` is STPE's estimate's ([`spread`]), 0
+/// for PF, whose estimate the rule does not check.
+fn trust(p: &RefineParams, evidence: usize, top: f64, rival: f64, spread: f64) -> (bool, Option<f64>) {
     let margin = (rival > 0.0).then(|| top / rival);
-    let ratio = if travelled < p.trust_early_m { p.trust_early_ratio } else { p.trust_min_ratio };
-    let clear = top > 0.0 && margin.is_none_or(|m| m >= ratio);
-    (evidence >= p.trust_min_used && clear, margin)
+    let clear = top > 0.0 && margin.is_none_or(|m| m >= p.trust_min_ratio);
+    let sharp = spread <= p.trust_max_spread;
+    (evidence >= p.trust_min_used && clear && sharp, margin)
 }
 
 /// Takes query `t` into the session and returns its refined ranking.
@@ -603,19 +612,19 @@ pub fn step(
         }
         FilterState::Stpe(st) => {
             let s = stpe::step(st, map, params, input.seq, cands, (state.track.pos, state.track.dist));
-            stpe_output(&mut out, params, state.track.dist, s);
+            stpe_output(&mut out, params, s);
         }
         FilterState::StpeRecover(st) => {
             let s = recover::step(st, map, params, input.seq, cands, (state.track.pos, state.track.dist));
-            stpe_output(&mut out, params, state.track.dist, s);
+            stpe_output(&mut out, params, s);
         }
         FilterState::Pf(st) => {
             let s = pf::step(st, params, cands, inc, (state.seed, input.seq), map.grid_m());
             let top = s.top.first().map(|t| (t.centre, t.score));
             out.ranking = rank::to_ranked(&s.top, s.total, true);
-            out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
             (out.trusted, out.margin) =
-                trust(params, state.track.dist, st.age as usize, top.map_or(0.0, |t| t.1), s.rival);
+                trust(params, st.age as usize, top.map_or(0.0, |t| t.1), s.rival, 0.0);
+            out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
             (out.particles, out.pf_age, out.scored) = (st.particles.len(), st.age, s.scored);
         }
     }
@@ -623,10 +632,11 @@ pub fn step(
 }
 
 /// Fills a step's output from an STPE outcome (`stpe` and `stpe-recover`).
-fn stpe_output(out: &mut StepOutput, params: &RefineParams, travelled: f64, s: stpe::StpeOutcome) {
+fn stpe_output(out: &mut StepOutput, params: &RefineParams, s: stpe::StpeOutcome) {
     let top = s.top.first().map(|t| (t.centre, t.score));
     out.ranking = rank::to_ranked(&s.top, s.total, true);
+    let spread = spread(params, s.estimate.as_ref());
+    (out.trusted, out.margin) = trust(params, s.used, top.map_or(0.0, |t| t.1), s.rival, spread);
     out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
-    (out.trusted, out.margin) = trust(params, travelled, s.used, top.map_or(0.0, |t| t.1), s.rival);
     (out.window_queries, out.used_queries, out.scored) = (s.window_len, s.used, s.scored);
 }

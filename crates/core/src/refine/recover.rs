@@ -134,7 +134,8 @@ pub(crate) fn step(
     }
     st.unsupported_m += travelled;
     // A trusted answer (a clear winner over enough queries) is not second-guessed.
-    let (trusted, _) = super::trust(p, dist, out.used, out.top.first().map_or(0.0, |t| t.score), out.rival);
+    let top = out.top.first().map_or(0.0, |t| t.score);
+    let (trusted, _) = super::trust(p, out.used, top, out.rival, super::spread(p, out.estimate.as_ref()));
     if st.unsupported_m <= p.recover_disagree_m || trusted {
         return out;
     }

@@ -215,9 +215,8 @@ fn params_defaults_serde_and_validation() {
     assert!(bad(|p| p.pf_noise_m = -0.1).contains("`pf_noise_m`"));
     assert!(bad(|p| p.top_n = 0).contains("`top_n`"));
     assert!(bad(|p| p.trust_min_ratio = 0.5).contains("`trust_min_ratio`"));
-    assert!(bad(|p| p.trust_early_ratio = 0.5).contains("`trust_early_ratio`"));
-    assert!(bad(|p| p.trust_early_m = f64::NAN).contains("`trust_early_m`"));
-    assert!(bad(|p| p.trust_early_m = -1.0).contains("`trust_early_m`"));
+    assert!(bad(|p| p.trust_max_spread = 0.0).contains("`trust_max_spread`"));
+    assert!(bad(|p| p.trust_max_spread = f64::NAN).contains("`trust_max_spread`"));
     assert_eq!(serde_json::to_string(&Refiner::Pf).unwrap(), "\"pf\"");
 }
 
@@ -386,7 +385,14 @@ fn state_round_trips_and_steps_are_deterministic() {
 #[test]
 fn pf_survives_restarts_and_ranks_by_count() {
     let map = two_streets();
-    let p = RefineParams { pf_k: 4, pf_noise_m: 0.0, trust_min_used: 2, ..Default::default() };
+    // Three particles 20 m apart are a flat estimate (spread 1); this test is about survival.
+    let p = RefineParams {
+        pf_k: 4,
+        pf_noise_m: 0.0,
+        trust_min_used: 2,
+        trust_max_spread: 2.0,
+        ..Default::default()
+    };
     let mut s = SessionState::new(Refiner::Pf, 7);
     // Query 0 at x = 200 (id 10): candidates 10, 11, 12 on the street and 150 on the other.
     let c0 = [cand(&map, 150, 0.95), cand(&map, 10, 0.9), cand(&map, 11, 0.8), cand(&map, 12, 0.7)];
@@ -522,59 +528,53 @@ fn a_consistent_alias_is_not_trusted() {
     assert!(right > n / 5 && right < n * 4 / 5, "{right} of {n}");
 }
 
-/// The trust rule is stricter during a session's first `trust_early_m`: with a partial alias
-/// (among 8 candidates, the true street's submap in 95 % of the queries, a parallel street's in
-/// 35 %) the truth leads by 1–3.5×, which is trusted late in a session but not early. Trust
-/// never changes the ranking.
+/// A flat estimate is not trusted: when the true street's candidate lands on a random node up
+/// to 60 m from the truth (a submap that overlaps it), the density spreads over the top square
+/// and the rule holds the answer back even where the top leads its rivals clearly; an exact
+/// candidate stream gives sharp, trusted estimates. Trust never changes the ranking.
 #[test]
-fn early_answers_need_a_clearer_winner() {
+fn a_flat_estimate_is_not_trusted() {
     use rand::Rng;
     let map = two_streets();
     let strict = RefineParams::default();
-    let plain = RefineParams { trust_early_m: 0.0, ..Default::default() };
-    assert_eq!((strict.trust_early_m, strict.trust_early_ratio, strict.trust_min_ratio), (300.0, 4.0, 2.0));
-    let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let (mut a, mut b) = (SessionState::new(Refiner::Stpe, 0), SessionState::new(Refiner::Stpe, 0));
-    let (mut held_back, mut early_trusted, mut late_trusted) = (0, 0, 0);
-    for t in 0..160u64 {
-        let x = 5.0 * t as f64;
-        let truth = map.at_node(x, 0.0).unwrap();
-        let alias = map.at_node(x, 1000.0).unwrap();
-        let mut ids: Vec<u32> = Vec::new();
-        while ids.len() < 8 {
-            let id = rng.random_range(0..map.len() as u32);
-            if id != truth && id != alias && !ids.contains(&id) {
-                ids.push(id);
+    let open = RefineParams { trust_max_spread: 1.0, ..Default::default() };
+    assert_eq!((strict.trust_min_ratio, strict.trust_max_spread), (1.8, 0.96));
+    for jitter in [0i32, 3] {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (mut a, mut b) = (SessionState::new(Refiner::Stpe, 0), SessionState::new(Refiner::Stpe, 0));
+        let (mut trusted, mut held_back) = (0, 0);
+        for t in 0..120u64 {
+            let x = 200.0 + 5.0 * t as f64;
+            let node = map.at_node(x, 0.0).unwrap() as i32 + rng.random_range(-jitter..=jitter);
+            let mut ids: Vec<u32> = Vec::new();
+            while ids.len() < 4 {
+                let id = rng.random_range(101..map.len() as u32);
+                if !ids.contains(&id) {
+                    ids.push(id);
+                }
+            }
+            ids[rng.random_range(0..4)] = node as u32;
+            let c: Vec<Candidate> =
+                ids.iter().enumerate().map(|(i, &id)| cand(&map, id, 0.9 - 0.01 * i as f32)).collect();
+            let (oa, ob) = (
+                step(&mut a, &map, &strict, &query(t, x - 200.0, &c)).unwrap(),
+                step(&mut b, &map, &open, &query(t, x - 200.0, &c)).unwrap(),
+            );
+            assert_eq!((&oa.ranking, oa.margin, oa.estimate), (&ob.ranking, ob.margin, ob.estimate));
+            let sd = spread(&strict, oa.estimate.as_ref());
+            assert_eq!(oa.trusted, ob.trusted && sd <= 0.96, "query {t}: spread {sd}");
+            if t >= 20 {
+                trusted += usize::from(oa.trusted);
+                held_back += usize::from(ob.trusted && !oa.trusted);
             }
         }
-        for (id, p) in [(truth, 0.95), (alias, 0.35)] {
-            if rng.random_bool(p) {
-                ids[rng.random_range(0..8)] = id;
-            }
-        }
-        let c: Vec<Candidate> =
-            ids.iter().enumerate().map(|(i, &id)| cand(&map, id, 0.9 - 0.01 * i as f32)).collect();
-        let (oa, ob) = (
-            step(&mut a, &map, &strict, &query(t, x, &c)).unwrap(),
-            step(&mut b, &map, &plain, &query(t, x, &c)).unwrap(),
-        );
-        assert_eq!(oa.ranking, ob.ranking);
-        assert_eq!(oa.margin, ob.margin);
-        if x < 300.0 {
-            // Early: trusted only with a 4× lead; what the plain rule trusts below that is held back.
-            assert!(!oa.trusted || ob.trusted);
-            if oa.trusted {
-                assert!(oa.margin.is_none_or(|m| m >= 4.0), "query {t}: {:?}", oa.margin);
-                early_trusted += 1;
-            }
-            held_back += usize::from(ob.trusted && !oa.trusted);
+        eprintln!("jitter ±{jitter} nodes: trusted {trusted} of 100, held back for spread {held_back}");
+        if jitter == 0 {
+            assert!(trusted > 90 && held_back == 0);
         } else {
-            assert_eq!(oa.trusted, ob.trusted, "query {t}");
-            late_trusted += usize::from(oa.trusted && oa.margin.is_some_and(|m| m < 4.0));
+            assert!(held_back > 20, "held back {held_back}");
         }
     }
-    eprintln!("early trusted {early_trusted}, held back {held_back}; late trusted under 4x {late_trusted}");
-    assert!(held_back > 0 && late_trusted > 0, "the alias must lead by 2–4× both early and late");
 }
 
 /// The persisted state stays small: the window is trimmed to L and a component is five numbers.
