@@ -5,7 +5,8 @@
 # server's utime + stime (fields 14 and 15 of /proc/PID/stat) before and after each run, divided
 # by the queries. One session per run; RUNS (3) runs, each printed.
 # Usage: scripts/bench_replay.sh DATABASE_URL MAP DRIVE_DIR [KEY=VALUE serve settings …]
-# Environment: L2RSI_BIN (target/release/l2rsi), RUNS (3), LIMIT (all the drive's queries).
+# Environment: L2RSI_BIN (target/release/l2rsi), RUNS (3), LIMIT (all the drive's queries),
+# L2RSI_INDEX__CACHE_DIR (var/bench-replay/index).
 # Example (reports/throughput.md): a 2.2 km crop of the Liechtenstein world around Vaduz and a
 # 1.5 km drive through it, see the KITTI section there.
 set -euo pipefail
@@ -18,7 +19,9 @@ shift 3
 [ -x "$BIN" ] || { echo "bench_replay: $BIN is missing (cargo build --release)" >&2; exit 1; }
 W=var/bench-replay
 mkdir -p "$W"
-export L2RSI_DATABASE__URL="$DB" L2RSI_INDEX__CACHE_DIR="$W/index" L2RSI_AUTH__REQUESTS_PER_S=0 L2RSI_LOG=warn
+# The index cache of the database's maps: the caller's (e.g. the benchmark's var/bench/index,
+# already built), else a fresh one, in which case the server builds every map's index first.
+export L2RSI_DATABASE__URL="$DB" L2RSI_INDEX__CACHE_DIR="${L2RSI_INDEX__CACHE_DIR:-$W/index}" L2RSI_AUTH__REQUESTS_PER_S=0 L2RSI_LOG=warn
 for kv in "$@"; do export "${kv?}"; done
 KEY=$("$BIN" key create --name "bench-replay" --scope query 2>/dev/null | tail -1)
 . scripts/serve_bg.sh

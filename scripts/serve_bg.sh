@@ -7,7 +7,14 @@ serve_bg() {
   "$BIN" serve --bind 127.0.0.1:0 --addr-file "$W/addr" 2> "$W/server.log" &
   SERVER=$!
   trap 'kill $SERVER 2>/dev/null || true' EXIT
-  for _ in $(seq 300); do [ -s "$W/addr" ] && break; sleep 0.1; done
+  # Up to 10 min: with a fresh index cache the server builds every map's index before it
+  # listens (a whole-country map takes a minute or more on 2 cores).
+  for _ in $(seq 6000); do
+    [ -s "$W/addr" ] && break
+    kill -0 "$SERVER" 2>/dev/null || { echo "serve_bg: the server exited:" >&2; tail -5 "$W/server.log" >&2; exit 1; }
+    sleep 0.1
+  done
+  [ -s "$W/addr" ] || { echo "serve_bg: the server did not listen within 10 min" >&2; exit 1; }
   URL="http://$(cat "$W/addr")"
 }
 cpu() { awk '{print $14 + $15}' "/proc/$SERVER/stat"; }
