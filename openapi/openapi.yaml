@@ -3111,11 +3111,11 @@ components:
           type: number
           format: double
           description: 'Trust rule: minimum ratio of the top score to the best rival''s.'
-          default: 1.8
+          default: 1.7
         trust_min_used:
           type: integer
           description: 'Trust rule: minimum STPE used queries / PF queries survived.'
-          default: 5
+          default: 10
           minimum: 0
         window_len:
           type: integer

@@ -21,10 +21,10 @@
 //! mixture `P_t`, (10) the square integral.
 //!
 //! **Trust rule.** `trusted` is true when all three hold:
-//! - enough evidence: STPE uses at least `trust_min_used` (5) queries (with λ = 0.3 that takes a
-//!   window of 14 queries, about 70 m at a query every 5 m); PF's cloud has survived at least
+//! - enough evidence: STPE uses at least `trust_min_used` (10) queries (with λ = 0.3 that takes a
+//!   window of 31 queries, about 150 m at a query every 5 m); PF's cloud has survived at least
 //!   `trust_min_used` consecutive queries since its last (re)start;
-//! - a clear winner: the top score is at least `trust_min_ratio` (1.8) times the best score of any
+//! - a clear winner: the top score is at least `trust_min_ratio` (1.7) times the best score of any
 //!   submap more than `2r` from the top one (PF: particle counts and `2R`). Two submaps more than
 //!   `2r` apart cannot both be within `r` of the truth (SPEC §6 counts a result as correct within
 //!   30 m), so that rival is a different place, while the winner's overlapping neighbours share
@@ -33,9 +33,9 @@
 //!   (0.96) times `r/√3`, that of a uniform distribution over the top submap's square (the most
 //!   an STPE estimate, restricted to that square, can have). Half of the wrong trusted answers of
 //!   the benchmark were near misses (the truth just beyond 30 m, the correct submap ranked
-//!   second) whose density was spread flat over the top square; with this check the ratio can
-//!   be 1.8 instead of 2 and the rule is better on both precision and recall over drives it was
-//!   not chosen on (`reports/accuracy/robust/`). PF's estimate (the particles in the top square
+//!   second) whose density was spread flat over the top square. With this check, 10 used
+//!   queries and a ratio of 1.7 (the rule was 5 and 2 before it) are better on both precision
+//!   and recall over drives they were not chosen on (`reports/accuracy/robust/`). PF's estimate (the particles in the top square
 //!   plus the grid's quantisation) is not checked: there the check cost 15 points of trusted
 //!   recall and gained no precision.
 //!
@@ -208,8 +208,8 @@ impl Default for RefineParams {
             pf_k: 120,
             pf_r_m: 30.0,
             pf_noise_m: 1.0,
-            trust_min_used: 5,
-            trust_min_ratio: 1.8,
+            trust_min_used: 10,
+            trust_min_ratio: 1.7,
             trust_max_spread: 0.96,
             recover_support_k: 10,
             recover_disagree_m: 25.0,

@@ -538,7 +538,7 @@ fn a_flat_estimate_is_not_trusted() {
     let map = two_streets();
     let strict = RefineParams::default();
     let open = RefineParams { trust_max_spread: 1.0, ..Default::default() };
-    assert_eq!((strict.trust_min_ratio, strict.trust_max_spread), (1.8, 0.96));
+    assert_eq!((strict.trust_min_used, strict.trust_min_ratio, strict.trust_max_spread), (10, 1.7, 0.96));
     for jitter in [0i32, 3] {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let (mut a, mut b) = (SessionState::new(Refiner::Stpe, 0), SessionState::new(Refiner::Stpe, 0));
@@ -563,14 +563,14 @@ fn a_flat_estimate_is_not_trusted() {
             assert_eq!((&oa.ranking, oa.margin, oa.estimate), (&ob.ranking, ob.margin, ob.estimate));
             let sd = spread(&strict, oa.estimate.as_ref());
             assert_eq!(oa.trusted, ob.trusted && sd <= 0.96, "query {t}: spread {sd}");
-            if t >= 20 {
+            if t >= 40 {
                 trusted += usize::from(oa.trusted);
                 held_back += usize::from(ob.trusted && !oa.trusted);
             }
         }
-        eprintln!("jitter ±{jitter} nodes: trusted {trusted} of 100, held back for spread {held_back}");
+        eprintln!("jitter ±{jitter} nodes: trusted {trusted} of 80, held back for spread {held_back}");
         if jitter == 0 {
-            assert!(trusted > 90 && held_back == 0);
+            assert!(trusted > 72 && held_back == 0);
         } else {
             assert!(held_back > 20, "held back {held_back}");
         }
