@@ -35,9 +35,9 @@
 //!   the benchmark were near misses (the truth just beyond 30 m, the correct submap ranked
 //!   second) whose density was spread flat over the top square. With this check, 10 used
 //!   queries and a ratio of 1.7 (the rule was 5 and 2 before it) are better on both precision
-//!   and recall over drives they were not chosen on (`reports/accuracy/robust/`). PF's estimate (the particles in the top square
-//!   plus the grid's quantisation) is not checked: there the check cost 15 points of trusted
-//!   recall and gained no precision.
+//!   and recall over drives they were not chosen on (`reports/accuracy/robust/`). PF's estimate
+//!   (the particles in the top square plus the grid's quantisation) is not checked: there the
+//!   check cost 15 points of trusted recall and gained no precision.
 //!
 //! A ratio rather than a threshold on `share`: the top submap's share is diluted by its own
 //! overlapping neighbours (a perfectly concentrated density leaves it only about 1/9 of the total

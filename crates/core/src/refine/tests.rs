@@ -385,14 +385,7 @@ fn state_round_trips_and_steps_are_deterministic() {
 #[test]
 fn pf_survives_restarts_and_ranks_by_count() {
     let map = two_streets();
-    // Three particles 20 m apart are a flat estimate (spread 1); this test is about survival.
-    let p = RefineParams {
-        pf_k: 4,
-        pf_noise_m: 0.0,
-        trust_min_used: 2,
-        trust_max_spread: 2.0,
-        ..Default::default()
-    };
+    let p = RefineParams { pf_k: 4, pf_noise_m: 0.0, trust_min_used: 2, ..Default::default() };
     let mut s = SessionState::new(Refiner::Pf, 7);
     // Query 0 at x = 200 (id 10): candidates 10, 11, 12 on the street and 150 on the other.
     let c0 = [cand(&map, 150, 0.95), cand(&map, 10, 0.9), cand(&map, 11, 0.8), cand(&map, 12, 0.7)];
