@@ -1,5 +1,11 @@
 use clap::Parser;
 
+// mimalloc instead of glibc's malloc: every query allocates and frees multi-megabyte buffers
+// (upload bodies, clouds, BEVs), which glibc serves from fresh mmaps or consolidates on free
+// (`reports/throughput.md`).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> std::process::ExitCode {
     let cli = l2rsi::cli::Cli::parse();
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
