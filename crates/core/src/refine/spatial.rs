@@ -210,45 +210,48 @@ impl MapIndex {
     }
 
     /// Whether any submap centre is within `radius` (Euclidean, inclusive) of `(e, n)`: the
-    /// test of [`Self::within`] without collecting the ids.
+    /// test of [`Self::within`] without collecting the ids, stopping at the first.
     pub fn any_within(&self, e: f64, n: f64, radius: f64) -> bool {
-        if !(e.is_finite() && n.is_finite() && radius.is_finite() && radius >= 0.0) {
-            return false;
-        }
-        let Some((iy0, iy1)) = self.row_span(n - radius, n + radius) else { return false };
-        let Some((ix0, ix1)) = self.col_span(e - radius, e + radius) else { return false };
         let mut found = false;
-        for iy in iy0..=iy1 {
-            self.for_each_in_row(iy, (ix0, ix1), |p, _| {
-                let q = self.centres[self.ids[p] as usize];
-                found |= (q[0] - e).powi(2) + (q[1] - n).powi(2) <= radius * radius;
-            });
-            if found {
-                return true;
-            }
-        }
-        false
+        self.scan_within(e, n, radius, |_| {
+            found = true;
+            false
+        });
+        found
     }
 
     /// Ids of the submaps whose centre is within `radius` (Euclidean, inclusive) of `(e, n)`, ascending.
     pub fn within(&self, e: f64, n: f64, radius: f64) -> Vec<u32> {
         let mut out = Vec::new();
+        self.scan_within(e, n, radius, |id| {
+            out.push(id);
+            true
+        });
+        out.sort_unstable();
+        out
+    }
+
+    /// Calls `f` with the id of each submap whose centre is within `radius` of `(e, n)` (none
+    /// for a non-finite point or radius), until it returns `false`.
+    fn scan_within(&self, e: f64, n: f64, radius: f64, mut f: impl FnMut(u32) -> bool) {
         if !(e.is_finite() && n.is_finite() && radius.is_finite() && radius >= 0.0) {
-            return out;
+            return;
         }
-        let Some((iy0, iy1)) = self.row_span(n - radius, n + radius) else { return out };
-        let Some((ix0, ix1)) = self.col_span(e - radius, e + radius) else { return out };
+        let Some((iy0, iy1)) = self.row_span(n - radius, n + radius) else { return };
+        let Some((ix0, ix1)) = self.col_span(e - radius, e + radius) else { return };
+        let mut go_on = true;
         for iy in iy0..=iy1 {
             self.for_each_in_row(iy, (ix0, ix1), |p, _| {
                 let id = self.ids[p];
                 let q = self.centres[id as usize];
-                if (q[0] - e).powi(2) + (q[1] - n).powi(2) <= radius * radius {
-                    out.push(id);
+                if go_on && (q[0] - e).powi(2) + (q[1] - n).powi(2) <= radius * radius {
+                    go_on = f(id);
                 }
             });
+            if !go_on {
+                return;
+            }
         }
-        out.sort_unstable();
-        out
     }
 
     /// Grid rows whose node lies in `[lo, hi]`, clamped to the map; `None` when empty.

@@ -177,11 +177,7 @@ async fn field_bytes(mut field: axum::extract::multipart::Field<'_>) -> Result<b
     if chunks.len() == 1 {
         return Ok(chunks.swap_remove(0));
     }
-    let mut data = Vec::with_capacity(chunks.iter().map(bytes::Bytes::len).sum());
-    for chunk in &chunks {
-        data.extend_from_slice(chunk);
-    }
-    Ok(data.into())
+    Ok(chunks.concat().into())
 }
 
 #[cfg(test)]
