@@ -259,6 +259,11 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"recover_disagree_m": -1.0}),
         json!({"recover_keep_m": "far"}),
         json!({"recover_keep_m": 1e300}),
+        // The trust rule's spread limit: zero, negative, a string, overflow.
+        json!({"trust_max_spread": 0.0}),
+        json!({"trust_max_spread": -0.5}),
+        json!({"trust_max_spread": "sharp"}),
+        json!({"trust_max_spread": 1e300}),
     ] {
         let body = json!({"map": "city", "refiner": "stpe-recover", "params": params});
         let (s, b) = post(&client, &server.url("/v1/sessions"), &body).await;
