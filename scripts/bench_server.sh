@@ -6,7 +6,11 @@
 #   - bytes written per query: the PostgreSQL WAL position (pg_current_wal_lsn) before and
 #     after, divided by the queries (other writers to the same cluster add to it: run it on a
 #     quiet machine); with DATABASE=sqlite (the server's own SQLite file instead of PostgreSQL)
-#     the server's write_bytes in /proc/PID/io (the pages it dirtied: database and its WAL).
+#     the server's write_bytes in /proc/PID/io (the pages it dirtied: database and its WAL);
+#   - database CPU per query (PostgreSQL): utime + stime of the backends serving the benchmark
+#     database, the same way;
+#   - database round trips and bytes each way per query (PostgreSQL): the segments and bytes of
+#     the connections to its port, from `ss -ti` (counts noise cannot fake).
 # Each figure is printed per run; RUNS (default 3) runs give the median.
 # Usage: scripts/bench_server.sh [extra `serve` environment, e.g. L2RSI_ENCODER__THREADS=1]
 # Environment: L2RSI_BIN (default target/release/l2rsi), SESSIONS (32), QUERIES (25 per session),
@@ -36,7 +40,26 @@ else
   WRITTEN="WAL"
   lsn() { psql -qtA "$PG/$DB" -c "SELECT pg_current_wal_lsn()"; }
   bytes_between() { psql -qtA "$PG/$DB" -c "SELECT pg_wal_lsn_diff('$2', '$1')"; }
+  # "PID CPU-ticks" of each PostgreSQL backend serving the benchmark database (this psql's aside).
+  db_cpu() {
+    for pid in $(psql -qtA "$PG/$DB" -c "SELECT pid FROM pg_stat_activity WHERE datname = '$DB' AND pid <> pg_backend_pid()"); do
+      [ -r "/proc/$pid/stat" ] && awk -v p="$pid" '{print p, $14 + $15}' "/proc/$pid/stat"
+    done
+  }
 fi
+[ "$(type -t db_cpu)" = function ] || db_cpu() { :; }
+# "PEER requests bytes-in bytes-out" of each TCP connection to PostgreSQL's port, as the database
+# sees it: a request is a segment with data the client sent (sqlx sends each statement in one,
+# and waits for its answer), so their count per query is the round trips per query.
+PG_PORT=$(python3 -c "import sys, urllib.parse; print(urllib.parse.urlsplit(sys.argv[1]).port or 5432)" "$PG")
+db_net() {
+  ss -tinH state established "( sport = :$PG_PORT )" | awk '
+    /^[0-9]/ {peer = $4}
+    /data_segs_in/ {
+      for (i = 1; i <= NF; i++) { split($i, kv, ":"); v[kv[1]] = kv[2] }
+      print peer, v["data_segs_in"] + 0, v["bytes_received"] + 0, v["bytes_sent"] + 0
+    }'
+}
 tck=$(getconf CLK_TCK)
 n=$((SESSIONS * QUERIES))
 # One warm-up run (the map is loaded and its index read on the first query).
@@ -47,16 +70,28 @@ if [ "${PERF:-0}" = 1 ]; then
   PERF_PID=$!
 fi
 for run in $(seq "$RUNS"); do
-  c0=$(cpu); l0=$(lsn)
+  c0=$(cpu); l0=$(lsn); d0=$(db_cpu); t0=$(db_net)
   out=$("$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$TIF" \
     --sessions "$SESSIONS" --queries "$QUERIES" --refiner "$REFINER" --seed "$run")
-  c1=$(cpu); l1=$(lsn)
+  c1=$(cpu); l1=$(lsn); d1=$(db_cpu); t1=$(db_net)
   wal=$(bytes_between "$l0" "$l1")
-  python3 - "$c0" "$c1" "$tck" "$n" "$wal" "$WRITTEN" "$out" <<'EOF'
+  python3 - "$c0" "$c1" "$tck" "$n" "$wal" "$WRITTEN" "$out" "$d0" "$d1" "$t0" "$t1" <<'EOF'
 import sys
 c0, c1, tck, n, wal = (float(v) for v in sys.argv[1:6])
 summary = " ".join(l.strip() for l in sys.argv[7].splitlines() if "q/s" in l or "p50" in l)
-print(f"server CPU {1000 * (c1 - c0) / tck / n:.2f} ms/query, {sys.argv[6]} {wal / n / 1024:.1f} KiB/query over {int(n)} queries; {summary}")
+# Database CPU: backends that appeared during the run started from nothing; one that ended
+# during it is missed (the server's pool keeps its connections).
+before, after = ({l.split()[0]: [float(v) for v in l.split()[1:]] for l in a.splitlines() if l.strip()}
+                 for a in sys.argv[8:10])
+def delta(before, after, k):
+    return sum(v[k] - before.get(p, [0.0] * len(v))[k] for p, v in after.items())
+db_text = f", database CPU {1000 * delta(before, after, 0) / tck / n:.2f} ms/query" if after else ""
+before, after = ({l.split()[0]: [float(v) for v in l.split()[1:]] for l in a.splitlines() if l.strip()}
+                 for a in sys.argv[10:12])
+if after:
+    db_text += (f", {delta(before, after, 0) / n:.1f} database round trips and "
+                f"{delta(before, after, 1) / n / 1024:.1f} KiB to / {delta(before, after, 2) / n / 1024:.1f} KiB from it per query")
+print(f"server CPU {1000 * (c1 - c0) / tck / n:.2f} ms/query{db_text}, {sys.argv[6]} {wal / n / 1024:.1f} KiB/query over {int(n)} queries; {summary}")
 EOF
 done
 if [ -n "${PERF_PID:-}" ]; then

@@ -258,10 +258,10 @@ fn rayon_threads() -> usize {
     std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
 }
 
-/// Session state read + write per query: `Store::update_session` (the locked update: read
-/// the session, write it with one new query row) with a state of `state_bytes`, on the session
-/// store `store_url` names ("" = the database itself, else Redis or a Redis Cluster). For each
-/// concurrency in `concurrency`: that many sessions updated at once, `n` updates in all.
+/// Session state read + write per query: `Store::update_session` (read the session, write it
+/// with one new query row) with a state of `state_bytes`, on the session store `store_url`
+/// names ("" = the database itself, else Redis or a Redis Cluster). For each concurrency in
+/// `concurrency`: that many sessions updated at once, `n` updates in all.
 pub async fn run_session_store_bench(
     db_url: &str,
     store_url: &str,
@@ -327,6 +327,7 @@ async fn update_one_session(
             last_result: None,
             created_at_ms: now,
             updated_at_ms: now,
+            map_import_now: Default::default(),
         })
         .await?;
     let result = "x".repeat(4000); // about the size of one stored answer
@@ -339,6 +340,7 @@ async fn update_one_session(
                 &id,
                 &[seq],
                 Box::new(move |mut rec, _stored| {
+                    let result = result.clone();
                     Box::pin(async move {
                         rec.state[0] = rec.state[0].wrapping_add(1);
                         rec.last_seq = Some(seq);

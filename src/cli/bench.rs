@@ -44,8 +44,8 @@ pub enum BenchCommand {
         #[arg(long, value_delimiter = ',', default_value = "30,48,64,96,128,192,256")]
         ef: Vec<usize>,
     },
-    /// Session state read + write per query (the locked update) on the configured database
-    /// (`--database-url`) or the session store `--store` (`redis://…`, `redis+cluster://…`).
+    /// Session state read + write per query (`SessionStore::update_session`) on the configured
+    /// database (`--database-url`) or the session store `--store` (`redis://…`, `redis+cluster://…`).
     SessionStore {
         /// Updates in all, per concurrency.
         #[arg(long, default_value_t = 640)]

@@ -216,6 +216,15 @@ macro_rules! both_backends {
 
 /// Imports `raster` as map `city` through the library's import path; returns the submap count.
 pub async fn import_city(config: &Config, raster: &l2rsi::raster::SemanticRaster) -> usize {
+    import_city_as(config, raster, false).await
+}
+
+/// Imports `raster` as map `city` again, replacing the one there (a new import id).
+pub async fn reimport_city(config: &Config, raster: &l2rsi::raster::SemanticRaster) -> usize {
+    import_city_as(config, raster, true).await
+}
+
+async fn import_city_as(config: &Config, raster: &l2rsi::raster::SemanticRaster, replace: bool) -> usize {
     let service = l2rsi::app::Service::open(config.clone()).await.unwrap();
     let meta = l2rsi::storage::RasterMeta {
         source: "synthetic".into(),
@@ -226,7 +235,7 @@ pub async fn import_city(config: &Config, raster: &l2rsi::raster::SemanticRaster
     };
     let opts = l2rsi::app::import::ImportOptions {
         name: "city".into(),
-        replace: false,
+        replace,
         params: l2rsi::submap::SubmapParams::default(),
         import_id: l2rsi::app::import::new_import_id(),
     };

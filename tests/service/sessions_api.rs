@@ -384,6 +384,54 @@ async fn cached_sessions_still_end(url: String, session_store: String, dir: Path
 
 session_backends!(cached_headers, cached_sessions_still_end);
 
+/// A replica posts to a known session with the map it holds, without looking the map up first
+/// where the session store reads the map's import with the session (SQL); the update checks it.
+/// Re-imported or deleted behind the replica's back (by another replica or the CLI), the map
+/// ends its sessions with a 409 `map_changed` or a 404 `map_not_found`, and nothing is applied.
+async fn changed_maps_end_their_sessions(url: String, session_store: String, dir: PathBuf) {
+    let mut config = common::test_config(&dir, &url);
+    config.sessions.store = session_store;
+    let raster = city(&CityParams { width_m: 800.0, height_m: 800.0, seed: 4, ..Default::default() });
+    common::import_city(&config, &raster).await;
+    let route = drive(&raster, 4, 2);
+    let server = common::Server::start(&config, &dir);
+    let client = server.client();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let queries: Vec<Value> = (0..4).map(|k| query_json(&raster, &route, k, k as u64, &mut rng)).collect();
+    let post_k = |id: &str, k: usize| {
+        let (client, url, q) =
+            (client.clone(), server.url(&format!("/v1/sessions/{id}/queries")), queries[k].clone());
+        async move { post(&client, &url, &json!({"queries": [q]})).await }
+    };
+    let count = |id: &str| {
+        let (client, url) = (client.clone(), server.url(&format!("/v1/sessions/{id}")));
+        async move {
+            let info: Value = client.get(url).send().await.unwrap().json().await.unwrap();
+            info["query_count"].as_u64()
+        }
+    };
+
+    let old = new_session(&client, &server.base, "stpe").await;
+    assert_eq!(post_k(&old, 0).await.0, 200);
+    assert_eq!(post_k(&old, 1).await.0, 200, "a second post, with the map held");
+    common::reimport_city(&config, &raster).await;
+    let (s, body) = post_k(&old, 2).await;
+    assert_eq!((s, body["error"]["code"].as_str()), (409, Some("map_changed")), "{body}");
+    assert_eq!(count(&old).await, Some(2), "nothing applied on a changed map");
+
+    // A session of the new import works; once the map is deleted, its posts are refused.
+    let new = new_session(&client, &server.base, "stpe").await;
+    assert_eq!(post_k(&new, 0).await.0, 200);
+    assert_eq!(post_k(&new, 1).await.0, 200);
+    let store = l2rsi::storage::connect(&url, 1).await.unwrap();
+    assert!(store.delete_map("city").await.unwrap());
+    let (s, body) = post_k(&new, 2).await;
+    assert_eq!((s, body["error"]["code"].as_str()), (404, Some("map_not_found")), "{body}");
+    assert_eq!(count(&new).await, Some(2), "nothing applied on a deleted map");
+}
+
+session_backends!(changed_maps, changed_maps_end_their_sessions);
+
 /// Rewrites session `id` of database `url` the way versions before the window rows stored it:
 /// the whole state (window included) in `postcard`, no `window_from_seq`.
 async fn store_whole_state(url: &str, id: &str) {
@@ -404,6 +452,7 @@ async fn store_whole_state(url: &str, id: &str) {
             id,
             &[],
             Box::new(move |mut rec, _| {
+                let whole = whole.clone();
                 Box::pin(async move {
                     rec.state = whole;
                     rec.window_from_seq = None;

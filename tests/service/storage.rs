@@ -185,6 +185,7 @@ fn session(id: &str, last_result: Option<&str>) -> SessionRecord {
         last_result: last_result.map(String::from),
         created_at_ms: 1,
         updated_at_ms: 1,
+        map_import_now: Default::default(),
     }
 }
 
@@ -271,6 +272,7 @@ async fn window_update(
             "w",
             &ids,
             Box::new(move |mut rec, _stored| {
+                let (seqs, expect) = (seqs.clone(), expect.clone());
                 Box::pin(async move {
                     assert_eq!(rec.window_rows, expect, "the update is handed the window rows");
                     rec.window_from_seq = from;
@@ -326,30 +328,33 @@ async fn session_windows_live_in_their_query_rows(db: String, store: String, _di
 
 /// Two stores on one backend (two replicas) post every sequence number at once: each is
 /// applied exactly once, the other post sees its stored answer, and the state is the sum of
-/// the applied steps in order.
+/// the applied steps in order. The locking stores run each fresh update once; PostgreSQL's
+/// optimistic store runs the loser of a race again, which then finds the number applied.
 async fn concurrent_posts_apply_each_query_once(db: String, store_url: String, _dir: PathBuf) {
     let a = session_store(&db, &store_url).await;
     let b = session_store(&db, &store_url).await;
     let mut s = session("race", None);
     s.state = Vec::new();
     a.create_session(&s).await.unwrap();
-    let applied = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let fresh_runs = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
     let post = |store: DynSessionStore, seq: u64| {
-        let applied = applied.clone();
+        let fresh_runs = fresh_runs.clone();
         tokio::spawn(async move {
             store
                 .update_session(
                     "race",
                     &[seq],
                     Box::new(move |mut rec, stored| {
+                        let fresh_runs = fresh_runs.clone();
                         Box::pin(async move {
                             if stored[0].is_some() {
+                                assert_eq!(rec.last_seq, Some(seq), "a stored answer comes with its state");
                                 return Ok((rec, vec![]));
                             }
                             assert_eq!(rec.last_seq, seq.checked_sub(1), "applied in order");
-                            // Time for the other post to arrive while this one holds the session.
+                            // Time for the other post to arrive while this one runs.
                             tokio::time::sleep(std::time::Duration::from_millis(2)).await;
-                            applied.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                            fresh_runs.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
                             rec.state.push(seq as u8);
                             rec.last_seq = Some(seq);
                             rec.query_count += 1;
@@ -365,10 +370,15 @@ async fn concurrent_posts_apply_each_query_once(db: String, store_url: String, _
         x.unwrap().unwrap();
         y.unwrap().unwrap();
     }
-    assert_eq!(applied.load(std::sync::atomic::Ordering::SeqCst), 25);
+    let fresh_runs = fresh_runs.load(std::sync::atomic::Ordering::SeqCst);
+    if a.session_backend() == "postgres" {
+        assert!(fresh_runs > 25, "no race was lost and run again ({fresh_runs} fresh runs)");
+    } else {
+        assert_eq!(fresh_runs, 25, "a locking store runs each fresh update once");
+    }
     let got = b.get_session("race").await.unwrap().unwrap();
     assert_eq!((got.query_count, got.last_seq), (25, Some(24)));
-    assert_eq!(got.state, (0..25u8).collect::<Vec<_>>());
+    assert_eq!(got.state, (0..25u8).collect::<Vec<_>>(), "each query applied once, in order");
     assert_eq!(a.session_track("race").await.unwrap().len(), 25);
 }
 

@@ -69,6 +69,12 @@ impl MapRegistry {
         self.loaded.read().ok().and_then(|m| m.get(name).cloned())
     }
 
+    /// The map named `name` as this replica holds it, if it holds that import of it. Not checked
+    /// against the store: the caller checks the import is still current.
+    pub fn held(&self, name: &str, import_id: &str) -> Option<Arc<LoadedMap>> {
+        self.cached(name).filter(|m| m.record.import_id == import_id)
+    }
+
     /// The map named `name`, ready to search with `encoder`'s descriptors.
     pub async fn get(
         &self,

@@ -1,7 +1,7 @@
-//! What a query post needs to know about its session before the session is locked: its map,
+//! What a query post needs to know about its session before its update runs: its map,
 //! the map's import, its refiner and parameters. These never change after the session is
 //! created (ids are random and never reused), so each replica keeps them in a bounded LRU cache
-//! and a post of a known session reads the session once, inside its locked update, instead of
+//! and a post of a known session reads the session once, inside its update, instead of
 //! twice (issue 15). What can change — the state, `last_seq`, deletion and idle expiry — is
 //! decided inside that update, never from the cache.
 

@@ -1,13 +1,13 @@
 //! Vehicle sessions: a stream of queries re-ranked by STPE (or PF, or none). The session's state
-//! lives in the database and is read, advanced and written inside one locked transaction per
-//! batch, so retries are idempotent and concurrent posts — in one process or several sharing a
-//! PostgreSQL database — are serialised with no lost update.
+//! lives in the database and is read, advanced and written by one atomic update per batch
+//! (`SessionStore::update_session`), so retries are idempotent and concurrent posts — in one
+//! process or several sharing a PostgreSQL database — apply each query once with no lost update.
 
 use super::localize::{rank_hits, RankedSubmap, StageTimings};
 use super::query::{self, Parts};
 use super::session_headers::SessionHeader;
 use super::{AppError, LoadedMap, Service};
-use crate::storage::{now_ms, QueryRow, SessionRecord, StorageError};
+use crate::storage::{now_ms, MapImportNow, QueryRow, SessionRecord, StorageError};
 use l2rsi_core::bev::SemanticImage;
 use l2rsi_core::refine::{self, Candidate, OdomPose, QueryInput, RefineParams, Refiner, SessionState};
 use rand::RngCore;
@@ -262,6 +262,7 @@ impl Service {
             last_result: None,
             created_at_ms: now,
             updated_at_ms: now,
+            map_import_now: Default::default(),
         };
         self.sessions.create_session(&rec).await?;
         session_info(&rec, None)
@@ -363,22 +364,30 @@ impl Service {
     }
 
     /// Applies a posted batch in driving order (see the module documentation): the session's
-    /// header (cached: it never changes) and its map are looked up first, then one compute job
-    /// parses, checks and decodes the batch, embeds it and searches each query; the refinement
-    /// runs in a second job inside the session's locked transaction, which is also where a
-    /// deleted or expired session and a sequence gap are found.
+    /// header (cached: it never changes) and its map (the one this replica holds, where the
+    /// session store reads the map's import with the session) are looked up first, then one
+    /// compute job parses, checks and decodes the batch, embeds it and searches each query; the
+    /// refinement runs in a second job inside the session's update, which is also where a
+    /// deleted or expired session, a re-imported or deleted map and a sequence gap are found.
     pub async fn post_query_batch(&self, id: &str, body: BatchBody) -> Result<Vec<QueryResult>, AppError> {
         let (header, last_seq) = self.session_header(id).await?;
-        let map = self.maps.get(&self.store, &self.encoder, &header.map_name).await?;
-        if map.record.import_id != header.map_import_id {
-            return Err(AppError::conflict(
-                "map_changed",
-                format!(
-                    "map {:?} was re-imported after this session began; start a new session",
-                    header.map_name
-                ),
-            ));
-        }
+        // A store that reads the map's import with the session lets a post use the map this
+        // replica holds without looking it up first; the update checks it is still current.
+        let held = self
+            .sessions
+            .reads_map_imports()
+            .then(|| self.maps.held(&header.map_name, &header.map_import_id))
+            .flatten();
+        let map = match held {
+            Some(map) => map,
+            None => {
+                let map = self.maps.get(&self.store, &self.encoder, &header.map_name).await?;
+                if map.record.import_id != header.map_import_id {
+                    return Err(map_changed(&header.map_name));
+                }
+                map
+            }
+        };
         let (refiner, params) = (header.refiner, header.params.clone());
         let c = params.candidates_needed(refiner);
         let (config, bev) = (self.config.clone(), self.bev_params());
@@ -386,8 +395,8 @@ impl Service {
             .compute
             .run(move || -> Result<_, AppError> {
                 let batch = prepare_batch(&config, &bev, body)?;
-                // Fail fast on an obvious gap before paying for the encoder; the locked
-                // transaction re-checks against the then-current state.
+                // Fail fast on an obvious gap before paying for the encoder; the update
+                // re-checks against the then-current state.
                 if let Some(last) = last_seq {
                     let expected = last.saturating_add(1);
                     if batch[0].seq > expected {
@@ -407,22 +416,40 @@ impl Service {
             })
             .await?;
         let seqs: Vec<u64> = batch.iter().map(|q| q.seq).collect();
-        let (tx, rx) = tokio::sync::oneshot::channel::<Vec<QueryResult>>();
+        let (batch, searched, params) = (Arc::new(batch), Arc::new(searched), Arc::new(params));
+        // The answers of the update's run that was written (a store may run it more than once).
+        let answers: Arc<std::sync::Mutex<Option<Vec<QueryResult>>>> = Arc::default();
         let compute = self.compute.clone();
         let split = self.sessions.keeps_window_rows();
         let idle_ms = self.session_idle_ms();
+        let slot = answers.clone();
         let update: crate::storage::SessionUpdate = Box::new(move |rec, stored| {
+            let (compute, batch, searched, map, params, slot) =
+                (compute.clone(), batch.clone(), searched.clone(), map.clone(), params.clone(), slot.clone());
+            let header = header.clone();
             Box::pin(async move {
                 if now_ms() - rec.updated_at_ms > idle_ms {
                     return Err(rejected(session_gone(&rec.id)));
+                }
+                match &rec.map_import_now {
+                    MapImportNow::NotRead => {}
+                    MapImportNow::Is(import_id) if *import_id == header.map_import_id => {}
+                    MapImportNow::Is(_) => return Err(rejected(map_changed(&header.map_name))),
+                    MapImportNow::Gone => {
+                        return Err(rejected(AppError::not_found(
+                            "map_not_found",
+                            format!("no map named {:?}", header.map_name),
+                        )))
+                    }
                 }
                 let applied = compute
                     .run(move || apply_batch(rec, &stored, &batch, &searched, &map, &params, split))
                     .await
                     .map_err(rejected)?;
                 let (rec, rows, results) = applied.map_err(rejected)?;
-                // The receiver is only gone if the request was abandoned; nothing to tell then.
-                let _ = tx.send(results);
+                if let Ok(mut slot) = slot.lock() {
+                    *slot = Some(results);
+                }
                 Ok((rec, rows))
             })
         });
@@ -432,12 +459,23 @@ impl Service {
             }
             return Err(e);
         }
-        let results = rx.await.map_err(|_| AppError::internal("the session update gave no answer"))?;
+        let results = answers
+            .lock()
+            .ok()
+            .and_then(|mut slot| slot.take())
+            .ok_or_else(|| AppError::internal("the session update gave no answer"))?;
         for r in results.iter().filter(|r| !r.replayed) {
             self.metrics.observe_stages(&r.timings, true);
         }
         Ok(results)
     }
+}
+
+fn map_changed(map_name: &str) -> AppError {
+    AppError::conflict(
+        "map_changed",
+        format!("map {map_name:?} was re-imported after this session began; start a new session"),
+    )
 }
 
 /// Searches each embedded query's top `c` (CPU work).
@@ -488,7 +526,7 @@ fn check_batch_size(n: usize, max_batch: usize) -> Result<(), AppError> {
     Ok(())
 }
 
-/// Advances the session through the batch inside its locked transaction (CPU work: refinement
+/// Advances the session through the batch inside its update (CPU work: refinement
 /// and serialisation). Re-sent sequence numbers return their stored answers. With
 /// `split_window`, the STPE window goes into the query rows (`session_state::encode_split`).
 #[allow(clippy::type_complexity)]

@@ -92,6 +92,21 @@ pub struct SessionRecord {
     pub last_result: Option<String>,
     pub created_at_ms: i64,
     pub updated_at_ms: i64,
+    /// The import of the session's map when the session was read. Not written.
+    pub map_import_now: MapImportNow,
+}
+
+/// The import of a session's map as the store read it with the session: the SQL stores read it
+/// in the same statement (so a post need not look the map up on its own, issue 15); Redis, which
+/// holds no maps, does not.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub enum MapImportNow {
+    #[default]
+    NotRead,
+    /// No map of that name exists (deleted).
+    Gone,
+    /// The `import_id` of the map of that name.
+    Is(String),
 }
 
 /// One applied query, written with the new session state.
@@ -185,17 +200,22 @@ pub struct JobProgress {
 /// What an update refuses a change with (the transaction is then rolled back).
 pub type UpdateError = Box<dyn std::error::Error + Send + Sync>;
 
-/// The update run inside the session's locked transaction: it gets the session and the stored
-/// results of the batch's sequence numbers (`None` where not applied yet) and gives back the
-/// session to write with the new query rows. It is asynchronous so that its CPU work can run on
-/// the service's compute pool while the lock is held. An `Err` rolls everything back.
+/// The update of a session: it gets the session and the stored results of the batch's sequence
+/// numbers (`None` where not applied yet) and gives back the session to write with the new
+/// query rows. It is asynchronous so that its CPU work can run on the service's compute pool.
+/// An `Err` leaves everything as it was.
+///
+/// A store may run it more than once for one post: the PostgreSQL store updates optimistically
+/// and runs it again on the newer session when another post was written first. Only the output
+/// of the run that was written counts, so an update must have no effect besides its output.
 pub type SessionUpdate = Box<
-    dyn FnOnce(
+    dyn Fn(
             SessionRecord,
             Vec<Option<String>>,
         ) -> std::pin::Pin<
             Box<dyn std::future::Future<Output = Result<(SessionRecord, Vec<QueryRow>), UpdateError>> + Send>,
-        > + Send,
+        > + Send
+        + Sync,
 >;
 
 /// Vehicle sessions: their refinement state, their applied queries and stored answers. The SQL
@@ -217,6 +237,10 @@ pub trait SessionStore: Send + Sync + 'static {
     fn keeps_window_rows(&self) -> bool {
         false
     }
+    /// Whether session reads fill [`SessionRecord::map_import_now`] (the SQL stores do).
+    fn reads_map_imports(&self) -> bool {
+        false
+    }
     /// The session with its `window_rows`, read from one snapshot.
     async fn get_session_with_window(&self, id: &str) -> StorageResult<Option<SessionRecord>> {
         self.get_session(id).await
@@ -226,9 +250,10 @@ pub trait SessionStore: Send + Sync + 'static {
     async fn delete_session(&self, id: &str) -> StorageResult<bool>;
     /// `(seq, track x, track y)` of every applied query, in order.
     async fn session_track(&self, id: &str) -> StorageResult<Vec<(u64, [f64; 2])>>;
-    /// Locks the session (serialising concurrent posts, also across processes), runs `update`
-    /// on it (with its `window_rows`) and writes the session and the new query rows in one
-    /// transaction.
+    /// Runs `update` on the session (with its `window_rows`) and writes the session and the new
+    /// query rows atomically, each query exactly once however many posts race (also across
+    /// processes): SQLite and Redis serialise posts on a lock, PostgreSQL writes only if the
+    /// session is as the update read it and otherwise runs the update again.
     async fn update_session(
         &self,
         id: &str,

@@ -384,6 +384,8 @@ fn record(id: &str, v: Vec<Value>) -> StorageResult<SessionRecord> {
         updated_at_ms: number(&v[8], "updated_at_ms")?,
         // A legacy answer kept on the session wins, as in the SQL stores.
         last_result: opt_text(&v[9]).or_else(|| opt_text(&v[10])),
+        // Maps live in SQL, not here.
+        map_import_now: MapImportNow::NotRead,
     })
 }
 

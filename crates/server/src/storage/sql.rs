@@ -2,7 +2,7 @@
 //! cannot drift apart; what differs (pool options, migrations folder) stays outside it.
 
 use super::*;
-use sqlx::postgres::{PgPool, PgPoolOptions};
+use sqlx::postgres::{PgConnectOptions, PgPool, PgPoolOptions};
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
 };
@@ -10,6 +10,8 @@ use sqlx::Row;
 use std::str::FromStr;
 
 use super::PoolSettings;
+
+mod session_update;
 
 /// Rows per multi-row INSERT: 5 bound values each, well under both backends' parameter limits.
 const INSERT_BATCH: usize = 1000;
@@ -38,6 +40,9 @@ impl SqliteStore {
         let pool = SqlitePoolOptions::new()
             .max_connections(pool.max_connections.max(1))
             .acquire_timeout(pool.acquire_timeout)
+            // A file in this process cannot drop the connection: no ping (a worker-thread hop)
+            // before each statement.
+            .test_before_acquire(false)
             .connect_with(opts)
             .await?;
         Ok(Self { pool })
@@ -48,13 +53,33 @@ impl SqliteStore {
     }
 }
 
+/// A PostgreSQL connection idle for longer is pinged before it is used.
+const PG_PING_IDLE: std::time::Duration = std::time::Duration::from_secs(1);
+
 impl PgStore {
     pub async fn connect(url: &str, pool: &PoolSettings) -> StorageResult<Self> {
+        // Every statement here is a lookup by key that sqlx prepares once per connection. With
+        // the default plan cache PostgreSQL re-planned the session read on every execution
+        // (0.2–0.3 ms, as long as running it); a generic plan is made once per connection.
+        let options = PgConnectOptions::from_str(url)?.options([("plan_cache_mode", "force_generic_plan")]);
         let pool = PgPoolOptions::new()
             .max_connections(pool.max_connections.max(1))
             // Short, so that an outage answers 503 quickly instead of piling requests up.
             .acquire_timeout(pool.acquire_timeout)
-            .connect(url)
+            // sqlx pings every connection it hands out by default: a round trip before each
+            // statement. Only one idle for a while is pinged here (a restarted database has
+            // closed it); one in use that breaks fails its request with a 503, as any
+            // statement that meets an outage does.
+            .test_before_acquire(false)
+            .before_acquire(|conn, meta| {
+                Box::pin(async move {
+                    if meta.idle_for > PG_PING_IDLE {
+                        sqlx::Connection::ping(conn).await?;
+                    }
+                    Ok(true)
+                })
+            })
+            .connect_with(options)
             .await?;
         Ok(Self { pool })
     }
@@ -107,7 +132,8 @@ const SESSION_COLUMNS: &str =
     "id, map_name, map_import_id, refiner, params, state, window_from_seq, last_seq, query_count, \
      COALESCE(last_result, (SELECT q.result FROM session_queries q \
      WHERE q.session_id = sessions.id AND q.seq = sessions.last_seq)) AS last_result, \
-     created_at_ms, updated_at_ms";
+     created_at_ms, updated_at_ms, \
+     (SELECT m.import_id FROM maps m WHERE m.name = sessions.map_name) AS map_import_now";
 
 fn session_from_row<R: Row>(row: &R) -> StorageResult<SessionRecord>
 where
@@ -132,31 +158,15 @@ where
         last_result: row.try_get("last_result")?,
         created_at_ms: row.try_get("created_at_ms")?,
         updated_at_ms: row.try_get("updated_at_ms")?,
+        map_import_now: match row.try_get::<Option<String>, _>("map_import_now")? {
+            Some(import_id) => MapImportNow::Is(import_id),
+            None => MapImportNow::Gone,
+        },
     })
 }
 
 macro_rules! impl_store {
-    ($store:ty, $db:ty, $backend:literal, $migrations:literal, $begin_locked:literal, $lock_clause:literal, $begin_snapshot:literal) => {
-        impl $store {
-            /// `(seq, window entry)` of session `id`'s query rows from `from` on that hold one.
-            async fn window_rows(
-                conn: &mut <$db as sqlx::Database>::Connection,
-                id: &str,
-                from: Option<u64>,
-            ) -> StorageResult<Vec<(u64, Vec<u8>)>> {
-                let Some(from) = from else { return Ok(Vec::new()) };
-                let rows = sqlx::query(
-                    "SELECT seq, window_entry FROM session_queries \
-                     WHERE session_id = $1 AND seq >= $2 AND window_entry IS NOT NULL ORDER BY seq",
-                )
-                .bind(id)
-                .bind(from as i64)
-                .fetch_all(&mut *conn)
-                .await?;
-                rows.iter().map(|r| Ok((r.try_get::<i64, _>("seq")? as u64, r.try_get("window_entry")?))).collect()
-            }
-        }
-
+    ($store:ty, $db:ty, $backend:literal, $migrations:literal, $begin_locked:literal, $lock_clause:literal) => {
         #[async_trait]
         impl Store for $store {
             fn backend(&self) -> &'static str {
@@ -564,19 +574,12 @@ macro_rules! impl_store {
                 true
             }
 
+            fn reads_map_imports(&self) -> bool {
+                true
+            }
+
             async fn get_session_with_window(&self, id: &str) -> StorageResult<Option<SessionRecord>> {
-                // One snapshot for the session row and its window rows, so a concurrent update
-                // cannot slip between them.
-                let mut tx = self.pool.begin_with($begin_snapshot).await?;
-                let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1"))
-                    .bind(id)
-                    .fetch_optional(&mut *tx)
-                    .await?;
-                let Some(row) = row else { return Ok(None) };
-                let mut session = session_from_row(&row)?;
-                session.window_rows = Self::window_rows(&mut tx, id, session.window_from_seq).await?;
-                tx.commit().await?;
-                Ok(Some(session))
+                self.read_session_with_window(id).await
             }
 
             async fn list_sessions(&self, map_name: &str, limit: u32) -> StorageResult<Vec<SessionRecord>> {
@@ -616,71 +619,7 @@ macro_rules! impl_store {
                 seqs: &[u64],
                 update: SessionUpdate,
             ) -> StorageResult<SessionRecord> {
-                // The lock is taken before the session is read, so two posts (in any process)
-                // cannot both start from the same state.
-                let mut tx = self.pool.begin_with($begin_locked).await?;
-                let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1{}", $lock_clause))
-                    .bind(id)
-                    .fetch_optional(&mut *tx)
-                    .await?;
-                let Some(row) = row else {
-                    return Err(StorageError::NotFound(format!("no session {id:?}")));
-                };
-                let mut session = session_from_row(&row)?;
-                session.window_rows = Self::window_rows(&mut tx, id, session.window_from_seq).await?;
-                let mut stored = Vec::with_capacity(seqs.len());
-                for &seq in seqs {
-                    // Only applied numbers have rows, and none is past `last_seq`.
-                    if session.last_seq.is_none_or(|last| seq > last) {
-                        stored.push(None);
-                        continue;
-                    }
-                    let r: Option<String> =
-                        sqlx::query_scalar("SELECT result FROM session_queries WHERE session_id = $1 AND seq = $2")
-                            .bind(id)
-                            .bind(seq as i64)
-                            .fetch_optional(&mut *tx)
-                            .await?;
-                    stored.push(r);
-                }
-                let (mut session, rows) = update(session, stored).await.map_err(StorageError::Rejected)?;
-                let now = now_ms();
-                for q in &rows {
-                    sqlx::query(
-                        "INSERT INTO session_queries (session_id, seq, track_x, track_y, result, window_entry, \
-                         created_at_ms) VALUES ($1, $2, $3, $4, $5, $6, $7)",
-                    )
-                    .bind(id)
-                    .bind(q.seq as i64)
-                    .bind(q.track[0])
-                    .bind(q.track[1])
-                    .bind(&q.result)
-                    .bind(&q.window_entry)
-                    .bind(now)
-                    .execute(&mut *tx)
-                    .await?;
-                }
-                session.updated_at_ms = now;
-                sqlx::query(
-                    "UPDATE sessions SET state = $1, window_from_seq = $2, last_seq = $3, query_count = $4, \
-                     last_result = NULL, updated_at_ms = $5 WHERE id = $6",
-                )
-                .bind(&session.state)
-                .bind(session.window_from_seq.map(|v| v as i64))
-                .bind(session.last_seq.map(|v| v as i64))
-                .bind(session.query_count as i64)
-                .bind(now)
-                .bind(id)
-                .execute(&mut *tx)
-                .await?;
-                tx.commit().await?;
-                session.window_rows = Vec::new();
-                // What a later read gives: the answer of the query row at `last_seq`.
-                session.last_result = match session.last_seq {
-                    Some(last) => rows.iter().rev().find(|r| r.seq == last).map(|r| r.result.clone()).or(session.last_result),
-                    None => session.last_result,
-                };
-                Ok(session)
+                self.apply_session_update(id, seqs, update).await
             }
 
             async fn expire_sessions(&self, before_ms: i64) -> StorageResult<u64> {
@@ -765,16 +704,6 @@ where
 }
 
 // SQLite: BEGIN IMMEDIATE takes the database write lock up front (a deferred transaction that
-// reads first would fail to upgrade under contention). PostgreSQL: a row lock on the session.
-// A read of several statements: SQLite's deferred transaction reads one snapshot (WAL mode);
-// PostgreSQL's default READ COMMITTED would give each statement its own.
-impl_store!(SqliteStore, sqlx::Sqlite, "sqlite", "../../migrations/sqlite", "BEGIN IMMEDIATE", "", "BEGIN");
-impl_store!(
-    PgStore,
-    sqlx::Postgres,
-    "postgres",
-    "../../migrations/postgres",
-    "BEGIN",
-    " FOR UPDATE",
-    "BEGIN ISOLATION LEVEL REPEATABLE READ READ ONLY"
-);
+// reads first would fail to upgrade under contention). PostgreSQL: row locks.
+impl_store!(SqliteStore, sqlx::Sqlite, "sqlite", "../../migrations/sqlite", "BEGIN IMMEDIATE", "");
+impl_store!(PgStore, sqlx::Postgres, "postgres", "../../migrations/postgres", "BEGIN", " FOR UPDATE");

@@ -1,0 +1,239 @@
+//! How the SQL stores read a session with its window rows and apply an update to it.
+//!
+//! - **SQLite** runs in the process: a statement costs a hop to the connection's worker thread,
+//!   not a network round trip. An update takes the database write lock (`BEGIN IMMEDIATE`),
+//!   reads, runs the update once and writes, so concurrent posts queue on the lock.
+//! - **PostgreSQL** is shared by replicas over the network, where each statement is a round
+//!   trip and costs the database a backend wake-up. An update is optimistic and takes two:
+//!   one statement reads the session, its window rows and the batch's stored answers from one
+//!   snapshot; after the update has run, one statement writes the session row, conditional on
+//!   it being unchanged (same `query_count` and `last_seq`: every applied query raises the one
+//!   and moves the other), together with the new query rows. When another post got in first
+//!   the write changes nothing and the update runs again on what that post left, where its
+//!   sequence numbers are now replays. Before this (issue 15) a post took six round trips:
+//!   BEGIN, SELECT … FOR UPDATE, the window rows, INSERT, UPDATE, COMMIT.
+
+use super::*;
+
+/// How often a PostgreSQL update runs again after losing a race before it answers 503
+/// `session_busy` (the client retries with the same seq). Losing needs another post to the
+/// same session to be written between this one's read and write; eight in a row means the
+/// session is being hammered.
+const PG_UPDATE_ATTEMPTS: usize = 8;
+
+impl SqliteStore {
+    /// `(seq, window entry)` of session `id`'s query rows from `from` on that hold one.
+    async fn window_rows(
+        conn: &mut sqlx::SqliteConnection,
+        id: &str,
+        from: Option<u64>,
+    ) -> StorageResult<Vec<(u64, Vec<u8>)>> {
+        let Some(from) = from else { return Ok(Vec::new()) };
+        let rows = sqlx::query(
+            "SELECT seq, window_entry FROM session_queries \
+             WHERE session_id = $1 AND seq >= $2 AND window_entry IS NOT NULL ORDER BY seq",
+        )
+        .bind(id)
+        .bind(from as i64)
+        .fetch_all(&mut *conn)
+        .await?;
+        rows.iter().map(|r| Ok((r.try_get::<i64, _>("seq")? as u64, r.try_get("window_entry")?))).collect()
+    }
+
+    pub(super) async fn read_session_with_window(&self, id: &str) -> StorageResult<Option<SessionRecord>> {
+        // A deferred transaction reads one snapshot (WAL mode), so a concurrent update cannot
+        // slip between the session row and its window rows.
+        let mut tx = self.pool().begin().await?;
+        let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1"))
+            .bind(id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let Some(row) = row else { return Ok(None) };
+        let mut session = session_from_row(&row)?;
+        session.window_rows = Self::window_rows(&mut tx, id, session.window_from_seq).await?;
+        tx.commit().await?;
+        Ok(Some(session))
+    }
+
+    pub(super) async fn apply_session_update(
+        &self,
+        id: &str,
+        seqs: &[u64],
+        update: SessionUpdate,
+    ) -> StorageResult<SessionRecord> {
+        // The write lock is taken before the session is read, so two posts (in any process)
+        // cannot both start from the same state.
+        let mut tx = self.pool().begin_with("BEGIN IMMEDIATE").await?;
+        let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1"))
+            .bind(id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let Some(row) = row else {
+            return Err(StorageError::NotFound(format!("no session {id:?}")));
+        };
+        let mut session = session_from_row(&row)?;
+        session.window_rows = Self::window_rows(&mut tx, id, session.window_from_seq).await?;
+        let mut stored = Vec::with_capacity(seqs.len());
+        for &seq in seqs {
+            // Only applied numbers have rows, and none is past `last_seq`.
+            if session.last_seq.is_none_or(|last| seq > last) {
+                stored.push(None);
+                continue;
+            }
+            let r: Option<String> =
+                sqlx::query_scalar("SELECT result FROM session_queries WHERE session_id = $1 AND seq = $2")
+                    .bind(id)
+                    .bind(seq as i64)
+                    .fetch_optional(&mut *tx)
+                    .await?;
+            stored.push(r);
+        }
+        let (mut session, rows) = update(session, stored).await.map_err(StorageError::Rejected)?;
+        let now = now_ms();
+        for q in &rows {
+            sqlx::query(
+                "INSERT INTO session_queries (session_id, seq, track_x, track_y, result, window_entry, \
+                 created_at_ms) VALUES ($1, $2, $3, $4, $5, $6, $7)",
+            )
+            .bind(id)
+            .bind(q.seq as i64)
+            .bind(q.track[0])
+            .bind(q.track[1])
+            .bind(&q.result)
+            .bind(&q.window_entry)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        }
+        session.updated_at_ms = now;
+        sqlx::query(
+            "UPDATE sessions SET state = $1, window_from_seq = $2, last_seq = $3, query_count = $4, \
+             last_result = NULL, updated_at_ms = $5 WHERE id = $6",
+        )
+        .bind(&session.state)
+        .bind(session.window_from_seq.map(|v| v as i64))
+        .bind(session.last_seq.map(|v| v as i64))
+        .bind(session.query_count as i64)
+        .bind(now)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(written(session, &rows))
+    }
+}
+
+/// The session, its window rows and the stored answers of `seqs` (`None` where not applied),
+/// in one statement and so from one snapshot. The query rows are aggregated into arrays so that
+/// the session row, state included, comes back once and not once per window row.
+static PG_READ_SESSION: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
+    let in_window = "q.seq >= sessions.window_from_seq AND q.window_entry IS NOT NULL";
+    format!(
+        "SELECT {SESSION_COLUMNS}, agg.window_seqs, agg.window_entries, agg.answer_seqs, agg.answers \
+         FROM sessions LEFT JOIN LATERAL (SELECT \
+         array_agg(q.seq ORDER BY q.seq) FILTER (WHERE {in_window}) AS window_seqs, \
+         array_agg(q.window_entry ORDER BY q.seq) FILTER (WHERE {in_window}) AS window_entries, \
+         array_agg(q.seq) FILTER (WHERE q.seq = ANY($2)) AS answer_seqs, \
+         array_agg(q.result) FILTER (WHERE q.seq = ANY($2)) AS answers \
+         FROM session_queries q WHERE q.session_id = sessions.id \
+         AND (q.seq >= sessions.window_from_seq OR q.seq = ANY($2))) agg ON TRUE \
+         WHERE sessions.id = $1"
+    )
+});
+
+/// Writes the session row if it is as the update read it, and the new query rows with it (they
+/// are inserted from the updated row, so not at all when it was not). Gives how many session
+/// rows it updated: 1, or 0 when another post got in first or the session is gone.
+const PG_WRITE_SESSION: &str = "WITH up AS (\
+     UPDATE sessions SET state = $1, window_from_seq = $2, last_seq = $3, query_count = $4, \
+     last_result = NULL, updated_at_ms = $5 \
+     WHERE id = $6 AND query_count = $7 AND last_seq IS NOT DISTINCT FROM $8 RETURNING id), \
+     ins AS (INSERT INTO session_queries (session_id, seq, track_x, track_y, result, window_entry, created_at_ms) \
+     SELECT up.id, r.seq, r.x, r.y, r.result, r.entry, $5 FROM up, \
+     UNNEST($9::BIGINT[], $10::DOUBLE PRECISION[], $11::DOUBLE PRECISION[], $12::TEXT[], $13::BYTEA[]) \
+     AS r(seq, x, y, result, entry)) \
+     SELECT COUNT(*) FROM up";
+
+impl PgStore {
+    async fn read_session(
+        &self,
+        id: &str,
+        seqs: &[u64],
+    ) -> StorageResult<Option<(SessionRecord, Vec<Option<String>>)>> {
+        let wanted: Vec<i64> = seqs.iter().map(|&s| s as i64).collect();
+        let row = sqlx::query(&PG_READ_SESSION).bind(id).bind(&wanted).fetch_optional(self.pool()).await?;
+        let Some(row) = row else { return Ok(None) };
+        let mut session = session_from_row(&row)?;
+        let window_seqs: Vec<i64> = row.try_get::<Option<Vec<i64>>, _>("window_seqs")?.unwrap_or_default();
+        let window_entries: Vec<Vec<u8>> =
+            row.try_get::<Option<Vec<Vec<u8>>>, _>("window_entries")?.unwrap_or_default();
+        if window_seqs.len() != window_entries.len() {
+            return Err(StorageError::Corrupt(format!("session {id:?}: window rows do not pair up")));
+        }
+        session.window_rows = window_seqs.into_iter().map(|s| s as u64).zip(window_entries).collect();
+        let answer_seqs: Vec<i64> = row.try_get::<Option<Vec<i64>>, _>("answer_seqs")?.unwrap_or_default();
+        let answers: Vec<String> = row.try_get::<Option<Vec<String>>, _>("answers")?.unwrap_or_default();
+        let stored = wanted
+            .iter()
+            .map(|seq| answer_seqs.iter().position(|s| s == seq).and_then(|i| answers.get(i).cloned()))
+            .collect();
+        Ok(Some((session, stored)))
+    }
+
+    pub(super) async fn read_session_with_window(&self, id: &str) -> StorageResult<Option<SessionRecord>> {
+        Ok(self.read_session(id, &[]).await?.map(|(session, _)| session))
+    }
+
+    pub(super) async fn apply_session_update(
+        &self,
+        id: &str,
+        seqs: &[u64],
+        update: SessionUpdate,
+    ) -> StorageResult<SessionRecord> {
+        for _ in 0..PG_UPDATE_ATTEMPTS {
+            let Some((session, stored)) = self.read_session(id, seqs).await? else {
+                return Err(StorageError::NotFound(format!("no session {id:?}")));
+            };
+            let read_as = (session.query_count as i64, session.last_seq.map(|v| v as i64));
+            let (mut session, rows) = update(session, stored).await.map_err(StorageError::Rejected)?;
+            let now = now_ms();
+            let updated: i64 = sqlx::query_scalar(PG_WRITE_SESSION)
+                .bind(&session.state)
+                .bind(session.window_from_seq.map(|v| v as i64))
+                .bind(session.last_seq.map(|v| v as i64))
+                .bind(session.query_count as i64)
+                .bind(now)
+                .bind(id)
+                .bind(read_as.0)
+                .bind(read_as.1)
+                .bind(rows.iter().map(|q| q.seq as i64).collect::<Vec<_>>())
+                .bind(rows.iter().map(|q| q.track[0]).collect::<Vec<_>>())
+                .bind(rows.iter().map(|q| q.track[1]).collect::<Vec<_>>())
+                .bind(rows.iter().map(|q| q.result.as_str()).collect::<Vec<_>>())
+                .bind(rows.iter().map(|q| q.window_entry.as_deref()).collect::<Vec<_>>())
+                .fetch_one(self.pool())
+                .await?;
+            if updated == 1 {
+                session.updated_at_ms = now;
+                return Ok(written(session, &rows));
+            }
+            // Another post was written meanwhile, or the session is gone: read again.
+        }
+        Err(StorageError::Busy(format!(
+            "session {id:?} is being updated by other requests; retry with the same seq"
+        )))
+    }
+}
+
+/// The session as an update left it, as a later read gives it: without window rows, with the
+/// answer of the query row at `last_seq`.
+fn written(mut session: SessionRecord, rows: &[QueryRow]) -> SessionRecord {
+    session.window_rows = Vec::new();
+    session.last_result = match session.last_seq {
+        Some(last) => {
+            rows.iter().rev().find(|r| r.seq == last).map(|r| r.result.clone()).or(session.last_result)
+        }
+        None => session.last_result,
+    };
+    session
+}
