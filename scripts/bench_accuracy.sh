@@ -18,6 +18,7 @@ OUT=${OUT:-var/bench}
 TRAIN_KM=${TRAIN_KM:-30}
 STEPS=${STEPS:-world drives maps eval}
 MODEL=${1:-}
+has() { [[ " $STEPS " == *" $1 "* ]]; }
 if [ -n "$MODEL" ]; then
   export L2RSI_ENCODER__MODEL=$MODEL
 fi
@@ -27,8 +28,15 @@ REPORT=${REPORT:-reports/accuracy/$MODEL_NAME}
 export L2RSI_DATABASE__URL=${L2RSI_DATABASE__URL:-sqlite://$OUT/$MODEL_NAME.db}
 export L2RSI_INDEX__CACHE_DIR=${L2RSI_INDEX__CACHE_DIR:-$OUT/index}
 export L2RSI_LOG__LEVEL=${L2RSI_LOG__LEVEL:-warn}
-mkdir -p "$OUT" "$REPORT"
-TIMES=$REPORT/timings.tsv
+# Timings belong to the report a run writes; a run that writes none (STEPS="world drives", to
+# build the worlds and drives other scripts use) keeps them beside its outputs.
+if has maps || has eval; then
+  mkdir -p "$OUT" "$REPORT"
+  TIMES=$REPORT/timings.tsv
+else
+  mkdir -p "$OUT"
+  TIMES=$OUT/timings.tsv
+fi
 : > "$TIMES.new"
 
 # Vaduz (Liechtenstein) centre, UTM 32N: the test drive stays within ±800 m of it, the
@@ -49,7 +57,6 @@ timed() {
   printf '%s\t%s s\t%s MB\n' "$label" "$secs" "$((kb / 1024))" | tee -a "$TIMES.new"
 }
 
-has() { [[ " $STEPS " == *" $1 "* ]]; }
 
 declare -A OSM=([liechtenstein]=liechtenstein-2024-03 [porto]=porto-2020 [monaco]=monaco-2016 [munich]=munchen-2020)
 
