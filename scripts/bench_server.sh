@@ -7,6 +7,7 @@
 #     after, divided by the queries (other writers to the same cluster add to it: run it on a
 #     quiet machine); with DATABASE=sqlite (the server's own SQLite file instead of PostgreSQL)
 #     the server's write_bytes in /proc/PID/io (the pages it dirtied: database and its WAL);
+#   - the server's minor page faults per query (fresh memory from the kernel, zeroed page by page);
 #   - database CPU per query (PostgreSQL): utime + stime of the backends serving the benchmark
 #     database, the same way;
 #   - database round trips and bytes each way per query (PostgreSQL): the segments and bytes of
@@ -48,6 +49,9 @@ else
   }
 fi
 [ "$(type -t db_cpu)" = function ] || db_cpu() { :; }
+# Minor page faults of the server (field 10 of /proc/PID/stat): memory it takes fresh from the
+# kernel, which zeroes every page of it.
+faults() { awk '{print $10}' "/proc/$SERVER/stat"; }
 # "PEER requests bytes-in bytes-out" of each TCP connection to PostgreSQL's port, as the database
 # sees it: a request is a segment with data the client sent (sqlx sends each statement in one,
 # and waits for its answer), so their count per query is the round trips per query.
@@ -70,12 +74,12 @@ if [ "${PERF:-0}" = 1 ]; then
   PERF_PID=$!
 fi
 for run in $(seq "$RUNS"); do
-  c0=$(cpu); l0=$(lsn); d0=$(db_cpu); t0=$(db_net)
+  c0=$(cpu); l0=$(lsn); d0=$(db_cpu); t0=$(db_net); f0=$(faults)
   out=$("$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$TIF" \
     --sessions "$SESSIONS" --queries "$QUERIES" --refiner "$REFINER" --seed "$run")
-  c1=$(cpu); l1=$(lsn); d1=$(db_cpu); t1=$(db_net)
+  c1=$(cpu); l1=$(lsn); d1=$(db_cpu); t1=$(db_net); f1=$(faults)
   wal=$(bytes_between "$l0" "$l1")
-  python3 - "$c0" "$c1" "$tck" "$n" "$wal" "$WRITTEN" "$out" "$d0" "$d1" "$t0" "$t1" <<'EOF'
+  python3 - "$c0" "$c1" "$tck" "$n" "$wal" "$WRITTEN" "$out" "$d0" "$d1" "$t0" "$t1" "$f0" "$f1" <<'EOF'
 import sys
 c0, c1, tck, n, wal = (float(v) for v in sys.argv[1:6])
 summary = " ".join(l.strip() for l in sys.argv[7].splitlines() if "q/s" in l or "p50" in l)
@@ -91,7 +95,8 @@ before, after = ({l.split()[0]: [float(v) for v in l.split()[1:]] for l in a.spl
 if after:
     db_text += (f", {delta(before, after, 0) / n:.1f} database round trips and "
                 f"{delta(before, after, 1) / n / 1024:.1f} KiB to / {delta(before, after, 2) / n / 1024:.1f} KiB from it per query")
-print(f"server CPU {1000 * (c1 - c0) / tck / n:.2f} ms/query{db_text}, {sys.argv[6]} {wal / n / 1024:.1f} KiB/query over {int(n)} queries; {summary}")
+faults = (float(sys.argv[13]) - float(sys.argv[12])) / n
+print(f"server CPU {1000 * (c1 - c0) / tck / n:.2f} ms/query, {faults:.0f} page faults/query{db_text}, {sys.argv[6]} {wal / n / 1024:.1f} KiB/query over {int(n)} queries; {summary}")
 EOF
 done
 if [ -n "${PERF_PID:-}" ]; then
