@@ -197,7 +197,7 @@ pub struct JobProgress {
     pub total: Option<u64>,
 }
 
-/// What an update refuses a change with (the transaction is then rolled back).
+/// What an update refuses a change with (nothing is then written).
 pub type UpdateError = Box<dyn std::error::Error + Send + Sync>;
 
 /// The update of a session: it gets the session and the stored results of the batch's sequence

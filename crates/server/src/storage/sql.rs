@@ -703,7 +703,8 @@ where
     })
 }
 
-// SQLite: BEGIN IMMEDIATE takes the database write lock up front (a deferred transaction that
-// reads first would fail to upgrade under contention). PostgreSQL: row locks.
+// How a transaction that reads before it writes (`revoke_key`) locks. SQLite: BEGIN IMMEDIATE
+// takes the database write lock up front (a deferred transaction that reads first would fail to
+// upgrade under contention). PostgreSQL: row locks on what it read.
 impl_store!(SqliteStore, sqlx::Sqlite, "sqlite", "../../migrations/sqlite", "BEGIN IMMEDIATE", "");
 impl_store!(PgStore, sqlx::Postgres, "postgres", "../../migrations/postgres", "BEGIN", " FOR UPDATE");
