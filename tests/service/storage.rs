@@ -326,6 +326,31 @@ async fn session_windows_live_in_their_query_rows(db: String, store: String, _di
     assert!(store.get_session_with_window("w").await.unwrap().is_none());
 }
 
+/// Two stores on one backend (two replicas) take turns on one session, its window moving on and
+/// once becoming a whole state: each update is handed exactly the window rows a store that has
+/// never seen the session reads (what one replica wrote, the other sees). A guard for any store
+/// that would keep window entries between posts.
+async fn replicas_taking_turns_see_the_same_window(db: String, store_url: String, _dir: PathBuf) {
+    let (a, b) = (session_store(&db, &store_url).await, session_store(&db, &store_url).await);
+    if !a.keeps_window_rows() {
+        return;
+    }
+    a.create_session(&session("w", None)).await.unwrap();
+    for seq in 0..14u64 {
+        let store = if seq % 3 == 0 { &b } else { &a };
+        let fresh = session_store(&db, &store_url).await;
+        let expect = fresh.get_session_with_window("w").await.unwrap().unwrap().window_rows;
+        // The window keeps the last 4 queries; at seq 8 the state holds its whole window.
+        let from = (seq != 8).then(|| seq.saturating_sub(4));
+        window_update(store, vec![seq], from, expect).await.unwrap();
+    }
+    let fresh = session_store(&db, &store_url).await;
+    let last = fresh.get_session_with_window("w").await.unwrap().unwrap();
+    assert_eq!((last.query_count, last.window_from_seq), (14, Some(9)));
+    // 9 to 13, but for the rows left without an entry (seq % 3 == 2).
+    assert_eq!(last.window_rows.iter().map(|r| r.0).collect::<Vec<_>>(), [9, 10, 12, 13]);
+}
+
 /// Two stores on one backend (two replicas) post every sequence number at once: each is
 /// applied exactly once, the other post sees its stored answer, and the state is the sum of
 /// the applied steps in order. The locking stores run each fresh update once; PostgreSQL's
@@ -514,6 +539,7 @@ session_backends!(session_refusals, refused_updates_change_nothing);
 session_backends!(session_unknown, unknown_sessions_are_absent);
 session_backends!(session_listing, sessions_are_listed_counted_and_expired);
 session_backends!(session_windows, session_windows_live_in_their_query_rows);
+session_backends!(session_window_turns, replicas_taking_turns_see_the_same_window);
 
 both_backends!(maps, maps_round_trip);
 both_backends!(import_jobs, import_jobs_lifecycle);
