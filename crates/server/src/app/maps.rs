@@ -82,10 +82,7 @@ impl MapRegistry {
         encoder: &Encoder,
         name: &str,
     ) -> Result<Arc<LoadedMap>, AppError> {
-        let record = store
-            .get_map(name)
-            .await?
-            .ok_or_else(|| AppError::not_found("map_not_found", format!("no map named {name:?}")))?;
+        let record = store.get_map(name).await?.ok_or_else(|| map_not_found(name))?;
         check_model(&record, encoder)?;
         if let Some(m) = self.cached(name).filter(|m| m.record.import_id == record.import_id) {
             return Ok(m);
@@ -163,7 +160,7 @@ impl crate::app::Service {
     /// cache; its sessions end (their next query is a 404).
     pub async fn delete_map(&self, name: &str) -> Result<(), AppError> {
         if !self.store.delete_map(name).await? {
-            return Err(AppError::not_found("map_not_found", format!("no map named {name:?}")));
+            return Err(map_not_found(name));
         }
         self.maps.forget(name);
         Ok(())
@@ -213,4 +210,9 @@ impl crate::app::Service {
         }
         m.maps_loaded.set(self.maps.loaded_count() as i64);
     }
+}
+
+/// The 404 of a map name that names no map.
+pub(super) fn map_not_found(name: &str) -> AppError {
+    AppError::not_found("map_not_found", format!("no map named {name:?}"))
 }

@@ -435,12 +435,7 @@ impl Service {
                     MapImportNow::NotRead => {}
                     MapImportNow::Is(import_id) if *import_id == header.map_import_id => {}
                     MapImportNow::Is(_) => return Err(rejected(map_changed(&header.map_name))),
-                    MapImportNow::Gone => {
-                        return Err(rejected(AppError::not_found(
-                            "map_not_found",
-                            format!("no map named {:?}", header.map_name),
-                        )))
-                    }
+                    MapImportNow::Gone => return Err(rejected(super::maps::map_not_found(&header.map_name))),
                 }
                 let applied = compute
                     .run(move || apply_batch(rec, &stored, &batch, &searched, &map, &params, split))
