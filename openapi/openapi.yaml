@@ -3061,6 +3061,15 @@ components:
           format: double
           description: '`stpe-recover`: travel (m) with the top submap unsupported after which a cut is tried.'
           default: 25.0
+        recover_entry_queries:
+          type: integer
+          description: |-
+            `stpe-recover`: when the track puts some window queries off the map and fewer than this
+            many on it, were the vehicle at the current query's first candidate, it has just driven
+            onto the map, and an untrusted step answers with the current query's own ranking
+            (0: never).
+          default: 15
+          minimum: 0
         recover_keep_m:
           type: number
           format: double

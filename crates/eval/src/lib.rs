@@ -422,6 +422,7 @@ pub fn evaluate(
             nearest_submap_m: q.nearest_m,
             points: q.points,
             occupied_cells: q.occupied_cells,
+            top_similarity: q.candidates.first().map(|c| c.similarity),
             first_correct: runs.iter().map(|(r, run)| (r.to_string(), run.ranks[i])).collect(),
             trusted: runs.iter().map(|(r, run)| (r.to_string(), run.trusted[i])).collect(),
             trust_evidence: runs.iter().map(|(r, run)| (r.to_string(), run.trust_evidence[i])).collect(),

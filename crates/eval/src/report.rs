@@ -114,6 +114,9 @@ pub struct PerQuery {
     pub nearest_submap_m: Option<f64>,
     pub points: usize,
     pub occupied_cells: usize,
+    /// Cosine similarity of the query's first candidate (`None`: no candidate).
+    #[serde(default)]
+    pub top_similarity: Option<f32>,
     /// Refiner name → rank (1-based) of the first result within the radius, if any.
     pub first_correct: BTreeMap<String, Option<usize>>,
     /// Refiner name → the answer's trust flag (the per-query view of the trusted precision and

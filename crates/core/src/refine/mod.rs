@@ -188,6 +188,11 @@ pub struct RefineParams {
     pub recover_disagree_m: f64,
     /// `stpe-recover`: metres of the latest queries a cut window keeps.
     pub recover_keep_m: f64,
+    /// `stpe-recover`: when the track puts some window queries off the map and fewer than this
+    /// many on it, were the vehicle at the current query's first candidate, it has just driven
+    /// onto the map, and an untrusted step answers with the current query's own ranking
+    /// (0: never).
+    pub recover_entry_queries: usize,
 }
 
 impl Default for RefineParams {
@@ -214,6 +219,7 @@ impl Default for RefineParams {
             recover_support_k: 10,
             recover_disagree_m: 25.0,
             recover_keep_m: 60.0,
+            recover_entry_queries: 15,
         }
     }
 }
@@ -249,6 +255,12 @@ impl RefineParams {
         count("pf_k", self.pf_k, 5_000)?;
         count("trust_min_used", self.trust_min_used, 1_000)?;
         count("recover_support_k", self.recover_support_k, 5_000)?;
+        if self.recover_entry_queries > 1_000 {
+            return Err(RefineError::InvalidParam {
+                name: "recover_entry_queries",
+                reason: format!("must be between 0 and 1000, got {}", self.recover_entry_queries),
+            });
+        }
         real("window_m", self.window_m, 0.0, false, 100_000.0)?;
         real("lambda", self.lambda, 0.0, true, 1.0)?;
         real("r_m", self.r_m, 0.0, true, 200.0)?;

@@ -31,12 +31,25 @@
 //! `scripts/bench_robust.sh`, ±90 m: Recall@1 of reachable queries 67.9 % → 82.8 %, mean of
 //! four seeds; S, G and the cross-scene cities unchanged within 0.7 points, issue 17).
 //!
+//! **Driving onto the map.** Were the vehicle at the current query's first candidate `c₁`, the
+//! track would put the window queries before it on or off the map. When some are off and fewer
+//! than `recover_entry_queries` (15, 75 m) are on, the vehicle has just driven onto the map if it
+//! is at `c₁`, and the window's other queries saw no part of it. Unless STPE's answer is trusted,
+//! the step then answers with the current query's own ranking (what `none` answers, never
+//! trusted), and the window goes on as STPE's. On a map not much larger than the window a
+//! vehicle enters often, and STPE's estimate is wrong for its first 20–30 queries on the map
+//! while single queries are right for most of them (issue 17: every refiner fell below `none` on
+//! a tiny map). On `scripts/bench_robust.sh`'s maps, four route seeds: tiny (±90 m) 82.8 → 90.2 %
+//! reachable Recall@1 (`none` 88.2), ±250 m 75.8 → 80.5 % (`none` 79.1), S 98.0 → 97.9 %
+//! (`reports/accuracy/robust/`).
+//!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
 //! of the map's submaps (at least 3), so a 71-submap map clusters 7 candidates per query.
 
 use serde::{Deserialize, Serialize};
 
+use super::rank::Scored;
 use super::stpe::{self, StpeOutcome, StpeState, WindowQuery};
 use super::{Candidate, MapIndex, RefineParams};
 
@@ -101,6 +114,44 @@ fn prune_off_map(
     Some(rescore_keeping(st, map, p, query, track, on_map))
 }
 
+/// Whether the vehicle has just driven onto the map if it is at `c` now: the track puts some of
+/// the window queries before `t` off the map and fewer than `n` on it.
+fn just_entered_at(st: &RecoverState, map: &MapIndex, r_m: f64, c: [f64; 2], n: usize) -> bool {
+    let Some(cur) = st.stpe.window.back().map(|q| q.pos) else { return false };
+    let before_t = st.stpe.window.len().saturating_sub(1);
+    let on_map = st
+        .stpe
+        .window
+        .iter()
+        .take(before_t)
+        .filter(|q| map.any_within(c[0] - (cur[0] - q.pos[0]), c[1] - (cur[1] - q.pos[1]), r_m))
+        .count();
+    on_map < before_t && on_map < n
+}
+
+/// The current query's own ranking (what `none` answers) as an STPE outcome: its candidates by
+/// similarity, no estimate and no evidence, so never trusted.
+fn single_query_outcome(cands: &[Candidate], top_n: usize, window_len: usize) -> StpeOutcome {
+    let top: Vec<Scored> = cands
+        .iter()
+        .take(top_n)
+        .map(|c| Scored {
+            id: c.submap,
+            centre: c.centre,
+            score: f64::from(c.similarity),
+            sim: Some(c.similarity),
+        })
+        .collect();
+    let total = top.iter().map(|t| t.score.max(0.0)).sum();
+    StpeOutcome { top, total, rival: 0.0, scored: cands.len(), estimate: None, window_len, used: 0 }
+}
+
+/// The trust rule applied to an STPE outcome.
+fn trusted(p: &RefineParams, out: &StpeOutcome) -> bool {
+    let top = out.top.first().map_or(0.0, |t| t.score);
+    super::trust(p, out.used, top, out.rival, super::spread(p, out.estimate.as_ref())).0
+}
+
 /// One `stpe-recover` step; returns the STPE outcome of the (possibly cut) window.
 pub(crate) fn step(
     st: &mut RecoverState,
@@ -117,9 +168,16 @@ pub(crate) fn step(
         st.stpe = trial;
         out = alt;
     }
+    if p.recover_entry_queries > 0 {
+        let entering =
+            cands.first().is_some_and(|c| just_entered_at(st, map, p.r_m, c.centre, p.recover_entry_queries));
+        if entering && !trusted(p, &out) {
+            out = single_query_outcome(cands, p.top_n, st.stpe.window.len());
+        }
+    }
     let travelled = st.last_dist.map_or(0.0, |d| (dist - d).max(0.0));
     st.last_dist = Some(dist);
-    let supported_by = |top: Option<&super::rank::Scored>| {
+    let supported_by = |top: Option<&Scored>| {
         top.is_none_or(|t| {
             let reach = 2.0 * p.r_m;
             cands
@@ -134,9 +192,7 @@ pub(crate) fn step(
     }
     st.unsupported_m += travelled;
     // A trusted answer (a clear winner over enough queries) is not second-guessed.
-    let top = out.top.first().map_or(0.0, |t| t.score);
-    let (trusted, _) = super::trust(p, out.used, top, out.rival, super::spread(p, out.estimate.as_ref()));
-    if st.unsupported_m <= p.recover_disagree_m || trusted {
+    if st.unsupported_m <= p.recover_disagree_m || trusted(p, &out) {
         return out;
     }
     // A trial cut: query t scored on the queries of the last `recover_keep_m` metres only. It

@@ -600,16 +600,10 @@ fn window_components_are_bounded() {
     assert!(RefineParams { k: 500, ..Default::default() }.validate().is_ok());
 }
 
-/// `stpe-recover` is STPE while its estimate stays supported and the track on the map: with the
-/// cut out of reach and the road map's holes and margins filled with submaps (so no window
-/// query is ever put off the map), every ranking equals `stpe`'s bit for bit.
-#[test]
-fn stpe_recover_without_a_cut_is_stpe() {
-    let model = CandidateModel { c: 120, k: 30, p_hit: 0.6, p_top1: 0.4, neighbours: 2 };
-    let d = drive(200, model, 12);
-    // The same ids for the road map's centres (the candidates), then every other node of its
-    // extent and of a 400 m margin.
-    let mut centres = d.map.centres().to_vec();
+/// `road_map` with its holes and a 400 m margin filled: the same ids for its centres (the
+/// candidates), then every other node of its extent and of the margin.
+fn filled_map(road_map: &MapIndex) -> MapIndex {
+    let mut centres = road_map.centres().to_vec();
     let on_road: std::collections::HashSet<(i64, i64)> =
         centres.iter().map(|c| ((c[0] / 20.0).round() as i64, (c[1] / 20.0).round() as i64)).collect();
     let (x1, y1) = centres.iter().fold((0.0f64, 0.0f64), |(x, y), c| (x.max(c[0]), y.max(c[1])));
@@ -620,7 +614,17 @@ fn stpe_recover_without_a_cut_is_stpe() {
             }
         }
     }
-    let full = MapIndex::new(&centres, 20.0).unwrap();
+    MapIndex::new(&centres, 20.0).unwrap()
+}
+
+/// `stpe-recover` is STPE while its estimate stays supported and the track on the map: with the
+/// cut out of reach and the road map's holes and margins filled with submaps (so no window
+/// query is ever put off the map), every ranking equals `stpe`'s bit for bit.
+#[test]
+fn stpe_recover_without_a_cut_is_stpe() {
+    let model = CandidateModel { c: 120, k: 30, p_hit: 0.6, p_top1: 0.4, neighbours: 2 };
+    let d = drive(200, model, 12);
+    let full = filled_map(&d.map);
     let p = RefineParams { top_c: 120, recover_disagree_m: 100_000.0, ..Default::default() };
     let (stpe, _) = run(Refiner::Stpe, &p, &full, &d.route, &d.sens, &d.cands, 1);
     let (rec, s) = run(Refiner::StpeRecover, &p, &full, &d.route, &d.sens, &d.cands, 1);
@@ -679,15 +683,17 @@ fn stpe_recover_leaves_a_look_alike_sooner_than_stpe() {
 /// A map not much larger than the window: a 180 m square (81 submaps) that the vehicle
 /// enters after 250 m of driving off it, where every query's candidates were noise spread over
 /// the square. On the map the true submap and its neighbours are the first candidates. STPE keeps the noise of the
-/// queries made off the map for most of the way across; `stpe-recover` drops the queries the
-/// track puts off the map and is right from 45 m on the map.
+/// queries made off the map for most of the way across. `stpe-recover` drops the queries the
+/// track puts off the map and is right from 45 m on the map; for the queries before that, the
+/// vehicle has just driven onto the map if it is at the first candidate, and it answers with
+/// that query's own ranking, so it is right from the first query on the map.
 #[test]
 fn stpe_recover_prunes_queries_made_off_a_small_map() {
     let centres: Vec<[f64; 2]> =
         (0..81).map(|i| [1000.0 + 20.0 * (i % 9) as f64, 20.0 * (i / 9) as f64]).collect();
     let map = MapIndex::new(&centres, 20.0).unwrap();
-    // The disagreement cut out of reach: the pruning alone.
-    let p = RefineParams { recover_disagree_m: 100_000.0, ..Default::default() };
+    // The disagreement cut out of reach, and first without the entry rule: the pruning alone.
+    let p = RefineParams { recover_disagree_m: 100_000.0, recover_entry_queries: 0, ..Default::default() };
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let queries: Vec<(f64, Vec<Candidate>)> = (0..86u64)
         .map(|t| {
@@ -713,7 +719,7 @@ fn stpe_recover_prunes_queries_made_off_a_small_map() {
             (x, c)
         })
         .collect();
-    let right_on_map = |refiner: Refiner| -> Vec<bool> {
+    let right_on_map = |refiner: Refiner, p: &RefineParams| -> Vec<bool> {
         let mut s = SessionState::new(refiner, 1);
         let mut right = Vec::new();
         for (t, (x, c)) in queries.iter().enumerate() {
@@ -723,7 +729,7 @@ fn stpe_recover_prunes_queries_made_off_a_small_map() {
                 odom: OdomPose { x: *x - 750.0, y: 80.0, yaw: 0.0 },
                 candidates: c,
             };
-            let out = step(&mut s, &map, &p, &q).unwrap();
+            let out = step(&mut s, &map, p, &q).unwrap();
             if *x >= 990.0 {
                 let top = out.ranking.first().map(|r| r.centre).unwrap();
                 right.push((top[0] - x).hypot(top[1] - 80.0) <= 30.0);
@@ -731,11 +737,50 @@ fn stpe_recover_prunes_queries_made_off_a_small_map() {
         }
         right
     };
-    let (stpe, rec) = (right_on_map(Refiner::Stpe), right_on_map(Refiner::StpeRecover));
+    let (stpe, rec) = (right_on_map(Refiner::Stpe, &p), right_on_map(Refiner::StpeRecover, &p));
     let share = |v: &[bool]| v.iter().filter(|&&b| b).count() as f64 / v.len() as f64;
     eprintln!("right on the map: stpe {:.2}, stpe-recover {:.2} of {}", share(&stpe), share(&rec), rec.len());
     assert!(rec.iter().skip(9).all(|&b| b), "stpe-recover from the tenth query on the map (45 m): {rec:?}");
+    assert!(!rec.iter().take(9).all(|&b| b), "the pruning alone misses some of the first queries: {rec:?}");
     assert!(share(&stpe) < 0.6 && share(&rec) > share(&stpe) + 0.3, "stpe {stpe:?}");
+    // With the entry rule (the default), right from the first query on the map.
+    let p = RefineParams { recover_entry_queries: RefineParams::default().recover_entry_queries, ..p };
+    assert_eq!(p.recover_entry_queries, 15);
+    let entering = right_on_map(Refiner::StpeRecover, &p);
+    assert!(entering.iter().all(|&b| b), "stpe-recover with the entry rule: {entering:?}");
+}
+
+/// The entry rule needs the window to leave the map under the first candidate: on a map that
+/// holds the whole track (the road map of `drive` and a margin), no step answers with the
+/// single query's ranking, whatever `recover_entry_queries` is.
+#[test]
+fn stpe_recover_entry_rule_leaves_a_map_that_holds_the_track_alone() {
+    let model = CandidateModel { c: 120, k: 30, p_hit: 0.6, p_top1: 0.4, neighbours: 2 };
+    let d = drive(120, model, 3);
+    let full = filled_map(&d.map);
+    let base = RefineParams { top_c: 120, recover_disagree_m: 100_000.0, ..Default::default() };
+    let (off, _) = run(
+        Refiner::StpeRecover,
+        &RefineParams { recover_entry_queries: 0, ..base.clone() },
+        &full,
+        &d.route,
+        &d.sens,
+        &d.cands,
+        1,
+    );
+    let (on, _) = run(
+        Refiner::StpeRecover,
+        &RefineParams { recover_entry_queries: 1_000, ..base },
+        &full,
+        &d.route,
+        &d.sens,
+        &d.cands,
+        1,
+    );
+    for (a, b) in off.iter().zip(&on) {
+        assert_eq!(a.ranking, b.ranking);
+    }
+    assert!(RefineParams { recover_entry_queries: 1_001, ..Default::default() }.validate().is_err());
 }
 
 #[test]
