@@ -4,7 +4,8 @@
 #   - the test routes around Vaduz on S, M, L and G (OS1-64, the training sensor), and the same
 #     routes driven with the HDL-64E, VLP-32C and OS1-128 presets on S and G;
 #   - the cross-scene cities (Porto, Monaco, Munich) and the rural test (Andorra; never trained on);
-#   - a tiny map (±90 m around the Vaduz centre, 81 submaps): refined against single queries;
+#   - a tiny map (±90 m around the Vaduz centre, 49 submaps) and a small one (±250 m, 376
+#     submaps): refined against single queries;
 #   - a roads-only map and world (`sim world --no-buildings`, 6 × 6 km around Vaduz);
 #   - the gap table (scripts/bench_gap.sh).
 # Drives are shared by every model (made once, under var/bench/drives and var/bench/gap).
@@ -44,10 +45,13 @@ if has sensors; then
 fi
 if has cities; then OUT=$OUT MAPS="" CITIES="porto monaco munich andorra" scripts/bench_seeds.sh >/dev/null; fi
 if has tiny; then
-  has_map "li-tiny" \
-    || "$BIN" map import "$OUT/liechtenstein/satellite.tif" --name li-tiny --replace --crop-utm "$(box 90)" >/dev/null
-  for s in $SEEDS; do
-    "$BIN" eval --drive "$OUT/drives/li-test-route-$s" --map li-tiny --out-dir "$SEEDREPORT/li-tiny/seed-$s" --seed "$s" >/dev/null
+  for size in tiny:90 small:250; do
+    m=li-${size%%:*}
+    has_map "$m" \
+      || "$BIN" map import "$OUT/liechtenstein/satellite.tif" --name "$m" --replace --crop-utm "$(box "${size##*:}")" >/dev/null
+    for s in $SEEDS; do
+      "$BIN" eval --drive "$OUT/drives/li-test-route-$s" --map "$m" --out-dir "$SEEDREPORT/$m/seed-$s" --seed "$s" >/dev/null
+    done
   done
 fi
 if has roads; then
@@ -70,7 +74,7 @@ for m in li-S li-M li-L li-G; do
   [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m")
   for s in $SENSORS; do [ -d "$SEEDREPORT/$m-$s" ] && rows+=("$m $s=$SEEDREPORT/$m-$s"); done
 done
-for m in porto monaco munich andorra li-tiny roads-only; do [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m"); done
+for m in porto monaco munich andorra li-tiny li-small roads-only; do [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m"); done
 for g in "$OUT"/gap/report-"$MODEL_NAME"/gap-*; do [ -d "$g" ] && rows+=("$(basename "$g")=$g"); done
 {
   echo "# $MODEL_NAME: robustness benchmark (scripts/bench_robust.sh, $(echo "$SEEDS" | wc -w) drive seeds per row)"
