@@ -6,12 +6,13 @@
 #   - the cross-scene cities (Porto, Monaco, Munich) and the rural test (Andorra; never trained on);
 #   - a tiny map (±90 m around the Vaduz centre, 49 submaps) and a small one (±250 m, 376
 #     submaps): refined against single queries;
-#   - a roads-only map and world (`sim world --no-buildings`, 6 × 6 km around Vaduz);
+#   - a roads-only map and world (`sim world --no-buildings`, 6 × 6 km around Vaduz, map S), and
+#     the whole country roads-only (world and map, 77,640 submaps; step roads-country);
 #   - the gap table (scripts/bench_gap.sh).
 # Drives are shared by every model (made once, under var/bench/drives and var/bench/gap).
 # Usage: scripts/bench_robust.sh [MODEL.onnx]   (default: the configured encoder)
 # Env: SEEDS ("1 2 3 4"), SENSORS ("hdl64e vlp32c os1-128"), STEPS ("maps seeds sensors cities
-#      tiny roads gap"), OUT (var/bench).
+#      tiny roads roads-country gap"), OUT (var/bench).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
@@ -21,7 +22,7 @@ BIN=$PWD/target/release/l2rsi
 OUT=${OUT:-var/bench}
 export SEEDS=${SEEDS:-1 2 3 4}
 SENSORS=${SENSORS:-hdl64e vlp32c os1-128}
-STEPS=${STEPS:-maps seeds sensors cities tiny roads gap}
+STEPS=${STEPS:-maps seeds sensors cities tiny roads roads-country gap}
 has() { [[ " $STEPS " == *" $1 "* ]]; }
 MODEL=${1:-}
 if [ -n "$MODEL" ]; then export L2RSI_ENCODER__MODEL=$MODEL; fi
@@ -67,6 +68,18 @@ if has roads; then
     "$BIN" eval --drive "$d" --map roads-only --out-dir "$SEEDREPORT/roads-only/seed-$s" --seed "$s" >/dev/null
   done
 fi
+if has roads-country; then
+  R=$OUT/roads-only-G
+  [ -f "$R/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/liechtenstein-2024-03.osm.pbf" \
+    --out-dir "$R" --seed 1 --no-buildings >/dev/null
+  has_map "roads-only-G" || "$BIN" map import "$R/satellite.tif" --name roads-only-G --replace >/dev/null
+  for s in $SEEDS; do
+    d=$OUT/drives/roads-only-G-route-$s
+    [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$R/world_drive.json" --out-dir "$d" --length-m 5000 \
+      --seed $((s * 100 + 1)) --bbox-utm "$(box 800)" --route shortest-paths >/dev/null
+    "$BIN" eval --drive "$d" --map roads-only-G --out-dir "$SEEDREPORT/roads-only-G/seed-$s" --seed "$s" >/dev/null
+  done
+fi
 if has gap; then OUT=$OUT REPORT=$OUT/gap/report-$MODEL_NAME scripts/bench_gap.sh >/dev/null; fi
 
 rows=()
@@ -74,7 +87,7 @@ for m in li-S li-M li-L li-G; do
   [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m")
   for s in $SENSORS; do [ -d "$SEEDREPORT/$m-$s" ] && rows+=("$m $s=$SEEDREPORT/$m-$s"); done
 done
-for m in porto monaco munich andorra li-tiny li-small roads-only; do [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m"); done
+for m in porto monaco munich andorra li-tiny li-small roads-only roads-only-G; do [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m"); done
 for g in "$OUT"/gap/report-"$MODEL_NAME"/gap-*; do [ -d "$g" ] && rows+=("$(basename "$g")=$g"); done
 {
   echo "# $MODEL_NAME: robustness benchmark (scripts/bench_robust.sh, $(echo "$SEEDS" | wc -w) drive seeds per row)"
