@@ -227,6 +227,11 @@ async fn eval_reports_recall_timings_and_noise_table() {
         assert!(b.ends_wrong && b.longest_wrong_m >= 0.0, "{}: {b:?}", r.refiner);
         assert!(b.first_correct_m.is_some() == (b.correct > 0));
     }
+    // Each query's first candidate's similarity is reported (a cosine similarity).
+    assert!(
+        report.per_query.iter().all(|q| q.top_similarity.is_some_and(|s| (-1.0..=1.0001).contains(&s))),
+        "top_similarity"
+    );
     assert!(stdout.contains("| longest wrong stretch (m) |"), "{stdout}");
     for t in [&report.times.bev, &report.times.embed, &report.times.search] {
         assert_eq!(t.samples, n_queries);
