@@ -90,6 +90,12 @@ fn rescore_keeping(
     (trial, alt)
 }
 
+/// Whether the track puts window query `q` on the map (a submap centre within `r_m`) if the
+/// vehicle, now at track position `cur`, is at `h`: at `h − (p̂_t − p̂_j)`.
+fn on_map_if_at(map: &MapIndex, r_m: f64, h: [f64; 2], cur: [f64; 2], q: &WindowQuery) -> bool {
+    map.any_within(h[0] - (cur[0] - q.pos[0]), h[1] - (cur[1] - q.pos[1]), r_m)
+}
+
 /// Off-map pruning: were the vehicle at `out`'s top `h` now, the track puts each window query
 /// `j` at `h − (p̂_t − p̂_j)`. Queries it puts off the map (no submap centre within `r`) cannot
 /// have seen the map, so their candidates are noise; they leave the window, and query `t` is
@@ -105,8 +111,7 @@ fn prune_off_map(
 ) -> Option<(StpeState, StpeOutcome)> {
     let h = out.top.first()?.centre;
     let cur = st.stpe.window.back()?.pos;
-    let on_map =
-        |q: &WindowQuery| map.any_within(h[0] - (cur[0] - q.pos[0]), h[1] - (cur[1] - q.pos[1]), p.r_m);
+    let on_map = |q: &WindowQuery| on_map_if_at(map, p.r_m, h, cur, q);
     let before_t = st.stpe.window.len().saturating_sub(1);
     if st.stpe.window.iter().take(before_t).all(on_map) {
         return None;
@@ -119,13 +124,7 @@ fn prune_off_map(
 fn just_entered_at(st: &RecoverState, map: &MapIndex, r_m: f64, c: [f64; 2], n: usize) -> bool {
     let Some(cur) = st.stpe.window.back().map(|q| q.pos) else { return false };
     let before_t = st.stpe.window.len().saturating_sub(1);
-    let on_map = st
-        .stpe
-        .window
-        .iter()
-        .take(before_t)
-        .filter(|q| map.any_within(c[0] - (cur[0] - q.pos[0]), c[1] - (cur[1] - q.pos[1]), r_m))
-        .count();
+    let on_map = st.stpe.window.iter().take(before_t).filter(|q| on_map_if_at(map, r_m, c, cur, q)).count();
     on_map < before_t && on_map < n
 }
 

@@ -40,19 +40,25 @@ impl SqliteStore {
         rows.iter().map(|r| Ok((r.try_get::<i64, _>("seq")? as u64, r.try_get("window_entry")?))).collect()
     }
 
+    /// Session `id` with its window rows, read on `conn` (inside the caller's transaction).
+    async fn session_in(conn: &mut sqlx::SqliteConnection, id: &str) -> StorageResult<Option<SessionRecord>> {
+        let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1"))
+            .bind(id)
+            .fetch_optional(&mut *conn)
+            .await?;
+        let Some(row) = row else { return Ok(None) };
+        let mut session = session_from_row(&row)?;
+        session.window_rows = Self::window_rows(conn, id, session.window_from_seq).await?;
+        Ok(Some(session))
+    }
+
     pub(super) async fn read_session_with_window(&self, id: &str) -> StorageResult<Option<SessionRecord>> {
         // A deferred transaction reads one snapshot (WAL mode), so a concurrent update cannot
         // slip between the session row and its window rows.
         let mut tx = self.pool().begin().await?;
-        let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1"))
-            .bind(id)
-            .fetch_optional(&mut *tx)
-            .await?;
-        let Some(row) = row else { return Ok(None) };
-        let mut session = session_from_row(&row)?;
-        session.window_rows = Self::window_rows(&mut tx, id, session.window_from_seq).await?;
+        let session = Self::session_in(&mut tx, id).await?;
         tx.commit().await?;
-        Ok(Some(session))
+        Ok(session)
     }
 
     pub(super) async fn apply_session_update(
@@ -64,15 +70,9 @@ impl SqliteStore {
         // The write lock is taken before the session is read, so two posts (in any process)
         // cannot both start from the same state.
         let mut tx = self.pool().begin_with("BEGIN IMMEDIATE").await?;
-        let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1"))
-            .bind(id)
-            .fetch_optional(&mut *tx)
-            .await?;
-        let Some(row) = row else {
+        let Some(session) = Self::session_in(&mut tx, id).await? else {
             return Err(StorageError::NotFound(format!("no session {id:?}")));
         };
-        let mut session = session_from_row(&row)?;
-        session.window_rows = Self::window_rows(&mut tx, id, session.window_from_seq).await?;
         let mut stored = Vec::with_capacity(seqs.len());
         for &seq in seqs {
             // Only applied numbers have rows, and none is past `last_seq`.
