@@ -264,6 +264,12 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"trust_max_spread": -0.5}),
         json!({"trust_max_spread": "sharp"}),
         json!({"trust_max_spread": 1e300}),
+        // The entry rule's query count: beyond its bound, negative, fractional, overflow, a string.
+        json!({"recover_entry_queries": 1_001}),
+        json!({"recover_entry_queries": -1}),
+        json!({"recover_entry_queries": 1.5}),
+        json!({"recover_entry_queries": 1e30}),
+        json!({"recover_entry_queries": "many"}),
     ] {
         let body = json!({"map": "city", "refiner": "stpe-recover", "params": params});
         let (s, b) = post(&client, &server.url("/v1/sessions"), &body).await;
