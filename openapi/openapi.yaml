@@ -3066,10 +3066,19 @@ components:
           description: |-
             `stpe-recover`: when the track puts some window queries off the map and fewer than this
             many on it, were the vehicle at the current query's first candidate, it has just driven
-            onto the map, and an untrusted step answers with the current query's own ranking
-            (0: never).
-          default: 15
+            onto the map (with `recover_entry_support`), and an untrusted step answers with the
+            current query's own ranking (0: never). The default, the window's length, leaves the
+            decision to the support check.
+          default: 50
           minimum: 0
+        recover_entry_support:
+          type: number
+          format: double
+          description: |-
+            `stpe-recover`: the entry rule also needs this share of the window queries it puts on the
+            map (when 3 or more) to have a component of their own mixture within `2r` of their place
+            under the first candidate (0: no check).
+          default: 0.3
         recover_keep_m:
           type: number
           format: double
@@ -3126,6 +3135,12 @@ components:
           description: 'Trust rule: minimum STPE used queries / PF queries survived.'
           default: 10
           minimum: 0
+        trust_mode_on_map:
+          type: boolean
+          description: |-
+            Trust rule (STPE, not PF): the mode of `P_t` that an ascent from the estimate reaches
+            must lie on the map (a submap centre within `r`). Off: `false`.
+          default: true
         window_len:
           type: integer
           description: 'L: window length in queries.'

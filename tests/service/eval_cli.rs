@@ -220,8 +220,11 @@ async fn eval_reports_recall_timings_and_noise_table() {
             let replayed = name != "none"
                 && q.trust_evidence[&name] >= p.trust_min_used
                 && q.trust_margin[&name].is_none_or(|m| m >= p.trust_min_ratio)
-                && q.trust_spread[&name].is_none_or(|s| s <= p.trust_max_spread);
+                && q.trust_spread[&name].is_none_or(|s| s <= p.trust_max_spread)
+                && (!p.trust_mode_on_map || q.trust_mode_on_map[&name] != Some(false));
             assert_eq!(replayed, q.trusted[&name], "{name} query {}", q.seq);
+            let stpe_like = name == "stpe" || name == "stpe-recover";
+            assert_eq!(q.trust_mode_on_map[&name].is_some(), stpe_like, "{name} query {}", q.seq);
         }
         // The two far queries at the end are wrong: the drive ends on a wrong stretch.
         assert!(b.ends_wrong && b.longest_wrong_m >= 0.0, "{}: {b:?}", r.refiner);

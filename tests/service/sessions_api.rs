@@ -264,6 +264,10 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"trust_max_spread": -0.5}),
         json!({"trust_max_spread": "sharp"}),
         json!({"trust_max_spread": 1e300}),
+        // The mode check is a boolean: not a string, a number or null.
+        json!({"trust_mode_on_map": "yes"}),
+        json!({"trust_mode_on_map": 1}),
+        json!({"trust_mode_on_map": null}),
         // The entry rule's query count: beyond its bound, negative, fractional, overflow, a string.
         json!({"recover_entry_queries": 1_001}),
         json!({"recover_entry_queries": -1}),

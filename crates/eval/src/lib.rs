@@ -117,6 +117,8 @@ pub struct RefinedRun {
     pub trust_evidence: Vec<usize>,
     pub trust_margin: Vec<Option<f64>>,
     pub trust_spread: Vec<Option<f64>>,
+    /// Whether the density's mode lies on the map (STPE refiners; `None` for the others).
+    pub trust_mode_on_map: Vec<Option<bool>>,
     pub refine_ms: Vec<f64>,
 }
 
@@ -259,6 +261,7 @@ pub fn refine_drive(
         trust_evidence: Vec::new(),
         trust_margin: Vec::new(),
         trust_spread: Vec::new(),
+        trust_mode_on_map: Vec::new(),
         refine_ms: Vec::new(),
     };
     for (q, o) in queries.iter().zip(odom) {
@@ -279,6 +282,7 @@ pub fn refine_drive(
             Refiner::Stpe | Refiner::StpeRecover => Some(refine::spread(params, step.estimate.as_ref())),
             _ => None,
         });
+        run.trust_mode_on_map.push(step.mode_on_map);
         run.ranks.push(first_correct_rank(step.ranking.iter().map(|r| r.centre), q.truth, RECALL_RADIUS_M));
     }
     Ok(run)
@@ -428,6 +432,10 @@ pub fn evaluate(
             trust_evidence: runs.iter().map(|(r, run)| (r.to_string(), run.trust_evidence[i])).collect(),
             trust_margin: runs.iter().map(|(r, run)| (r.to_string(), run.trust_margin[i])).collect(),
             trust_spread: runs.iter().map(|(r, run)| (r.to_string(), run.trust_spread[i])).collect(),
+            trust_mode_on_map: runs
+                .iter()
+                .map(|(r, run)| (r.to_string(), run.trust_mode_on_map[i]))
+                .collect(),
         })
         .collect();
     let candidates = opts.refiners.iter().map(|&r| params.candidates_needed(r)).max().unwrap_or(params.top_c);

@@ -134,6 +134,10 @@ pub struct PerQuery {
     /// refiners; `None` for PF and `none`, whose rule does not check it.
     #[serde(default)]
     pub trust_spread: BTreeMap<String, Option<f64>>,
+    /// Refiner name → whether the mode of STPE's density near its estimate lies on the map
+    /// (`trust_mode_on_map`); `None` for PF and `none`.
+    #[serde(default)]
+    pub trust_mode_on_map: BTreeMap<String, Option<bool>>,
 }
 
 fn pct(v: f64) -> String {

@@ -20,7 +20,7 @@
 //! mixture, (5) `A_m`, (6) the centroid, (7) `σ`, (8) the propagated mixture `P̃_j`, (9) the
 //! mixture `P_t`, (10) the square integral.
 //!
-//! **Trust rule.** `trusted` is true when all three hold:
+//! **Trust rule.** `trusted` is true when all four hold:
 //! - enough evidence: STPE uses at least `trust_min_used` (10) queries (with λ = 0.3 that takes a
 //!   window of 31 queries, about 150 m at a query every 5 m); PF's cloud has survived at least
 //!   `trust_min_used` consecutive queries since its last (re)start;
@@ -37,7 +37,13 @@
 //!   queries and a ratio of 1.7 (the rule was 5 and 2 before it) are better on both precision
 //!   and recall over drives they were not chosen on (`reports/accuracy/robust/`). PF's estimate
 //!   (the particles in the top square plus the grid's quantisation) is not checked: there the
-//!   check cost 15 points of trusted recall and gained no precision.
+//!   check cost 15 points of trusted recall and gained no precision;
+//! - STPE only, the vehicle is on the map (`trust_mode_on_map`): the mode of `P_t` that a mean
+//!   shift from the estimate climbs to (`stpe::local_mode`) has a submap centre within `r`. A
+//!   vehicle that has driven off the map still carries the mixtures of its queries on the map,
+//!   which the track shifts onto where it now is; only submaps are scored, so the nearest one on
+//!   the map can win clearly while the density's mode lies beyond it. On maps smaller than the
+//!   drives (issue 17) STPE trusted answers 35–65 m off the map this way.
 //!
 //! A ratio rather than a threshold on `share`: the top submap's share is diluted by its own
 //! overlapping neighbours (a perfectly concentrated density leaves it only about 1/9 of the total
@@ -181,6 +187,9 @@ pub struct RefineParams {
     /// `r/√3`, that of a uniform distribution over the top submap's square (the widest an STPE
     /// estimate can be, so 1 turns the check off).
     pub trust_max_spread: f64,
+    /// Trust rule (STPE, not PF): the mode of `P_t` that an ascent from the estimate reaches
+    /// must lie on the map (a submap centre within `r`). Off: `false`.
+    pub trust_mode_on_map: bool,
     /// `stpe-recover`: the top submap is supported when it lies within `2r` of one of the
     /// current query's first this many candidates.
     pub recover_support_k: usize,
@@ -190,9 +199,14 @@ pub struct RefineParams {
     pub recover_keep_m: f64,
     /// `stpe-recover`: when the track puts some window queries off the map and fewer than this
     /// many on it, were the vehicle at the current query's first candidate, it has just driven
-    /// onto the map, and an untrusted step answers with the current query's own ranking
-    /// (0: never).
+    /// onto the map (with `recover_entry_support`), and an untrusted step answers with the
+    /// current query's own ranking (0: never). The default, the window's length, leaves the
+    /// decision to the support check.
     pub recover_entry_queries: usize,
+    /// `stpe-recover`: the entry rule also needs this share of the window queries it puts on the
+    /// map (when 3 or more) to have a component of their own mixture within `2r` of their place
+    /// under the first candidate (0: no check).
+    pub recover_entry_support: f64,
 }
 
 impl Default for RefineParams {
@@ -216,10 +230,12 @@ impl Default for RefineParams {
             trust_min_used: 10,
             trust_min_ratio: 1.7,
             trust_max_spread: 0.96,
+            trust_mode_on_map: true,
             recover_support_k: 10,
             recover_disagree_m: 25.0,
             recover_keep_m: 60.0,
-            recover_entry_queries: 15,
+            recover_entry_queries: 50,
+            recover_entry_support: 0.3,
         }
     }
 }
@@ -274,6 +290,7 @@ impl RefineParams {
         real("trust_max_spread", self.trust_max_spread, 0.0, true, 1e6)?;
         real("recover_disagree_m", self.recover_disagree_m, 0.0, false, 100_000.0)?;
         real("recover_keep_m", self.recover_keep_m, 0.0, false, 100_000.0)?;
+        real("recover_entry_support", self.recover_entry_support, 0.0, false, 1.0)?;
         // A query's STPE cost grows with the mixture components it sums: at most ⌈λ·L⌉ used
         // queries × K components each. Bounding the product bounds every session's CPU per query
         // (defaults: 15 × 30 = 450).
@@ -414,6 +431,9 @@ pub struct StepOutput {
     /// Top score / best rival's score (rival: more than `2r` away); `None` when no rival scored
     /// above zero, and for `none`.
     pub margin: Option<f64>,
+    /// STPE refiners: whether the mode of `P_t` near the estimate lies on the map (the trust
+    /// rule's fourth check); `None` for the other refiners.
+    pub mode_on_map: Option<bool>,
     /// Dead-reckoned track position `p̂_t` (ENU, origin at the session's first query).
     pub track: [f64; 2],
     /// `θ_align` used for this query's increment (rad).
@@ -567,12 +587,21 @@ pub fn spread(p: &RefineParams, e: Option<&Estimate>) -> f64 {
 }
 
 /// The trust rule of the module documentation; `spread` is STPE's estimate's ([`spread`]), 0
-/// for PF, whose estimate the rule does not check.
-fn trust(p: &RefineParams, evidence: usize, top: f64, rival: f64, spread: f64) -> (bool, Option<f64>) {
+/// for PF, whose estimate the rule does not check; `mode_on_map` is STPE's
+/// (`stpe::local_mode`), `true` for PF.
+fn trust(
+    p: &RefineParams,
+    evidence: usize,
+    top: f64,
+    rival: f64,
+    spread: f64,
+    mode_on_map: bool,
+) -> (bool, Option<f64>) {
     let margin = (rival > 0.0).then(|| top / rival);
     let clear = top > 0.0 && margin.is_none_or(|m| m >= p.trust_min_ratio);
     let sharp = spread <= p.trust_max_spread;
-    (evidence >= p.trust_min_used && clear && sharp, margin)
+    let on_map = mode_on_map || !p.trust_mode_on_map;
+    (evidence >= p.trust_min_used && clear && sharp && on_map, margin)
 }
 
 /// Takes query `t` into the session and returns its refined ranking.
@@ -597,6 +626,7 @@ pub fn step(
         estimate: None,
         trusted: false,
         margin: None,
+        mode_on_map: None,
         track: state.track.pos,
         theta_align: state.track.align.theta,
         window_queries: 0,
@@ -635,7 +665,7 @@ pub fn step(
             let top = s.top.first().map(|t| (t.centre, t.score));
             out.ranking = rank::to_ranked(&s.top, s.total, true);
             (out.trusted, out.margin) =
-                trust(params, st.age as usize, top.map_or(0.0, |t| t.1), s.rival, 0.0);
+                trust(params, st.age as usize, top.map_or(0.0, |t| t.1), s.rival, 0.0, true);
             out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
             (out.particles, out.pf_age, out.scored) = (st.particles.len(), st.age, s.scored);
         }
@@ -648,7 +678,9 @@ fn stpe_output(out: &mut StepOutput, params: &RefineParams, s: stpe::StpeOutcome
     let top = s.top.first().map(|t| (t.centre, t.score));
     out.ranking = rank::to_ranked(&s.top, s.total, true);
     let spread = spread(params, s.estimate.as_ref());
-    (out.trusted, out.margin) = trust(params, s.used, top.map_or(0.0, |t| t.1), s.rival, spread);
+    (out.trusted, out.margin) =
+        trust(params, s.used, top.map_or(0.0, |t| t.1), s.rival, spread, s.mode_on_map);
+    out.mode_on_map = Some(s.mode_on_map);
     out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
     (out.window_queries, out.used_queries, out.scored) = (s.window_len, s.used, s.scored);
 }

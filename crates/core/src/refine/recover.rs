@@ -32,16 +32,22 @@
 //! four seeds; S, G and the cross-scene cities unchanged within 0.7 points, issue 17).
 //!
 //! **Driving onto the map.** Were the vehicle at the current query's first candidate `c₁`, the
-//! track would put the window queries before it on or off the map. When some are off and fewer
-//! than `recover_entry_queries` (15, 75 m) are on, the vehicle has just driven onto the map if it
-//! is at `c₁`, and the window's other queries saw no part of it. Unless STPE's answer is trusted,
-//! the step then answers with the current query's own ranking (what `none` answers, never
-//! trusted), and the window goes on as STPE's. On a map not much larger than the window a
-//! vehicle enters often, and STPE's estimate is wrong for its first 20–30 queries on the map
-//! while single queries are right for most of them (issue 17: every refiner fell below `none` on
-//! a tiny map). On `scripts/bench_robust.sh`'s maps, four route seeds: tiny (±90 m) 82.8 → 90.2 %
-//! reachable Recall@1 (`none` 88.2), ±250 m 75.8 → 80.5 % (`none` 79.1), S 98.0 → 97.9 %
-//! (`reports/accuracy/robust/`).
+//! track would put the window queries before it on or off the map. When some are off, fewer
+//! than `recover_entry_queries` (50, the window's length, so no limit by default) are on, and at
+//! least `recover_entry_support` (0.3) of those on it (when there are 3 or more) have a component
+//! of their own mixture within `2r` of where the track puts them, the vehicle has just driven onto
+//! the map if it is at `c₁`, and the window's other queries saw no part of it. Unless STPE's
+//! answer is trusted, the step then answers with the current query's own ranking (what `none`
+//! answers, never trusted), and the window goes on as STPE's. On a map not much larger than the
+//! window a vehicle enters often, and STPE's estimate is wrong for its first 20–40 queries on the
+//! map while single queries are right for most of them (issue 17: every refiner fell below
+//! `none` on a tiny map). The support check keeps the rule from firing on a large map where a
+//! wrong `c₁` lies near its edge: there the queries it leaves on the map saw other places. It
+//! replaced a limit of 15 queries on the map, which ended the rule too early on a ±250 m map.
+//! On `scripts/bench_robust.sh`'s maps, reachable Recall@1 over four route seeds (limit 15
+//! without support → now): tiny (±90 m) 90.5 → 90.7 % (`none` 88.2), ±250 m 80.5 → 85.9 %
+//! (`none` 79.1; every seed above it now, three were below), S 97.9 → 97.7, G 95.1 → 95.2, the
+//! cross-scene cities and Andorra −0.6 … +0.2 (`reports/accuracy/robust/`).
 //!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
@@ -121,11 +127,28 @@ fn prune_off_map(
 
 /// Whether the vehicle has just driven onto the map if it is at `c` now: the track puts some of
 /// the window queries before `t` off the map and fewer than `n` on it.
-fn just_entered_at(st: &RecoverState, map: &MapIndex, r_m: f64, c: [f64; 2], n: usize) -> bool {
+fn just_entered_at(st: &RecoverState, map: &MapIndex, p: &RefineParams, c: [f64; 2]) -> bool {
+    let (r_m, n) = (p.r_m, p.recover_entry_queries);
     let Some(cur) = st.stpe.window.back().map(|q| q.pos) else { return false };
     let before_t = st.stpe.window.len().saturating_sub(1);
-    let on_map = st.stpe.window.iter().take(before_t).filter(|q| on_map_if_at(map, r_m, c, cur, q)).count();
-    on_map < before_t && on_map < n
+    let on: Vec<&WindowQuery> =
+        st.stpe.window.iter().take(before_t).filter(|q| on_map_if_at(map, r_m, c, cur, q)).collect();
+    if !(on.len() < before_t && on.len() < n) {
+        return false;
+    }
+    if p.recover_entry_support <= 0.0 || on.len() < 3 {
+        return true;
+    }
+    // Were the vehicle at `c`, each query on the map was made at `c − (p̂_t − p̂_j)`: the share of
+    // them with a component of their own mixture within 2r of that place.
+    let supported = on
+        .iter()
+        .filter(|q| {
+            let at = [c[0] - (cur[0] - q.pos[0]), c[1] - (cur[1] - q.pos[1])];
+            q.comps.iter().any(|m| (m.mu[0] - at[0]).hypot(m.mu[1] - at[1]) <= 2.0 * r_m)
+        })
+        .count();
+    supported as f64 >= p.recover_entry_support * on.len() as f64
 }
 
 /// The current query's own ranking (what `none` answers) as an STPE outcome: its candidates by
@@ -142,13 +165,23 @@ fn single_query_outcome(cands: &[Candidate], top_n: usize, window_len: usize) ->
         })
         .collect();
     let total = top.iter().map(|t| t.score.max(0.0)).sum();
-    StpeOutcome { top, total, rival: 0.0, scored: cands.len(), estimate: None, window_len, used: 0 }
+    StpeOutcome {
+        top,
+        total,
+        rival: 0.0,
+        scored: cands.len(),
+        estimate: None,
+        mode_on_map: true,
+        window_len,
+        used: 0,
+    }
 }
 
 /// The trust rule applied to an STPE outcome.
 fn trusted(p: &RefineParams, out: &StpeOutcome) -> bool {
     let top = out.top.first().map_or(0.0, |t| t.score);
-    super::trust(p, out.used, top, out.rival, super::spread(p, out.estimate.as_ref())).0
+    let spread = super::spread(p, out.estimate.as_ref());
+    super::trust(p, out.used, top, out.rival, spread, out.mode_on_map).0
 }
 
 /// One `stpe-recover` step; returns the STPE outcome of the (possibly cut) window.
@@ -168,8 +201,7 @@ pub(crate) fn step(
         out = alt;
     }
     if p.recover_entry_queries > 0 {
-        let entering =
-            cands.first().is_some_and(|c| just_entered_at(st, map, p.r_m, c.centre, p.recover_entry_queries));
+        let entering = cands.first().is_some_and(|c| just_entered_at(st, map, p, c.centre));
         if entering && !trusted(p, &out) {
             out = single_query_outcome(cands, p.top_n, st.stpe.window.len());
         }

@@ -70,6 +70,9 @@ pub(crate) struct StpeOutcome {
     pub rival: f64,
     pub scored: usize,
     pub estimate: Option<Estimate>,
+    /// Whether the mode of `P_t` that an ascent from the estimate reaches lies on the map (a
+    /// submap centre within `r`; see [`local_mode`]). `true` when nothing was ranked.
+    pub mode_on_map: bool,
     pub window_len: usize,
     pub used: usize,
 }
@@ -175,13 +178,19 @@ pub(crate) fn step(
         Scope::Database => score_database(sc, map, p, (&st.window, &used), cands, norm),
         Scope::Candidates => score_candidates(sc, map.grid_m(), p, (&st.window, &used), cands, norm),
     });
-    let estimate = s.top.first().and_then(|t| estimate(p, &shifted(&st.window, &used), t.centre));
+    let comps = shifted(&st.window, &used);
+    let estimate = s.top.first().and_then(|t| estimate(p, &comps, t.centre));
+    let mode_on_map = s.top.first().is_none_or(|t| {
+        let m = local_mode(&comps, estimate.as_ref().map_or(t.centre, |e| e.position));
+        map.any_within(m[0], m[1], p.r_m)
+    });
     StpeOutcome {
         top: s.top,
         total: s.total,
         rival: s.rival,
         scored: s.scored,
         estimate,
+        mode_on_map,
         window_len: st.window.len(),
         used: used.len(),
     }
@@ -527,6 +536,47 @@ pub(crate) fn estimate(p: &RefineParams, comps: &[Component], top: [f64; 2]) -> 
         position: [u + ex, v + ey],
         cov: [[(sxx / w - ex * ex).max(0.0), cxy], [cxy, (syy / w - ey * ey).max(0.0)]],
     })
+}
+
+/// Ascent steps of [`local_mode`] at most, and the step (m) below which it has converged.
+const MODE_MAX_STEPS: usize = 100;
+const MODE_TOL_M: f64 = 0.05;
+
+/// The mode of `P_t` (eq. 9, the density of `comps`) that a fixed-point ascent from `start`
+/// reaches: mean shift for a mixture of axis-aligned Gaussians, where each step moves to
+/// `Σ w_c μ_c / σ_c² / Σ w_c / σ_c²` per axis with `w_c` the component's density at the current
+/// point (the point where the gradient of the density would vanish were the weights fixed).
+///
+/// The trust rule asks whether it lies on the map. A vehicle that has driven off the map carries
+/// the mixtures of the queries it made on the map, which the track shifts onto its true position,
+/// off the map; only map submaps are scored (eq. 10), so the nearest one on the map can still win
+/// by a clear margin while the density's mode, beyond it, says where the vehicle is.
+pub(crate) fn local_mode(comps: &[Component], start: [f64; 2]) -> [f64; 2] {
+    let mut x = start;
+    for _ in 0..MODE_MAX_STEPS {
+        let (mut num, mut den) = ([0.0f64; 2], [0.0f64; 2]);
+        for c in comps {
+            let inv = [1.0 / (c.sigma[0] * c.sigma[0]), 1.0 / (c.sigma[1] * c.sigma[1])];
+            let d = [x[0] - c.mu[0], x[1] - c.mu[1]];
+            let w = c.a / (c.sigma[0] * c.sigma[1])
+                * (-0.5 * (d[0] * d[0] * inv[0] + d[1] * d[1] * inv[1])).exp();
+            for a in 0..2 {
+                num[a] += w * inv[a] * c.mu[a];
+                den[a] += w * inv[a];
+            }
+        }
+        // Far from every component the weights underflow: stay where the ascent is.
+        if !(den[0] > 0.0 && den[1] > 0.0 && den[0].is_finite() && den[1].is_finite()) {
+            break;
+        }
+        let next = [num[0] / den[0], num[1] / den[1]];
+        let step = (next[0] - x[0]).hypot(next[1] - x[1]);
+        x = next;
+        if step <= MODE_TOL_M {
+            break;
+        }
+    }
+    x
 }
 
 #[cfg(test)]

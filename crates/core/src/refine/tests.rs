@@ -745,7 +745,7 @@ fn stpe_recover_prunes_queries_made_off_a_small_map() {
     assert!(share(&stpe) < 0.6 && share(&rec) > share(&stpe) + 0.3, "stpe {stpe:?}");
     // With the entry rule (the default), right from the first query on the map.
     let p = RefineParams { recover_entry_queries: RefineParams::default().recover_entry_queries, ..p };
-    assert_eq!(p.recover_entry_queries, 15);
+    assert_eq!((p.recover_entry_queries, p.recover_entry_support), (50, 0.3));
     let entering = right_on_map(Refiner::StpeRecover, &p);
     assert!(entering.iter().all(|&b| b), "stpe-recover with the entry rule: {entering:?}");
 }
@@ -820,5 +820,128 @@ fn stpe_recover_parameters_are_bounded() {
         RefineParams { recover_keep_m: 1e9, ..Default::default() },
     ] {
         assert!(matches!(p.validate(), Err(RefineError::InvalidParam { .. })), "{p:?}");
+    }
+}
+
+/// A vehicle that drives off the end of the map keeps the mixtures of its last queries on the
+/// map, which the track shifts onto where it now is, off the map. The nearest submap on the map
+/// then wins by a clear margin, and without the mode check it is trusted although the truth is
+/// beyond the correctness radius of every submap; with it (the default), no answer is trusted
+/// once the vehicle is off the map, and every answer on the map keeps its flag.
+#[test]
+fn stpe_does_not_trust_an_answer_once_the_vehicle_has_left_the_map() {
+    // Ten parallel streets 200 m apart, x = 0..=2000 on the 20 m grid; ids 0..=100 on y = 0.
+    let centres: Vec<[f64; 2]> =
+        (0..10).flat_map(|s| (0..=100).map(move |i| [20.0 * i as f64, 200.0 * s as f64])).collect();
+    let map = MapIndex::new(&centres, 20.0).unwrap();
+    let nearest = |x: f64| (x / 20.0).round().clamp(0.0, 100.0) as u32;
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    // A query every 2.5 m along y = 0 from x = 0 to 2600; the street (and the map) ends at 2000
+    // (at 5 m, the clutter of the queries made off the map ends the trust sooner).
+    let queries: Vec<(f64, Vec<Candidate>)> = (0..=1040u64)
+        .map(|t| {
+            let x = 2.5 * t as f64;
+            let mut ids: Vec<u32> = (0..map.len() as u32).collect();
+            ids.shuffle(&mut rng);
+            if x <= 2000.0 {
+                let n = nearest(x);
+                let near: Vec<u32> = [n, n.saturating_sub(1), (n + 1).min(100)].into_iter().collect();
+                ids.retain(|i| !near.contains(i));
+                ids.splice(0..0, near.into_iter().collect::<std::collections::BTreeSet<_>>().into_iter());
+            }
+            let c = ids
+                .iter()
+                .take(30)
+                .enumerate()
+                .map(|(r, &i)| cand(&map, i, 0.9 - r as f32 * 0.005))
+                .collect();
+            (x, c)
+        })
+        .collect();
+    let flags = |p: &RefineParams| -> Vec<(f64, bool, Option<bool>)> {
+        let mut s = SessionState::new(Refiner::Stpe, 1);
+        queries
+            .iter()
+            .enumerate()
+            .map(|(t, (x, c))| {
+                let out = step(&mut s, &map, p, &query(t as u64, *x, c)).unwrap();
+                (*x, out.trusted, out.mode_on_map)
+            })
+            .collect()
+    };
+    let (with, without) = (
+        flags(&RefineParams::default()),
+        flags(&RefineParams { trust_mode_on_map: false, ..Default::default() }),
+    );
+    // Off the map: the truth more than r = 30 m from the last submap centre (x = 2000).
+    let off = |x: f64| x > 2030.0;
+    let trusted_off = |v: &[(f64, bool, Option<bool>)]| v.iter().filter(|(x, t, _)| off(*x) && *t).count();
+    eprintln!(
+        "trusted off the map: {} without the check, {} with it",
+        trusted_off(&without),
+        trusted_off(&with)
+    );
+    assert!(trusted_off(&without) >= 3, "the failure this check is for");
+    assert!(
+        with.iter().all(|(x, t, _)| !(*x > 2045.0 && *t)),
+        "trusted beyond the map: {:?}",
+        with.iter().filter(|(x, t, _)| off(*x) && *t).collect::<Vec<_>>()
+    );
+    // On the map, away from its end, the check changes no flag, and most answers are trusted.
+    let inner: Vec<_> = with.iter().zip(&without).filter(|(a, _)| a.0 <= 1950.0).collect();
+    assert!(inner.iter().all(|(a, b)| a.1 == b.1 && a.2 == Some(true)), "{inner:?}");
+    assert!(inner.iter().filter(|(a, _)| a.1).count() > inner.len() * 3 / 4);
+}
+
+/// The entry rule's support check: on a map much larger than the window, a wrong first
+/// candidate at the map's western edge, with the vehicle driving east, puts most of the window
+/// off the map, as a vehicle that has just driven onto the map would. The few window queries it
+/// leaves on the map saw nothing there (their candidates are at their true places and on a
+/// distant row), so the step keeps STPE's answer; without the support check (the count alone)
+/// it answers with the wrong candidate.
+#[test]
+fn stpe_recover_entry_rule_needs_support_under_the_first_candidate() {
+    // x = 0..=2400, y = -200..=200 on the 20 m grid.
+    let centres: Vec<[f64; 2]> =
+        (0..21).flat_map(|r| (0..=120).map(move |i| [20.0 * i as f64, 20.0 * r as f64 - 200.0])).collect();
+    let map = MapIndex::new(&centres, 20.0).unwrap();
+    let id_at = |x: f64, y: f64| ((y + 200.0) / 20.0).round() as u32 * 121 + (x / 20.0).round() as u32;
+    let wrong_first = id_at(0.0, 0.0);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    // East along y = 0 from x = 800, a query every 5 m; every 10th query from the 60th on sees
+    // the western edge first.
+    let queries: Vec<(f64, Vec<Candidate>)> = (0..160u64)
+        .map(|t| {
+            let x = 800.0 + 5.0 * t as f64;
+            let n = id_at(x, 0.0);
+            let mut ids = vec![n, n - 1, n + 1];
+            let mut far: Vec<u32> = (0..=120).map(|i| id_at(20.0 * i as f64, 200.0)).collect();
+            far.shuffle(&mut rng);
+            ids.extend(far.into_iter().take(27));
+            if t >= 60 && t % 10 == 0 {
+                ids.insert(0, wrong_first);
+                ids.pop();
+            }
+            (x, ids.iter().enumerate().map(|(r, &i)| cand(&map, i, 0.9 - r as f32 * 0.005)).collect())
+        })
+        .collect();
+    let tops = |refiner: Refiner, p: &RefineParams| -> Vec<u32> {
+        let mut s = SessionState::new(refiner, 1);
+        queries
+            .iter()
+            .enumerate()
+            .map(|(t, (x, c))| {
+                step(&mut s, &map, p, &query(t as u64, *x - 800.0, c)).unwrap().ranking[0].submap
+            })
+            .collect()
+    };
+    let p = RefineParams { recover_disagree_m: 100_000.0, trust_min_used: 1_000, ..Default::default() };
+    let (stpe, with) = (tops(Refiner::Stpe, &p), tops(Refiner::StpeRecover, &p));
+    let without = tops(Refiner::StpeRecover, &RefineParams { recover_entry_support: 0.0, ..p.clone() });
+    let edge_steps: Vec<usize> = (60..160).step_by(10).collect();
+    for &t in &edge_steps {
+        assert_ne!(stpe[t], wrong_first, "STPE keeps the true place at query {t}");
+        assert_eq!(with[t], stpe[t], "with the support check, query {t}");
+        assert_eq!(without[t], wrong_first, "the count alone takes the edge at query {t}");
     }
 }
