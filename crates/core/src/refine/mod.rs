@@ -432,7 +432,7 @@ pub struct StepOutput {
     /// above zero, and for `none`.
     pub margin: Option<f64>,
     /// STPE refiners: whether the mode of `P_t` near the estimate lies on the map (the trust
-    /// rule's fourth check); `None` for the other refiners.
+    /// rule's fourth check; `Some(true)` when the check is off); `None` for the other refiners.
     pub mode_on_map: Option<bool>,
     /// Dead-reckoned track position `p̂_t` (ENU, origin at the session's first query).
     pub track: [f64; 2],

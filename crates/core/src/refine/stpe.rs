@@ -71,7 +71,8 @@ pub(crate) struct StpeOutcome {
     pub scored: usize,
     pub estimate: Option<Estimate>,
     /// Whether the mode of `P_t` that an ascent from the estimate reaches lies on the map (a
-    /// submap centre within `r`; see [`local_mode`]). `true` when nothing was ranked.
+    /// submap centre within `r`; see [`local_mode`]). `true` when nothing was ranked or the
+    /// check is off (`trust_mode_on_map`).
     pub mode_on_map: bool,
     pub window_len: usize,
     pub used: usize,
@@ -180,10 +181,12 @@ pub(crate) fn step(
     });
     let comps = shifted(&st.window, &used);
     let estimate = s.top.first().and_then(|t| estimate(p, &comps, t.centre));
-    let mode_on_map = s.top.first().is_none_or(|t| {
-        let m = local_mode(&comps, estimate.as_ref().map_or(t.centre, |e| e.position));
-        map.any_within(m[0], m[1], p.r_m)
-    });
+    // Only the trust rule reads it; with its check off, the ascent is not run.
+    let mode_on_map = !p.trust_mode_on_map
+        || s.top.first().is_none_or(|t| {
+            let m = local_mode(&comps, estimate.as_ref().map_or(t.centre, |e| e.position));
+            map.any_within(m[0], m[1], p.r_m)
+        });
     StpeOutcome {
         top: s.top,
         total: s.total,
