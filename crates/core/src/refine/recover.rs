@@ -126,7 +126,8 @@ fn prune_off_map(
 }
 
 /// Whether the vehicle has just driven onto the map if it is at `c` now: the track puts some of
-/// the window queries before `t` off the map and fewer than `n` on it.
+/// the window queries before `t` off the map, fewer than `recover_entry_queries` on it, and at
+/// least `recover_entry_support` of those on it (when 3 or more) saw the place it puts them at.
 fn just_entered_at(st: &RecoverState, map: &MapIndex, p: &RefineParams, c: [f64; 2]) -> bool {
     let (r_m, n) = (p.r_m, p.recover_entry_queries);
     let Some(cur) = st.stpe.window.back().map(|q| q.pos) else { return false };

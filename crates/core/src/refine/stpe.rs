@@ -595,6 +595,22 @@ mod tests {
     }
 
     #[test]
+    fn local_mode_climbs_to_the_nearest_mode() {
+        let comp = |a: f64, x: f64, s: f64| Component { a, mu: [x, 5.0], sigma: [s, s] };
+        // One component: its mean, from anywhere within reach.
+        let m = local_mode(&[comp(1.0, 100.0, 20.0)], [70.0, -20.0]);
+        assert!((m[0] - 100.0).abs() < 0.5 && (m[1] - 5.0).abs() < 0.5, "{m:?}");
+        // Two separated modes: the one on the start's side, even when the other is heavier.
+        let two = [comp(1.0, 0.0, 20.0), comp(3.0, 300.0, 20.0)];
+        let m = local_mode(&two, [40.0, 5.0]);
+        assert!(m[0].abs() < 0.5, "{m:?}");
+        assert!((local_mode(&two, [260.0, 5.0])[0] - 300.0).abs() < 0.5);
+        // Nothing within reach: it stays put.
+        assert_eq!(local_mode(&two, [1e6, 1e6]), [1e6, 1e6]);
+        assert_eq!(local_mode(&[], [1.0, 2.0]), [1.0, 2.0]);
+    }
+
+    #[test]
     fn window_trims_by_count() {
         // 60 queries 1 m apart: only the count limit L = 50 bites.
         let mut w = window((0..60).map(|i| (i, i as f64)));
