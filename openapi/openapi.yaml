@@ -3130,6 +3130,15 @@ components:
           format: double
           description: 'Trust rule: minimum ratio of the top score to the best rival''s.'
           default: 1.7
+        trust_min_similarity:
+          type: number
+          format: double
+          description: |-
+            Trust rule (STPE refiners): the current query's first candidate must have at least this
+            cosine similarity (−1: no floor). Chosen for `l2rsi-cnn-v3` (its cosine scale; choose it
+            again with `scripts/trust_sweep.py` for another encoder). Only the reported flag:
+            `stpe-recover`'s own rules read the flag without it.
+          default: 0.7
         trust_min_used:
           type: integer
           description: 'Trust rule: minimum STPE used queries / PF queries survived.'

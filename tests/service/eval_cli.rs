@@ -216,15 +216,17 @@ async fn eval_reports_recall_timings_and_noise_table() {
         // What the rule weighed is in per_query too, and replaying the rule from it gives each
         // flag back (what scripts/trust_sweep.py relies on to try other rules offline).
         let p = &report.params;
+        let stpe_like = |n: &str| n == "stpe" || n == "stpe-recover";
         for q in &report.per_query {
             let replayed = name != "none"
                 && q.trust_evidence[&name] >= p.trust_min_used
                 && q.trust_margin[&name].is_none_or(|m| m >= p.trust_min_ratio)
                 && q.trust_spread[&name].is_none_or(|s| s <= p.trust_max_spread)
-                && (!p.trust_mode_on_map || q.trust_mode_on_map[&name] != Some(false));
+                && (!p.trust_mode_on_map || q.trust_mode_on_map[&name] != Some(false))
+                && (!stpe_like(&name)
+                    || q.top_similarity.is_some_and(|s| f64::from(s) >= p.trust_min_similarity));
             assert_eq!(replayed, q.trusted[&name], "{name} query {}", q.seq);
-            let stpe_like = name == "stpe" || name == "stpe-recover";
-            assert_eq!(q.trust_mode_on_map[&name].is_some(), stpe_like, "{name} query {}", q.seq);
+            assert_eq!(q.trust_mode_on_map[&name].is_some(), stpe_like(&name), "{name} query {}", q.seq);
         }
         // The two far queries at the end are wrong: the drive ends on a wrong stretch.
         assert!(b.ends_wrong && b.longest_wrong_m >= 0.0, "{}: {b:?}", r.refiner);

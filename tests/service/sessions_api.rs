@@ -268,6 +268,10 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"trust_mode_on_map": "yes"}),
         json!({"trust_mode_on_map": 1}),
         json!({"trust_mode_on_map": null}),
+        // The similarity floor is a cosine: within [-1, 1], a number.
+        json!({"trust_min_similarity": 1.5}),
+        json!({"trust_min_similarity": -2}),
+        json!({"trust_min_similarity": "high"}),
         // The entry rule's query count: beyond its bound, negative, fractional, overflow, a string.
         json!({"recover_entry_queries": 1_001}),
         json!({"recover_entry_queries": -1}),

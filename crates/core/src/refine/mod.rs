@@ -20,7 +20,7 @@
 //! mixture, (5) `A_m`, (6) the centroid, (7) `σ`, (8) the propagated mixture `P̃_j`, (9) the
 //! mixture `P_t`, (10) the square integral.
 //!
-//! **Trust rule.** `trusted` is true when all four hold:
+//! **Trust rule.** `trusted` is true when all five hold:
 //! - enough evidence: STPE uses at least `trust_min_used` (10) queries (with λ = 0.3 that takes a
 //!   window of 31 queries, about 150 m at a query every 5 m); PF's cloud has survived at least
 //!   `trust_min_used` consecutive queries since its last (re)start;
@@ -43,7 +43,14 @@
 //!   vehicle that has driven off the map still carries the mixtures of its queries on the map,
 //!   which the track shifts onto where it now is; only submaps are scored, so the nearest one on
 //!   the map can win clearly while the density's mode lies beyond it. On maps smaller than the
-//!   drives (issue 17) STPE trusted answers 35–65 m off the map this way.
+//!   drives (issue 17) STPE trusted answers 35–65 m off the map this way;
+//! - STPE refiners, the current query looks like something on the map: its first candidate's
+//!   cosine similarity is at least `trust_min_similarity` (0.7 for `l2rsi-cnn-v3`). A vehicle
+//!   far off the map for longer than the window carries only queries made off it, which can
+//!   agree on a place on the map as a look-alike does; their similarities are low. On a ±250 m
+//!   map it halved STPE's trusted answers off the map (130 → 65) for 0.1 point of trusted recall
+//!   on the benchmark's 48 drives. It applies to the reported flag only: `stpe-recover`'s own
+//!   rules (a trusted answer is not second-guessed) read the flag without it.
 //!
 //! A ratio rather than a threshold on `share`: the top submap's share is diluted by its own
 //! overlapping neighbours (a perfectly concentrated density leaves it only about 1/9 of the total
@@ -190,6 +197,11 @@ pub struct RefineParams {
     /// Trust rule (STPE, not PF): the mode of `P_t` that an ascent from the estimate reaches
     /// must lie on the map (a submap centre within `r`). Off: `false`.
     pub trust_mode_on_map: bool,
+    /// Trust rule (STPE refiners): the current query's first candidate must have at least this
+    /// cosine similarity (−1: no floor). Chosen for `l2rsi-cnn-v3` (its cosine scale; choose it
+    /// again with `scripts/trust_sweep.py` for another encoder). Only the reported flag:
+    /// `stpe-recover`'s own rules read the flag without it.
+    pub trust_min_similarity: f64,
     /// `stpe-recover`: the top submap is supported when it lies within `2r` of one of the
     /// current query's first this many candidates.
     pub recover_support_k: usize,
@@ -231,6 +243,7 @@ impl Default for RefineParams {
             trust_min_ratio: 1.7,
             trust_max_spread: 0.96,
             trust_mode_on_map: true,
+            trust_min_similarity: 0.7,
             recover_support_k: 10,
             recover_disagree_m: 25.0,
             recover_keep_m: 60.0,
@@ -288,6 +301,7 @@ impl RefineParams {
         real("pf_noise_m", self.pf_noise_m, 0.0, false, 100.0)?;
         real("trust_min_ratio", self.trust_min_ratio, 1.0, false, 1e6)?;
         real("trust_max_spread", self.trust_max_spread, 0.0, true, 1e6)?;
+        real("trust_min_similarity", self.trust_min_similarity, -1.0, false, 1.0)?;
         real("recover_disagree_m", self.recover_disagree_m, 0.0, false, 100_000.0)?;
         real("recover_keep_m", self.recover_keep_m, 0.0, false, 100_000.0)?;
         real("recover_entry_support", self.recover_entry_support, 0.0, false, 1.0)?;
@@ -654,11 +668,11 @@ pub fn step(
         }
         FilterState::Stpe(st) => {
             let s = stpe::step(st, map, params, input.seq, cands, (state.track.pos, state.track.dist));
-            stpe_output(&mut out, params, s);
+            stpe_output(&mut out, params, s, cands.first());
         }
         FilterState::StpeRecover(st) => {
             let s = recover::step(st, map, params, input.seq, cands, (state.track.pos, state.track.dist));
-            stpe_output(&mut out, params, s);
+            stpe_output(&mut out, params, s, cands.first());
         }
         FilterState::Pf(st) => {
             let s = pf::step(st, params, cands, inc, (state.seed, input.seq), map.grid_m());
@@ -673,13 +687,15 @@ pub fn step(
     Ok(out)
 }
 
-/// Fills a step's output from an STPE outcome (`stpe` and `stpe-recover`).
-fn stpe_output(out: &mut StepOutput, params: &RefineParams, s: stpe::StpeOutcome) {
+/// Fills a step's output from an STPE outcome (`stpe` and `stpe-recover`); `first` is the
+/// current query's first candidate (the similarity floor of the trust rule).
+fn stpe_output(out: &mut StepOutput, params: &RefineParams, s: stpe::StpeOutcome, first: Option<&Candidate>) {
     let top = s.top.first().map(|t| (t.centre, t.score));
     out.ranking = rank::to_ranked(&s.top, s.total, true);
     let spread = spread(params, s.estimate.as_ref());
     (out.trusted, out.margin) =
         trust(params, s.used, top.map_or(0.0, |t| t.1), s.rival, spread, s.mode_on_map);
+    out.trusted &= first.is_some_and(|c| f64::from(c.similarity) >= params.trust_min_similarity);
     out.mode_on_map = Some(s.mode_on_map);
     out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
     (out.window_queries, out.used_queries, out.scored) = (s.window_len, s.used, s.scored);

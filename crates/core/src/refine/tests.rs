@@ -847,7 +847,7 @@ fn stpe_does_not_trust_an_answer_once_the_vehicle_has_left_the_map() {
                 let n = nearest(x);
                 let near: Vec<u32> = [n, n.saturating_sub(1), (n + 1).min(100)].into_iter().collect();
                 ids.retain(|i| !near.contains(i));
-                ids.splice(0..0, near.into_iter().collect::<std::collections::BTreeSet<_>>().into_iter());
+                ids.splice(0..0, near.into_iter().collect::<std::collections::BTreeSet<_>>());
             }
             let c = ids
                 .iter()
@@ -944,4 +944,41 @@ fn stpe_recover_entry_rule_needs_support_under_the_first_candidate() {
         assert_eq!(with[t], stpe[t], "with the support check, query {t}");
         assert_eq!(without[t], wrong_first, "the count alone takes the edge at query {t}");
     }
+}
+
+/// The similarity floor: the drive of `straight_drive_stacks_the_shifted_mixtures_at_the_truth`
+/// with every similarity below 0.7 ranks the same but is trusted only without the floor, for
+/// both STPE refiners; PF does not read it.
+#[test]
+fn a_query_that_looks_like_nothing_on_the_map_is_not_trusted() {
+    let map = two_streets();
+    let last = |refiner: Refiner, sims: (f32, f32), floor: f64| {
+        let p = RefineParams {
+            k: 2,
+            lambda: 1.0,
+            sigma_min_m: 10.0,
+            trust_min_similarity: floor,
+            ..Default::default()
+        };
+        let mut s = SessionState::new(refiner, 1);
+        let mut out = None;
+        for t in 0..12u64 {
+            let decoy = 101 + ((t * 37) % 101) as u32;
+            let c = [cand(&map, decoy, sims.0), cand(&map, 10 + t as u32, sims.1)];
+            out = Some(step(&mut s, &map, &p, &query(t, 20.0 * t as f64, &c)).unwrap());
+        }
+        out.unwrap()
+    };
+    assert_eq!(RefineParams::default().trust_min_similarity, 0.7);
+    for refiner in [Refiner::Stpe, Refiner::StpeRecover] {
+        let sharp = last(refiner, (0.9, 0.8), 0.7);
+        let faint = last(refiner, (0.69, 0.6), 0.7);
+        let unfloored = last(refiner, (0.69, 0.6), -1.0);
+        assert!(sharp.trusted && !faint.trusted && unfloored.trusted, "{refiner}");
+        let ids = |o: &StepOutput| o.ranking.iter().map(|r| r.submap).collect::<Vec<_>>();
+        assert_eq!(ids(&faint), ids(&unfloored));
+        assert_eq!(ids(&faint)[0], 21);
+    }
+    assert!(RefineParams { trust_min_similarity: 1.5, ..Default::default() }.validate().is_err());
+    assert!(RefineParams { trust_min_similarity: f64::NAN, ..Default::default() }.validate().is_err());
 }
