@@ -4,7 +4,9 @@
 Usage: scripts/summarize_seeds.py LABEL=DIR [LABEL=DIR ...] > summary.md
 Each DIR holds one sub-folder per seed with a report.json (e.g. var/bench/seeds/li-S/seed-3/).
 Recall@1 and the robustness figures are averaged over seeds; trusted precision and recall are
-also pooled over every answer of every seed (the share a fleet would see).
+also pooled over every answer of every seed (the share a fleet would see). "Trusted off the map"
+counts, over all seeds, the trusted answers to queries with no submap within the radius (always
+wrong; maps smaller than the drives).
 """
 
 import glob
@@ -24,8 +26,8 @@ def fmt(values, scale=100.0, digits=1):
 def main():
     if len(sys.argv) < 2:
         sys.exit(__doc__)
-    print("| map | refiner | seeds | R@1 % mean (min–max) | longest wrong stretch m | trusted precision % | trusted recall % | pooled trusted precision / recall % | R@30 % | R@1 reachable % |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| map | refiner | seeds | R@1 % mean (min–max) | longest wrong stretch m | trusted precision % | trusted recall % | pooled trusted precision / recall % | R@30 % | R@1 reachable % | trusted off the map |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for arg in sys.argv[1:]:
         label, _, folder = arg.partition("=")
         reports = [json.load(open(p)) for p in sorted(glob.glob(os.path.join(folder, "*", "report.json")))]
@@ -43,12 +45,15 @@ def main():
             trusted = sum(b.get("trusted", 0) for b in rob)
             good = sum(b.get("trusted_correct", 0) for b in rob)
             correct = sum(b.get("correct", 0) for b in rob)
+            off_map = sum(
+                1 for rep in reports for q in rep.get("per_query", []) if not q["reachable"] and q["trusted"].get(refiner)
+            )
             pooled = (
                 f"{100 * good / trusted:.2f} / {100 * good / correct:.1f}" if trusted and correct else "–"
             )
             print(
                 f"| {label} | {refiner} | {len(rows)} | {fmt(r1)} | {fmt(wrong, 1.0, 0)} | {fmt(prec)} | {fmt(rec)} | {pooled} "
-                f"| {fmt([v for v in r30 if v is not None])} | {fmt([v for v in r1_reach if v is not None])} |"
+                f"| {fmt([v for v in r30 if v is not None])} | {fmt([v for v in r1_reach if v is not None])} | {off_map} |"
             )
 
 
