@@ -3134,7 +3134,7 @@ components:
           type: number
           format: double
           description: |-
-            Trust rule (STPE refiners): the current query's first candidate must have at least this
+            Trust rule (every refiner): the current query's first candidate must have at least this
             cosine similarity (−1: no floor). Chosen for `l2rsi-cnn-v3` (its cosine scale; choose it
             again with `scripts/trust_sweep.py` for another encoder). Only the reported flag:
             `stpe-recover`'s own rules read the flag without it.

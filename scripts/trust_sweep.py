@@ -7,7 +7,7 @@ A rule trusts an answer when the evidence (STPE used queries, PF age) is ≥ U, 
 ≥ R × the best rival's (no rival: clear) and, for the STPE refiners, the estimate's spread is
 ≤ S (`trust_min_used`, `trust_min_ratio`, `trust_max_spread`), and, when M is 1 (the default),
 the density's mode lies on the map (`trust_mode_on_map`; reports made before it was recorded
-replay with M = 0), and for the STPE refiners the current query's top similarity is ≥ F
+replay with M = 0), and the current query's top similarity is ≥ F
 (`trust_min_similarity`, default 0.7; older reports replay with −1). Without --rule a grid around the defaults is swept. Every report's own rule
 (its `params`) is replayed first and must reproduce the report's `trusted` flags exactly, or the
 script stops: that is the check that the replay is the rule the service runs.
@@ -28,14 +28,13 @@ def trusted(q, refiner, u, ratio, max_spread, mode_check=1, min_sim=0.7):
     margin = q["trust_margin"][refiner]
     spread = q["trust_spread"][refiner]
     on_map = q.get("trust_mode_on_map", {}).get(refiner)
-    stpe_like = refiner in ("stpe", "stpe-recover")
     sim = q.get("top_similarity")
     return (
         q["trust_evidence"][refiner] >= u
         and (margin is None or margin >= ratio)
         and (spread is None or spread <= max_spread)
         and not (mode_check and on_map is False)
-        and not (stpe_like and (sim is None or sim < min_sim))
+        and (sim if sim is not None else -1.0) >= min_sim
     )
 
 

@@ -223,8 +223,7 @@ async fn eval_reports_recall_timings_and_noise_table() {
                 && q.trust_margin[&name].is_none_or(|m| m >= p.trust_min_ratio)
                 && q.trust_spread[&name].is_none_or(|s| s <= p.trust_max_spread)
                 && (!p.trust_mode_on_map || q.trust_mode_on_map[&name] != Some(false))
-                && (!stpe_like(&name)
-                    || q.top_similarity.is_some_and(|s| f64::from(s) >= p.trust_min_similarity));
+                && q.top_similarity.is_some_and(|s| f64::from(s) >= p.trust_min_similarity);
             assert_eq!(replayed, q.trusted[&name], "{name} query {}", q.seq);
             assert_eq!(q.trust_mode_on_map[&name].is_some(), stpe_like(&name), "{name} query {}", q.seq);
         }

@@ -44,7 +44,7 @@
 //!   which the track shifts onto where it now is; only submaps are scored, so the nearest one on
 //!   the map can win clearly while the density's mode lies beyond it. On maps smaller than the
 //!   drives (issue 17) STPE trusted answers 35–65 m off the map this way;
-//! - STPE refiners, the current query looks like something on the map: its first candidate's
+//! - every refiner, the current query looks like something on the map: its first candidate's
 //!   cosine similarity is at least `trust_min_similarity` (0.7 for `l2rsi-cnn-v3`). A vehicle
 //!   far off the map for longer than the window carries only queries made off it, which can
 //!   agree on a place on the map as a look-alike does; their similarities are low. On a ±250 m
@@ -197,7 +197,7 @@ pub struct RefineParams {
     /// Trust rule (STPE, not PF): the mode of `P_t` that an ascent from the estimate reaches
     /// must lie on the map (a submap centre within `r`). Off: `false`.
     pub trust_mode_on_map: bool,
-    /// Trust rule (STPE refiners): the current query's first candidate must have at least this
+    /// Trust rule (every refiner): the current query's first candidate must have at least this
     /// cosine similarity (−1: no floor). Chosen for `l2rsi-cnn-v3` (its cosine scale; choose it
     /// again with `scripts/trust_sweep.py` for another encoder). Only the reported flag:
     /// `stpe-recover`'s own rules read the flag without it.
@@ -668,11 +668,11 @@ pub fn step(
         }
         FilterState::Stpe(st) => {
             let s = stpe::step(st, map, params, input.seq, cands, (state.track.pos, state.track.dist));
-            stpe_output(&mut out, params, s, cands.first());
+            stpe_output(&mut out, params, s);
         }
         FilterState::StpeRecover(st) => {
             let s = recover::step(st, map, params, input.seq, cands, (state.track.pos, state.track.dist));
-            stpe_output(&mut out, params, s, cands.first());
+            stpe_output(&mut out, params, s);
         }
         FilterState::Pf(st) => {
             let s = pf::step(st, params, cands, inc, (state.seed, input.seq), map.grid_m());
@@ -684,18 +684,18 @@ pub fn step(
             (out.particles, out.pf_age, out.scored) = (st.particles.len(), st.age, s.scored);
         }
     }
+    // The similarity floor, after the refiner: `stpe-recover`'s own rules read the flag without it.
+    out.trusted &= cands.first().is_some_and(|c| f64::from(c.similarity) >= params.trust_min_similarity);
     Ok(out)
 }
 
-/// Fills a step's output from an STPE outcome (`stpe` and `stpe-recover`); `first` is the
-/// current query's first candidate (the similarity floor of the trust rule).
-fn stpe_output(out: &mut StepOutput, params: &RefineParams, s: stpe::StpeOutcome, first: Option<&Candidate>) {
+/// Fills a step's output from an STPE outcome (`stpe` and `stpe-recover`).
+fn stpe_output(out: &mut StepOutput, params: &RefineParams, s: stpe::StpeOutcome) {
     let top = s.top.first().map(|t| (t.centre, t.score));
     out.ranking = rank::to_ranked(&s.top, s.total, true);
     let spread = spread(params, s.estimate.as_ref());
     (out.trusted, out.margin) =
         trust(params, s.used, top.map_or(0.0, |t| t.1), s.rival, spread, s.mode_on_map);
-    out.trusted &= first.is_some_and(|c| f64::from(c.similarity) >= params.trust_min_similarity);
     out.mode_on_map = Some(s.mode_on_map);
     out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
     (out.window_queries, out.used_queries, out.scored) = (s.window_len, s.used, s.scored);

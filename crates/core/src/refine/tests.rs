@@ -410,9 +410,17 @@ fn pf_survives_restarts_and_ranks_by_count() {
     let e = o.estimate.unwrap();
     assert_eq!(e.position, [240.0, 0.0]);
     assert!((e.cov[0][0] - (800.0 / 3.0 + 400.0 / 12.0)).abs() < 1e-9);
+    // The same query with a top similarity under the floor ranks the same, untrusted.
+    let faint = step(&mut s.clone(), &map, &p, &query(2, 40.0, &[cand(&map, 13, 0.69), cand(&map, 14, 0.6)]))
+        .unwrap();
     let o = step(&mut s, &map, &p, &query(2, 40.0, &[cand(&map, 13, 0.9), cand(&map, 14, 0.8)])).unwrap();
     assert_eq!(o.pf_age, 2);
     assert!(o.trusted, "no rival beyond 60 m and two queries survived");
+    assert!(!faint.trusted);
+    assert_eq!(
+        faint.ranking.iter().map(|r| r.submap).collect::<Vec<_>>(),
+        o.ranking.iter().map(|r| r.submap).collect::<Vec<_>>()
+    );
     // Candidates jump to the far street: nobody survives, restart from them.
     let c3 = [cand(&map, 170, 0.9), cand(&map, 171, 0.8)];
     let o = step(&mut s, &map, &p, &query(3, 60.0, &c3)).unwrap();
@@ -948,7 +956,7 @@ fn stpe_recover_entry_rule_needs_support_under_the_first_candidate() {
 
 /// The similarity floor: the drive of `straight_drive_stacks_the_shifted_mixtures_at_the_truth`
 /// with every similarity below 0.7 ranks the same but is trusted only without the floor, for
-/// both STPE refiners; PF does not read it.
+/// both STPE refiners (PF: `pf_survives_restarts_and_ranks_by_count`).
 #[test]
 fn a_query_that_looks_like_nothing_on_the_map_is_not_trusted() {
     let map = two_streets();
