@@ -37,6 +37,7 @@ use noise::MotionNoise;
 use report::{
     DriveInfo, MapInfo, NoiseCell, NoiseTable, PerQuery, RefinerResult, Report, SearchInfo, StageTimes,
 };
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
@@ -416,6 +417,10 @@ pub fn evaluate(
         search: col(|t| t.search_ms),
         refine: runs.iter().map(|(r, run)| (r.to_string(), TimeSummary::of(&run.refine_ms))).collect(),
     };
+    // Query `i`'s value of one refiner run's field, by refiner name.
+    fn by_refiner<T>(runs: &[(Refiner, RefinedRun)], f: impl Fn(&RefinedRun) -> T) -> BTreeMap<String, T> {
+        runs.iter().map(|(r, run)| (r.to_string(), f(run))).collect()
+    }
     let per_query = queries
         .iter()
         .enumerate()
@@ -427,15 +432,12 @@ pub fn evaluate(
             points: q.points,
             occupied_cells: q.occupied_cells,
             top_similarity: q.candidates.first().map(|c| c.similarity),
-            first_correct: runs.iter().map(|(r, run)| (r.to_string(), run.ranks[i])).collect(),
-            trusted: runs.iter().map(|(r, run)| (r.to_string(), run.trusted[i])).collect(),
-            trust_evidence: runs.iter().map(|(r, run)| (r.to_string(), run.trust_evidence[i])).collect(),
-            trust_margin: runs.iter().map(|(r, run)| (r.to_string(), run.trust_margin[i])).collect(),
-            trust_spread: runs.iter().map(|(r, run)| (r.to_string(), run.trust_spread[i])).collect(),
-            trust_mode_on_map: runs
-                .iter()
-                .map(|(r, run)| (r.to_string(), run.trust_mode_on_map[i]))
-                .collect(),
+            first_correct: by_refiner(&runs, |run| run.ranks[i]),
+            trusted: by_refiner(&runs, |run| run.trusted[i]),
+            trust_evidence: by_refiner(&runs, |run| run.trust_evidence[i]),
+            trust_margin: by_refiner(&runs, |run| run.trust_margin[i]),
+            trust_spread: by_refiner(&runs, |run| run.trust_spread[i]),
+            trust_mode_on_map: by_refiner(&runs, |run| run.trust_mode_on_map[i]),
         })
         .collect();
     let candidates = opts.refiners.iter().map(|&r| params.candidates_needed(r)).max().unwrap_or(params.top_c);

@@ -99,7 +99,14 @@ fn rescore_keeping(
 /// Whether the track puts window query `q` on the map (a submap centre within `r_m`) if the
 /// vehicle, now at track position `cur`, is at `h`: at `h − (p̂_t − p̂_j)`.
 fn on_map_if_at(map: &MapIndex, r_m: f64, h: [f64; 2], cur: [f64; 2], q: &WindowQuery) -> bool {
-    map.any_within(h[0] - (cur[0] - q.pos[0]), h[1] - (cur[1] - q.pos[1]), r_m)
+    let [e, n] = place_if_at(h, cur, q);
+    map.any_within(e, n, r_m)
+}
+
+/// Where the track puts window query `q` if the vehicle, now at track position `cur`, is at `h`:
+/// `h − (p̂_t − p̂_j)`.
+fn place_if_at(h: [f64; 2], cur: [f64; 2], q: &WindowQuery) -> [f64; 2] {
+    [h[0] - (cur[0] - q.pos[0]), h[1] - (cur[1] - q.pos[1])]
 }
 
 /// Off-map pruning: were the vehicle at `out`'s top `h` now, the track puts each window query
@@ -145,7 +152,7 @@ fn just_entered_at(st: &RecoverState, map: &MapIndex, p: &RefineParams, c: [f64;
     let supported = on
         .iter()
         .filter(|q| {
-            let at = [c[0] - (cur[0] - q.pos[0]), c[1] - (cur[1] - q.pos[1])];
+            let at = place_if_at(c, cur, q);
             q.comps.iter().any(|m| (m.mu[0] - at[0]).hypot(m.mu[1] - at[1]) <= 2.0 * r_m)
         })
         .count();

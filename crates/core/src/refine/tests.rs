@@ -11,6 +11,23 @@ fn cand(map: &MapIndex, id: u32, sim: f32) -> Candidate {
     Candidate { submap: id, centre: map.centre(id).unwrap(), similarity: sim }
 }
 
+/// The first `n` of `ids` as a query's candidates, similarity falling by 0.005 per rank from 0.9.
+fn ranked(map: &MapIndex, ids: &[u32], n: usize) -> Vec<Candidate> {
+    ids.iter().take(n).enumerate().map(|(r, &i)| cand(map, i, 0.9 - r as f32 * 0.005)).collect()
+}
+
+/// Moves `first` (in its order, without repeats) to the front of `ids`.
+fn put_first(ids: &mut Vec<u32>, first: &[u32]) {
+    let mut front: Vec<u32> = Vec::new();
+    for &i in first {
+        if !front.contains(&i) {
+            front.push(i);
+        }
+    }
+    ids.retain(|i| !front.contains(i));
+    ids.splice(0..0, front);
+}
+
 fn query(seq: u64, x: f64, candidates: &[Candidate]) -> QueryInput<'_> {
     QueryInput { seq, mag_yaw: 0.0, odom: OdomPose { x, y: 0.0, yaw: 0.0 }, candidates }
 }
@@ -715,16 +732,9 @@ fn stpe_recover_prunes_queries_made_off_a_small_map() {
                     |i: &u32| (centres[*i as usize][0] - truth[0]).hypot(centres[*i as usize][1] - truth[1]);
                 let mut near: Vec<u32> = (0..81).filter(|i| d(i) <= 20.5).collect();
                 near.sort_by(|a, b| d(a).total_cmp(&d(b)));
-                ids.retain(|i| !near.contains(i));
-                ids.splice(0..0, near);
+                put_first(&mut ids, &near);
             }
-            let c = ids
-                .iter()
-                .take(30)
-                .enumerate()
-                .map(|(r, &i)| cand(&map, i, 0.9 - r as f32 * 0.005))
-                .collect();
-            (x, c)
+            (x, ranked(&map, &ids, 30))
         })
         .collect();
     let right_on_map = |refiner: Refiner, p: &RefineParams| -> Vec<bool> {
@@ -853,17 +863,9 @@ fn stpe_does_not_trust_an_answer_once_the_vehicle_has_left_the_map() {
             ids.shuffle(&mut rng);
             if x <= 2000.0 {
                 let n = nearest(x);
-                let near: Vec<u32> = [n, n.saturating_sub(1), (n + 1).min(100)].into_iter().collect();
-                ids.retain(|i| !near.contains(i));
-                ids.splice(0..0, near.into_iter().collect::<std::collections::BTreeSet<_>>());
+                put_first(&mut ids, &[n.saturating_sub(1), n, (n + 1).min(100)]);
             }
-            let c = ids
-                .iter()
-                .take(30)
-                .enumerate()
-                .map(|(r, &i)| cand(&map, i, 0.9 - r as f32 * 0.005))
-                .collect();
-            (x, c)
+            (x, ranked(&map, &ids, 30))
         })
         .collect();
     let flags = |p: &RefineParams| -> Vec<(f64, bool, Option<bool>)> {
@@ -930,7 +932,7 @@ fn stpe_recover_entry_rule_needs_support_under_the_first_candidate() {
                 ids.insert(0, wrong_first);
                 ids.pop();
             }
-            (x, ids.iter().enumerate().map(|(r, &i)| cand(&map, i, 0.9 - r as f32 * 0.005)).collect())
+            (x, ranked(&map, &ids, ids.len()))
         })
         .collect();
     let tops = |refiner: Refiner, p: &RefineParams| -> Vec<u32> {
