@@ -272,6 +272,11 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"trust_min_similarity": 1.5}),
         json!({"trust_min_similarity": -2}),
         json!({"trust_min_similarity": "high"}),
+        // The entry rule's support is a share: within [0, 1], a number.
+        json!({"recover_entry_support": 1.5}),
+        json!({"recover_entry_support": -0.1}),
+        json!({"recover_entry_support": 1e300}),
+        json!({"recover_entry_support": "half"}),
         // The entry rule's query count: beyond its bound, negative, fractional, overflow, a string.
         json!({"recover_entry_queries": 1_001}),
         json!({"recover_entry_queries": -1}),
