@@ -11,11 +11,11 @@
 # (drives li-test-route-<seed>-<sensor>, report folders <map>-<sensor>). STEPS ("drives eval")
 # picks the steps: "drives" alone only simulates (scripts/train_robust.sh keeps away from them).
 # Env: SEEDS, MAPS, CITIES, SENSOR, STEPS, OUT (var/bench), REPORT (var/bench/seeds/<model>),
-#      plus L2RSI_* settings.
+#      L2RSI_BIN (target/release/l2rsi: a copy keeps a long run off a rebuild), plus L2RSI_* settings.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
-BIN=target/release/l2rsi
+BIN=${L2RSI_BIN:-target/release/l2rsi}
 . scripts/has_map.sh
 OUT=${OUT:-var/bench}
 LI=$OUT/liechtenstein
