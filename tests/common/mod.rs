@@ -360,7 +360,10 @@ fn redis_cli(port: u16, args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-fn start_redis_node(dir: &Path, port: u16, cluster: bool) -> Child {
+/// Starts `redis-server` on `port` (a cluster node with its bus on `bus_port`) and waits for it to
+/// answer. `None` when it exits first: its port (or, for a cluster node, the bus port, which is
+/// otherwise `port + 10000` and then may be taken or beyond 65535) was not free after all.
+fn try_start_redis_node(dir: &Path, port: u16, bus_port: Option<u16>) -> Option<Child> {
     let node_dir = dir.join(port.to_string());
     std::fs::create_dir_all(&node_dir).unwrap();
     let mut cmd = Command::new("redis-server");
@@ -373,17 +376,41 @@ fn start_redis_node(dir: &Path, port: u16, cluster: bool) -> Child {
         "",
         "--appendonly",
         "no",
+        "--logfile",
+        "redis.log",
     ]);
-    if cluster {
+    if let Some(bus) = bus_port {
         cmd.args(["--cluster-enabled", "yes", "--cluster-config-file", "nodes.conf"]);
+        cmd.args(["--cluster-port", &bus.to_string()]);
     }
-    let child = cmd.stdout(Stdio::null()).stderr(Stdio::inherit()).spawn().expect("spawn redis-server");
-    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut child = cmd.stdout(Stdio::null()).stderr(Stdio::inherit()).spawn().expect("spawn redis-server");
+    let deadline = Instant::now() + Duration::from_secs(30);
     while redis_cli(port, &["ping"]).trim() != "PONG" {
-        assert!(Instant::now() < deadline, "redis-server on port {port} did not start");
+        if child.try_wait().expect("redis-server status").is_some() {
+            let log = std::fs::read_to_string(node_dir.join("redis.log")).unwrap_or_default();
+            eprintln!("redis-server on port {port} exited before it answered; retrying elsewhere:\n{log}");
+            return None;
+        }
+        if Instant::now() >= deadline {
+            let log = std::fs::read_to_string(node_dir.join("redis.log")).unwrap_or_default();
+            panic!("redis-server on port {port} did not answer within 30 s:\n{log}");
+        }
         std::thread::sleep(Duration::from_millis(20));
     }
-    child
+    Some(child)
+}
+
+/// A new node on free ports (a few tries: another process may take a port between
+/// `free_port` and the server's bind); returns its port.
+fn start_fresh_redis_node(dir: &Path, cluster: bool) -> (u16, Child) {
+    for _ in 0..5 {
+        let port = free_port();
+        let bus = cluster.then(|| std::iter::repeat_with(free_port).find(|&b| b != port).unwrap());
+        if let Some(child) = try_start_redis_node(dir, port, bus) {
+            return (port, child);
+        }
+    }
+    panic!("redis-server did not start on five pairs of free ports");
 }
 
 impl TestRedis {
@@ -392,8 +419,7 @@ impl TestRedis {
             return None;
         }
         let dir = tempfile::tempdir().unwrap();
-        let port = free_port();
-        let node = start_redis_node(dir.path(), port, false);
+        let (port, node) = start_fresh_redis_node(dir.path(), false);
         Some(Self {
             url: format!("redis://127.0.0.1:{port}"),
             nodes: vec![node],
@@ -407,8 +433,7 @@ impl TestRedis {
             return None;
         }
         let dir = tempfile::tempdir().unwrap();
-        let ports: Vec<u16> = (0..3).map(|_| free_port()).collect();
-        let nodes = ports.iter().map(|&p| start_redis_node(dir.path(), p, true)).collect();
+        let (ports, nodes): (Vec<u16>, Vec<Child>) = (0..3).map(|_| start_fresh_redis_node(dir.path(), true)).unzip();
         let addrs: Vec<String> = ports.iter().map(|p| format!("127.0.0.1:{p}")).collect();
         let status = Command::new("redis-cli")
             .arg("--cluster")
@@ -438,7 +463,8 @@ impl TestRedis {
     /// Starts a killed single node again on its port, empty.
     pub fn restart(&mut self) {
         assert_eq!(self.ports.len(), 1, "restart is for a single node");
-        self.nodes = vec![start_redis_node(self._dir.path(), self.ports[0], false)];
+        let node = try_start_redis_node(self._dir.path(), self.ports[0], None);
+        self.nodes = vec![node.unwrap_or_else(|| panic!("redis-server did not restart on port {}", self.ports[0]))];
     }
 }
 
