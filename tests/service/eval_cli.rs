@@ -226,6 +226,10 @@ async fn eval_reports_recall_timings_and_noise_table() {
                 && q.top_similarity.is_some_and(|s| f64::from(s) >= p.trust_min_similarity);
             assert_eq!(replayed, q.trusted[&name], "{name} query {}", q.seq);
             assert_eq!(q.trust_mode_on_map[&name].is_some(), stpe_like(&name), "{name} query {}", q.seq);
+            // The answer is the first result: within 30 m of the truth exactly when Recall@1 counts it.
+            let a = q.answer[&name].unwrap_or_else(|| panic!("{name} query {}: no answer", q.seq));
+            let within = (a[0] - q.truth[0]).hypot(a[1] - q.truth[1]) <= report.recall_radius_m;
+            assert_eq!(within, q.first_correct[&name] == Some(1), "{name} query {}", q.seq);
         }
         // The two far queries at the end are wrong: the drive ends on a wrong stretch.
         assert!(b.ends_wrong && b.longest_wrong_m >= 0.0, "{}: {b:?}", r.refiner);

@@ -120,6 +120,8 @@ pub struct RefinedRun {
     pub trust_spread: Vec<Option<f64>>,
     /// Whether the density's mode lies on the map (STPE refiners; `None` for the others).
     pub trust_mode_on_map: Vec<Option<bool>>,
+    /// The first result's submap centre (map CRS; `None`: an empty ranking).
+    pub answer: Vec<Option<[f64; 2]>>,
     pub refine_ms: Vec<f64>,
 }
 
@@ -263,6 +265,7 @@ pub fn refine_drive(
         trust_margin: Vec::new(),
         trust_spread: Vec::new(),
         trust_mode_on_map: Vec::new(),
+        answer: Vec::new(),
         refine_ms: Vec::new(),
     };
     for (q, o) in queries.iter().zip(odom) {
@@ -284,6 +287,7 @@ pub fn refine_drive(
             _ => None,
         });
         run.trust_mode_on_map.push(step.mode_on_map);
+        run.answer.push(step.ranking.first().map(|r| r.centre));
         run.ranks.push(first_correct_rank(step.ranking.iter().map(|r| r.centre), q.truth, RECALL_RADIUS_M));
     }
     Ok(run)
@@ -438,6 +442,7 @@ pub fn evaluate(
             trust_margin: by_refiner(&runs, |run| run.trust_margin[i]),
             trust_spread: by_refiner(&runs, |run| run.trust_spread[i]),
             trust_mode_on_map: by_refiner(&runs, |run| run.trust_mode_on_map[i]),
+            answer: by_refiner(&runs, |run| run.answer[i]),
         })
         .collect();
     let candidates = opts.refiners.iter().map(|&r| params.candidates_needed(r)).max().unwrap_or(params.top_c);

@@ -138,6 +138,11 @@ pub struct PerQuery {
     /// (`trust_mode_on_map`); `None` for PF and `none`.
     #[serde(default)]
     pub trust_mode_on_map: BTreeMap<String, Option<bool>>,
+    /// Refiner name → the first result's submap centre (map CRS), so that where a wrong answer
+    /// lies (a near miss or a look-alike far away) and whether two refiners agree can be read
+    /// offline; `None`: an empty ranking.
+    #[serde(default)]
+    pub answer: BTreeMap<String, Option<[f64; 2]>>,
 }
 
 fn pct(v: f64) -> String {
