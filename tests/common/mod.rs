@@ -433,7 +433,8 @@ impl TestRedis {
             return None;
         }
         let dir = tempfile::tempdir().unwrap();
-        let (ports, nodes): (Vec<u16>, Vec<Child>) = (0..3).map(|_| start_fresh_redis_node(dir.path(), true)).unzip();
+        let (ports, nodes): (Vec<u16>, Vec<Child>) =
+            (0..3).map(|_| start_fresh_redis_node(dir.path(), true)).unzip();
         let addrs: Vec<String> = ports.iter().map(|p| format!("127.0.0.1:{p}")).collect();
         let status = Command::new("redis-cli")
             .arg("--cluster")
@@ -464,7 +465,8 @@ impl TestRedis {
     pub fn restart(&mut self) {
         assert_eq!(self.ports.len(), 1, "restart is for a single node");
         let node = try_start_redis_node(self._dir.path(), self.ports[0], None);
-        self.nodes = vec![node.unwrap_or_else(|| panic!("redis-server did not restart on port {}", self.ports[0]))];
+        self.nodes =
+            vec![node.unwrap_or_else(|| panic!("redis-server did not restart on port {}", self.ports[0]))];
     }
 }
 
