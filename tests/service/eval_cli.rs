@@ -217,15 +217,20 @@ async fn eval_reports_recall_timings_and_noise_table() {
         // flag back (what scripts/trust_sweep.py relies on to try other rules offline).
         let p = &report.params;
         let stpe_like = |n: &str| n == "stpe" || n == "stpe-recover";
-        for q in &report.per_query {
+        for (i, q) in report.per_query.iter().enumerate() {
             let replayed = name != "none"
                 && q.trust_evidence[&name] >= p.trust_min_used
                 && q.trust_margin[&name].is_none_or(|m| m >= p.trust_min_ratio)
                 && q.trust_spread[&name].is_none_or(|s| s <= p.trust_max_spread)
                 && (!p.trust_mode_on_map || q.trust_mode_on_map[&name] != Some(false))
-                && q.top_similarity.is_some_and(|s| f64::from(s) >= p.trust_min_similarity);
+                && q.top_similarity.is_some_and(|s| f64::from(s) >= p.trust_min_similarity)
+                && (p.trust_stable_queries == 0
+                    || q.trust_answer_drift_m[&name].is_some_and(|d| d <= p.trust_stable_m));
             assert_eq!(replayed, q.trusted[&name], "{name} query {}", q.seq);
             assert_eq!(q.trust_mode_on_map[&name].is_some(), stpe_like(&name), "{name} query {}", q.seq);
+            // The stability check compares each answer with the one `trust_stable_queries` back.
+            let with_drift = name != "none" && i >= p.trust_stable_queries;
+            assert_eq!(q.trust_answer_drift_m[&name].is_some(), with_drift, "{name} query {}", q.seq);
             // The answer is the first result: within 30 m of the truth exactly when Recall@1 counts it.
             let a = q.answer[&name].unwrap_or_else(|| panic!("{name} query {}: no answer", q.seq));
             let within = (a[0] - q.truth[0]).hypot(a[1] - q.truth[1]) <= report.recall_radius_m;

@@ -283,6 +283,14 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"recover_entry_queries": 1.5}),
         json!({"recover_entry_queries": 1e30}),
         json!({"recover_entry_queries": "many"}),
+        // The stability check: a count within [0, 1000] and a distance in metres.
+        json!({"trust_stable_queries": 1_001}),
+        json!({"trust_stable_queries": -1}),
+        json!({"trust_stable_queries": 2.5}),
+        json!({"trust_stable_queries": "eight"}),
+        json!({"trust_stable_m": -1.0}),
+        json!({"trust_stable_m": 1e300}),
+        json!({"trust_stable_m": "near"}),
     ] {
         let body = json!({"map": "city", "refiner": "stpe-recover", "params": params});
         let (s, b) = post(&client, &server.url("/v1/sessions"), &body).await;

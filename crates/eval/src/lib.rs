@@ -122,6 +122,8 @@ pub struct RefinedRun {
     pub trust_mode_on_map: Vec<Option<bool>>,
     /// The first result's submap centre (map CRS; `None`: an empty ranking).
     pub answer: Vec<Option<[f64; 2]>>,
+    /// The stability check's distance (`StepOutput::answer_drift_m`).
+    pub answer_drift_m: Vec<Option<f64>>,
     pub refine_ms: Vec<f64>,
 }
 
@@ -266,6 +268,7 @@ pub fn refine_drive(
         trust_spread: Vec::new(),
         trust_mode_on_map: Vec::new(),
         answer: Vec::new(),
+        answer_drift_m: Vec::new(),
         refine_ms: Vec::new(),
     };
     for (q, o) in queries.iter().zip(odom) {
@@ -288,6 +291,7 @@ pub fn refine_drive(
         });
         run.trust_mode_on_map.push(step.mode_on_map);
         run.answer.push(step.ranking.first().map(|r| r.centre));
+        run.answer_drift_m.push(step.answer_drift_m);
         run.ranks.push(first_correct_rank(step.ranking.iter().map(|r| r.centre), q.truth, RECALL_RADIUS_M));
     }
     Ok(run)
@@ -443,6 +447,7 @@ pub fn evaluate(
             trust_spread: by_refiner(&runs, |run| run.trust_spread[i]),
             trust_mode_on_map: by_refiner(&runs, |run| run.trust_mode_on_map[i]),
             answer: by_refiner(&runs, |run| run.answer[i]),
+            trust_answer_drift_m: by_refiner(&runs, |run| run.answer_drift_m[i]),
         })
         .collect();
     let candidates = opts.refiners.iter().map(|&r| params.candidates_needed(r)).max().unwrap_or(params.top_c);

@@ -143,6 +143,11 @@ pub struct PerQuery {
     /// offline; `None`: an empty ranking.
     #[serde(default)]
     pub answer: BTreeMap<String, Option<[f64; 2]>>,
+    /// Refiner name → how far the answer `trust_stable_queries` queries back, shifted by the
+    /// track since, lies from this one (the trust rule's stability check; `None`: nothing to
+    /// compare yet, or the check is off).
+    #[serde(default)]
+    pub trust_answer_drift_m: BTreeMap<String, Option<f64>>,
 }
 
 fn pct(v: f64) -> String {

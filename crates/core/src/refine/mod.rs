@@ -77,6 +77,7 @@ pub mod track;
 mod tests;
 
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 
 pub use mixture::Component;
 pub use pf::PfState;
@@ -202,6 +203,12 @@ pub struct RefineParams {
     /// again with `scripts/trust_sweep.py` for another encoder). Only the reported flag:
     /// `stpe-recover`'s own rules read the flag without it.
     pub trust_min_similarity: f64,
+    /// Trust rule (every refiner): the answer must have moved with the vehicle over the last
+    /// this many queries (0: no check): the answer of query `t − k`, shifted by the track from
+    /// there, lies within `trust_stable_m` of the answer of `t`. Only the reported flag.
+    pub trust_stable_queries: usize,
+    /// Trust rule: the distance (m) of that check.
+    pub trust_stable_m: f64,
     /// `stpe-recover`: the top submap is supported when it lies within `2r` of one of the
     /// current query's first this many candidates.
     pub recover_support_k: usize,
@@ -244,6 +251,8 @@ impl Default for RefineParams {
             trust_max_spread: 0.96,
             trust_mode_on_map: true,
             trust_min_similarity: 0.7,
+            trust_stable_queries: 8,
+            trust_stable_m: 30.0,
             recover_support_k: 10,
             recover_disagree_m: 25.0,
             recover_keep_m: 60.0,
@@ -284,6 +293,12 @@ impl RefineParams {
         count("pf_k", self.pf_k, 5_000)?;
         count("trust_min_used", self.trust_min_used, 1_000)?;
         count("recover_support_k", self.recover_support_k, 5_000)?;
+        if self.trust_stable_queries > 1_000 {
+            return Err(RefineError::InvalidParam {
+                name: "trust_stable_queries",
+                reason: format!("must be between 0 and 1000, got {}", self.trust_stable_queries),
+            });
+        }
         if self.recover_entry_queries > 1_000 {
             return Err(RefineError::InvalidParam {
                 name: "recover_entry_queries",
@@ -302,6 +317,7 @@ impl RefineParams {
         real("trust_min_ratio", self.trust_min_ratio, 1.0, false, 1e6)?;
         real("trust_max_spread", self.trust_max_spread, 0.0, true, 1e6)?;
         real("trust_min_similarity", self.trust_min_similarity, -1.0, false, 1.0)?;
+        real("trust_stable_m", self.trust_stable_m, 0.0, false, 100_000.0)?;
         real("recover_disagree_m", self.recover_disagree_m, 0.0, false, 100_000.0)?;
         real("recover_keep_m", self.recover_keep_m, 0.0, false, 100_000.0)?;
         real("recover_entry_support", self.recover_entry_support, 0.0, false, 1.0)?;
@@ -448,6 +464,10 @@ pub struct StepOutput {
     /// STPE refiners: whether the mode of `P_t` near the estimate lies on the map (the trust
     /// rule's fourth check; `Some(true)` when the check is off); `None` for the other refiners.
     pub mode_on_map: Option<bool>,
+    /// How far (m) the answer of query `t − trust_stable_queries`, shifted by the track since,
+    /// lies from this answer (the trust rule's stability check); `None` while there is no such
+    /// answer to compare (the session's first queries, after an empty ranking, the check off).
+    pub answer_drift_m: Option<f64>,
     /// Dead-reckoned track position `p̂_t` (ENU, origin at the session's first query).
     pub track: [f64; 2],
     /// `θ_align` used for this query's increment (rad).
@@ -512,6 +532,21 @@ pub struct SessionState {
     pub track: Track,
     /// The refiner's own state; it also fixes the session's [`Refiner`].
     pub filter: FilterState,
+    /// The answers of the last `trust_stable_queries` queries, oldest first (the trust rule's
+    /// stability check; empty for `none`). Missing in states of earlier versions: empty.
+    #[serde(default)]
+    pub recent_answers: VecDeque<RecentAnswer>,
+}
+
+/// A past query's answer as the stability check of the trust rule compares it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RecentAnswer {
+    /// The query's sequence number.
+    pub seq: u64,
+    /// Its track position `p̂_j`.
+    pub pos: [f64; 2],
+    /// Its first result's submap centre.
+    pub answer: [f64; 2],
 }
 
 impl SessionState {
@@ -523,7 +558,7 @@ impl SessionState {
             Refiner::Pf => FilterState::Pf(PfState::default()),
             Refiner::StpeRecover => FilterState::StpeRecover(RecoverState::default()),
         };
-        Self { seed, last_seq: None, track: Track::default(), filter }
+        Self { seed, last_seq: None, track: Track::default(), filter, recent_answers: VecDeque::new() }
     }
 
     /// The session's refiner.
@@ -641,6 +676,7 @@ pub fn step(
         trusted: false,
         margin: None,
         mode_on_map: None,
+        answer_drift_m: None,
         track: state.track.pos,
         theta_align: state.track.align.theta,
         window_queries: 0,
@@ -684,9 +720,43 @@ pub fn step(
             (out.particles, out.pf_age, out.scored) = (st.particles.len(), st.age, s.scored);
         }
     }
-    // The similarity floor, after the refiner: `stpe-recover`'s own rules read the flag without it.
+    // The similarity floor and the stability check, after the refiner: `stpe-recover`'s own
+    // rules read the flag without them.
     out.trusted &= cands.first().is_some_and(|c| f64::from(c.similarity) >= params.trust_min_similarity);
+    let answer = out.ranking.first().map(|r| r.centre);
+    out.answer_drift_m = answer_drift(state, params.trust_stable_queries, answer);
+    if params.trust_stable_queries > 0 {
+        out.trusted &= out.answer_drift_m.is_some_and(|d| d <= params.trust_stable_m);
+    }
     Ok(out)
+}
+
+/// The stability check's distance for answer `answer` of the query just taken, and its entry in
+/// `state.recent_answers` (which keeps the last `k`). A query without an answer empties them:
+/// there is nothing to follow from it.
+fn answer_drift(state: &mut SessionState, k: usize, answer: Option<[f64; 2]>) -> Option<f64> {
+    let recent = &mut state.recent_answers;
+    if k == 0 || matches!(state.filter, FilterState::None) {
+        recent.clear();
+        return None;
+    }
+    let Some(answer) = answer else {
+        recent.clear();
+        return None;
+    };
+    let pos = state.track.pos;
+    // The answer k queries back, moved as the track moved since: where the vehicle is now if
+    // that answer was right.
+    let drift = (recent.len() == k).then(|| {
+        let old = recent[0];
+        let expected = [old.answer[0] + pos[0] - old.pos[0], old.answer[1] + pos[1] - old.pos[1]];
+        (answer[0] - expected[0]).hypot(answer[1] - expected[1])
+    });
+    recent.push_back(RecentAnswer { seq: state.last_seq.unwrap_or_default(), pos, answer });
+    while recent.len() > k {
+        recent.pop_front();
+    }
+    drift
 }
 
 /// Fills a step's output from an STPE outcome (`stpe` and `stpe-recover`).

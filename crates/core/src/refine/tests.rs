@@ -402,7 +402,14 @@ fn state_round_trips_and_steps_are_deterministic() {
 #[test]
 fn pf_survives_restarts_and_ranks_by_count() {
     let map = two_streets();
-    let p = RefineParams { pf_k: 4, pf_noise_m: 0.0, trust_min_used: 2, ..Default::default() };
+    // Two queries of evidence; the stability check (8 queries) has its own test.
+    let p = RefineParams {
+        pf_k: 4,
+        pf_noise_m: 0.0,
+        trust_min_used: 2,
+        trust_stable_queries: 0,
+        ..Default::default()
+    };
     let mut s = SessionState::new(Refiner::Pf, 7);
     // Query 0 at x = 200 (id 10): candidates 10, 11, 12 on the street and 150 on the other.
     let c0 = [cand(&map, 150, 0.95), cand(&map, 10, 0.9), cand(&map, 11, 0.8), cand(&map, 12, 0.7)];
@@ -991,4 +998,71 @@ fn a_query_that_looks_like_nothing_on_the_map_is_not_trusted() {
     }
     assert!(RefineParams { trust_min_similarity: 1.5, ..Default::default() }.validate().is_err());
     assert!(RefineParams { trust_min_similarity: f64::NAN, ..Default::default() }.validate().is_err());
+}
+
+#[test]
+fn an_answer_that_jumps_is_not_trusted_until_it_has_moved_with_the_vehicle() {
+    let map = two_streets();
+    let base = RefineParams {
+        k: 2,
+        lambda: 1.0,
+        sigma_min_m: 10.0,
+        window_len: 10,
+        trust_min_used: 3,
+        ..Default::default()
+    };
+    assert_eq!((base.trust_stable_queries, base.trust_stable_m), (8, 30.0));
+    let unchecked = RefineParams { trust_stable_queries: 0, ..base.clone() };
+    for refiner in [Refiner::Stpe, Refiner::StpeRecover, Refiner::Pf] {
+        let (mut checked_state, mut plain_state) =
+            (SessionState::new(refiner, 5), SessionState::new(refiner, 5));
+        let mut held_back = 0;
+        let mut last = None;
+        for t in 0..60u64 {
+            // The vehicle drives along y = 0; from query 20 on, every query sees the street at
+            // y = 1000 instead (a look-alike the answer moves to).
+            // A second candidate scattered over the other street.
+            let scattered = ((t * 37) % 101) as u32;
+            let (here, decoy) =
+                if t < 20 { (10 + t as u32, 101 + scattered) } else { (101 + 10 + t as u32, scattered) };
+            let c = [cand(&map, here, 0.9), cand(&map, decoy, 0.8)];
+            let q = query(t, 20.0 * t as f64, &c);
+            let checked = step(&mut checked_state, &map, &base, &q).unwrap();
+            let plain = step(&mut plain_state, &map, &unchecked, &q).unwrap();
+            // The check changes the flag only.
+            assert_eq!(checked.ranking, plain.ranking, "{refiner} query {t}");
+            assert!(checked_state.recent_answers.len() <= 8 && plain_state.recent_answers.is_empty());
+            assert_eq!(checked.answer_drift_m.is_some(), t >= 8, "{refiner} query {t}");
+            assert!(checked.trusted <= plain.trusted, "{refiner} query {t}");
+            if plain.trusted && !checked.trusted {
+                // Held back only while the answer 8 queries ago, moved with the track, is elsewhere.
+                assert!(checked.answer_drift_m.is_none_or(|d| d > 30.0), "{refiner} query {t}: {checked:?}");
+                held_back += 1;
+            }
+            if (8..20).contains(&t) {
+                // On the first street the answer follows the track exactly (the 20 m grid).
+                assert!(checked.answer_drift_m.unwrap() < 1e-6, "{refiner} query {t}");
+            }
+            last = Some(checked);
+        }
+        assert!(held_back > 0, "{refiner}: the jump to the other street was never held back");
+        let last = last.unwrap();
+        assert!(
+            last.trusted && last.ranking[0].centre[1] == 1000.0,
+            "{refiner}: trusted again once it moved with the vehicle: {last:?}"
+        );
+    }
+    let mut none = SessionState::new(Refiner::None, 5);
+    for t in 0..12u64 {
+        let c = [cand(&map, 10 + t as u32, 0.9)];
+        let out = step(&mut none, &map, &base, &query(t, 20.0 * t as f64, &c)).unwrap();
+        assert!(out.answer_drift_m.is_none() && none.recent_answers.is_empty());
+    }
+    for bad in [
+        RefineParams { trust_stable_queries: 1_001, ..Default::default() },
+        RefineParams { trust_stable_m: -1.0, ..Default::default() },
+        RefineParams { trust_stable_m: f64::INFINITY, ..Default::default() },
+    ] {
+        assert!(bad.validate().is_err(), "{bad:?}");
+    }
 }

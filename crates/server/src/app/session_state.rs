@@ -1,15 +1,20 @@
 //! How a session's refinement state is stored. Three formats, told apart by their first byte:
 //!
-//! - **Split** (`2`, the SQL stores): the STPE window is not in the state. Each window query
+//! - **Split** (`4`, the SQL stores): the STPE window is not in the state. Each window query
 //!   is written once, in `postcard`, into the row of the query that made it
 //!   (`session_queries.window_entry`), and the state keeps the rest: the track, the filter's
 //!   scalars and the sequence numbers of its window rows. A query then writes its own ~1.2 KB
 //!   entry and a small state instead of rewriting the whole window (61 KB at L = 50); the window
 //!   is read back from at most `L` rows. Window entries are never changed once pushed (STPE
 //!   pushes, trims from the front and cuts; none edits an entry), which is what makes this exact.
-//! - **Whole** (`1`, the Redis store, and a state before its first query): the whole state in
+//! - **Whole** (`3`, the Redis store, and a state before its first query): the whole state in
 //!   `postcard`.
 //! - **JSON** (`{`, written by earlier versions): read as such.
+//!
+//! Bytes `1` (whole) and `2` (split) are those two formats as versions before the trust rule's
+//! stability check wrote them, without `SessionState::recent_answers`: they read with none, so
+//! such a session's next `trust_stable_queries` answers are not trusted; its rankings go on
+//! unchanged.
 //!
 //! Every `f64` is kept bit for bit in all three, so a session continues exactly after a restart
 //! or on another replica. Sessions stored whole or as JSON migrate without a pause: their next
@@ -18,13 +23,17 @@
 
 use super::AppError;
 use l2rsi_core::refine::stpe::WindowQuery;
-use l2rsi_core::refine::SessionState;
+use l2rsi_core::refine::{FilterState, SessionState, Track};
 use serde::{Deserialize, Serialize};
 
-/// Format byte of a whole `postcard` state.
+/// Format byte of a whole `postcard` state before `recent_answers`.
 const POSTCARD_V1: u8 = 1;
-/// Format byte of a split state (window queries in their rows).
+/// Format byte of a split state (window queries in their rows) before `recent_answers`.
 const SPLIT_V1: u8 = 2;
+/// Format byte of a whole `postcard` state.
+const POSTCARD_V2: u8 = 3;
+/// Format byte of a split state.
+const SPLIT_V2: u8 = 4;
 
 /// What is stored for a state: its bytes, and for a split state the first sequence number whose
 /// row may hold a window entry (where the store starts reading them) and the entries to write.
@@ -46,10 +55,26 @@ struct SplitRef<'a> {
 }
 
 #[derive(Deserialize)]
-struct Split {
-    state: SessionState,
+struct Split<S = SessionState> {
+    state: S,
     rows_from: u64,
     row_offsets: Vec<u64>,
+}
+
+/// A state as versions before `recent_answers` stored it (formats `1` and `2`).
+#[derive(Serialize, Deserialize)]
+struct SessionStateV1 {
+    seed: u64,
+    last_seq: Option<u64>,
+    track: Track,
+    filter: FilterState,
+}
+
+impl From<SessionStateV1> for SessionState {
+    fn from(v: SessionStateV1) -> Self {
+        let SessionStateV1 { seed, last_seq, track, filter } = v;
+        SessionState { seed, last_seq, track, filter, recent_answers: Default::default() }
+    }
 }
 
 fn internal(e: impl std::fmt::Display) -> AppError {
@@ -62,7 +87,7 @@ fn unreadable(e: &dyn std::fmt::Display) -> AppError {
 
 /// The whole state, for stores that keep no window rows.
 pub fn encode(state: &SessionState) -> Result<Vec<u8>, AppError> {
-    postcard::to_extend(state, vec![POSTCARD_V1]).map_err(internal)
+    postcard::to_extend(state, vec![POSTCARD_V2]).map_err(internal)
 }
 
 /// The split form of `state` after an update that applied the queries `new_seqs` (ascending).
@@ -93,7 +118,7 @@ pub fn encode_split(
         }
     }
     let bytes =
-        postcard::to_extend(&SplitRef { state, rows_from: from, row_offsets: &offsets }, vec![SPLIT_V1]);
+        postcard::to_extend(&SplitRef { state, rows_from: from, row_offsets: &offsets }, vec![SPLIT_V2]);
     // Put the window back whole before reporting any error: the caller's state is unchanged.
     if let Some(st) = state.filter.stpe_window_mut() {
         st.window.extend(rows);
@@ -104,30 +129,16 @@ pub fn encode_split(
 /// The state stored as `bytes`, in any format; `rows` are the session's `(seq, window entry)`
 /// rows from its `window_from_seq` on, ascending (ignored by the whole and JSON formats).
 pub fn decode(bytes: &[u8], rows: &[(u64, Vec<u8>)]) -> Result<SessionState, AppError> {
+    fn read<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, AppError> {
+        postcard::from_bytes(&bytes[1..]).map_err(|e| unreadable(&e))
+    }
     match bytes.first() {
-        Some(&POSTCARD_V1) => postcard::from_bytes(&bytes[1..]).map_err(|e| unreadable(&e)),
+        Some(&POSTCARD_V2) => read(bytes),
+        Some(&POSTCARD_V1) => read::<SessionStateV1>(bytes).map(Into::into),
+        Some(&SPLIT_V2) => with_window_rows(read(bytes)?, rows),
         Some(&SPLIT_V1) => {
-            let split: Split = postcard::from_bytes(&bytes[1..]).map_err(|e| unreadable(&e))?;
-            let mut state = split.state;
-            let Some(st) = state.filter.stpe_window_mut() else {
-                return Err(unreadable(&"a split state of a refiner without a window"));
-            };
-            let mut rows = rows.iter().peekable();
-            for off in split.row_offsets {
-                let seq =
-                    split.rows_from.checked_add(off).ok_or_else(|| unreadable(&"window row past u64"))?;
-                // Rows come ascending; skip those the window no longer holds.
-                while rows.next_if(|(s, _)| *s < seq).is_some() {}
-                let Some((_, entry)) = rows.next_if(|(s, _)| *s == seq) else {
-                    return Err(unreadable(&format!("the window entry of query {seq} is missing")));
-                };
-                let q: WindowQuery = postcard::from_bytes(entry).map_err(|e| unreadable(&e))?;
-                if q.seq != seq || st.window.back().is_some_and(|b| b.seq >= seq) {
-                    return Err(unreadable(&format!("the window entry of query {seq} is out of place")));
-                }
-                st.window.push_back(q);
-            }
-            Ok(state)
+            let Split { state, rows_from, row_offsets } = read::<Split<SessionStateV1>>(bytes)?;
+            with_window_rows(Split { state: state.into(), rows_from, row_offsets }, rows)
         }
         Some(b'{') => serde_json::from_slice(bytes).map_err(|e| unreadable(&e)),
         Some(other) => Err(unreadable(&format!("unknown format byte {other}"))),
@@ -135,11 +146,34 @@ pub fn decode(bytes: &[u8], rows: &[(u64, Vec<u8>)]) -> Result<SessionState, App
     }
 }
 
+/// A split state with its window queries read back from `rows` (see [`decode`]).
+fn with_window_rows(split: Split, rows: &[(u64, Vec<u8>)]) -> Result<SessionState, AppError> {
+    let mut state = split.state;
+    let Some(st) = state.filter.stpe_window_mut() else {
+        return Err(unreadable(&"a split state of a refiner without a window"));
+    };
+    let mut rows = rows.iter().peekable();
+    for off in split.row_offsets {
+        let seq = split.rows_from.checked_add(off).ok_or_else(|| unreadable(&"window row past u64"))?;
+        // Rows come ascending; skip those the window no longer holds.
+        while rows.next_if(|(s, _)| *s < seq).is_some() {}
+        let Some((_, entry)) = rows.next_if(|(s, _)| *s == seq) else {
+            return Err(unreadable(&format!("the window entry of query {seq} is missing")));
+        };
+        let q: WindowQuery = postcard::from_bytes(entry).map_err(|e| unreadable(&e))?;
+        if q.seq != seq || st.window.back().is_some_and(|b| b.seq >= seq) {
+            return Err(unreadable(&format!("the window entry of query {seq} is out of place")));
+        }
+        st.window.push_back(q);
+    }
+    Ok(state)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use l2rsi_core::refine::stpe::trim_window;
-    use l2rsi_core::refine::{FilterState, Refiner};
+    use l2rsi_core::refine::{RecentAnswer, Refiner};
     use std::collections::BTreeMap;
 
     /// Window query `j` with 30 components of awkward floats.
@@ -175,14 +209,64 @@ mod tests {
         if let FilterState::Stpe(st) = &mut s.filter {
             st.window.extend((0..50u64).map(window_query));
         }
+        s.recent_answers.extend((37..42u64).map(|j| RecentAnswer {
+            seq: j,
+            pos: [j as f64 / 3.0, -(j as f64) * 1.1],
+            answer: [691_000.0 + j as f64 * 20.0, 5_334_000.000_1],
+        }));
         s
+    }
+
+    /// `state` as versions before `recent_answers` stored it: whole (format 1) and split
+    /// (format 2, from `split`, a split state of the current format).
+    fn v1_bytes(state: &SessionState, split: &[u8]) -> (Vec<u8>, Vec<u8>) {
+        let v1 = |s: &SessionState| SessionStateV1 {
+            seed: s.seed,
+            last_seq: s.last_seq,
+            track: s.track.clone(),
+            filter: s.filter.clone(),
+        };
+        let whole = postcard::to_extend(&v1(state), vec![POSTCARD_V1]).unwrap();
+        let Split { state: inline, rows_from, row_offsets } =
+            postcard::from_bytes::<Split>(&split[1..]).unwrap();
+        #[derive(Serialize)]
+        struct SplitV1Ref<'a> {
+            state: SessionStateV1,
+            rows_from: u64,
+            row_offsets: &'a [u64],
+        }
+        let split = postcard::to_extend(
+            &SplitV1Ref { state: v1(&inline), rows_from, row_offsets: &row_offsets },
+            vec![SPLIT_V1],
+        )
+        .unwrap();
+        (whole, split)
+    }
+
+    #[test]
+    fn states_of_the_version_before_recent_answers_read_without_them() {
+        let s = busy_state();
+        assert!(!s.recent_answers.is_empty());
+        let mut live = s.clone();
+        let enc = encode_split(&mut live, Some(30), &[49]).unwrap();
+        let rows: Vec<(u64, Vec<u8>)> =
+            (30..50u64).map(|j| (j, postcard::to_allocvec(&window_query(j)).unwrap())).collect();
+        assert_eq!(decode(&enc.state, &rows).unwrap(), s, "the current split format keeps them");
+        let (whole, split) = v1_bytes(&s, &enc.state);
+        let without = SessionState { recent_answers: Default::default(), ..s.clone() };
+        assert_eq!(decode(&whole, &[]).unwrap(), without);
+        assert_eq!(decode(&split, &rows).unwrap(), without);
+        // Rewritten in the current format, they read back the same.
+        assert_eq!(decode(&encode(&without).unwrap(), &[]).unwrap(), without);
+        // The old formats are refused when damaged, as the new ones are.
+        assert!(decode(&whole[..whole.len() / 2], &[]).unwrap_err().to_string().contains("unreadable"));
     }
 
     #[test]
     fn states_round_trip_bit_for_bit_and_smaller_than_json() {
         let s = busy_state();
         let bytes = encode(&s).unwrap();
-        assert_eq!(bytes[0], POSTCARD_V1);
+        assert_eq!(bytes[0], POSTCARD_V2);
         assert_eq!(decode(&bytes, &[]).unwrap(), s);
         let json = serde_json::to_vec(&s).unwrap();
         eprintln!("state at L = 50, 30 components each: postcard {} B, JSON {} B", bytes.len(), json.len());
@@ -243,7 +327,7 @@ mod tests {
                 }
             }
             let enc = encode_split(&mut live, from, &news).unwrap();
-            assert_eq!(enc.state[0], SPLIT_V1);
+            assert_eq!(enc.state[0], SPLIT_V2);
             for (s, e) in enc.entries {
                 assert!(news.contains(&s));
                 rows.0.insert(s, e);
@@ -309,7 +393,7 @@ mod tests {
         for refiner in [Refiner::None, Refiner::Pf] {
             let mut s = SessionState::new(refiner, 3);
             let enc = encode_split(&mut s, None, &[0]).unwrap();
-            assert_eq!((enc.state[0], enc.window_from_seq, enc.entries.len()), (POSTCARD_V1, None, 0));
+            assert_eq!((enc.state[0], enc.window_from_seq, enc.entries.len()), (POSTCARD_V2, None, 0));
             assert_eq!(decode(&enc.state, &[]).unwrap(), s);
         }
     }
