@@ -3150,6 +3150,19 @@ components:
             Trust rule (STPE, not PF): the mode of `P_t` that an ascent from the estimate reaches
             must lie on the map (a submap centre within `r`). Off: `false`.
           default: true
+        trust_stable_m:
+          type: number
+          format: double
+          description: 'Trust rule: the distance (m) of that check.'
+          default: 30.0
+        trust_stable_queries:
+          type: integer
+          description: |-
+            Trust rule (every refiner): the answer must have moved with the vehicle over the last
+            this many queries (0: no check): the answer of query `t − k`, shifted by the track from
+            there, lies within `trust_stable_m` of the answer of `t`. Only the reported flag.
+          default: 8
+          minimum: 0
         window_len:
           type: integer
           description: 'L: window length in queries.'

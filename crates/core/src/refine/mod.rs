@@ -20,7 +20,7 @@
 //! mixture, (5) `A_m`, (6) the centroid, (7) `σ`, (8) the propagated mixture `P̃_j`, (9) the
 //! mixture `P_t`, (10) the square integral.
 //!
-//! **Trust rule.** `trusted` is true when all five hold:
+//! **Trust rule.** `trusted` is true when all six hold:
 //! - enough evidence: STPE uses at least `trust_min_used` (10) queries (with λ = 0.3 that takes a
 //!   window of 31 queries, about 150 m at a query every 5 m); PF's cloud has survived at least
 //!   `trust_min_used` consecutive queries since its last (re)start;
@@ -50,7 +50,13 @@
 //!   agree on a place on the map as a look-alike does; their similarities are low. On a ±250 m
 //!   map it halved STPE's trusted answers off the map (130 → 65) for 0.1 point of trusted recall
 //!   on the benchmark's 48 drives. It applies to the reported flag only: `stpe-recover`'s own
-//!   rules (a trusted answer is not second-guessed) read the flag without it.
+//!   rules (a trusted answer is not second-guessed) read the flag without it;
+//! - every refiner, the answer moved with the vehicle: the first result of query
+//!   `t − trust_stable_queries` (8), shifted by the track since, lies within `trust_stable_m`
+//!   (30 m) of query `t`'s. A lock-in on a look-alike starts with a jump of the answer while the
+//!   vehicle moves on by 5 m a query; the other checks can pass on the first query after it.
+//!   Like the similarity floor it applies to the reported flag only. The session keeps the last
+//!   8 answers for it ([`SessionState::recent_answers`]).
 //!
 //! A ratio rather than a threshold on `share`: the top submap's share is diluted by its own
 //! overlapping neighbours (a perfectly concentrated density leaves it only about 1/9 of the total
