@@ -3129,7 +3129,7 @@ components:
           type: number
           format: double
           description: 'Trust rule: minimum ratio of the top score to the best rival''s.'
-          default: 1.7
+          default: 1.5
         trust_min_similarity:
           type: number
           format: double
@@ -3142,7 +3142,7 @@ components:
         trust_min_used:
           type: integer
           description: 'Trust rule: minimum STPE used queries / PF queries survived.'
-          default: 10
+          default: 8
           minimum: 0
         trust_mode_on_map:
           type: boolean

@@ -21,10 +21,10 @@
 //! mixture `P_t`, (10) the square integral.
 //!
 //! **Trust rule.** `trusted` is true when all six hold:
-//! - enough evidence: STPE uses at least `trust_min_used` (10) queries (with λ = 0.3 that takes a
-//!   window of 31 queries, about 150 m at a query every 5 m); PF's cloud has survived at least
+//! - enough evidence: STPE uses at least `trust_min_used` (8) queries (with λ = 0.3 that takes a
+//!   window of 24 queries, about 120 m at a query every 5 m); PF's cloud has survived at least
 //!   `trust_min_used` consecutive queries since its last (re)start;
-//! - a clear winner: the top score is at least `trust_min_ratio` (1.7) times the best score of any
+//! - a clear winner: the top score is at least `trust_min_ratio` (1.5) times the best score of any
 //!   submap more than `2r` from the top one (PF: particle counts and `2R`). Two submaps more than
 //!   `2r` apart cannot both be within `r` of the truth (SPEC §6 counts a result as correct within
 //!   30 m), so that rival is a different place, while the winner's overlapping neighbours share
@@ -34,8 +34,9 @@
 //!   an STPE estimate, restricted to that square, can have). Half of the wrong trusted answers of
 //!   the benchmark were near misses (the truth just beyond 30 m, the correct submap ranked
 //!   second) whose density was spread flat over the top square. With this check, 10 used
-//!   queries and a ratio of 1.7 (the rule was 5 and 2 before it) are better on both precision
-//!   and recall over drives they were not chosen on (`reports/accuracy/robust/`). PF's estimate
+//!   queries and a ratio of 1.7 (the rule was 5 and 2 before it) were better on both precision
+//!   and recall over drives they were not chosen on (`reports/accuracy/robust/`); with the
+//!   stability check below, 8 and 1.5 are. PF's estimate
 //!   (the particles in the top square plus the grid's quantisation) is not checked: there the
 //!   check cost 15 points of trusted recall and gained no precision;
 //! - STPE only, the vehicle is on the map (`trust_mode_on_map`): the mode of `P_t` that a mean
@@ -252,8 +253,8 @@ impl Default for RefineParams {
             pf_k: 120,
             pf_r_m: 30.0,
             pf_noise_m: 1.0,
-            trust_min_used: 10,
-            trust_min_ratio: 1.7,
+            trust_min_used: 8,
+            trust_min_ratio: 1.5,
             trust_max_spread: 0.96,
             trust_mode_on_map: true,
             trust_min_similarity: 0.7,

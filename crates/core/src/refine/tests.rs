@@ -561,9 +561,15 @@ fn a_consistent_alias_is_not_trusted() {
 fn a_flat_estimate_is_not_trusted() {
     use rand::Rng;
     let map = two_streets();
-    let strict = RefineParams::default();
-    let open = RefineParams { trust_max_spread: 1.0, ..Default::default() };
-    assert_eq!((strict.trust_min_used, strict.trust_min_ratio, strict.trust_max_spread), (10, 1.7, 0.96));
+    // The rule before the stability check, so that only the spread tells the two apart.
+    let strict = RefineParams {
+        trust_min_used: 10,
+        trust_min_ratio: 1.7,
+        trust_stable_queries: 0,
+        ..Default::default()
+    };
+    let open = RefineParams { trust_max_spread: 1.0, ..strict.clone() };
+    assert_eq!(RefineParams::default().trust_max_spread, 0.96);
     for jitter in [0i32, 3] {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let (mut a, mut b) = (SessionState::new(Refiner::Stpe, 0), SessionState::new(Refiner::Stpe, 0));
@@ -771,8 +777,17 @@ fn stpe_recover_prunes_queries_made_off_a_small_map() {
     // With the entry rule (the default), right from the first query on the map.
     let p = RefineParams { recover_entry_queries: RefineParams::default().recover_entry_queries, ..p };
     assert_eq!((p.recover_entry_queries, p.recover_entry_support), (50, 0.3));
-    let entering = right_on_map(Refiner::StpeRecover, &p);
+    // With the evidence and ratio of the rule before the stability check (10, 1.7), right from
+    // the first query on the map.
+    let strict = RefineParams { trust_min_used: 10, trust_min_ratio: 1.7, ..p.clone() };
+    let entering = right_on_map(Refiner::StpeRecover, &strict);
     assert!(entering.iter().all(|&b| b), "stpe-recover with the entry rule: {entering:?}");
+    // With the defaults (8, 1.5) STPE's answer on the fourth query is trusted by the rule
+    // `stpe-recover` reads (without the stability check, which holds it back in the reported
+    // flag), so the entry rule leaves that one query to STPE. The benchmark's rows gained with
+    // them (reports/accuracy/robust/README.md); this is the price, one query.
+    let entering = right_on_map(Refiner::StpeRecover, &p);
+    assert!(entering.iter().filter(|&&b| !b).count() <= 1, "stpe-recover with the entry rule: {entering:?}");
 }
 
 /// The entry rule needs the window to leave the map under the first candidate: on a map that
