@@ -385,19 +385,27 @@ fn try_start_redis_node(dir: &Path, port: u16, bus_port: Option<u16>) -> Option<
     }
     let mut child = cmd.stdout(Stdio::null()).stderr(Stdio::inherit()).spawn().expect("spawn redis-server");
     let deadline = Instant::now() + Duration::from_secs(30);
-    while redis_cli(port, &["ping"]).trim() != "PONG" {
+    let log = || std::fs::read_to_string(node_dir.join("redis.log")).unwrap_or_default();
+    loop {
+        let answered = redis_cli(port, &["ping"]).trim() == "PONG";
+        // Checked after the ping too: a PONG from another test's server on the same port is not ours.
         if child.try_wait().expect("redis-server status").is_some() {
-            let log = std::fs::read_to_string(node_dir.join("redis.log")).unwrap_or_default();
-            eprintln!("redis-server on port {port} exited before it answered; retrying elsewhere:\n{log}");
+            eprintln!(
+                "redis-server on port {port} exited before it answered; retrying elsewhere:\n{}",
+                log()
+            );
             return None;
         }
+        if answered {
+            return Some(child);
+        }
         if Instant::now() >= deadline {
-            let log = std::fs::read_to_string(node_dir.join("redis.log")).unwrap_or_default();
-            panic!("redis-server on port {port} did not answer within 30 s:\n{log}");
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("redis-server on port {port} did not answer within 30 s:\n{}", log());
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    Some(child)
 }
 
 /// A new node on free ports (a few tries: another process may take a port between
