@@ -235,6 +235,14 @@ async fn eval_reports_recall_timings_and_noise_table() {
             let a = q.answer[&name].unwrap_or_else(|| panic!("{name} query {}: no answer", q.seq));
             let within = (a[0] - q.truth[0]).hypot(a[1] - q.truth[1]) <= report.recall_radius_m;
             assert_eq!(within, q.first_correct[&name] == Some(1), "{name} query {}", q.seq);
+            // Every refiner's estimate lies in its answer's square (STPE: P_t restricted to it).
+            let e = q.estimate[&name].unwrap_or_else(|| panic!("{name} query {}: no estimate", q.seq));
+            let r = report.params.r_m + 1e-9;
+            assert!(
+                (e[0] - a[0]).abs() <= r && (e[1] - a[1]).abs() <= r,
+                "{name} query {}: {e:?} {a:?}",
+                q.seq
+            );
         }
         // The two far queries at the end are wrong: the drive ends on a wrong stretch.
         assert!(b.ends_wrong && b.longest_wrong_m >= 0.0, "{}: {b:?}", r.refiner);

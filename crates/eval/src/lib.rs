@@ -124,6 +124,8 @@ pub struct RefinedRun {
     pub answer: Vec<Option<[f64; 2]>>,
     /// The stability check's distance (`StepOutput::answer_drift_m`).
     pub answer_drift_m: Vec<Option<f64>>,
+    /// The estimate's position (`StepOutput::estimate`).
+    pub estimate: Vec<Option<[f64; 2]>>,
     pub refine_ms: Vec<f64>,
 }
 
@@ -269,6 +271,7 @@ pub fn refine_drive(
         trust_mode_on_map: Vec::new(),
         answer: Vec::new(),
         answer_drift_m: Vec::new(),
+        estimate: Vec::new(),
         refine_ms: Vec::new(),
     };
     for (q, o) in queries.iter().zip(odom) {
@@ -292,6 +295,7 @@ pub fn refine_drive(
         run.trust_mode_on_map.push(step.mode_on_map);
         run.answer.push(step.ranking.first().map(|r| r.centre));
         run.answer_drift_m.push(step.answer_drift_m);
+        run.estimate.push(step.estimate.as_ref().map(|e| e.position));
         run.ranks.push(first_correct_rank(step.ranking.iter().map(|r| r.centre), q.truth, RECALL_RADIUS_M));
     }
     Ok(run)
@@ -448,6 +452,7 @@ pub fn evaluate(
             trust_mode_on_map: by_refiner(&runs, |run| run.trust_mode_on_map[i]),
             answer: by_refiner(&runs, |run| run.answer[i]),
             trust_answer_drift_m: by_refiner(&runs, |run| run.answer_drift_m[i]),
+            estimate: by_refiner(&runs, |run| run.estimate[i]),
         })
         .collect();
     let candidates = opts.refiners.iter().map(|&r| params.candidates_needed(r)).max().unwrap_or(params.top_c);

@@ -148,6 +148,10 @@ pub struct PerQuery {
     /// compare yet, or the check is off).
     #[serde(default)]
     pub trust_answer_drift_m: BTreeMap<String, Option<f64>>,
+    /// Refiner name → the estimate's position (map CRS; STPE: the mean of `P_t` over the top
+    /// submap's square), so that how far it sits from the answer's centre can be read offline.
+    #[serde(default)]
+    pub estimate: BTreeMap<String, Option<[f64; 2]>>,
 }
 
 fn pct(v: f64) -> String {
