@@ -545,11 +545,10 @@ pub struct SessionState {
     pub recent_answers: VecDeque<RecentAnswer>,
 }
 
-/// A past query's answer as the stability check of the trust rule compares it.
+/// A past query's answer as the stability check of the trust rule compares it (its sequence
+/// number follows from its place: sessions take consecutive numbers).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RecentAnswer {
-    /// The query's sequence number.
-    pub seq: u64,
     /// Its track position `p̂_j`.
     pub pos: [f64; 2],
     /// Its first result's submap centre.
@@ -759,7 +758,7 @@ fn answer_drift(state: &mut SessionState, k: usize, answer: Option<[f64; 2]>) ->
         let expected = [old.answer[0] + pos[0] - old.pos[0], old.answer[1] + pos[1] - old.pos[1]];
         (answer[0] - expected[0]).hypot(answer[1] - expected[1])
     });
-    recent.push_back(RecentAnswer { seq: state.last_seq.unwrap_or_default(), pos, answer });
+    recent.push_back(RecentAnswer { pos, answer });
     while recent.len() > k {
         recent.pop_front();
     }

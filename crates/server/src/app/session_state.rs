@@ -48,8 +48,8 @@ pub struct EncodedState {
 /// A split state as stored: the state with only its inline window queries (those older than
 /// `rows_from`), and the offsets from `rows_from` of the window queries kept in rows.
 #[derive(Serialize)]
-struct SplitRef<'a> {
-    state: &'a SessionState,
+struct SplitRef<'a, S = SessionState> {
+    state: &'a S,
     rows_from: u64,
     row_offsets: &'a [u64],
 }
@@ -210,7 +210,6 @@ mod tests {
             st.window.extend((0..50u64).map(window_query));
         }
         s.recent_answers.extend((37..42u64).map(|j| RecentAnswer {
-            seq: j,
             pos: [j as f64 / 3.0, -(j as f64) * 1.1],
             answer: [691_000.0 + j as f64 * 20.0, 5_334_000.000_1],
         }));
@@ -229,14 +228,8 @@ mod tests {
         let whole = postcard::to_extend(&v1(state), vec![POSTCARD_V1]).unwrap();
         let Split { state: inline, rows_from, row_offsets } =
             postcard::from_bytes::<Split>(&split[1..]).unwrap();
-        #[derive(Serialize)]
-        struct SplitV1Ref<'a> {
-            state: SessionStateV1,
-            rows_from: u64,
-            row_offsets: &'a [u64],
-        }
         let split = postcard::to_extend(
-            &SplitV1Ref { state: v1(&inline), rows_from, row_offsets: &row_offsets },
+            &SplitRef { state: &v1(&inline), rows_from, row_offsets: &row_offsets },
             vec![SPLIT_V1],
         )
         .unwrap();
