@@ -12,6 +12,7 @@ cd "$(dirname "$0")/.."
 scripts/setup.sh
 cargo build --release --locked
 BIN=$PWD/target/release/l2rsi
+. scripts/bench_lib.sh
 DATA=${L2RSI_DATA:-${L2RSI_SHARED_DIR:-../shared}/data/osm}
 SEED=${SEED:-1}
 OUT=${OUT:-var/bench}
@@ -22,7 +23,7 @@ has() { [[ " $STEPS " == *" $1 "* ]]; }
 if [ -n "$MODEL" ]; then
   export L2RSI_ENCODER__MODEL=$MODEL
 fi
-MODEL_NAME=$(basename "${MODEL:-$(sed -n 's/^model *= *"\(.*\)"/\1/p' config.toml | head -1)}" .onnx)
+MODEL_NAME=$(model_name "${MODEL:-}")
 REPORT=${REPORT:-reports/accuracy/$MODEL_NAME}
 # One database per model: descriptors belong to the model that made them.
 export L2RSI_DATABASE__URL=${L2RSI_DATABASE__URL:-sqlite://$OUT/$MODEL_NAME.db}
@@ -38,14 +39,6 @@ else
   TIMES=$OUT/timings.tsv
 fi
 : > "$TIMES.new"
-
-# Vaduz (Liechtenstein) centre, UTM 32N: the test drive stays within ±800 m of it, the
-# databases S/M/L are squares of 2, 3 and 4 km around it (4, 9, 16 km²), G is the whole country.
-CE=539500
-CN=5221000
-box() { echo "$((CE - $1)),$((CN - $1)),$((CE + $1)),$((CN + $1))"; }
-# The development drive (ablations) is in Schaan, 2.6 km north, apart from the test drive.
-DEV_BOX=537950,5222930,539350,5224330
 
 # timed LABEL CMD…: runs CMD, records wall time and peak RSS into $TIMES.
 timed() {

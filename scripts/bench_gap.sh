@@ -13,18 +13,16 @@ cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
 cargo build --release --locked
 BIN=target/release/l2rsi
-. scripts/has_map.sh
+. scripts/bench_lib.sh
 OUT=${OUT:-var/bench}
 G=$OUT/gap
 SEVERITIES=${SEVERITIES:-0 0.5 1 2}
 SEEDS=${SEEDS:-1 2 3 4}
-MODEL_NAME=$(basename "${L2RSI_ENCODER__MODEL:-$(sed -n 's/^model *= *"\(.*\)"/\1/p' config.toml | head -1)}" .onnx)
+MODEL_NAME=$(model_name)
 REPORT=${REPORT:-$G/report-$MODEL_NAME}
 export L2RSI_DATABASE__URL=${L2RSI_DATABASE__URL:-sqlite://$G/$MODEL_NAME.db}
 export L2RSI_INDEX__CACHE_DIR=${L2RSI_INDEX__CACHE_DIR:-$G/index-$MODEL_NAME}
 export L2RSI_LOG__LEVEL=${L2RSI_LOG__LEVEL:-warn}
-CE=539500; CN=5221000
-box() { echo "$((CE - $1)),$((CN - $1)),$((CE + $1)),$((CN + $1))"; }
 mkdir -p "$G" "$REPORT"
 for sev in $SEVERITIES; do
   w=$G/severity-$sev

@@ -13,11 +13,10 @@ cd "$(dirname "$0")/.."
 scripts/setup.sh
 cargo build --release --locked
 BIN=target/release/l2rsi
+. scripts/bench_lib.sh
 OUT=var/bench
 LI=$OUT/liechtenstein
 W=$OUT/int8
-CE=539500; CN=5221000
-box() { echo "$((CE - $1)),$((CN - $1)),$((CE + $1)),$((CN + $1))"; }
 export L2RSI_LOG__LEVEL=warn
 mkdir -p "$W" "$OUT/drives"
 [ -f "$LI/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/liechtenstein-2024-03.osm.pbf" --out-dir "$LI" --seed 1
@@ -25,7 +24,7 @@ mkdir -p "$W" "$OUT/drives"
   --length-m 5000 --seed 101 --bbox-utm "$(box 800)" --raster "$LI/satellite.tif" --side-by-side 6
 if [ "${QUANTIZE:-1}" = 1 ]; then
   [ -f "$OUT/drives/li-dev/drive.json" ] || "$BIN" sim drive --world "$LI/world_drive.json" --out-dir "$OUT/drives/li-dev" \
-    --length-m 2000 --seed 102 --bbox-utm 537950,5222930,539350,5224330 --exclude-near "$OUT/drives/li-test"
+    --length-m 2000 --seed 102 --bbox-utm "$DEV_BOX" --exclude-near "$OUT/drives/li-test"
   [ -f "$OUT/drives/li-train-1/drive.json" ] || "$BIN" sim drive --world "$LI/world_drive.json" --out-dir "$OUT/drives/li-train-1" \
     --length-m 10000 --seed 111 --exclude-near "$OUT/drives/li-test" "$OUT/drives/li-dev"
   "$BIN" dataset export --raster "$LI/satellite.tif" --train "$OUT/drives/li-train-1" \

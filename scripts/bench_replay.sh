@@ -12,11 +12,12 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${L2RSI_BIN:-target/release/l2rsi}
+. scripts/bench_lib.sh
 RUNS=${RUNS:-3}
 [ $# -ge 3 ] || { sed -n '2,10p' "$0" >&2; exit 2; }
 DB=$1 MAP=$2 DRIVE=$3
 shift 3
-[ -x "$BIN" ] || { echo "bench_replay: $BIN is missing (cargo build --release)" >&2; exit 1; }
+require_bin bench_replay
 W=var/bench-replay
 mkdir -p "$W"
 # The index cache of the database's maps: the caller's (e.g. the benchmark's var/bench/index,

@@ -18,7 +18,7 @@ cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
 cargo build --release --locked
 BIN=$PWD/target/release/l2rsi
-. scripts/has_map.sh
+. scripts/bench_lib.sh
 OUT=${OUT:-var/bench}
 export SEEDS=${SEEDS:-1 2 3 4}
 SENSORS=${SENSORS:-hdl64e vlp32c os1-128}
@@ -26,14 +26,12 @@ STEPS=${STEPS:-maps seeds sensors cities tiny roads roads-country gap}
 has() { [[ " $STEPS " == *" $1 "* ]]; }
 MODEL=${1:-}
 if [ -n "$MODEL" ]; then export L2RSI_ENCODER__MODEL=$MODEL; fi
-MODEL_NAME=$(basename "${MODEL:-$(sed -n 's/^model *= *"\(.*\)"/\1/p' config.toml | head -1)}" .onnx)
+MODEL_NAME=$(model_name "${MODEL:-}")
 export L2RSI_DATABASE__URL=${L2RSI_DATABASE__URL:-sqlite://$OUT/$MODEL_NAME.db}
 export L2RSI_INDEX__CACHE_DIR=${L2RSI_INDEX__CACHE_DIR:-$OUT/index-$MODEL_NAME}
 export L2RSI_LOG__LEVEL=${L2RSI_LOG__LEVEL:-warn}
 SEEDREPORT=$OUT/seeds/$MODEL_NAME
 export REPORT=$SEEDREPORT
-CE=539500; CN=5221000
-box() { echo "$((CE - $1)),$((CN - $1)),$((CE + $1)),$((CN + $1))"; }
 mkdir -p reports/accuracy/robust
 
 if has maps; then

@@ -13,6 +13,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${L2RSI_BIN:-target/release/l2rsi}
+. scripts/bench_lib.sh
 REPLICAS=${REPLICAS:-1}
 STORE=${STORE:-}
 SESSIONS=${SESSIONS:-32}
@@ -20,7 +21,7 @@ QUERIES=${QUERIES:-25}
 RUNS=${RUNS:-3}
 RATE_HZ=${RATE_HZ:-0}
 PG=${PG:-postgres://postgres@127.0.0.1:5432}
-[ -x "$BIN" ] || { echo "bench_scaleout: $BIN is missing (cargo build --release)" >&2; exit 1; }
+require_bin bench_scaleout
 command -v haproxy >/dev/null || { echo "bench_scaleout: haproxy is missing (apt-get install haproxy)" >&2; exit 1; }
 W=var/bench-scaleout
 DB=l2rsi_bench_scaleout

@@ -16,15 +16,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
 BIN=${L2RSI_BIN:-target/release/l2rsi}
-. scripts/has_map.sh
+. scripts/bench_lib.sh
 OUT=${OUT:-var/bench}
 LI=$OUT/liechtenstein
 SEEDS=${SEEDS:-1 2 3 4}
 MAPS=${MAPS-li-S li-G}  # MAPS="" runs the cities only
-MODEL_NAME=$(basename "${L2RSI_ENCODER__MODEL:-$(sed -n 's/^model *= *"\(.*\)"/\1/p' config.toml | head -1)}" .onnx)
+MODEL_NAME=$(model_name)
 REPORT=${REPORT:-$OUT/seeds/$MODEL_NAME}
-CE=539500; CN=5221000
-BOX="$((CE - 800)),$((CN - 800)),$((CE + 800)),$((CN + 800))"
+BOX=$(box 800)
 SENSOR=${SENSOR:-os1-64}
 STEPS=${STEPS:-drives eval}
 has() { [[ " $STEPS " == *" $1 "* ]]; }

@@ -21,12 +21,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${L2RSI_BIN:-target/release/l2rsi}
+. scripts/bench_lib.sh
 SESSIONS=${SESSIONS:-32}
 QUERIES=${QUERIES:-25}
 REFINER=${REFINER:-stpe}
 RUNS=${RUNS:-3}
 PG=${PG:-postgres://postgres@127.0.0.1:5432}
-[ -x "$BIN" ] || { echo "bench_server: $BIN is missing (cargo build --release)" >&2; exit 1; }
+require_bin bench_server
 W=var/bench-server
 DB=l2rsi_bench_server
 . scripts/bench_map.sh

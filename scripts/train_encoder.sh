@@ -11,6 +11,7 @@ RUN=${RUN:-var/runs/$NAME}
 EPOCHS=${EPOCHS:-12}
 DEVICE=${DEVICE:-cpu}
 BIN=target/release/l2rsi
+. scripts/bench_lib.sh
 DRIVES=$OUT/drives
 DATA=${DATA:-$OUT/train-data}
 cargo build --release --locked
@@ -26,11 +27,5 @@ if [ ! -f "$DATA/queries.json" ]; then
     --exclude-near "$DRIVES/li-test" --exclude-radius-m 200 --margin-m 100 --out "$DATA"
 fi
 if [ "${1:-}" = "--data-only" ]; then exit 0; fi
-bash training/setup.sh
-PY=.deps/train-venv/bin/python
-mkdir -p "$RUN"
-resume=()
-if [ -f "$RUN/last.pt" ]; then resume=(--resume); fi
-$PY training/train.py --data "$DATA" --out "$RUN" --epochs "$EPOCHS" --device "$DEVICE" "${resume[@]}" ${TRAIN_ARGS:-} | tee -a "$RUN/train.log"
-$PY training/export.py --checkpoint "$RUN/best.pt" --out "models/$NAME.onnx" --data "$DATA"
+train_and_export "$NAME" "$RUN" "$DATA" --data "$DATA"
 echo "exported models/$NAME.onnx; measure it with: scripts/bench_accuracy.sh models/$NAME.onnx"

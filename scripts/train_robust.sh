@@ -25,6 +25,7 @@ BAL_DRIVES=${BAL_DRIVES:-2}
 EVERY=${RANDOMISE_EVERY_M:-100}
 RUN=var/runs/$NAME
 BIN=target/release/l2rsi
+. scripts/bench_lib.sh
 DATA=${L2RSI_SHARED_DIR:-../shared}/data/osm
 DRIVES=$OUT/drives
 export L2RSI_LOG__LEVEL=${L2RSI_LOG__LEVEL:-warn}
@@ -65,15 +66,7 @@ BAL_DATA=$OUT/train-data-$NAME-baltimore
 if [ "${1:-}" = "--data-only" ]; then exit 0; fi
 
 # 4. Train, export, quantise.
-bash training/setup.sh
-PY=.deps/train-venv/bin/python
-mkdir -p "$RUN"
-resume=()
-if [ -f "$RUN/last.pt" ]; then resume=(--resume); fi
-# shellcheck disable=SC2086
-$PY training/train.py --data "$LI_DATA" "$BAL_DATA" --out "$RUN" --epochs "$EPOCHS" --device "${DEVICE:-cpu}" \
-  --drop-buildings-p 0.15 "${resume[@]}" ${TRAIN_ARGS:-} | tee -a "$RUN/train.log"
-$PY training/export.py --checkpoint "$RUN/best.pt" --out "models/$NAME.onnx" --data "$LI_DATA"
+train_and_export "$NAME" "$RUN" "$LI_DATA" --data "$LI_DATA" "$BAL_DATA" --drop-buildings-p 0.15
 PYTHONPATH=.deps/python python3 training/quantize.py --model "models/$NAME.onnx" --data "$LI_DATA" \
   --out "models/$NAME-int8.onnx"
 (cd models && sha256sum "$NAME-int8.onnx" > "$NAME-int8.onnx.sha256")
