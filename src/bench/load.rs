@@ -19,22 +19,42 @@ use rand::{Rng, SeedableRng};
 use serde_json::json;
 use std::time::{Duration, Instant};
 
+/// Where the load goes.
 pub struct LoadOptions {
     /// Base URL of a running service, e.g. `http://127.0.0.1:8080`.
     pub url: String,
     /// Bearer key (scope query), when the service requires one.
     pub key: Option<String>,
     pub map: String,
+    pub fleet: FleetPlan,
+}
+
+/// What the simulated fleet does: the flags of `l2rsi bench sessions-load` (flattened into
+/// the command, so a flag is declared once).
+#[derive(Clone, Debug, clap::Args)]
+pub struct FleetPlan {
+    /// Vehicles, one session each (closed loop: the number of queries in flight).
+    #[arg(long, default_value_t = 32)]
     pub sessions: usize,
     /// Timed queries per session (after one untimed warm-up query each).
+    #[arg(long, default_value_t = 25)]
     pub queries: usize,
-    /// `stpe`, `pf` or `none`.
-    pub refiner: String,
+    /// The sessions' refiner: `none`, `stpe`, `pf` or `stpe-recover`.
+    #[arg(long, default_value = "stpe")]
+    pub refiner: crate::refine::Refiner,
+    /// BEV side in pixels.
+    #[arg(long, default_value_t = 128)]
     pub input_px: usize,
     /// Metres driven between queries.
+    #[arg(long, default_value_t = 5.0)]
     pub step_m: f64,
+    /// Seed of the drives' start submaps.
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Queries per second per vehicle (open loop); 0 = closed loop.
+    /// Open loop: each vehicle posts at this rate (Hz) whatever the answers do, latency
+    /// measured from the scheduled send; 0 = closed loop (the next query when the answer
+    /// is back).
+    #[arg(long, default_value_t = 0.0)]
     pub rate_hz: f64,
 }
 
@@ -51,16 +71,16 @@ fn make_drives(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Vec<D
     if centres.is_empty() {
         bail!("the raster has no road submaps to drive on");
     }
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(o.seed);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(o.fleet.seed);
     let b64 = base64::engine::general_purpose::STANDARD;
-    let mut drives = Vec::with_capacity(o.sessions);
-    for _ in 0..o.sessions {
+    let mut drives = Vec::with_capacity(o.fleet.sessions);
+    for _ in 0..o.fleet.sessions {
         let start = centres[rng.random_range(0..centres.len())];
-        let queries = (0..=o.queries)
+        let queries = (0..=o.fleet.queries)
             .map(|i| {
-                let n = start.n + i as f64 * o.step_m;
-                let img = cut_submap(raster, start.e, n, params.submap_m, o.input_px);
-                (b64.encode(encode_class_png(&img)), i as f64 * o.step_m)
+                let n = start.n + i as f64 * o.fleet.step_m;
+                let img = cut_submap(raster, start.e, n, params.submap_m, o.fleet.input_px);
+                (b64.encode(encode_class_png(&img)), i as f64 * o.fleet.step_m)
             })
             .collect();
         drives.push(Drive { queries });
@@ -113,11 +133,11 @@ async fn post_query(
 
 /// Runs the load and returns a printable report.
 pub async fn run(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<String> {
-    if o.sessions == 0 || o.queries == 0 {
+    if o.fleet.sessions == 0 || o.fleet.queries == 0 {
         bail!("--sessions and --queries must be at least 1");
     }
-    if !(o.rate_hz.is_finite() && o.rate_hz >= 0.0) {
-        bail!("--rate-hz must be a finite number ≥ 0 (0 = closed loop), not {}", o.rate_hz);
+    if !(o.fleet.rate_hz.is_finite() && o.fleet.rate_hz >= 0.0) {
+        bail!("--rate-hz must be a finite number ≥ 0 (0 = closed loop), not {}", o.fleet.rate_hz);
     }
     let drives = make_drives(raster, o)?;
     let base = o.url.trim_end_matches('/').to_string();
@@ -128,16 +148,16 @@ pub async fn run(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Str
     }
     let client = reqwest::Client::builder()
         .default_headers(headers)
-        .pool_max_idle_per_host(o.sessions)
+        .pool_max_idle_per_host(o.fleet.sessions)
         .timeout(Duration::from_secs(60))
         .build()?;
 
     // One session per vehicle, and one untimed warm-up query each (loads the map, fills caches).
-    let mut ids = Vec::with_capacity(o.sessions);
+    let mut ids = Vec::with_capacity(o.fleet.sessions);
     for d in &drives {
         let resp = client
             .post(format!("{base}/v1/sessions"))
-            .json(&json!({"map": o.map, "refiner": o.refiner}))
+            .json(&json!({"map": o.map, "refiner": o.fleet.refiner}))
             .send()
             .await
             .with_context(|| format!("cannot reach {base}"))?;
@@ -150,7 +170,7 @@ pub async fn run(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Str
     }
 
     let started = Instant::now();
-    let (vehicles, rate_hz) = (o.sessions, o.rate_hz);
+    let (vehicles, rate_hz) = (o.fleet.sessions, o.fleet.rate_hz);
     let tasks: Vec<_> = drives
         .into_iter()
         .zip(&ids)
@@ -214,12 +234,12 @@ pub async fn run(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Str
     let n = all.latency_ms.len();
     all.latency_ms.sort_by(f64::total_cmp);
     let stage = |i: usize| median_of(all.stages.iter().map(|s| s[i]).collect());
-    let mode = if o.rate_hz > 0.0 {
-        format!("open loop at {} Hz per vehicle, latency from the scheduled send", o.rate_hz)
+    let mode = if o.fleet.rate_hz > 0.0 {
+        format!("open loop at {} Hz per vehicle, latency from the scheduled send", o.fleet.rate_hz)
     } else {
         "closed loop".to_string()
     };
-    let open_loop = if o.rate_hz > 0.0 {
+    let open_loop = if o.fleet.rate_hz > 0.0 {
         let first = all.first_error.as_deref().map(|e| format!(" (first: {e})")).unwrap_or_default();
         format!(
             "open loop: {} errors (re-sent){first}, {} of {n} sends left more than 1 ms after their slot\n",
@@ -232,10 +252,10 @@ pub async fn run(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Str
         "sessions load: {} sessions × {} queries (refiner {}, one {}-px BEV per POST, {mode}) against {base}, map {}\n\
          requests {n} in {wall_s:.2} s: {:.1} queries/s; latency p50 {:.2} ms, p90 {:.2} ms, p99 {:.2} ms, max {:.2} ms\n\
          {open_loop}server stage medians: bev {:.3} ms, embed {:.3} ms, search {:.3} ms, refine {:.3} ms\n",
-        o.sessions,
-        o.queries,
-        o.refiner,
-        o.input_px,
+        o.fleet.sessions,
+        o.fleet.queries,
+        o.fleet.refiner,
+        o.fleet.input_px,
         o.map,
         n as f64 / wall_s,
         percentile(&all.latency_ms, 0.5),

@@ -61,9 +61,10 @@ pub enum BenchCommand {
         #[arg(long)]
         store: Option<String>,
     },
-    /// Closed-loop load on `POST /v1/sessions/{id}/queries`: SESSIONS vehicles, each posting one
-    /// BEV at a time (cut from RASTER along a northward drive). Without --url the service is
-    /// started in this process on 127.0.0.1:0 with the configured database.
+    /// Load on `POST /v1/sessions/{id}/queries`: SESSIONS vehicles, each posting one BEV (cut
+    /// from RASTER along a northward drive) when its last answer is back (closed loop) or at
+    /// --rate-hz (open loop). Without --url the service is started in this process on
+    /// 127.0.0.1:0 with the configured database.
     SessionsLoad {
         /// The imported map to drive on.
         #[arg(long)]
@@ -84,24 +85,8 @@ pub enum BenchCommand {
         /// API key (scope query) for --url.
         #[arg(long, env = "L2RSI_KEY", hide_env_values = true)]
         key: Option<String>,
-        #[arg(long, default_value_t = 32)]
-        sessions: usize,
-        /// Timed queries per session.
-        #[arg(long, default_value_t = 25)]
-        queries: usize,
-        #[arg(long, default_value = "stpe")]
-        refiner: String,
-        #[arg(long, default_value_t = 128)]
-        input_px: usize,
-        #[arg(long, default_value_t = 5.0)]
-        step_m: f64,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Open loop: each vehicle posts at this rate (Hz) whatever the answers do, latency
-        /// measured from the scheduled send; 0 = closed loop (the next query when the answer
-        /// is back).
-        #[arg(long, default_value_t = 0.0)]
-        rate_hz: f64,
+        #[command(flatten)]
+        fleet: crate::bench::load::FleetPlan,
     },
     /// Encoder CPU and wall time per BEV (process CPU from /proc/self/stat), several models
     /// side by side: each repeat runs every model once, in turn; medians over the repeats.
@@ -204,21 +189,7 @@ pub async fn run(config: &Config, command: BenchCommand) -> anyhow::Result<()> {
             .await?;
             print!("{report}");
         }
-        BenchCommand::SessionsLoad {
-            map,
-            raster,
-            epsg,
-            world_file,
-            url,
-            key,
-            sessions,
-            queries,
-            refiner,
-            input_px,
-            step_m,
-            seed,
-            rate_hz,
-        } => {
+        BenchCommand::SessionsLoad { map, raster, epsg, world_file, url, key, fleet } => {
             let raster = read_raster(&raster, epsg, world_file.as_deref())?;
             let (url, key, server) = match url {
                 Some(u) => (u, key, None),
@@ -239,18 +210,7 @@ pub async fn run(config: &Config, command: BenchCommand) -> anyhow::Result<()> {
                     (format!("http://{addr}"), Some(created.secret), Some((server, service, created.key.id)))
                 }
             };
-            let opts = crate::bench::load::LoadOptions {
-                url,
-                key,
-                map,
-                sessions,
-                queries,
-                refiner,
-                input_px,
-                step_m,
-                seed,
-                rate_hz,
-            };
+            let opts = crate::bench::load::LoadOptions { url, key, map, fleet };
             let report = crate::bench::load::run(&raster, &opts).await;
             if let Some((server, service, key_id)) = server {
                 server.abort();

@@ -260,6 +260,13 @@ pub fn l2rsi_cmd(config_file: &Path) -> Command {
     c
 }
 
+/// `l2rsi --config DIR/config.toml`, quiet, that file written from [`test_config`] for `db_url`.
+pub fn l2rsi_on(dir: &Path, db_url: &str) -> Command {
+    let file = dir.join("config.toml");
+    std::fs::write(&file, toml::to_string(&test_config(dir, db_url)).unwrap()).unwrap();
+    l2rsi_cmd(&file)
+}
+
 /// Runs `c` and fails the test with its stderr unless it succeeds.
 pub fn run_ok(mut c: Command) {
     let out = c.output().expect("run l2rsi");

@@ -16,16 +16,6 @@ use l2rsi::raster::SemanticRaster;
 use l2rsi::submap::{cut_submap, grid_centres, SubmapParams};
 use std::collections::HashSet;
 use std::path::Path;
-use std::process::Command;
-
-fn l2rsi(dir: &Path, db_url: &str) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_l2rsi"));
-    let config = common::test_config(dir, db_url);
-    let file = dir.join("config.toml");
-    std::fs::write(&file, toml::to_string(&config).unwrap()).unwrap();
-    c.arg("--config").arg(file).env("L2RSI_LOG", "warn");
-    c
-}
 
 /// The longest walk over neighbouring grid centres (20 m steps, going straight when it can,
 /// never revisiting), up to `max` centres.
@@ -167,7 +157,7 @@ async fn eval_reports_recall_timings_and_noise_table() {
     let n_queries = path.len() + 2;
 
     let out_dir = dir.path().join("out");
-    let out = l2rsi(dir.path(), &db.url)
+    let out = common::l2rsi_on(dir.path(), &db.url)
         .args(["eval", "--map", "city", "--noise-table", "--noise-runs", "2", "--seed", "5", "--label", "t"])
         .arg("--drive")
         .arg(&drive)
@@ -300,7 +290,7 @@ async fn eval_reports_recall_timings_and_noise_table() {
 
     // Deterministic for a seed: a second run gives the same figures.
     let out_dir2 = dir.path().join("out2");
-    let out = l2rsi(dir.path(), &db.url)
+    let out = common::l2rsi_on(dir.path(), &db.url)
         .args(["eval", "--map", "city", "--refiners", "stpe,pf,none", "--seed", "5", "--limit", "30"])
         .args(["--set", "k=5", "--set", "pf_k=10"])
         .arg("--drive")
@@ -388,7 +378,7 @@ async fn eval_refuses_bad_input() {
         ),
     ];
     for (args, msg) in cases {
-        let out = l2rsi(dir.path(), &db.url)
+        let out = common::l2rsi_on(dir.path(), &db.url)
             .arg("eval")
             .args(&args)
             .arg("--out-dir")

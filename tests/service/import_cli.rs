@@ -11,17 +11,8 @@ use crate::common;
 use l2rsi::raster::synthetic::{city, CityParams};
 use l2rsi::submap::{grid_centres, SubmapParams};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::Duration;
-
-fn l2rsi(dir: &Path, db_url: &str) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_l2rsi"));
-    let config = common::test_config(dir, db_url);
-    let file = dir.join("config.toml");
-    std::fs::write(&file, toml::to_string(&config).unwrap()).unwrap();
-    c.arg("--config").arg(file).env("L2RSI_LOG", "warn");
-    c
-}
 
 async fn stored(db_url: &str) -> Vec<(String, usize)> {
     let store = l2rsi::storage::connect(db_url, 1).await.unwrap();
@@ -38,7 +29,7 @@ async fn geotiff_and_png_imports_match_the_grid() {
     assert!(expected > 50);
     let tif = dir.path().join("city.tif");
     l2rsi::raster::geotiff::write(&raster, &tif).unwrap();
-    let out = l2rsi(dir.path(), &db.url)
+    let out = common::l2rsi_on(dir.path(), &db.url)
         .args(["map", "import"])
         .arg(&tif)
         .args(["--name", "tif"])
@@ -47,7 +38,7 @@ async fn geotiff_and_png_imports_match_the_grid() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let png = dir.path().join("city.png");
     l2rsi::raster::png::write(&raster, &png).unwrap();
-    let out = l2rsi(dir.path(), &db.url)
+    let out = common::l2rsi_on(dir.path(), &db.url)
         .args(["map", "import"])
         .arg(&png)
         .args(["--name", "png", "--epsg", "32632"])
@@ -62,7 +53,7 @@ async fn geotiff_and_png_imports_match_the_grid() {
         vec!["map", "import", tif.to_str().unwrap(), "--name", "tif"],
         vec!["map", "import", "/nonexistent.tif", "--name", "y"],
     ] {
-        let out = l2rsi(dir.path(), &db.url).args(&args).output().unwrap();
+        let out = common::l2rsi_on(dir.path(), &db.url).args(&args).output().unwrap();
         assert!(!out.status.success(), "{args:?}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains("error:"), "{args:?}: {err}");
@@ -72,7 +63,7 @@ async fn geotiff_and_png_imports_match_the_grid() {
     bad.data[3 * bad.width + 2] = 7;
     let bad_tif = dir.path().join("bad.tif");
     l2rsi::raster::geotiff::write(&bad, &bad_tif).unwrap();
-    let out = l2rsi(dir.path(), &db.url)
+    let out = common::l2rsi_on(dir.path(), &db.url)
         .args(["map", "import"])
         .arg(&bad_tif)
         .args(["--name", "bad"])
@@ -93,7 +84,7 @@ async fn killed_import_leaves_nothing_and_can_be_rerun() {
     let tif = dir.path().join("big.tif");
     l2rsi::raster::geotiff::write(&raster, &tif).unwrap();
     for delay_ms in [200u64, 500, 800, 1100, 1400, 1800] {
-        let mut child = l2rsi(dir.path(), &db.url)
+        let mut child = common::l2rsi_on(dir.path(), &db.url)
             .args(["map", "import"])
             .arg(&tif)
             .args(["--name", "big"])
@@ -117,7 +108,7 @@ async fn killed_import_leaves_nothing_and_can_be_rerun() {
             other => panic!("killed after {delay_ms} ms, half-visible: {other:?}"),
         }
     }
-    let out = l2rsi(dir.path(), &db.url)
+    let out = common::l2rsi_on(dir.path(), &db.url)
         .args(["map", "import"])
         .arg(&tif)
         .args(["--name", "big", "--replace"])

@@ -11,6 +11,7 @@ mod common;
 
 mod auth_api;
 mod balancer;
+mod bench_cli;
 mod dashboard_browser;
 mod eval_cli;
 mod http_api;
