@@ -54,7 +54,7 @@ pub struct FleetPlan {
     /// Open loop: each vehicle posts at this rate (Hz) whatever the answers do, latency
     /// measured from the scheduled send; 0 = closed loop (the next query when the answer
     /// is back).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub rate_hz: f64,
 }
 
