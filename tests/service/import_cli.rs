@@ -10,7 +10,6 @@ use crate::common;
 
 use l2rsi::raster::synthetic::{city, CityParams};
 use l2rsi::submap::{grid_centres, SubmapParams};
-use std::path::Path;
 use std::process::Stdio;
 use std::time::Duration;
 
