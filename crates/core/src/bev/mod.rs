@@ -174,14 +174,15 @@ impl SemanticImage {
         out
     }
 
-    /// One-hot encoding `[NUM_CLASSES, H, W]` appended to `out` (encoder input, SPEC §4).
+    /// One-hot encoding `[NUM_CLASSES, H, W]` appended to `out` (encoder input, SPEC §4); a
+    /// value past the last class counts as the last class.
     pub fn one_hot_into(&self, out: &mut Vec<f32>) {
-        let plane = self.width * self.height;
-        let start = out.len();
-        out.resize(start + NUM_CLASSES * plane, 0.0);
-        for (i, &v) in self.data.iter().enumerate() {
-            let k = (v as usize).min(NUM_CLASSES - 1);
-            out[start + k * plane + i] = 1.0;
+        out.reserve(NUM_CLASSES * self.data.len());
+        // One pass per plane writes each value once (no zero fill, then scattered ones), and
+        // the compiler vectorises it.
+        for k in 0..NUM_CLASSES as u8 {
+            let last = usize::from(k) == NUM_CLASSES - 1;
+            out.extend(self.data.iter().map(|&v| f32::from(u8::from(v == k || (last && v > k)))));
         }
     }
 }
@@ -286,14 +287,21 @@ mod tests {
 
     #[test]
     fn one_hot_sets_exactly_one_channel() {
-        let img = pattern(8);
-        let mut v = Vec::new();
+        let mut img = pattern(8);
+        // A value past the last class (never in a validated image) counts as the last class.
+        img.data[5] = 9;
+        let mut v = vec![7.0];
         img.one_hot_into(&mut v);
-        assert_eq!(v.len(), 5 * 64);
-        for i in 0..64 {
-            let s: f32 = (0..5).map(|k| v[k * 64 + i]).sum();
-            assert_eq!(s, 1.0);
-            assert_eq!(v[img.data[i] as usize * 64 + i], 1.0);
+        img.one_hot_into(&mut v);
+        assert_eq!(v.len(), 1 + 2 * 5 * 64);
+        assert_eq!(v[0], 7.0, "appends, keeps what was there");
+        for image in 0..2 {
+            let at = |k: usize, i: usize| v[1 + image * 5 * 64 + k * 64 + i];
+            for i in 0..64 {
+                let s: f32 = (0..5).map(|k| at(k, i)).sum();
+                assert_eq!(s, 1.0);
+                assert_eq!(at((img.data[i] as usize).min(4), i), 1.0);
+            }
         }
     }
 

@@ -111,6 +111,16 @@ pub struct EncoderOptions {
     pub spin_wait: bool,
 }
 
+thread_local! {
+    /// The one-hot input of this thread's last batch, reused by the next: 10 MB for 32 BEVs of
+    /// 128 px, which the allocator otherwise returns to the kernel and takes back fresh (zeroed
+    /// page by page) on every call. The service embeds on one worker thread.
+    static INPUT: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The largest input buffer a thread keeps between calls (floats; 64 MiB, 200 BEVs of 128 px).
+const KEPT_INPUT_FLOATS: usize = 16 << 20;
+
 /// A loaded ONNX model checked against the encoder contract (contracts §4); shared across threads.
 pub struct Encoder {
     info: ModelInfo,
@@ -238,17 +248,22 @@ impl Encoder {
     pub fn embed(&self, images: &[SemanticImage]) -> Result<Vec<f32>, EncoderError> {
         let px = self.info.input_px;
         let mut out = Vec::with_capacity(images.len() * self.info.descriptor_dim);
-        let mut input = Vec::with_capacity(self.batch_size.min(images.len()) * NUM_CLASSES * px * px);
-        for chunk in images.chunks(self.batch_size) {
-            input.clear();
-            for img in chunk {
-                if img.width != px || img.height != px {
-                    return Err(EncoderError::InputSize { got: img.width.max(img.height), expected: px });
+        INPUT.with_borrow_mut(|input| {
+            for chunk in images.chunks(self.batch_size) {
+                input.clear();
+                for img in chunk {
+                    if img.width != px || img.height != px {
+                        return Err(EncoderError::InputSize { got: img.width.max(img.height), expected: px });
+                    }
+                    img.one_hot_into(input);
                 }
-                img.one_hot_into(&mut input);
+                self.run_batch(chunk.len(), input, &mut out)?;
             }
-            self.run_batch(chunk.len(), &input, &mut out)?;
-        }
+            if input.capacity() > KEPT_INPUT_FLOATS {
+                *input = Vec::new();
+            }
+            Ok(())
+        })?;
         Ok(out)
     }
 
