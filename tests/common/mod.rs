@@ -189,27 +189,32 @@ impl Drop for Server {
     }
 }
 
-/// Runs an async test body against SQLite and (when configured) PostgreSQL.
+/// Runs an async test body against SQLite and (when configured) PostgreSQL: the body gets
+/// `(database url, dir)`.
 #[macro_export]
 macro_rules! both_backends {
     ($name:ident, $body:path) => {
         mod $name {
             use super::*;
-            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-            async fn sqlite() {
-                let dir = tempfile::tempdir().unwrap();
-                let db = common::TestDb::sqlite(dir.path());
-                $body(db.url.clone(), dir.path().to_path_buf()).await;
-            }
-            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-            async fn postgres() {
-                let Some(db) = common::TestDb::postgres(concat!(module_path!(), "::postgres")).await else {
-                    return;
-                };
-                let dir = tempfile::tempdir().unwrap();
-                $body(db.url.clone(), dir.path().to_path_buf()).await;
-                db.cleanup().await;
-            }
+            $crate::both_backends!(@databases $body);
+        }
+    };
+    // The two database tests; `$store` (if any) is passed between the url and the dir.
+    (@databases $body:path $(, $store:expr)?) => {
+        #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+        async fn sqlite() {
+            let dir = tempfile::tempdir().unwrap();
+            let db = common::TestDb::sqlite(dir.path());
+            $body(db.url.clone(), $($store,)? dir.path().to_path_buf()).await;
+        }
+        #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+        async fn postgres() {
+            let Some(db) = common::TestDb::postgres(concat!(module_path!(), "::postgres")).await else {
+                return;
+            };
+            let dir = tempfile::tempdir().unwrap();
+            $body(db.url.clone(), $($store,)? dir.path().to_path_buf()).await;
+            db.cleanup().await;
         }
     };
 }
@@ -502,21 +507,7 @@ macro_rules! session_backends {
     ($name:ident, $body:path) => {
         mod $name {
             use super::*;
-            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-            async fn sqlite() {
-                let dir = tempfile::tempdir().unwrap();
-                let db = common::TestDb::sqlite(dir.path());
-                $body(db.url.clone(), String::new(), dir.path().to_path_buf()).await;
-            }
-            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-            async fn postgres() {
-                let Some(db) = common::TestDb::postgres(concat!(module_path!(), "::postgres")).await else {
-                    return;
-                };
-                let dir = tempfile::tempdir().unwrap();
-                $body(db.url.clone(), String::new(), dir.path().to_path_buf()).await;
-                db.cleanup().await;
-            }
+            $crate::both_backends!(@databases $body, String::new());
             #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
             async fn redis() {
                 let Some(redis) = common::TestRedis::node(concat!(module_path!(), "::redis")) else { return };
