@@ -178,8 +178,7 @@ impl SemanticImage {
     /// value past the last class counts as the last class.
     pub fn one_hot_into(&self, out: &mut Vec<f32>) {
         out.reserve(NUM_CLASSES * self.data.len());
-        // One pass per plane writes each value once (no zero fill, then scattered ones), and
-        // the compiler vectorises it.
+        // One pass per plane writes each value once (no zero fill, then scattered ones).
         for k in 0..NUM_CLASSES as u8 {
             let last = usize::from(k) == NUM_CLASSES - 1;
             out.extend(self.data.iter().map(|&v| f32::from(u8::from(v == k || (last && v > k)))));
