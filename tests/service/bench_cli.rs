@@ -6,6 +6,7 @@
 use crate::common;
 
 use l2rsi::raster::synthetic::{city, CityParams};
+use std::path::PathBuf;
 
 /// The number after `label` in `text` (e.g. `"requests "` → 12).
 fn figure_after(text: &str, label: &str) -> f64 {
@@ -14,14 +15,11 @@ fn figure_after(text: &str, label: &str) -> f64 {
     rest[..end].parse().unwrap_or_else(|_| panic!("no figure after {label:?} in {text}"))
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn sessions_load_drives_a_fleet_and_reports_it() {
-    let dir = tempfile::tempdir().unwrap();
-    let db = common::TestDb::sqlite(dir.path());
-    let config = common::test_config(dir.path(), &db.url);
+async fn sessions_load_drives_a_fleet_and_reports_it(db_url: String, dir: PathBuf) {
+    let config = common::test_config(&dir, &db_url);
     let raster = city(&CityParams { width_m: 400.0, height_m: 400.0, seed: 3, ..Default::default() });
     common::import_city(&config, &raster).await;
-    let tif = dir.path().join("city.tif");
+    let tif = dir.join("city.tif");
     l2rsi::raster::geotiff::write(&raster, &tif).unwrap();
 
     // `--map city --sessions 3 --queries 4` unless `extra` sets them (clap refuses a flag twice).
@@ -32,13 +30,7 @@ async fn sessions_load_drives_a_fleet_and_reports_it() {
                 args.extend([flag, default]);
             }
         }
-        common::l2rsi_on(dir.path(), &db.url)
-            .args(args)
-            .arg("--raster")
-            .arg(&tif)
-            .args(extra)
-            .output()
-            .unwrap()
+        common::l2rsi_on(&dir, &db_url).args(args).arg("--raster").arg(&tif).args(extra).output().unwrap()
     };
     for (extra, mode) in [
         (&["--refiner", "stpe-recover"][..], "closed loop"),
@@ -75,3 +67,5 @@ async fn sessions_load_drives_a_fleet_and_reports_it() {
         assert!(stderr.contains(says), "{extra:?}: {stderr}");
     }
 }
+
+both_backends!(sessions_load, sessions_load_drives_a_fleet_and_reports_it);
