@@ -9,7 +9,11 @@
 #   - a roads-only map and world (`sim world --no-buildings`, 6 × 6 km around Vaduz, map S), and
 #     the whole country roads-only (world and map, 77,640 submaps; step roads-country);
 #   - the gap table (scripts/bench_gap.sh).
-# Drives are shared by every model (made once, under var/bench/drives and var/bench/gap).
+# Drives are shared by every model (made once, under var/bench/drives and var/bench/gap). They
+# are KITTI clouds and large: a 5 km OS1-64 route is 2.1 GB (HDL-64E 1.8, VLP-32C 1.7), a 2 km city
+# route 0.6–0.8 GB, so the whole benchmark needs ≈ 65 GB of free disk (measured 2026-12-21: a
+# run beside twelve seeds' drives of bench_seeds.sh filled the disk); drop drives with
+# `rm -r var/bench/drives/<name>` once their reports are written.
 # Usage: scripts/bench_robust.sh [MODEL.onnx]   (default: the configured encoder)
 # Env: SEEDS ("1 2 3 4"), SENSORS ("hdl64e vlp32c os1-128"), STEPS ("maps seeds sensors cities
 #      tiny roads roads-country gap"), OUT (var/bench).
