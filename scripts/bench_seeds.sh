@@ -10,6 +10,8 @@
 # SENSOR (e.g. hdl64e, default os1-64) drives the same routes with another LiDAR preset
 # (drives li-test-route-<seed>-<sensor>, report folders <map>-<sensor>). STEPS ("drives eval")
 # picks the steps: "drives" alone only simulates (scripts/train_robust.sh keeps away from them).
+# Disk: a 5 km route is 2.1 GB of KITTI clouds, a 2 km city route 0.6–0.8 GB (twelve seeds of
+# S/G and four cities ≈ 70 GB).
 # Env: SEEDS, MAPS, CITIES, SENSOR, STEPS, OUT (var/bench), REPORT (var/bench/seeds/<model>),
 #      L2RSI_BIN (target/release/l2rsi: a copy keeps a long run off a rebuild), plus L2RSI_* settings.
 set -euo pipefail
