@@ -42,11 +42,13 @@ if has maps; then
   # S, M, L, G, the development map and the cross-scene cities (skips the worlds and drives).
   OUT=$OUT STEPS=maps REPORT=$OUT/maps-$MODEL_NAME scripts/bench_accuracy.sh "${MODEL:-}" >/dev/null
 fi
-if has seeds; then OUT=$OUT MAPS="li-S li-M li-L li-G" scripts/bench_seeds.sh >/dev/null; fi
+# bench_seeds.sh reads STEPS too: this script's STEPS (e.g. "sensors") must not reach it, or it
+# drives without evaluating.
+if has seeds; then OUT=$OUT STEPS="drives eval" MAPS="li-S li-M li-L li-G" scripts/bench_seeds.sh >/dev/null; fi
 if has sensors; then
-  for s in $SENSORS; do OUT=$OUT MAPS="li-S li-G" SENSOR=$s scripts/bench_seeds.sh >/dev/null; done
+  for s in $SENSORS; do OUT=$OUT STEPS="drives eval" MAPS="li-S li-G" SENSOR=$s scripts/bench_seeds.sh >/dev/null; done
 fi
-if has cities; then OUT=$OUT MAPS="" CITIES="porto monaco munich andorra" scripts/bench_seeds.sh >/dev/null; fi
+if has cities; then OUT=$OUT STEPS="drives eval" MAPS="" CITIES="porto monaco munich andorra" scripts/bench_seeds.sh >/dev/null; fi
 if has tiny; then
   for size in tiny:90 small:250; do
     m=li-${size%%:*}
