@@ -27,6 +27,9 @@ OUT=${OUT:-var/bench}
 export SEEDS=${SEEDS:-1 2 3 4}
 SENSORS=${SENSORS:-hdl64e vlp32c os1-128}
 STEPS=${STEPS:-maps seeds sensors cities tiny roads roads-country gap}
+# A caller's `STEPS=sensors scripts/bench_robust.sh` exports it; bench_seeds.sh reads STEPS too and
+# would then drive without evaluating, so it stays this script's own.
+export -n STEPS
 has() { [[ " $STEPS " == *" $1 "* ]]; }
 MODEL=${1:-}
 if [ -n "$MODEL" ]; then export L2RSI_ENCODER__MODEL=$MODEL; fi
@@ -42,13 +45,11 @@ if has maps; then
   # S, M, L, G, the development map and the cross-scene cities (skips the worlds and drives).
   OUT=$OUT STEPS=maps REPORT=$OUT/maps-$MODEL_NAME scripts/bench_accuracy.sh "${MODEL:-}" >/dev/null
 fi
-# bench_seeds.sh reads STEPS too: this script's STEPS (e.g. "sensors") must not reach it, or it
-# drives without evaluating.
-if has seeds; then OUT=$OUT STEPS="drives eval" MAPS="li-S li-M li-L li-G" scripts/bench_seeds.sh >/dev/null; fi
+if has seeds; then OUT=$OUT MAPS="li-S li-M li-L li-G" scripts/bench_seeds.sh >/dev/null; fi
 if has sensors; then
-  for s in $SENSORS; do OUT=$OUT STEPS="drives eval" MAPS="li-S li-G" SENSOR=$s scripts/bench_seeds.sh >/dev/null; done
+  for s in $SENSORS; do OUT=$OUT MAPS="li-S li-G" SENSOR=$s scripts/bench_seeds.sh >/dev/null; done
 fi
-if has cities; then OUT=$OUT STEPS="drives eval" MAPS="" CITIES="porto monaco munich andorra" scripts/bench_seeds.sh >/dev/null; fi
+if has cities; then OUT=$OUT MAPS="" CITIES="porto monaco munich andorra" scripts/bench_seeds.sh >/dev/null; fi
 if has tiny; then
   for size in tiny:90 small:250; do
     m=li-${size%%:*}

@@ -246,25 +246,37 @@ impl Encoder {
     /// Embeds images (each `input_px × input_px`, north-up) into L2-normalised descriptors,
     /// returned row-major `[images.len() × dim]`. Runs in batches of `batch_size`.
     pub fn embed(&self, images: &[SemanticImage]) -> Result<Vec<f32>, EncoderError> {
-        let px = self.info.input_px;
         let mut out = Vec::with_capacity(images.len() * self.info.descriptor_dim);
         INPUT.with_borrow_mut(|input| {
-            for chunk in images.chunks(self.batch_size) {
-                input.clear();
-                for img in chunk {
-                    if img.width != px || img.height != px {
-                        return Err(EncoderError::InputSize { got: img.width.max(img.height), expected: px });
-                    }
-                    img.one_hot_into(input);
-                }
-                self.run_batch(chunk.len(), input, &mut out)?;
-            }
+            let run = self.embed_into(images, input, &mut out);
+            // Kept whether or not the call succeeded, unless it is oversized.
             if input.capacity() > KEPT_INPUT_FLOATS {
                 *input = Vec::new();
             }
-            Ok(())
+            run
         })?;
         Ok(out)
+    }
+
+    /// [`Self::embed`]'s batches, one-hot encoded into `input`.
+    fn embed_into(
+        &self,
+        images: &[SemanticImage],
+        input: &mut Vec<f32>,
+        out: &mut Vec<f32>,
+    ) -> Result<(), EncoderError> {
+        let px = self.info.input_px;
+        for chunk in images.chunks(self.batch_size) {
+            input.clear();
+            for img in chunk {
+                if img.width != px || img.height != px {
+                    return Err(EncoderError::InputSize { got: img.width.max(img.height), expected: px });
+                }
+                img.one_hot_into(input);
+            }
+            self.run_batch(chunk.len(), input, out)?;
+        }
+        Ok(())
     }
 
     fn run_batch(&self, n: usize, input: &[f32], out: &mut Vec<f32>) -> Result<(), EncoderError> {
