@@ -6,7 +6,8 @@
 # by the queries. One session per run; RUNS (3) runs, each printed.
 # Usage: scripts/bench_replay.sh DATABASE_URL MAP DRIVE_DIR [KEY=VALUE serve settings …]
 # Environment: L2RSI_BIN (target/release/l2rsi), RUNS (3), LIMIT (all the drive's queries),
-# L2RSI_INDEX__CACHE_DIR (var/bench-replay/index).
+# L2RSI_INDEX__CACHE_DIR (var/bench-replay/index); PERF=1 also records a `perf` profile of the
+# server during the timed runs into var/bench-replay/perf.data and prints its top.
 # Example (reports/throughput.md): a 2.2 km crop of the Liechtenstein world around Vaduz and a
 # 1.5 km drive through it, see the KITTI section there.
 set -euo pipefail
@@ -32,6 +33,7 @@ limit=()
 # Warm-up: the map is loaded and its index read on the first query.
 "$BIN" replay --server "$URL" --map "$MAP" --key "$KEY" --rate-hz 0 --limit 5 "$DRIVE" >/dev/null
 tck=$(getconf CLK_TCK)
+perf_start
 for _ in $(seq "$RUNS"); do
   c0=$(cpu)
   out=$("$BIN" replay --server "$URL" --map "$MAP" --key "$KEY" --rate-hz 0 "${limit[@]}" "$DRIVE" 2>&1)
@@ -43,3 +45,4 @@ for _ in $(seq "$RUNS"); do
   python3 -c "import sys; c0, c1, t, n = map(float, sys.argv[1:5]); print(f'server CPU {1000 * (c1 - c0) / t / n:.2f} ms/query over {int(n)} queries; {sys.argv[5]}')" \
     "$c0" "$c1" "$tck" "$n" "${summary#*; }"
 done
+perf_stop

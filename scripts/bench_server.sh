@@ -70,10 +70,7 @@ n=$((SESSIONS * QUERIES))
 # One warm-up run (the map is loaded and its index read on the first query).
 "$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$TIF" \
   --sessions 4 --queries 5 --refiner "$REFINER" >/dev/null
-if [ "${PERF:-0}" = 1 ]; then
-  perf record -F 999 -g -p "$SERVER" -o "$W/perf.data" 2>/dev/null &
-  PERF_PID=$!
-fi
+perf_start
 for run in $(seq "$RUNS"); do
   c0=$(cpu); l0=$(lsn); d0=$(db_cpu); t0=$(db_net); f0=$(faults)
   out=$("$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$TIF" \
@@ -100,7 +97,4 @@ faults = (float(sys.argv[13]) - float(sys.argv[12])) / n
 print(f"server CPU {1000 * (c1 - c0) / tck / n:.2f} ms/query, {faults:.0f} page faults/query{db_text}, {sys.argv[6]} {wal / n / 1024:.1f} KiB/query over {int(n)} queries; {summary}")
 EOF
 done
-if [ -n "${PERF_PID:-}" ]; then
-  kill -INT "$PERF_PID"; wait "$PERF_PID" 2>/dev/null || true
-  perf report -i "$W/perf.data" --no-children --sort dso,sym -g none --stdio 2>/dev/null | grep -v '^#' | grep -v '^$' | head -40
-fi
+perf_stop

@@ -1,7 +1,8 @@
 # Sourced by scripts/bench_server.sh and scripts/bench_replay.sh (needs BIN and W): serve_bg
 # starts `$BIN serve` on a free port in the background (log in $W/server.log), stops it when the
 # script exits, and sets SERVER (its pid) and URL; cpu prints the server's utime + stime in clock
-# ticks (fields 14 and 15 of /proc/PID/stat).
+# ticks (fields 14 and 15 of /proc/PID/stat); with PERF=1, perf_start and perf_stop record a
+# `perf` profile of the server into $W/perf.data between them and print its top.
 serve_bg() {
   rm -f "$W/addr"
   "$BIN" serve --bind 127.0.0.1:0 --addr-file "$W/addr" 2> "$W/server.log" &
@@ -18,3 +19,13 @@ serve_bg() {
   URL="http://$(cat "$W/addr")"
 }
 cpu() { awk '{print $14 + $15}' "/proc/$SERVER/stat"; }
+perf_start() {
+  [ "${PERF:-0}" = 1 ] || return 0
+  perf record -F 999 -g -p "$SERVER" -o "$W/perf.data" 2>/dev/null &
+  PERF_PID=$!
+}
+perf_stop() {
+  [ -n "${PERF_PID:-}" ] || return 0
+  kill -INT "$PERF_PID"; wait "$PERF_PID" 2>/dev/null || true
+  perf report -i "$W/perf.data" --no-children --sort dso,sym -g none --stdio 2>/dev/null | grep -v '^#' | grep -v '^$' | head -40
+}
