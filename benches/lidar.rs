@@ -1,6 +1,7 @@
 //! `cargo bench --bench lidar`: BEV of a ~125,000-point submap and parsing the same cloud as
 //! PCD (binary, the target; ascii and binary_compressed for reference), KITTI and PLY, and
-//! the service's one-pass KITTI BEV against parsing then projecting.
+//! the service's one-pass KITTI BEV against parsing then projecting, and the rotation of a
+//! posted heading-up BEV to north-up.
 //! Uses the real SemanticKITTI scan when `../shared/data` has it, else a synthetic cloud.
 //! Prints median and p99 of plain repeated timings first (targets on one core: BEV ≤ 2 ms,
 //! binary PCD ≤ 5 ms), then runs the same cases under criterion.
@@ -8,6 +9,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a test or benchmark fails loudly on purpose
 
 use criterion::Criterion;
+use l2rsi::bev::SemanticImage;
 use l2rsi::lidar::{
     bev_from_kitti, bev_from_points, parse_kitti, parse_pcd, parse_ply, write_kitti, write_pcd, write_ply,
     BevParams, LabelLut, ParseOptions, PcdEncoding, PlyEncoding, PointCloud,
@@ -100,6 +102,12 @@ fn main() {
         });
         time("bev from kitti (one pass)", None, 300, || bev_from_kitti(&kb, &kl, &opts, 0.7, &lut, &params));
     }
+    // A posted BEV PNG's rotation to north-up (every BEV query pays it once).
+    let mut heading_up = SemanticImage::empty(128, 128);
+    for (i, v) in heading_up.data.iter_mut().enumerate() {
+        *v = ((i / 128 / 4 + i % 128 / 3) % 5) as u8;
+    }
+    time("rotate 128 px BEV to north-up", None, 3000, || heading_up.heading_up_to_north_up(0.7));
     println!();
 
     let mut c = Criterion::default()

@@ -4,7 +4,6 @@
 pub mod png;
 
 use crate::semantics::NUM_CLASSES;
-use nalgebra::{Rotation2, Vector2};
 
 /// A square-or-rectangular image of class indices, row-major, row 0 first.
 /// For encoder input it is north-up: row 0 = north edge, column 0 = west edge.
@@ -144,30 +143,39 @@ impl SemanticImage {
     fn rotate_view(&self, yaw: f64, to_north_up: bool) -> SemanticImage {
         let (w, h) = (self.width, self.height);
         let mut out = SemanticImage::empty(w, h);
-        // `body_to_enu` turns vehicle axes (x forward, y left) into ENU (east, north). Image
-        // axes about the centre are "right, up": north-up = (E, N), heading-up = (-y, x).
-        let body_to_enu = Rotation2::new(yaw);
-        // The inverse of a rotation is its transpose: exact, so hoisting it changes no pixel.
-        let enu_to_body = body_to_enu.inverse();
+        // Output cell centres are `(u, v)` in "right, up" image units about the centre; `body`
+        // axes are the vehicle's (x forward, y left), ENU is (east, north): north-up = (E, N),
+        // heading-up = (-y, x). Each source coordinate is a sum of two products, one of the
+        // column's `u` and one of the row's `v`, so the products are taken once per column and
+        // once per row and only added per pixel: the same roundings, the same pixels as
+        // rotating every cell (the tests compare both forms bit for bit).
+        let (s, c) = yaw.sin_cos();
         let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
-        for r in 0..h {
-            for col in 0..w {
-                // Output cell centre in "right, up" image units about the centre.
-                let out_cell = Vector2::new(col as f64 + 0.5 - cx, cy - (r as f64 + 0.5));
-                let src = if to_north_up {
-                    // Output is north-up (ENU); the source pixel is the same point in body axes.
-                    let body = enu_to_body * out_cell;
-                    Vector2::new(-body.y, body.x)
+        // Per column `(p, q)` and per row `(p, q)`: the source pixel is at `(su, sv)` about the
+        // centre, north-up su = −(q_col + q_row), sv = p_col + p_row (ENU → body:
+        // x = u cos + v sin, y = −u sin + v cos, source = (−y, x)); heading-up
+        // su = p_row − p_col, sv = q_row + q_col (source ENU = R(yaw) · (v, −u)).
+        let column_terms: Vec<(f64, f64)> = (0..w)
+            .map(|col| {
+                let u = col as f64 + 0.5 - cx;
+                if to_north_up {
+                    (u * c, -u * s)
                 } else {
-                    // Output is heading-up; the source pixel is the same point in ENU.
-                    body_to_enu * Vector2::new(out_cell.y, -out_cell.x)
-                };
+                    (-u * s, -u * c)
+                }
+            })
+            .collect();
+        for (r, out_row) in out.data.chunks_exact_mut(w.max(1)).take(h).enumerate() {
+            let v = cy - (r as f64 + 0.5);
+            let (pr, qr) = if to_north_up { (v * s, v * c) } else { (v * c, v * s) };
+            for (cell, &(pc, qc)) in out_row.iter_mut().zip(&column_terms) {
+                let (su, sv) = if to_north_up { (-(qc + qr), pc + pr) } else { (pr - pc, qr + qc) };
                 // The source pixel is ⌊·⌋ of these. For a value ≥ 0 (NaN is not) that is the
                 // truncating cast, and ⌊v⌋ ≥ 0 exactly when v ≥ 0: no call to libm's `floor`
                 // (the baseline x86-64 target has no rounding instruction), same pixels.
-                let (sc, sr) = (src.x + cx, cy - src.y);
+                let (sc, sr) = (su + cx, cy - sv);
                 if sc >= 0.0 && sr >= 0.0 && (sc as usize) < w && (sr as usize) < h {
-                    out.data[r * w + col] = self.data[sr as usize * w + sc as usize];
+                    *cell = self.data[sr as usize * w + sc as usize];
                 }
             }
         }
@@ -229,14 +237,53 @@ mod tests {
         out
     }
 
+    /// The nalgebra form the rotation had before it was made separable (shipped until
+    /// 2026-12-22): the separable form must give its pixels, bit for bit.
+    fn rotate_view_nalgebra(img: &SemanticImage, yaw: f64, to_north_up: bool) -> SemanticImage {
+        use nalgebra::{Rotation2, Vector2};
+        let (w, h) = (img.width, img.height);
+        let mut out = SemanticImage::empty(w, h);
+        let body_to_enu = Rotation2::new(yaw);
+        let enu_to_body = body_to_enu.inverse();
+        let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+        for r in 0..h {
+            for col in 0..w {
+                let out_cell = Vector2::new(col as f64 + 0.5 - cx, cy - (r as f64 + 0.5));
+                let src = if to_north_up {
+                    let body = enu_to_body * out_cell;
+                    Vector2::new(-body.y, body.x)
+                } else {
+                    body_to_enu * Vector2::new(out_cell.y, -out_cell.x)
+                };
+                let (sc, sr) = (src.x + cx, cy - src.y);
+                if sc >= 0.0 && sr >= 0.0 && (sc as usize) < w && (sr as usize) < h {
+                    out.data[r * w + col] = img.data[sr as usize * w + sc as usize];
+                }
+            }
+        }
+        out
+    }
+
     #[test]
     fn rotation_matches_its_scalar_form_exactly() {
-        let img = pattern(128);
-        for k in 0..720 {
-            let yaw = -7.0 + k as f64 * 0.0194;
+        let square = pattern(128);
+        let mut wide = SemanticImage::empty(37, 20);
+        for (i, v) in wide.data.iter_mut().enumerate() {
+            *v = (i % 7 % 5) as u8;
+        }
+        let quarter = std::f64::consts::FRAC_PI_2;
+        let yaws = (0..720).map(|k| (&square, -7.0 + k as f64 * 0.0194));
+        let quarters = (-8..=8).map(|k| (&square, k as f64 * quarter));
+        let odd_sizes = (0..90).map(|k| (&wide, -3.0 + k as f64 * 0.0731));
+        for (img, yaw) in yaws.chain(quarters).chain(odd_sizes) {
             for to_north_up in [true, false] {
+                let rotated = img.rotate_view(yaw, to_north_up);
                 assert!(
-                    img.rotate_view(yaw, to_north_up) == rotate_view_scalar(&img, yaw, to_north_up),
+                    rotated == rotate_view_scalar(img, yaw, to_north_up),
+                    "yaw {yaw}, north-up {to_north_up}"
+                );
+                assert!(
+                    rotated == rotate_view_nalgebra(img, yaw, to_north_up),
                     "yaw {yaw}, north-up {to_north_up}"
                 );
             }
