@@ -5,7 +5,8 @@
 #
 # Usage: scripts/bench_accuracy.sh [MODEL.onnx]        (default: the configured encoder)
 # Env:   SEED (1), OUT (var/bench), REPORT (reports/accuracy/<model name>),
-#        TRAIN_KM (30: km of training drives written for training/), STEPS ("world drives maps eval")
+#        TRAIN_KM (30: km of training drives written for training/), STEPS ("world drives maps eval"),
+#        KEEP_MAPS (0; 1 skips importing a map the database already holds)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
@@ -93,15 +94,27 @@ if has drives; then
   done
 fi
 
+# `import_map NAME RASTER [ARGS…]`: a timed import (its time and peak memory go to the timings
+# file), skipped when KEEP_MAPS=1 and the database already holds NAME.
+import_map() {
+  local name=$1 raster=$2
+  shift 2
+  if [ "${KEEP_MAPS:-0}" = 1 ] && has_map "$name"; then
+    echo "map $name: kept (KEEP_MAPS=1)"
+    return
+  fi
+  timed "map-$name" "$BIN" map import "$raster" --name "$name" --replace "$@"
+}
+
 if has maps; then
   echo "== map databases ($L2RSI_DATABASE__URL)"
-  timed map-li-S "$BIN" map import "$LI/satellite.tif" --name li-S --replace --crop-utm "$(box 1000)"
-  timed map-li-M "$BIN" map import "$LI/satellite.tif" --name li-M --replace --crop-utm "$(box 1500)"
-  timed map-li-L "$BIN" map import "$LI/satellite.tif" --name li-L --replace --crop-utm "$(box 2000)"
-  timed map-li-G "$BIN" map import "$LI/satellite.tif" --name li-G --replace
-  timed map-li-dev "$BIN" map import "$LI/satellite.tif" --name li-dev --replace --crop-utm "$DEV_BOX"
+  import_map li-S "$LI/satellite.tif" --crop-utm "$(box 1000)"
+  import_map li-M "$LI/satellite.tif" --crop-utm "$(box 1500)"
+  import_map li-L "$LI/satellite.tif" --crop-utm "$(box 2000)"
+  import_map li-G "$LI/satellite.tif"
+  import_map li-dev "$LI/satellite.tif" --crop-utm "$DEV_BOX"
   for city in porto monaco munich; do
-    timed "map-$city" "$BIN" map import "$OUT/$city/satellite.tif" --name "$city" --replace
+    import_map "$city" "$OUT/$city/satellite.tif"
   done
   "$BIN" map list | tee "$REPORT/maps.txt"
 fi

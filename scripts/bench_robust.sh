@@ -16,7 +16,8 @@
 # `rm -r var/bench/drives/<name>` once their reports are written.
 # Usage: scripts/bench_robust.sh [MODEL.onnx]   (default: the configured encoder)
 # Env: SEEDS ("1 2 3 4"), SENSORS ("hdl64e vlp32c os1-128"), STEPS ("maps seeds sensors cities
-#      tiny roads roads-country gap"), OUT (var/bench).
+#      tiny roads roads-country gap"), OUT (var/bench), KEEP_MAPS (1: the maps step keeps the maps
+#      the model's database holds; 0 re-imports them).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
@@ -42,8 +43,9 @@ export REPORT=$SEEDREPORT
 mkdir -p reports/accuracy/robust
 
 if has maps; then
-  # S, M, L, G, the development map and the cross-scene cities (skips the worlds and drives).
-  OUT=$OUT STEPS=maps REPORT=$OUT/maps-$MODEL_NAME scripts/bench_accuracy.sh "${MODEL:-}" >/dev/null
+  # S, M, L, G, the development map and the cross-scene cities (skips the worlds and drives);
+  # maps this model's database already holds are kept (KEEP_MAPS=0 re-imports them).
+  KEEP_MAPS=${KEEP_MAPS:-1} OUT=$OUT STEPS=maps REPORT=$OUT/maps-$MODEL_NAME scripts/bench_accuracy.sh "${MODEL:-}" >/dev/null
 fi
 if has seeds; then OUT=$OUT MAPS="li-S li-M li-L li-G" scripts/bench_seeds.sh >/dev/null; fi
 if has sensors; then
