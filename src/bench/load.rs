@@ -65,22 +65,22 @@ struct Drive {
 
 /// Northward drives starting at random road submaps; the BEV is north-up, posted with
 /// `yaw = π/2` (facing north), so heading-up and north-up coincide.
-fn make_drives(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Vec<Drive>> {
+fn make_drives(raster: &SemanticRaster, fleet: &FleetPlan) -> anyhow::Result<Vec<Drive>> {
     let params = SubmapParams::default();
     let centres = grid_centres(raster, &params);
     if centres.is_empty() {
         bail!("the raster has no road submaps to drive on");
     }
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(o.fleet.seed);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(fleet.seed);
     let b64 = base64::engine::general_purpose::STANDARD;
-    let mut drives = Vec::with_capacity(o.fleet.sessions);
-    for _ in 0..o.fleet.sessions {
+    let mut drives = Vec::with_capacity(fleet.sessions);
+    for _ in 0..fleet.sessions {
         let start = centres[rng.random_range(0..centres.len())];
-        let queries = (0..=o.fleet.queries)
+        let queries = (0..=fleet.queries)
             .map(|i| {
-                let n = start.n + i as f64 * o.fleet.step_m;
-                let img = cut_submap(raster, start.e, n, params.submap_m, o.fleet.input_px);
-                (b64.encode(encode_class_png(&img)), i as f64 * o.fleet.step_m)
+                let n = start.n + i as f64 * fleet.step_m;
+                let img = cut_submap(raster, start.e, n, params.submap_m, fleet.input_px);
+                (b64.encode(encode_class_png(&img)), i as f64 * fleet.step_m)
             })
             .collect();
         drives.push(Drive { queries });
@@ -139,7 +139,7 @@ pub async fn run(raster: &SemanticRaster, o: &LoadOptions) -> anyhow::Result<Str
     if !(o.fleet.rate_hz.is_finite() && o.fleet.rate_hz >= 0.0) {
         bail!("--rate-hz must be a finite number ≥ 0 (0 = closed loop), not {}", o.fleet.rate_hz);
     }
-    let drives = make_drives(raster, o)?;
+    let drives = make_drives(raster, &o.fleet)?;
     let base = o.url.trim_end_matches('/').to_string();
     let mut headers = reqwest::header::HeaderMap::new();
     if let Some(key) = &o.key {
