@@ -1,5 +1,6 @@
 //! Refinement cost per query (SPEC §5): STPE (L = 50, K = 30, λ = 0.3, scope database) on a
-//! 63,000-submap and a 3,000-submap synthetic road map, and PF with K = 120.
+//! 63,000-submap and a 3,000-submap synthetic road map, `stpe-recover` with the same settings,
+//! and PF with K = 120.
 //!
 //! `cargo bench --bench refine` first prints p50/p99 of individually timed steps over a long
 //! synthetic drive (one core, after a warm-up that fills the window), then runs criterion.
@@ -58,6 +59,8 @@ fn configs() -> Vec<(&'static str, Refiner, RefineParams)> {
     vec![
         ("stpe/database", Refiner::Stpe, base.clone()),
         ("stpe/candidates", Refiner::Stpe, RefineParams { scope: Scope::Candidates, ..base.clone() }),
+        // STPE plus its consistency checks, which may run the STPE step again (up to 3 per query).
+        ("stpe-recover/database", Refiner::StpeRecover, base.clone()),
         ("pf/k120", Refiner::Pf, base.clone()),
         ("none", Refiner::None, base),
     ]
@@ -66,7 +69,7 @@ fn configs() -> Vec<(&'static str, Refiner, RefineParams)> {
 fn percentiles(drives: &[Drive]) {
     println!("refine per-query time, {QUERIES} queries after {WARMUP} warm-up, one thread");
     println!(
-        "{:<26} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
+        "{:<30} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
         "case", "p50 ms", "p99 ms", "mean ms", "max ms", "scored", "used"
     );
     for d in drives {
@@ -90,7 +93,7 @@ fn percentiles(drives: &[Drive]) {
             let at = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
             let mean = times.iter().sum::<f64>() / times.len() as f64;
             println!(
-                "{:<26} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>8} {:>8.1}",
+                "{:<30} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>8} {:>8.1}",
                 format!("{}/{}", d.name, name),
                 at(0.5),
                 at(0.99),
