@@ -85,6 +85,18 @@ async fn point_clouds_localise_and_render() {
     assert!(r.headers()["x-l2rsi-bev-stats"].to_str().unwrap().contains("kept="));
     let png = r.bytes().await.unwrap();
     let img = l2rsi::bev::png::decode_class_png(&png, 4096).unwrap();
+    // The served BEV is exactly the scan's, read from the part's chunks as they arrived
+    // (splits mid-record are covered by lidar::kitti's tests).
+    let (whole, _) = l2rsi::lidar::bev_from_kitti(
+        &bin,
+        &labels,
+        &l2rsi::lidar::ParseOptions::default(),
+        1.0,
+        &l2rsi::lidar::LabelLut::default(),
+        &l2rsi::lidar::BevParams::default(),
+    )
+    .unwrap();
+    assert!(img == whole, "the served BEV differs from the scan's");
     let expected = l2rsi::submap::cut_submap(&raster, c.e, c.n, 60.0, 128);
     let (mut same, mut total) = (0, 0);
     for (a, b) in img.data.iter().zip(&expected.data) {

@@ -8,27 +8,27 @@ use crate::bev::SemanticImage;
 
 const POINT_BYTES: usize = 16;
 
-/// Refuses a `.bin` that is not whole records, has more than `opts.max_points` points or does
-/// not match its `.label` file; the number of points otherwise.
-fn check(bin: &[u8], labels: &[u8], opts: &ParseOptions) -> Result<usize, LidarError> {
-    if bin.len() % POINT_BYTES != 0 {
+/// Refuses a `.bin` of `bin_len` bytes that is not whole records, has more than
+/// `opts.max_points` points or does not match its `.label` file of `labels_len` bytes; the
+/// number of points otherwise.
+fn check(bin_len: usize, labels_len: usize, opts: &ParseOptions) -> Result<usize, LidarError> {
+    if bin_len % POINT_BYTES != 0 {
         return Err(LidarError::Truncated {
             what: format!(
-                "a KITTI .bin of float32 x y z remission records ({} bytes is not a multiple of 16)",
-                bin.len()
+                "a KITTI .bin of float32 x y z remission records ({bin_len} bytes is not a multiple of 16)"
             ),
-            needed: bin.len().div_ceil(POINT_BYTES) as u64 * POINT_BYTES as u64,
-            got: bin.len() as u64,
+            needed: bin_len.div_ceil(POINT_BYTES) as u64 * POINT_BYTES as u64,
+            got: bin_len as u64,
             unit: "bytes",
         });
     }
-    let n = bin.len() / POINT_BYTES;
+    let n = bin_len / POINT_BYTES;
     if n > opts.max_points {
         return Err(LidarError::TooManyPoints { points: n as u64, limit: opts.max_points });
     }
-    if labels.len() != 4 * n {
+    if labels_len != 4 * n {
         return Err(LidarError::LabelLength {
-            bytes: labels.len() as u64,
+            bytes: labels_len as u64,
             points: n as u64,
             expected: 4 * n as u64,
         });
@@ -36,22 +36,88 @@ fn check(bin: &[u8], labels: &[u8], opts: &ParseOptions) -> Result<usize, LidarE
     Ok(n)
 }
 
-/// `(x, y, z, label)` of every record.
-fn records<'a>(bin: &'a [u8], labels: &'a [u8]) -> impl Iterator<Item = (f32, f32, f32, u32)> + 'a {
-    bin.chunks_exact(POINT_BYTES).zip(labels.chunks_exact(4)).map(|(rec, lab)| {
-        let word = |o: usize| rec.get(o..o + 4).and_then(|s| <[u8; 4]>::try_from(s).ok()).unwrap_or([0; 4]);
-        let label = <[u8; 4]>::try_from(lab).map(u32::from_le_bytes).unwrap_or(0);
-        (f32::from_le_bytes(word(0)), f32::from_le_bytes(word(4)), f32::from_le_bytes(word(8)), label)
-    })
+/// Fixed-size records of a byte stream that arrived in chunks (a multipart part as the
+/// network delivered it), read across chunk boundaries without copying the chunks into one
+/// buffer first.
+struct Records<'a, B, const N: usize> {
+    rest: std::slice::Iter<'a, B>,
+    current: &'a [u8],
+}
+
+impl<'a, B: AsRef<[u8]>, const N: usize> Records<'a, B, N> {
+    fn new(chunks: &'a [B]) -> Self {
+        Self { rest: chunks.iter(), current: &[] }
+    }
+
+    /// The next record; `None` once fewer than `N` bytes are left.
+    #[inline]
+    fn next_record(&mut self) -> Option<[u8; N]> {
+        if let Some((record, tail)) = self.current.split_first_chunk::<N>() {
+            self.current = tail;
+            return Some(*record);
+        }
+        self.across_chunks()
+    }
+
+    /// A record that starts in the current chunk's tail (or at the next chunk's start).
+    #[inline(never)]
+    fn across_chunks(&mut self) -> Option<[u8; N]> {
+        let mut record = [0u8; N];
+        let mut filled = 0;
+        loop {
+            let take = (N - filled).min(self.current.len());
+            let (head, tail) = self.current.split_at(take);
+            record[filled..filled + take].copy_from_slice(head);
+            (filled, self.current) = (filled + take, tail);
+            if filled == N {
+                return Some(record);
+            }
+            self.current = self.rest.next()?.as_ref();
+        }
+    }
+}
+
+/// Calls `f` with `(x, y, z, label)` of every record of a scan in chunks, in order: the runs of
+/// whole records that the current chunks of both streams hold are read in place (one tight
+/// loop, the whole scan when it is one buffer), a record across a boundary through a copy.
+fn for_each_record<B: AsRef<[u8]>>(bin: &[B], labels: &[B], mut f: impl FnMut(f32, f32, f32, u32)) {
+    let word =
+        |p: &[u8], o: usize| p.get(o..o + 4).and_then(|s| <[u8; 4]>::try_from(s).ok()).unwrap_or([0; 4]);
+    let (mut points, mut labels) = (Records::<B, POINT_BYTES>::new(bin), Records::<B, 4>::new(labels));
+    loop {
+        let run = (points.current.len() / POINT_BYTES).min(labels.current.len() / 4);
+        let (run_points, points_tail) = points.current.split_at(run * POINT_BYTES);
+        let (run_labels, labels_tail) = labels.current.split_at(run * 4);
+        for (p, l) in run_points.chunks_exact(POINT_BYTES).zip(run_labels.chunks_exact(4)) {
+            let label = u32::from_le_bytes(word(l, 0));
+            f(
+                f32::from_le_bytes(word(p, 0)),
+                f32::from_le_bytes(word(p, 4)),
+                f32::from_le_bytes(word(p, 8)),
+                label,
+            );
+        }
+        (points.current, labels.current) = (points_tail, labels_tail);
+        let (Some(p), Some(l)) = (points.next_record(), labels.next_record()) else { return };
+        f(
+            f32::from_le_bytes(word(&p, 0)),
+            f32::from_le_bytes(word(&p, 4)),
+            f32::from_le_bytes(word(&p, 8)),
+            u32::from_le_bytes(l),
+        );
+    }
+}
+
+/// Total length of a stream in chunks.
+fn stream_len<B: AsRef<[u8]>>(chunks: &[B]) -> usize {
+    chunks.iter().map(|c| c.as_ref().len()).sum()
 }
 
 /// Parses a `.bin` scan and its `.label` file.
 pub fn parse_kitti(bin: &[u8], labels: &[u8], opts: &ParseOptions) -> Result<ParsedCloud, LidarError> {
-    let n = check(bin, labels, opts)?;
+    let n = check(bin.len(), labels.len(), opts)?;
     let mut b = CloudBuilder::new(n, bin.len(), POINT_BYTES);
-    for (x, y, z, label) in records(bin, labels) {
-        b.push(x, y, z, label);
-    }
+    for_each_record(&[bin], &[labels], |x, y, z, label| b.push(x, y, z, label));
     Ok(b.finish())
 }
 
@@ -67,11 +133,24 @@ pub fn bev_from_kitti(
     lut: &LabelLut,
     params: &BevParams,
 ) -> Result<(SemanticImage, BevStats), LidarError> {
-    let n = check(bin, labels, opts)?;
+    bev_from_kitti_chunks(&[bin], &[labels], opts, yaw_enu, lut, params)
+}
+
+/// [`bev_from_kitti`] of a scan whose `.bin` and `.label` files arrived in chunks (the parts of
+/// a multipart upload as they were received): records are read across the chunks' boundaries,
+/// so the upload is never copied into one buffer. The same image, statistics and errors however
+/// the bytes are split.
+pub fn bev_from_kitti_chunks<B: AsRef<[u8]>>(
+    bin: &[B],
+    labels: &[B],
+    opts: &ParseOptions,
+    yaw_enu: f64,
+    lut: &LabelLut,
+    params: &BevParams,
+) -> Result<(SemanticImage, BevStats), LidarError> {
+    let n = check(stream_len(bin), stream_len(labels), opts)?;
     let mut acc = BevAccumulator::new(yaw_enu, lut, params)?;
-    for (x, y, z, label) in records(bin, labels) {
-        acc.push(x, y, z, label);
-    }
+    for_each_record(bin, labels, |x, y, z, label| acc.push(x, y, z, label));
     Ok(acc.finish(n))
 }
 
@@ -151,10 +230,10 @@ mod tests {
         Ok((img, st))
     }
 
-    #[test]
-    fn the_one_pass_bev_equals_parse_then_project() {
-        // The real SemanticKITTI scan where the shared data folder is (scripts/test.sh sets
-        // L2RSI_SHARED_DIR); tests/core/lidar_real_scan.rs requires it in CI.
+    /// The real SemanticKITTI scan where the shared data folder is (scripts/test.sh sets
+    /// L2RSI_SHARED_DIR; tests/core/lidar_real_scan.rs requires it in CI), then a synthetic
+    /// scan with non-finite coordinates, unknown labels, instance ids and ties.
+    fn test_scans() -> Vec<(Vec<u8>, Vec<u8>)> {
         let shared = std::env::var_os("L2RSI_SHARED_DIR")
             .map(std::path::PathBuf::from)
             .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared"))
@@ -166,7 +245,6 @@ mod tests {
         ) {
             scans.push((b, l));
         }
-        // A synthetic scan with non-finite coordinates, unknown labels, instance ids and ties.
         let mut s = 0x2545_F491_4F6C_DD1Du64;
         let (mut bin, mut labels) = (Vec::new(), Vec::new());
         for i in 0..20_000u32 {
@@ -187,6 +265,12 @@ mod tests {
             labels.extend(label.to_le_bytes());
         }
         scans.push((bin, labels));
+        scans
+    }
+
+    #[test]
+    fn the_one_pass_bev_equals_parse_then_project() {
+        let scans = test_scans();
         let o = ParseOptions::default();
         for (bin, labels) in &scans {
             for (yaw, px) in [(0.0, 128), (0.7, 128), (-2.5, 64), (1e3, 7)] {
@@ -209,6 +293,67 @@ mod tests {
         ] {
             let one = bev_from_kitti(b, l, o, yaw, &LabelLut::default(), &p).unwrap_err();
             assert_eq!(one, two_steps(b, l, o, yaw, &p).unwrap_err());
+        }
+    }
+
+    /// `bytes` cut at `cuts` (sorted offsets; repeated offsets give empty chunks).
+    fn split<'a>(bytes: &'a [u8], cuts: &[usize]) -> Vec<&'a [u8]> {
+        let mut chunks = Vec::new();
+        let mut from = 0;
+        for &c in cuts.iter().chain(std::iter::once(&bytes.len())) {
+            chunks.push(&bytes[from..c]);
+            from = c;
+        }
+        chunks
+    }
+
+    #[test]
+    fn a_scan_in_chunks_gives_the_bev_of_the_whole() {
+        let o = ParseOptions::default();
+        let p = BevParams::default();
+        let lut = LabelLut::default();
+        let mut s = 0x9E37_79B9_7F4A_7C15u64;
+        let mut cuts = |len: usize, n: usize| {
+            let mut c: Vec<usize> = (0..n)
+                .map(|_| {
+                    s ^= s << 13;
+                    s ^= s >> 7;
+                    s ^= s << 17;
+                    (s % (len as u64 + 1)) as usize
+                })
+                .collect();
+            c.sort_unstable();
+            c
+        };
+        for (bin, labels) in &test_scans() {
+            let whole = bev_from_kitti(bin, labels, &o, 0.7, &lut, &p).unwrap();
+            // One chunk; network-sized chunks (boundaries mid-record); many tiny and empty ones.
+            let plans = [
+                (vec![], vec![]),
+                ((1..bin.len() / 65_536 + 1).map(|k| k * 65_536 - 7).collect(), vec![3, 3, labels.len() / 2]),
+                (cuts(bin.len(), 40), cuts(labels.len(), 25)),
+                (cuts(bin.len(), 2_000), cuts(labels.len(), 2_000)),
+                (vec![0, 0, 1, 2, 3, 17, 31], vec![0, 1, 2]),
+            ];
+            for (bin_cuts, label_cuts) in plans {
+                let (b, l) = (split(bin, &bin_cuts), split(labels, &label_cuts));
+                assert_eq!(
+                    bev_from_kitti_chunks(&b, &l, &o, 0.7, &lut, &p).unwrap(),
+                    whole,
+                    "{} + {} chunks",
+                    b.len(),
+                    l.len()
+                );
+            }
+        }
+        // The same refusals as the whole: lengths are of the stream, not of a chunk.
+        let (bin, labels) = &test_scans()[test_scans().len() - 1];
+        for (b, l) in [(&bin[..bin.len() - 1], &labels[..]), (&bin[..], &labels[..labels.len() - 4])] {
+            let (bc, lc) = (split(b, &[5, 16, 1000]), split(l, &[2, 9]));
+            assert_eq!(
+                bev_from_kitti_chunks(&bc, &lc, &o, 0.7, &lut, &p).unwrap_err(),
+                bev_from_kitti(b, l, &o, 0.7, &lut, &p).unwrap_err()
+            );
         }
     }
 }

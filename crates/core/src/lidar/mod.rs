@@ -20,7 +20,7 @@ pub mod render;
 mod scalar;
 
 pub use bev::{bev_from_points, BevParams, BevStats, LabelLut};
-pub use kitti::{bev_from_kitti, parse_kitti, write_kitti};
+pub use kitti::{bev_from_kitti, bev_from_kitti_chunks, parse_kitti, write_kitti};
 pub use pcd::{parse_pcd, write_pcd, PcdEncoding};
 pub use ply::{parse_ply, write_ply, PlyEncoding};
 pub use render::{encode_index_png, render_color_png, PALETTE};
@@ -301,10 +301,13 @@ pub struct UploadBev {
 }
 
 /// Parses an upload and makes its BEV in one call (see [`parse_cloud`] and [`bev_from_points`]).
-pub fn bev_from_upload(
+/// `data` and `labels` are the upload's bytes in the chunks they arrived in: a KITTI scan is read
+/// across them ([`bev_from_kitti_chunks`]); the other formats are joined into one buffer first
+/// (no copy when there is one chunk).
+pub fn bev_from_upload<B: AsRef<[u8]>>(
     format: CloudFormat,
-    data: &[u8],
-    labels: Option<&[u8]>,
+    data: &[B],
+    labels: Option<&[B]>,
     opts: &ParseOptions,
     yaw_enu: f64,
     lut: &LabelLut,
@@ -313,14 +316,25 @@ pub fn bev_from_upload(
     // Check the cheap things before parsing a large upload.
     params.validate()?;
     if let (CloudFormat::Kitti, Some(l)) = (format, labels) {
-        let (image, stats) = bev_from_kitti(data, l, opts, yaw_enu, lut, params)?;
+        let (image, stats) = bev_from_kitti_chunks(data, l, opts, yaw_enu, lut, params)?;
         return Ok(UploadBev { image, stats });
     }
-    let parsed = parse_cloud(format, data, labels, opts)?;
+    let data = joined(data);
+    let labels = labels.map(joined);
+    let parsed = parse_cloud(format, &data, labels.as_deref(), opts)?;
     let (image, mut stats) = bev_from_points(&parsed.cloud, yaw_enu, lut, params)?;
     stats.points_in += parsed.skipped_non_finite;
     stats.non_finite += parsed.skipped_non_finite;
     Ok(UploadBev { image, stats })
+}
+
+/// Chunks as one buffer: borrowed when there is one.
+fn joined<B: AsRef<[u8]>>(chunks: &[B]) -> std::borrow::Cow<'_, [u8]> {
+    match chunks {
+        [] => std::borrow::Cow::Borrowed(&[]),
+        [one] => std::borrow::Cow::Borrowed(one.as_ref()),
+        many => std::borrow::Cow::Owned(many.iter().flat_map(|c| c.as_ref().iter().copied()).collect()),
+    }
 }
 
 /// Accumulates parsed points, dropping non-finite ones and counting them.
@@ -394,7 +408,7 @@ mod tests {
         let lut = LabelLut::default();
         let out = bev_from_upload(
             CloudFormat::Pcd,
-            &pcd,
+            &[&pcd[..]],
             None,
             &ParseOptions::default(),
             0.0,
@@ -407,8 +421,23 @@ mod tests {
             (3, 1, 1, 1)
         );
         assert_eq!(out.image.data.iter().filter(|&&v| v == crate::semantics::ROAD).count(), 1);
+        // A PCD that arrived in chunks (the header split mid-line) is joined, same result.
+        let (a, rest) = pcd.split_at(20);
+        let (b, c) = rest.split_at(rest.len() / 2);
+        let chunked = bev_from_upload(
+            CloudFormat::Pcd,
+            &[a, b, c],
+            None,
+            &ParseOptions::default(),
+            0.0,
+            &lut,
+            &BevParams::default(),
+        )
+        .unwrap();
+        assert_eq!((chunked.image, chunked.stats), (out.image.clone(), out.stats.clone()));
         let bad = BevParams { input_px: 0, ..BevParams::default() };
-        let e = bev_from_upload(CloudFormat::Pcd, &pcd, None, &ParseOptions::default(), 0.0, &lut, &bad);
+        let e =
+            bev_from_upload(CloudFormat::Pcd, &[&pcd[..]], None, &ParseOptions::default(), 0.0, &lut, &bad);
         assert_eq!(e.unwrap_err().code(), "invalid_params");
         assert_eq!(CloudFormat::from_file_name("scan.000.PCD"), Some(CloudFormat::Pcd));
         assert_eq!(CloudFormat::from_file_name("000000.bin"), Some(CloudFormat::Kitti));

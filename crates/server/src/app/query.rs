@@ -33,7 +33,28 @@ pub const MAX_ABS_ODOM_YAW: f64 = 1e6;
 pub struct Part {
     pub name: String,
     pub file_name: Option<String>,
-    pub data: bytes::Bytes,
+    /// The part's bytes in the chunks they arrived in, not copied into one buffer: a point
+    /// cloud is read across them (a KITTI scan of ~2 MB arrives in dozens).
+    pub chunks: Vec<bytes::Bytes>,
+}
+
+impl Part {
+    /// The part's bytes in one buffer: its chunk when it came in one, else one copy.
+    pub fn bytes(&self) -> bytes::Bytes {
+        match self.chunks.as_slice() {
+            [] => bytes::Bytes::new(),
+            [one] => one.clone(),
+            many => many.concat().into(),
+        }
+    }
+
+    /// Joins the part's chunks into one in place (once) and returns it: for a part read twice.
+    pub fn contiguous(&mut self) -> &bytes::Bytes {
+        if self.chunks.len() != 1 {
+            self.chunks = vec![self.bytes()];
+        }
+        &self.chunks[0]
+    }
 }
 
 /// The parts of a multipart upload, in the order sent.
@@ -272,22 +293,22 @@ pub fn north_up_from_cloud(
         max_points: cfg.max_points,
         ..Default::default()
     };
-    let labels = labels.map(|l| &l.data[..]);
-    let upload = bev_from_upload(format, &cloud.data, labels, &opts, yaw, &LabelLut::new(&label_map), &bev)
+    let labels = labels.map(|l| &l.chunks[..]);
+    let upload = bev_from_upload(format, &cloud.chunks, labels, &opts, yaw, &LabelLut::new(&label_map), &bev)
         .map_err(|e| {
-        let kind = if matches!(
-            e,
-            l2rsi_core::lidar::LidarError::TooManyPoints { .. }
-                | l2rsi_core::lidar::LidarError::TooLarge { .. }
-        ) {
-            ErrorKind::PayloadTooLarge
-        } else if e.is_client_error() {
-            ErrorKind::Unprocessable
-        } else {
-            ErrorKind::Internal
-        };
-        AppError::new(kind, e.code(), e.to_string())
-    })?;
+            let kind = if matches!(
+                e,
+                l2rsi_core::lidar::LidarError::TooManyPoints { .. }
+                    | l2rsi_core::lidar::LidarError::TooLarge { .. }
+            ) {
+                ErrorKind::PayloadTooLarge
+            } else if e.is_client_error() {
+                ErrorKind::Unprocessable
+            } else {
+                ErrorKind::Internal
+            };
+            AppError::new(kind, e.code(), e.to_string())
+        })?;
     Ok((upload.image, upload.stats))
 }
 

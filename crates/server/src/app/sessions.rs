@@ -681,7 +681,7 @@ pub fn prepare_batch(
             let q = parts
                 .take("queries")
                 .ok_or_else(|| bad("missing_part", "multipart needs a `queries` JSON part"))?;
-            (query::parse_json(&q.data)?, Some(parts))
+            (query::parse_json(&q.bytes())?, Some(parts))
         }
     };
     check_batch_size(batch.queries.len(), config.sessions.max_batch)?;
@@ -703,16 +703,17 @@ pub fn prepare_batch(
         if let Some(b64) = &q.bev_png_base64 {
             budget.charge_base64_png(b64).map_err(at)?;
         } else if let Some(name) = q.bev_part.as_ref().or(q.cloud_part.as_ref()) {
-            let Some(parts) = parts.as_ref() else {
+            let Some(parts) = parts.as_mut() else {
                 return Err(at(bad("missing_part", "bev_part and cloud_part need a multipart body")));
             };
             let part = parts
                 .parts
-                .iter()
+                .iter_mut()
                 .find(|p| &p.name == name)
                 .ok_or_else(|| at(bad("missing_part", format!("no multipart part named {name:?}"))))?;
             if q.bev_part.is_some() {
-                budget.charge_png(&part.data).map_err(at)?;
+                // Joined once here; the decoding below reads the same buffer.
+                budget.charge_png(part.contiguous()).map_err(at)?;
             }
         } else {
             return Err(at(bad(
@@ -750,7 +751,7 @@ pub fn prepare_batch(
                 .as_mut()
                 .and_then(|p| p.take(name))
                 .ok_or_else(|| at(bad("missing_part", format!("no multipart part named {name:?}"))))?;
-            query::north_up_from_png(&part.data, heading, max_px, px).map_err(at)?
+            query::north_up_from_png(&part.bytes(), heading, max_px, px).map_err(at)?
         };
         prepared.push(PreparedQuery {
             seq: q.seq,

@@ -160,24 +160,21 @@ pub async fn read_parts(req: Request, s: &AppState) -> Result<Parts, ApiError> {
         }
         let name = field.name().unwrap_or("").to_string();
         let file_name = field.file_name().map(str::to_string);
-        let data = field_bytes(field).await?;
-        parts.push(Part { name, file_name, data });
+        let chunks = field_chunks(field).await?;
+        parts.push(Part { name, file_name, chunks });
     }
     Ok(Parts { parts })
 }
 
-/// A part's bytes in one buffer. A part that arrived as one chunk is kept as it is; otherwise
-/// its chunks are copied once into a buffer of their total size. (`Field::bytes` grows its
-/// buffer as the chunks come, which copies a multi-megabyte cloud several times over.)
-async fn field_bytes(mut field: axum::extract::multipart::Field<'_>) -> Result<bytes::Bytes, ApiError> {
+/// A part's chunks as they arrive, kept as they are: no copy (`Field::bytes` grows one buffer as
+/// the chunks come, which copied a multi-megabyte cloud several times over; joining them once
+/// still copied it once). Whoever needs one buffer asks [`Part::bytes`].
+async fn field_chunks(mut field: axum::extract::multipart::Field<'_>) -> Result<Vec<bytes::Bytes>, ApiError> {
     let mut chunks: Vec<bytes::Bytes> = Vec::new();
     while let Some(chunk) = field.chunk().await.map_err(multipart_error)? {
         chunks.push(chunk);
     }
-    if chunks.len() == 1 {
-        return Ok(chunks.swap_remove(0));
-    }
-    Ok(chunks.concat().into())
+    Ok(chunks)
 }
 
 #[cfg(test)]

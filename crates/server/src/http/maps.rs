@@ -247,7 +247,7 @@ pub async fn render_bev(
     MultipartBody(mut parts): MultipartBody,
 ) -> Result<Response, ApiError> {
     let p: CloudParams = match parts.take("query") {
-        Some(part) => parse_json(&part.data)?,
+        Some(part) => parse_json(&part.bytes())?,
         None => CloudParams::default(),
     };
     let heading = checked_heading(p.yaw, p.compass_deg)?;
@@ -364,14 +364,14 @@ pub async fn localize(
             })?;
             if parts.has("cloud") {
                 // A point-cloud submap: the BEV is made north-up from the points directly.
-                let p: CloudParams = parse_json(&query.data)?;
+                let p: CloudParams = parse_json(&query.bytes())?;
                 let heading = checked_heading(p.yaw, p.compass_deg)?;
                 let (top_n, search) = (p.top_n, p.search);
                 let cloud = take_cloud(&mut parts)?;
                 let labels = parts.take("labels");
                 (LocalizeUpload::Cloud { cloud, labels, params: Box::new(p), heading }, top_n, search)
             } else {
-                let p: LocalizeParams = parse_json(&query.data)?;
+                let p: LocalizeParams = parse_json(&query.bytes())?;
                 let heading = checked_heading(p.yaw, p.compass_deg)?;
                 let png = parts.take("image").ok_or_else(|| {
                     ApiError::new(
@@ -380,7 +380,7 @@ pub async fn localize(
                         "multipart needs an `image` part (class-index PNG)",
                     )
                 })?;
-                (LocalizeUpload::Png { png: png.data.to_vec(), heading }, p.top_n, p.search)
+                (LocalizeUpload::Png { png: png.bytes().to_vec(), heading }, p.top_n, p.search)
             }
         }
     };
