@@ -434,7 +434,7 @@ mod tests {
             &BevParams::default(),
         )
         .unwrap();
-        assert_eq!((chunked.image, chunked.stats), (out.image.clone(), out.stats.clone()));
+        assert_eq!((chunked.image, chunked.stats), (out.image.clone(), out.stats));
         let bad = BevParams { input_px: 0, ..BevParams::default() };
         let e =
             bev_from_upload(CloudFormat::Pcd, &[&pcd[..]], None, &ParseOptions::default(), 0.0, &lut, &bad);
