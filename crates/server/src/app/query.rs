@@ -34,7 +34,7 @@ pub struct Part {
     pub name: String,
     pub file_name: Option<String>,
     /// The part's bytes in the chunks they arrived in, not copied into one buffer: a point
-    /// cloud is read across them (a KITTI scan of ~2 MB arrives in dozens).
+    /// cloud is read across them (a KITTI scan's 1 MB `.bin` arrived in 1 to 10 here).
     pub chunks: Vec<bytes::Bytes>,
 }
 
