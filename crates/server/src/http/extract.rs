@@ -170,16 +170,81 @@ pub async fn read_parts(req: Request, s: &AppState) -> Result<Parts, ApiError> {
 /// the chunks come, which copied a multi-megabyte cloud several times over; joining them once
 /// still copied it once). Whoever needs one buffer asks [`Part::bytes`].
 async fn field_chunks(mut field: axum::extract::multipart::Field<'_>) -> Result<Vec<bytes::Bytes>, ApiError> {
-    let mut chunks: Vec<bytes::Bytes> = Vec::new();
+    let mut chunks = ChunkList::default();
     while let Some(chunk) = field.chunk().await.map_err(multipart_error)? {
         chunks.push(chunk);
     }
-    Ok(chunks)
+    Ok(chunks.finish())
+}
+
+/// Chunks under this size are gathered into one buffer as they arrive.
+const SMALL_CHUNK: usize = 4096;
+
+/// A part's chunks: large ones kept as they came, small ones gathered into buffers of at least
+/// [`SMALL_CHUNK`] bytes (each of their bytes copied once), so a body trickled in tiny segments
+/// costs a bounded number of `Bytes`, not one per segment.
+#[derive(Default)]
+struct ChunkList {
+    chunks: Vec<bytes::Bytes>,
+    small: bytes::BytesMut,
+}
+
+impl ChunkList {
+    fn push(&mut self, chunk: bytes::Bytes) {
+        if chunk.len() >= SMALL_CHUNK {
+            self.flush_small();
+            self.chunks.push(chunk);
+            return;
+        }
+        self.small.extend_from_slice(&chunk);
+        if self.small.len() >= SMALL_CHUNK {
+            self.flush_small();
+        }
+    }
+
+    fn flush_small(&mut self) {
+        if !self.small.is_empty() {
+            self.chunks.push(self.small.split().freeze());
+        }
+    }
+
+    fn finish(mut self) -> Vec<bytes::Bytes> {
+        self.flush_small();
+        self.chunks
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tiny_chunks_are_gathered_and_large_ones_kept() {
+        let bytes: Vec<u8> = (0..100_000u32).map(|i| (i % 251) as u8).collect();
+        // 100,000 one-byte chunks: at most one `Bytes` per 4 KiB, the same bytes in order.
+        let mut list = ChunkList::default();
+        for b in &bytes {
+            list.push(bytes::Bytes::copy_from_slice(std::slice::from_ref(b)));
+        }
+        let chunks = list.finish();
+        assert!(chunks.len() <= bytes.len() / SMALL_CHUNK + 1, "{} chunks", chunks.len());
+        assert_eq!(chunks.concat(), bytes);
+        // Large chunks are the very buffers that came (no copy); small ones between them keep
+        // their place.
+        let (big1, big2) =
+            (bytes::Bytes::from(bytes[..50_000].to_vec()), bytes::Bytes::from(bytes[50_010..].to_vec()));
+        let mut list = ChunkList::default();
+        list.push(big1.clone());
+        for k in 50_000..50_010 {
+            list.push(bytes::Bytes::copy_from_slice(&bytes[k..k + 1]));
+        }
+        list.push(big2.clone());
+        let chunks = list.finish();
+        assert_eq!(chunks.len(), 3);
+        assert_eq!((chunks[0].as_ptr(), chunks[2].as_ptr()), (big1.as_ptr(), big2.as_ptr()));
+        assert_eq!(chunks.concat(), bytes);
+        assert!(ChunkList::default().finish().is_empty());
+    }
 
     #[test]
     fn media_types_ignore_parameters_and_case() {
