@@ -82,29 +82,22 @@ impl<'a, B: AsRef<[u8]>, const N: usize> Records<'a, B, N> {
 /// loop, the whole scan when it is one buffer), a record across a boundary through a copy.
 fn for_each_record<B: AsRef<[u8]>>(bin: &[B], labels: &[B], mut f: impl FnMut(f32, f32, f32, u32)) {
     let word =
-        |p: &[u8], o: usize| p.get(o..o + 4).and_then(|s| <[u8; 4]>::try_from(s).ok()).unwrap_or([0; 4]);
+        |b: &[u8], o: usize| b.get(o..o + 4).and_then(|s| <[u8; 4]>::try_from(s).ok()).unwrap_or([0; 4]);
+    let mut emit = |p: &[u8], l: &[u8]| {
+        let coord = |o: usize| f32::from_le_bytes(word(p, o));
+        f(coord(0), coord(4), coord(8), u32::from_le_bytes(word(l, 0)));
+    };
     let (mut points, mut labels) = (Records::<B, POINT_BYTES>::new(bin), Records::<B, 4>::new(labels));
     loop {
         let run = (points.current.len() / POINT_BYTES).min(labels.current.len() / 4);
         let (run_points, points_tail) = points.current.split_at(run * POINT_BYTES);
         let (run_labels, labels_tail) = labels.current.split_at(run * 4);
         for (p, l) in run_points.chunks_exact(POINT_BYTES).zip(run_labels.chunks_exact(4)) {
-            let label = u32::from_le_bytes(word(l, 0));
-            f(
-                f32::from_le_bytes(word(p, 0)),
-                f32::from_le_bytes(word(p, 4)),
-                f32::from_le_bytes(word(p, 8)),
-                label,
-            );
+            emit(p, l);
         }
         (points.current, labels.current) = (points_tail, labels_tail);
         let (Some(p), Some(l)) = (points.next_record(), labels.next_record()) else { return };
-        f(
-            f32::from_le_bytes(word(&p, 0)),
-            f32::from_le_bytes(word(&p, 4)),
-            f32::from_le_bytes(word(&p, 8)),
-            u32::from_le_bytes(l),
-        );
+        emit(&p, &l);
     }
 }
 

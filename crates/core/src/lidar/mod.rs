@@ -406,16 +406,10 @@ mod tests {
         };
         let pcd = write_pcd(&c, PcdEncoding::Binary);
         let lut = LabelLut::default();
-        let out = bev_from_upload(
-            CloudFormat::Pcd,
-            &[&pcd[..]],
-            None,
-            &ParseOptions::default(),
-            0.0,
-            &lut,
-            &BevParams::default(),
-        )
-        .unwrap();
+        let upload = |chunks: &[&[u8]], params: &BevParams| {
+            bev_from_upload(CloudFormat::Pcd, chunks, None, &ParseOptions::default(), 0.0, &lut, params)
+        };
+        let out = upload(&[&pcd[..]], &BevParams::default()).unwrap();
         assert_eq!(
             (out.stats.points_in, out.stats.non_finite, out.stats.kept, out.stats.out_of_square),
             (3, 1, 1, 1)
@@ -424,20 +418,10 @@ mod tests {
         // A PCD that arrived in chunks (the header split mid-line) is joined, same result.
         let (a, rest) = pcd.split_at(20);
         let (b, c) = rest.split_at(rest.len() / 2);
-        let chunked = bev_from_upload(
-            CloudFormat::Pcd,
-            &[a, b, c],
-            None,
-            &ParseOptions::default(),
-            0.0,
-            &lut,
-            &BevParams::default(),
-        )
-        .unwrap();
+        let chunked = upload(&[a, b, c], &BevParams::default()).unwrap();
         assert_eq!((chunked.image, chunked.stats), (out.image.clone(), out.stats));
         let bad = BevParams { input_px: 0, ..BevParams::default() };
-        let e =
-            bev_from_upload(CloudFormat::Pcd, &[&pcd[..]], None, &ParseOptions::default(), 0.0, &lut, &bad);
+        let e = upload(&[&pcd[..]], &bad);
         assert_eq!(e.unwrap_err().code(), "invalid_params");
         assert_eq!(CloudFormat::from_file_name("scan.000.PCD"), Some(CloudFormat::Pcd));
         assert_eq!(CloudFormat::from_file_name("000000.bin"), Some(CloudFormat::Kitti));
