@@ -114,7 +114,10 @@ def main(argv=None) -> int:
         "l2rsi.name": name,
         "l2rsi.arch": json.dumps({"type": "resnet-gem", **ck["arch"]}, separators=(",", ":")),
         "l2rsi.training": json.dumps({"epoch": ck.get("epoch"), "val_r@1": m.get("val_r@1"), "val_r@10": m.get("val_r@10"),
-                                      "schedule": ck.get("schedule", {}).get("schedule")}, separators=(",", ":")),
+                                      "schedule": ck.get("schedule", {}).get("schedule"),
+                                      **({"distilled_from": ck["distill"]["teacher"],
+                                          "teacher_sha256": ck["distill"]["teacher_sha256"]} if ck.get("distill") else {})},
+                                     separators=(",", ":")),
     }
     set_metadata(args.out, meta)
 

@@ -1,4 +1,10 @@
-"""Training loop: symmetric InfoNCE on (LiDAR BEV, satellite submap) pairs, shared encoder."""
+"""Training loop: symmetric InfoNCE on (LiDAR BEV, satellite submap) pairs, shared encoder.
+
+With `--teacher MODEL.onnx` the loop also distils: every image of a batch (after augmentation) is
+embedded by the teacher (onnxruntime, float32, as the service runs it) and the student is pulled
+towards the teacher's descriptor by `--distill-weight` × mean(1 − cos). A student of a quarter of
+the teacher's convolution cost then learns the teacher's map of places, not just any map that
+separates the batch (see training/README.md, "Distilling a smaller encoder")."""
 from __future__ import annotations
 
 import argparse
@@ -58,12 +64,50 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="bf16 autocast for training steps (auto: on with CUDA, or a CPU with AMX/AVX512-BF16); "
                         "validation and export always run float32")
     p.add_argument("--dim", type=int, default=256, help="descriptor dimension")
+    p.add_argument("--teacher", default=None,
+                   help="ONNX encoder to distil from (same input and descriptor size as the student)")
+    p.add_argument("--distill-weight", type=float, default=10.0,
+                   help="weight of mean(1 - cos(student, teacher)) with --teacher")
+    p.add_argument("--contrastive-weight", type=float, default=1.0,
+                   help="weight of the symmetric InfoNCE term (0 with --teacher: pure distillation)")
     p.add_argument("--max-steps-per-epoch", type=int, default=0, help="cap (0 = whole epoch); for smoke tests")
     p.add_argument("--val-batch", type=int, default=128)
     p.add_argument("--val-radius-m", type=float, default=1500.0,
                    help="validate against the map submaps within this distance of a val query (0 = all)")
     p.add_argument("--log-every", type=int, default=25)
     return p.parse_args(argv)
+
+
+class Teacher:
+    """An exported encoder (SPEC §4) run by onnxruntime in float32, the way the service runs it."""
+
+    def __init__(self, path: str, threads: int, px: int, dim: int):
+        import hashlib
+
+        import onnxruntime as ort
+
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = max(1, threads)
+        so.inter_op_num_threads = 1
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        self.session = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
+        meta = self.session.get_modelmeta().custom_metadata_map
+        if int(meta.get("l2rsi.input_px", px)) != px or int(meta.get("l2rsi.descriptor_dim", dim)) != dim:
+            raise SystemExit(f"train: teacher {path} takes {meta.get('l2rsi.input_px')} px images and gives "
+                             f"{meta.get('l2rsi.descriptor_dim')}-dimensional descriptors; the student takes {px} px "
+                             f"and gives {dim}")
+        self.input = self.session.get_inputs()[0].name
+        self.name = meta.get("l2rsi.name", os.path.basename(path))
+        self.sha256 = hashlib.sha256(open(path, "rb").read()).hexdigest()
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        out = self.session.run(None, {self.input: x.detach().cpu().contiguous().numpy()})[0]
+        return torch.from_numpy(out)
+
+
+def distill_loss(student: torch.Tensor, teacher: torch.Tensor) -> torch.Tensor:
+    """mean(1 − cos) between unit descriptors (both L2-normalised, so cos is the dot product)."""
+    return (1.0 - (student * teacher).sum(dim=1)).mean()
 
 
 def set_seed(seed: int) -> None:
@@ -106,10 +150,23 @@ def val_database(ds: D.Dataset, val_idx: np.ndarray, radius_m: float) -> np.ndar
 
 
 def validate(model, ds: D.Dataset, val_idx: np.ndarray, device: str, batch: int, radius_m: float = 0.0) -> dict:
+    return validate_with(lambda images, idx: embed(model, images, idx, device, batch), ds, val_idx, radius_m)
+
+
+def teacher_embedder(teacher: "Teacher", batch: int):
+    def f(images: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        out = [teacher(one_hot(D.gather(images, idx[s:s + batch]))).numpy() for s in range(0, len(idx), batch)]
+        return np.concatenate(out) if out else np.zeros((0, 1), np.float32)
+    return f
+
+
+def validate_with(embed_fn, ds: D.Dataset, val_idx: np.ndarray, radius_m: float = 0.0) -> dict:
+    """Recall@1/5/10 of the validation queries against the map submaps near them; `embed_fn(images,
+    idx)` gives the descriptors (the student in PyTorch or a teacher in onnxruntime)."""
     t0 = time.time()
-    qd = embed(model, ds.queries, val_idx, device, batch)
+    qd = embed_fn(ds.queries, val_idx)
     db = val_database(ds, val_idx, radius_m)
-    md = embed(model, ds.maps, db, device, batch)
+    md = embed_fn(ds.maps, db)
     r = recall_at_n(qd, md, ds.truths[val_idx], ds.centres[db], ns=(1, 5, 10))
     r["db"] = int(len(db))
     r["s"] = round(time.time() - t0, 1)
@@ -144,7 +201,8 @@ def save_atomic(obj, path: str) -> None:
     os.replace(tmp, path)
 
 
-def train_step(model, opt, sched, ds, qidx, pidx, rng, args, device, amp: bool = False) -> float:
+def train_step(model, opt, sched, ds, qidx, pidx, rng, args, device, amp: bool = False, teacher=None):
+    """One optimiser step; returns (loss, mean cosine to the teacher or None)."""
     model.train()
     q = D.gather(ds.queries, qidx)
     if args.rot_deg > 0:
@@ -160,11 +218,16 @@ def train_step(model, opt, sched, ds, qidx, pidx, rng, args, device, amp: bool =
     f = f.float()
     n = len(qidx)
     loss = symmetric_info_nce(f[:n], f[n:], args.tau)
+    cos = None
+    if teacher is not None:
+        d = distill_loss(f, teacher(x).to(f.device))
+        loss = args.contrastive_weight * loss + args.distill_weight * d
+        cos = 1.0 - float(d.detach())
     opt.zero_grad(set_to_none=True)
     loss.backward()
     opt.step()
     sched.step()
-    return float(loss.detach())
+    return float(loss.detach()), cos
 
 
 def main(argv=None) -> int:
@@ -228,6 +291,19 @@ def main(argv=None) -> int:
             print(f"train: note: the schedule was planned for {sched_cfg['epochs']} epochs; running to {args.epochs}", flush=True)
     print(f"train: encoder {arch}, {param_count(model):,} parameters; bf16 autocast {'on' if amp else 'off'}; "
           f"{sched_cfg}", flush=True)
+    teacher, distill = None, None
+    if args.teacher:
+        teacher = Teacher(args.teacher, args.threads, ds.px, arch["dim"])
+        distill = {"teacher": teacher.name, "teacher_sha256": teacher.sha256, "distill_weight": args.distill_weight,
+                   "contrastive_weight": args.contrastive_weight}
+        if len(val_idx) and ckpt is None:
+            # The teacher's own score on the same validation set: the figure the student is chasing.
+            v = validate_with(teacher_embedder(teacher, args.val_batch), ds, val_idx, args.val_radius_m)
+            print(json.dumps({"teacher": teacher.name, **{f"val_{k}": v[k] for k in v}}), flush=True)
+            with open(log_path, "a") as f:
+                f.write(json.dumps({"teacher": teacher.name, **{f"val_{k}": v[k] for k in v}}) + "\n")
+        print(f"train: distilling from {args.teacher} ({teacher.sha256[:12]}), weights: InfoNCE "
+              f"{args.contrastive_weight}, 1 - cos {args.distill_weight}", flush=True)
 
     for epoch in range(start_epoch, args.epochs):
         # All randomness of an epoch (batch order, positives, rotations) comes from (seed, epoch), so a
@@ -237,20 +313,26 @@ def main(argv=None) -> int:
                                  min_sep=0.0 if args.no_batch_separation else 2 * D.POSITIVE_RADIUS_M)
         if args.max_steps_per_epoch:
             batches = batches[:args.max_steps_per_epoch]
-        t0, losses, seen = time.time(), [], 0
+        t0, losses, coss, seen = time.time(), [], [], 0
         for b, qidx in enumerate(batches):
             pidx = D.pick_positives(rng, pos, qidx)
-            losses.append(train_step(model, opt, sched, ds, qidx, pidx, rng, args, device, amp))
+            loss, cos = train_step(model, opt, sched, ds, qidx, pidx, rng, args, device, amp, teacher)
+            losses.append(loss)
+            if cos is not None:
+                coss.append(cos)
             step += 1
             seen += 2 * len(qidx)
             if args.log_every and (b + 1) % args.log_every == 0:
                 el = time.time() - t0
-                print(f"  epoch {epoch + 1} step {b + 1}/{len(batches)} loss {np.mean(losses[-args.log_every:]):.4f} "
-                      f"lr {sched.get_last_lr()[0]:.2e} {seen / el:.1f} img/s", flush=True)
+                extra = f" cos {np.mean(coss[-args.log_every:]):.4f}" if coss else ""
+                print(f"  epoch {epoch + 1} step {b + 1}/{len(batches)} loss {np.mean(losses[-args.log_every:]):.4f}"
+                      f"{extra} lr {sched.get_last_lr()[0]:.2e} {seen / el:.1f} img/s", flush=True)
         train_s = time.time() - t0
         rec = {"epoch": epoch + 1, "step": step, "loss": float(np.mean(losses)) if losses else float("nan"),
                "lr": sched.get_last_lr()[0], "batches": len(batches), "train_s": round(train_s, 1),
                "img_per_s": round(seen / max(train_s, 1e-9), 1)}
+        if coss:
+            rec["teacher_cos"] = round(float(np.mean(coss)), 5)
         if len(val_idx):
             v = validate(model, ds, val_idx, device, args.val_batch, args.val_radius_m)
             rec.update({f"val_{k}": v[k] for k in v})
@@ -266,7 +348,7 @@ def main(argv=None) -> int:
                  "data_meta": {"px": ds.px, "submap_m": float(ds.meta.get("submap_m", 60.0)),
                                "epsg": ds.meta.get("epsg")},
                  "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
-                 "metrics": rec, "args": vars(args)}
+                 "metrics": rec, "args": vars(args), "distill": distill}
         save_atomic(state, last_path)
         if is_best:
             save_atomic(state, best_path)

@@ -204,6 +204,38 @@ class EndToEnd(unittest.TestCase):
         digest = open(onnx_path + ".sha256").read().split()[0]
         self.assertEqual(digest, hashlib.sha256(open(onnx_path, "rb").read()).hexdigest())
 
+    def test_distillation_pulls_the_student_to_the_teacher(self):
+        data = toy_dir()
+        teacher_run = tempfile.mkdtemp(prefix="l2rsi-teacher-")
+        base = [sys.executable, os.path.join(TRAINING, "train.py"), "--data", data, "--batch", "8", "--dim", "32",
+                "--threads", "2", "--log-every", "0"]
+        subprocess.run(base + ["--out", teacher_run, "--epochs", "1", "--max-steps-per-epoch", "3", "--channels",
+                               "8,16,32,64"], check=True, capture_output=True)
+        teacher = os.path.join(teacher_run, "teacher.onnx")
+        subprocess.run([sys.executable, os.path.join(TRAINING, "export.py"), "--checkpoint",
+                        os.path.join(teacher_run, "best.pt"), "--out", teacher, "--data", data],
+                       check=True, capture_output=True)
+        student_run = tempfile.mkdtemp(prefix="l2rsi-student-")
+        r = subprocess.run(base + ["--out", student_run, "--epochs", "3", "--max-steps-per-epoch", "8", "--channels",
+                                   "4,8,16,32", "--teacher", teacher, "--contrastive-weight", "0", "--lr", "3e-3"],
+                           check=True, capture_output=True, text=True)
+        self.assertIn("distilling from", r.stdout)
+        log = [json.loads(line) for line in open(os.path.join(student_run, "log.jsonl"))]
+        self.assertIn("teacher", log[0])  # the teacher's own validation score comes first
+        self.assertIn("val_r@1", log[0])
+        epochs = [e for e in log if "epoch" in e]
+        self.assertEqual([e["epoch"] for e in epochs], [1, 2, 3])
+        cos = [e["teacher_cos"] for e in epochs]
+        self.assertGreater(cos[-1], cos[0] + 0.05, cos)
+        ck = torch.load(os.path.join(student_run, "best.pt"), map_location="cpu", weights_only=False)
+        self.assertEqual(ck["distill"]["teacher"], "teacher")
+        # A teacher with another descriptor size is refused before training starts.
+        bad = subprocess.run(base + ["--out", tempfile.mkdtemp(), "--epochs", "1", "--max-steps-per-epoch", "1",
+                                     "--channels", "4,8,16,32", "--teacher", teacher, "--dim", "16"],
+                             capture_output=True, text=True)
+        self.assertNotEqual(bad.returncode, 0)
+        self.assertIn("descriptor", bad.stderr + bad.stdout)
+
 
 if __name__ == "__main__":
     unittest.main()
