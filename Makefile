@@ -1,5 +1,5 @@
 # Shortcuts for the scripts (each script installs what it needs).
-.PHONY: demo test bench-accuracy bench-robust train-data train train-robust
+.PHONY: demo test bench-accuracy bench-robust train-data train train-robust train-distilled
 
 demo:
 	scripts/demo.sh
@@ -28,3 +28,7 @@ train:
 # Optional: the sensor-robust encoder l2rsi-cnn-v3 (sensor-randomised drives in two regions).
 train-robust:
 	scripts/train_robust.sh
+
+# Optional: l2rsi-cnn-v3-small, v3 distilled into half its width (the default encoder).
+train-distilled:
+	scripts/train_distilled.sh

@@ -46,8 +46,9 @@
 //!   the map can win clearly while the density's mode lies beyond it. On maps smaller than the
 //!   drives (issue 17) STPE trusted answers 35–65 m off the map this way;
 //! - every refiner, the current query looks like something on the map: its first candidate's
-//!   cosine similarity is at least `trust_min_similarity` (0.7 for `l2rsi-cnn-v3`). A vehicle
-//!   far off the map for longer than the window carries only queries made off it, which can
+//!   cosine similarity is at least `trust_min_similarity` (0.7, chosen for `l2rsi-cnn-v3`; its
+//!   distilled `l2rsi-cnn-v3-small` keeps v3's trusted precision with it). A vehicle far off the
+//!   map for longer than the window carries only queries made off it, which can
 //!   agree on a place on the map as a look-alike does; their similarities are low. On a ±250 m
 //!   map it halved STPE's trusted answers off the map (130 → 65) for 0.1 point of trusted recall
 //!   on the benchmark's 48 drives. It applies to the reported flag only: `stpe-recover`'s own
