@@ -299,9 +299,10 @@ def main(argv=None) -> int:
         if len(val_idx) and ckpt is None:
             # The teacher's own score on the same validation set: the figure the student is chasing.
             v = validate_with(teacher_embedder(teacher, args.val_batch), ds, val_idx, args.val_radius_m)
-            print(json.dumps({"teacher": teacher.name, **{f"val_{k}": v[k] for k in v}}), flush=True)
+            line = json.dumps({"teacher": teacher.name, **{f"val_{k}": v[k] for k in v}})
+            print(line, flush=True)
             with open(log_path, "a") as f:
-                f.write(json.dumps({"teacher": teacher.name, **{f"val_{k}": v[k] for k in v}}) + "\n")
+                f.write(line + "\n")
         print(f"train: distilling from {args.teacher} ({teacher.sha256[:12]}), weights: InfoNCE "
               f"{args.contrastive_weight}, 1 - cos {args.distill_weight}", flush=True)
 
