@@ -139,9 +139,10 @@ impl Service {
     }
 }
 
-/// What a localisation uploads: a heading-up BEV PNG, or a point-cloud submap.
+/// What a localisation uploads: a heading-up BEV PNG (as received: a multipart part's buffer or
+/// the decoded base64, not copied), or a point-cloud submap.
 pub enum LocalizeUpload {
-    Png { png: Vec<u8>, heading: Heading },
+    Png { png: bytes::Bytes, heading: Heading },
     Cloud { cloud: Part, labels: Option<Part>, params: Box<CloudParams>, heading: Heading },
 }
 

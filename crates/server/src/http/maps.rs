@@ -352,7 +352,7 @@ pub async fn localize(
                 })
                 .await??;
             let heading = checked_heading(j.yaw, j.compass_deg)?;
-            (LocalizeUpload::Png { png, heading }, j.top_n, j.search)
+            (LocalizeUpload::Png { png: png.into(), heading }, j.top_n, j.search)
         }
         JsonOrMultipart::Multipart(mut parts) => {
             let query = parts.take("query").ok_or_else(|| {
@@ -380,7 +380,7 @@ pub async fn localize(
                         "multipart needs an `image` part (class-index PNG)",
                     )
                 })?;
-                (LocalizeUpload::Png { png: png.bytes().to_vec(), heading }, p.top_n, p.search)
+                (LocalizeUpload::Png { png: png.bytes(), heading }, p.top_n, p.search)
             }
         }
     };
