@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Issue 17's benchmark for one encoder, every row over SEEDS (four) drive seeds, means with min
-# and max (scripts/summarize_seeds.py), written to reports/accuracy/robust/<model>.md:
+# and max (scripts/summarize_seeds.py), written to var/bench/seeds/<model>/robust.md and to
+# reports/accuracy/robust/<model>.md (unless that holds rows this run's table lacks):
 #   - the test routes around Vaduz on S, M, L and G (OS1-64, the training sensor), and the same
 #     routes driven with the HDL-64E, VLP-32C and OS1-128 presets on S and G;
 #   - the cross-scene cities (Porto, Monaco, Munich) and the rural test (Andorra; never trained on);
@@ -96,8 +97,18 @@ for m in li-S li-M li-L li-G; do
 done
 for m in porto monaco munich andorra li-tiny li-small roads-only roads-only-G; do [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m"); done
 for g in "$OUT"/gap/report-"$MODEL_NAME"/gap-*; do [ -d "$g" ] && rows+=("$(basename "$g")=$g"); done
+TABLE=$SEEDREPORT/robust.md
 {
   echo "# $MODEL_NAME: robustness benchmark (scripts/bench_robust.sh, $(echo "$SEEDS" | wc -w) drive seeds per row)"
   echo
   python3 scripts/summarize_seeds.py "${rows[@]}"
-} | tee "reports/accuracy/robust/$MODEL_NAME.md"
+} | tee "$TABLE"
+# The committed report is replaced only by a table that holds every row it had: a run of some
+# STEPS on a fresh var/ measures only those rows, and must not drop the others from reports/.
+COMMITTED=reports/accuracy/robust/$MODEL_NAME.md
+map_rows() { awk -F' [|] ' '/^[|] / && $1 != "| map" && $1 !~ /^[|]---/ { print $1 }' "$1" | sort -u; }
+if [ -f "$COMMITTED" ] && [ -n "$(comm -23 <(map_rows "$COMMITTED") <(map_rows "$TABLE"))" ]; then
+  echo "bench_robust: $TABLE lacks rows of $COMMITTED ($(comm -23 <(map_rows "$COMMITTED") <(map_rows "$TABLE") | sed 's/^| //' | paste -sd, -)); not replacing it" >&2
+else
+  cp "$TABLE" "$COMMITTED"
+fi

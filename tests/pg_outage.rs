@@ -145,6 +145,9 @@ async fn postgres_outage_answers_503_quickly_and_recovers() {
     let dir = tempfile::tempdir().unwrap();
     let mut config = common::test_config(dir.path(), &pg.url());
     config.auth.requests_per_s = 0;
+    // The outage is answered within the production default's wait for a connection, not the
+    // tests' longer one.
+    config.database.acquire_timeout_ms = l2rsi::config::DatabaseConfig::default().acquire_timeout_ms;
     let raster = l2rsi::raster::synthetic::city(&l2rsi::raster::synthetic::CityParams {
         width_m: 400.0,
         height_m: 400.0,

@@ -36,6 +36,9 @@ pub fn test_config(dir: &Path, db_url: &str) -> Config {
     let mut c = Config::default();
     c.database.url = db_url.to_string();
     c.database.max_connections = 4;
+    // The first connection of a fresh pool must open within this; 2 s (the default) was seen
+    // to run out on a loaded 2-core machine (SQLite, a CI run beside a training job).
+    c.database.acquire_timeout_ms = 15_000;
     c.onnxruntime.dylib_path = ort_dylib();
     c.encoder.model = baseline_model();
     c.index.cache_dir = dir.join("index");
