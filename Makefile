@@ -1,5 +1,5 @@
 # Shortcuts for the scripts (each script installs what it needs).
-.PHONY: demo test bench-accuracy bench-robust train-data train train-robust train-distilled
+.PHONY: demo test bench-accuracy bench-robust train-data train train-robust train-distilled train-distilled-xs
 
 demo:
 	scripts/demo.sh
@@ -32,3 +32,7 @@ train-robust:
 # Optional: l2rsi-cnn-v3-small, v3 distilled into half its width (the default encoder).
 train-distilled:
 	scripts/train_distilled.sh
+
+# Optional: l2rsi-cnn-v3-xs, v3-small distilled into half its width again (a throughput option).
+train-distilled-xs:
+	NAME=l2rsi-cnn-v3-xs CHANNELS=8,16,32,64 TEACHER=models/l2rsi-cnn-v3-small.onnx scripts/train_distilled.sh
