@@ -107,8 +107,10 @@ TABLE=$SEEDREPORT/robust.md
 # STEPS on a fresh var/ measures only those rows, and must not drop the others from reports/.
 COMMITTED=reports/accuracy/robust/$MODEL_NAME.md
 map_rows() { awk -F' [|] ' '/^[|] / && $1 != "| map" && $1 !~ /^[|]---/ { print $1 }' "$1" | sort -u; }
-if [ -f "$COMMITTED" ] && [ -n "$(comm -23 <(map_rows "$COMMITTED") <(map_rows "$TABLE"))" ]; then
-  echo "bench_robust: $TABLE lacks rows of $COMMITTED ($(comm -23 <(map_rows "$COMMITTED") <(map_rows "$TABLE") | sed 's/^| //' | paste -sd, -)); not replacing it" >&2
+missing=""
+[ -f "$COMMITTED" ] && missing=$(comm -23 <(map_rows "$COMMITTED") <(map_rows "$TABLE") | sed 's/^| //' | paste -sd, -)
+if [ -n "$missing" ]; then
+  echo "bench_robust: $TABLE lacks rows of $COMMITTED ($missing); not replacing it" >&2
 else
   cp "$TABLE" "$COMMITTED"
 fi
