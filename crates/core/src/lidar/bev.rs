@@ -336,6 +336,19 @@ mod tests {
     }
 
     #[test]
+    fn ties_keep_the_first_point_and_signed_zeros_tie() {
+        let lut = LabelLut::default();
+        let p = params(60);
+        for (first, second) in [(0.0f32, -0.0f32), (-0.0, 0.0), (1.5, 1.5)] {
+            let c = cloud(&[([0.2, 0.2, first], 40), ([0.3, 0.3, second], 50)]);
+            let (img, _) = bev_from_points(&c, 0.0, &lut, &p).unwrap();
+            assert_eq!(img.get(30, 29), ROAD, "{first} then {second}");
+        }
+        let c = cloud(&[([0.2, 0.2, -1.0], 40), ([0.3, 0.3, -0.5], 50), ([0.3, 0.2, -0.75], 48)]);
+        assert_eq!(bev_from_points(&c, 0.0, &lut, &p).unwrap().0.get(30, 29), BUILDING);
+    }
+
+    #[test]
     fn params_are_validated() {
         let c = PointCloud::default();
         let lut = LabelLut::default();
