@@ -19,6 +19,7 @@ RUNS=${RUNS:-3}
 DB=$1 MAP=$2 DRIVE=$3
 shift 3
 require_bin bench_replay
+echo "cpu: $(cpu_line)"
 W=var/bench-replay
 mkdir -p "$W"
 # The index cache of the database's maps: the caller's (e.g. the benchmark's var/bench/index,

@@ -22,6 +22,7 @@ RUNS=${RUNS:-3}
 RATE_HZ=${RATE_HZ:-0}
 PG=${PG:-postgres://postgres@127.0.0.1:5432}
 require_bin bench_scaleout
+echo "cpu: $(cpu_line)"
 command -v haproxy >/dev/null || { echo "bench_scaleout: haproxy is missing (apt-get install haproxy)" >&2; exit 1; }
 W=var/bench-scaleout
 DB=l2rsi_bench_scaleout

@@ -28,6 +28,7 @@ REFINER=${REFINER:-stpe}
 RUNS=${RUNS:-3}
 PG=${PG:-postgres://postgres@127.0.0.1:5432}
 require_bin bench_server
+echo "cpu: $(cpu_line)"
 W=var/bench-server
 DB=l2rsi_bench_server
 . scripts/bench_map.sh

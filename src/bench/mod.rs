@@ -178,15 +178,37 @@ pub struct EncoderBenchOptions {
     pub repeats: usize,
 }
 
-/// This process's CPU time (user + system, all threads) in seconds, from /proc/self/stat.
-fn process_cpu_s() -> anyhow::Result<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat")?;
-    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
-    let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or(&stat);
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f.get(11).and_then(|v| v.parse().ok()).unwrap_or(0.0)
-        + f.get(12).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    Ok(ticks / 100.0) // USER_HZ is 100 on Linux
+/// This process's CPU time (user + system, all threads) in seconds, at nanosecond resolution
+/// (`CLOCK_PROCESS_CPUTIME_ID`): /proc/self/stat counts 10 ms ticks, which is ±8 % of a
+/// 256-BEV measurement at 0.5 ms per BEV.
+fn process_cpu_s() -> f64 {
+    cpu_time::ProcessTime::now().as_duration().as_secs_f64()
+}
+
+/// The CPU that benchmark figures come from, read from `/proc/cpuinfo`: machines of one kind
+/// differ by up to 4× per BEV, so a figure is only comparable with others of the same CPU.
+pub fn cpu_summary() -> String {
+    std::fs::read_to_string("/proc/cpuinfo").map_or_else(|_| "unknown CPU".into(), |s| describe_cpu(&s))
+}
+
+/// Model name, family and model, the vector extensions the encoder's kernels use and the number
+/// of logical CPUs of a `/proc/cpuinfo` text (its first processor's fields).
+fn describe_cpu(cpuinfo: &str) -> String {
+    let fields = || cpuinfo.lines().filter_map(|l| l.split_once(':')).map(|(k, v)| (k.trim(), v.trim()));
+    let field = |name: &str| fields().find(|(k, _)| *k == name).map(|(_, v)| v);
+    let flags: HashSet<&str> = field("flags").unwrap_or("").split_whitespace().collect();
+    let extensions: Vec<&str> = ["avx2", "fma", "avx512f", "avx512_vnni", "avx_vnni", "amx_int8"]
+        .into_iter()
+        .filter(|f| flags.contains(f))
+        .collect();
+    format!(
+        "{} (family {} model {}), {}, {} logical CPUs",
+        field("model name").unwrap_or("unknown CPU"),
+        field("cpu family").unwrap_or("?"),
+        field("model").unwrap_or("?"),
+        if extensions.is_empty() { "no AVX2".to_string() } else { extensions.join(" ") },
+        fields().filter(|(k, _)| *k == "processor").count()
+    )
 }
 
 /// Encoder CPU and wall ms per BEV for each model, side by side (see `bench encoder`).
@@ -229,17 +251,21 @@ pub fn run_encoder_bench(o: &EncoderBenchOptions) -> anyhow::Result<String> {
     let mut wall = vec![Vec::new(); encoders.len()];
     for _ in 0..o.repeats {
         for (i, e) in encoders.iter().enumerate() {
-            let (c0, t0) = (process_cpu_s()?, Instant::now());
+            let (c0, t0) = (process_cpu_s(), Instant::now());
             for chunk in images.chunks(o.batch) {
                 e.embed(chunk)?;
             }
-            cpu[i].push((process_cpu_s()? - c0) * 1e3 / o.n as f64);
+            cpu[i].push((process_cpu_s() - c0) * 1e3 / o.n as f64);
             wall[i].push(t0.elapsed().as_secs_f64() * 1e3 / o.n as f64);
         }
     }
     let mut report = format!(
-        "encoder bench: {} BEVs of {px} px per model and repeat, batch {}, {} thread(s), median of {} repeats\n",
-        o.n, o.batch, o.threads, o.repeats
+        "encoder bench: {} BEVs of {px} px per model and repeat, batch {}, {} thread(s), median of {} repeats\ncpu: {}\n",
+        o.n,
+        o.batch,
+        o.threads,
+        o.repeats,
+        cpu_summary()
     );
     let base_cpu = median_of(cpu[0].clone());
     for (i, m) in o.models.iter().enumerate() {
@@ -357,4 +383,46 @@ async fn update_one_session(
     }
     store.delete_session(&id).await?;
     Ok(lat)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cpu_description_names_the_model_its_extensions_and_its_cpus() {
+        let processor = |n: usize| {
+            format!(
+                "processor\t: {n}\nvendor_id\t: AuthenticAMD\ncpu family\t: 25\nmodel\t\t: 1\n\
+                 model name\t: AMD EPYC 7763\nflags\t\t: fpu sse2 avx fma avx2 bmi2\n\n"
+            )
+        };
+        let info = processor(0) + &processor(1);
+        assert_eq!(describe_cpu(&info), "AMD EPYC 7763 (family 25 model 1), avx2 fma, 2 logical CPUs");
+        let xeon = "processor : 0\ncpu family : 6\nmodel : 143\nmodel name : Intel Xeon\n\
+                    flags : avx2 fma avx512f avx512_vnni amx_int8\n";
+        assert_eq!(
+            describe_cpu(xeon),
+            "Intel Xeon (family 6 model 143), avx2 fma avx512f avx512_vnni amx_int8, 1 logical CPUs"
+        );
+        assert_eq!(describe_cpu(""), "unknown CPU (family ? model ?), no AVX2, 0 logical CPUs");
+    }
+
+    #[test]
+    fn process_cpu_time_resolves_below_a_scheduler_tick() {
+        // The smallest step seen between two readings: a clock of 10 ms ticks (/proc/self/stat)
+        // never steps by less than 10 ms; other threads of this process only make steps larger.
+        let smallest_step = (0..50)
+            .map(|_| {
+                let t0 = process_cpu_s();
+                loop {
+                    let t = process_cpu_s();
+                    if t > t0 {
+                        break t - t0;
+                    }
+                }
+            })
+            .fold(f64::INFINITY, f64::min);
+        assert!(smallest_step < 0.001, "{smallest_step} s");
+    }
 }

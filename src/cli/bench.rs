@@ -88,7 +88,7 @@ pub enum BenchCommand {
         #[command(flatten)]
         fleet: crate::bench::load::FleetPlan,
     },
-    /// Encoder CPU and wall time per BEV (process CPU from /proc/self/stat), several models
+    /// Encoder CPU and wall time per BEV (the process CPU clock, in ns), several models
     /// side by side: each repeat runs every model once, in turn; medians over the repeats.
     Encoder {
         /// A model to compare (repeatable; default: the configured encoder).
