@@ -45,20 +45,7 @@ train_and_export() {
   "$py" training/export.py --checkpoint "$run/best.pt" --out "models/$name.onnx" --data "$export_data"
 }
 
-# `cpu_line`: the CPU a benchmark's figures come from (model name, family and model, the vector
-# extensions the encoder's kernels use, logical CPUs). The benchmarks print it first: machines
+# `cpu_line` (needs BIN): the CPU a benchmark's figures come from (`l2rsi bench cpu`: model name,
+# family and model, vector extensions, logical CPUs). The benchmarks print it first: machines
 # differ by up to 4× per BEV, so a figure is only comparable with others from the same CPU.
-cpu_line() {
-  awk -F': *' '
-    /^model name/ && m == "" { m = $2 }
-    /^cpu family/ && f == "" { f = $2 }
-    /^model[ \t]*:/ && mo == "" { mo = $2 }
-    /^flags/ && fl == "" { fl = " " $2 " " }
-    /^processor/ { n++ }
-    END {
-      split("avx2 fma avx512f avx512_vnni avx_vnni amx_int8", want, " ")
-      ext = ""
-      for (i = 1; i <= 6; i++) if (index(fl, " " want[i] " ")) ext = ext (ext == "" ? "" : " ") want[i]
-      printf "%s (family %s model %s), %s, %d logical CPUs\n", m, f, mo, (ext == "" ? "no AVX2" : ext), n
-    }' /proc/cpuinfo
-}
+cpu_line() { "$BIN" bench cpu; }

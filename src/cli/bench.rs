@@ -105,6 +105,9 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 5)]
         repeats: usize,
     },
+    /// The CPU benchmark figures come from: model, family and model, vector extensions, logical
+    /// CPUs (the bench scripts print it first).
+    Cpu,
     /// Write a generated city as a uint8 GeoTIFF (for import time and memory measurements).
     SyntheticMap {
         #[arg(long, default_value_t = 10_000.0)]
@@ -140,6 +143,7 @@ pub fn bench_command(command: BenchCommand) -> anyhow::Result<()> {
         | BenchCommand::IndexRecall { .. } => {
             bail!("this benchmark runs on the async runtime")
         }
+        BenchCommand::Cpu => println!("{}", crate::bench::cpu_summary()),
         BenchCommand::SyntheticMap { width_m, height_m, pixel_m, seed, out } => {
             let p = crate::raster::synthetic::CityParams {
                 width_m,
