@@ -207,3 +207,67 @@ async fn postgres_outage_answers_503_quickly_and_recovers() {
     assert_eq!(b["results"][0]["seq"], 1);
     assert_eq!(b["results"][0]["replayed"], false);
 }
+
+/// A replica started while its database is down (a restart, or compose and Kubernetes starting
+/// both at once) waits for it for `database.startup_timeout_ms`, then serves as if it had been up;
+/// past that wait it exits non-zero with the database's error instead of hanging.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_replica_started_before_its_database_waits_for_it() {
+    let Some(pg) = PrivatePostgres::start() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = common::test_config(dir.path(), &pg.url());
+    config.auth.requests_per_s = 0;
+    let raster = l2rsi::raster::synthetic::city(&l2rsi::raster::synthetic::CityParams {
+        width_m: 300.0,
+        height_m: 300.0,
+        pixel_m: 0.5,
+        seed: 6,
+        ..Default::default()
+    });
+    common::import_city(&config, &raster).await;
+    let waits_briefly = {
+        let mut c = config.clone();
+        // Each try waits up to acquire_timeout_ms (sqlx retries a refused connection within it).
+        c.database.acquire_timeout_ms = 1000;
+        c.database.startup_timeout_ms = 3000;
+        common::write_config(&c, dir.path())
+    };
+    config.database.startup_timeout_ms = 60_000;
+    let config_file = common::write_config(&config, dir.path());
+    let key = common::create_key(&config_file, "admin,query,read");
+    pg.ctl_stop();
+
+    // Past its wait, a start fails with the database's error.
+    let started = Instant::now();
+    let out = Command::new(env!("CARGO_BIN_EXE_l2rsi"))
+        .arg("--config")
+        .arg(&waits_briefly)
+        .args(["serve", "--bind", "127.0.0.1:0"])
+        .env("L2RSI_LOG", "warn")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "serve started without its database: {stderr}");
+    assert!(stderr.contains("not reachable yet"), "no retry was logged: {stderr}");
+    assert!(stderr.contains("database error"), "{stderr}");
+    let gave_up = started.elapsed();
+    assert!(gave_up >= Duration::from_secs(3), "gave up after {gave_up:?}, before its 3 s wait");
+    assert!(gave_up < Duration::from_secs(20), "gave up only after {gave_up:?}");
+
+    // Within it, the server waits without listening, and serves once the database is back.
+    let mut server = common::Server::spawn(config_file, key, dir.path());
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    assert!(server.child.try_wait().unwrap().is_none(), "serve exited while it should wait");
+    assert!(!server.listening(), "serve listened before it had its database");
+    pg.ctl_start();
+    let back = Instant::now();
+    server.wait_listening(Duration::from_secs(60));
+    eprintln!("listening {:?} after PostgreSQL was back", back.elapsed());
+    let client = server.client();
+    let (s, b, _) = timed(client.post(server.url("/v1/sessions")).json(&json!({"map": "city"}))).await;
+    assert_eq!(s, 201, "{b}");
+    let queries = server.url(&format!("/v1/sessions/{}/queries", b["id"].as_str().unwrap()));
+    let (s, b, _) = timed(client.post(&queries).json(&json!({"queries": [query(0)]}))).await;
+    assert_eq!(s, 200, "{b}");
+    assert_eq!(b["results"][0]["seq"], 0);
+}

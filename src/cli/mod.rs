@@ -105,7 +105,9 @@ pub enum Command {
 
 /// The configured database, connected (one connection: a CLI command) and migrated.
 async fn open_store(config: &Config) -> anyhow::Result<crate::storage::DynStore> {
-    let store = crate::storage::connect(&config.database.url, 1).await?;
+    let wait = std::time::Duration::from_millis(config.database.startup_timeout_ms);
+    let pool = crate::storage::PoolSettings::new(1);
+    let store = crate::storage::connect_waiting(&config.database.url, &pool, wait).await?;
     store.migrate().await?;
     Ok(store)
 }

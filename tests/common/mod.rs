@@ -132,14 +132,29 @@ pub struct Server {
     pub base: String,
     pub key: String,
     pub config_file: PathBuf,
+    addr_file: PathBuf,
+}
+
+/// Writes `config` into a new TOML file in `dir` (what `l2rsi --config` reads).
+pub fn write_config(config: &Config, dir: &Path) -> PathBuf {
+    let config_file = dir.join(format!("config-{}.toml", rand_suffix()));
+    std::fs::write(&config_file, toml::to_string(config).unwrap()).unwrap();
+    config_file
 }
 
 impl Server {
     pub fn start(config: &Config, dir: &Path) -> Self {
-        let addr_file = dir.join(format!("addr-{}", rand_suffix()));
-        let config_file = dir.join(format!("config-{}.toml", rand_suffix()));
-        std::fs::write(&config_file, toml::to_string(config).unwrap()).unwrap();
+        let config_file = write_config(config, dir);
         let key = create_key(&config_file, "admin,query,read");
+        let mut server = Self::spawn(config_file, key, dir);
+        server.wait_listening(Duration::from_secs(120));
+        server
+    }
+
+    /// Starts `l2rsi serve` with `config_file` and does not wait for it: [`Self::wait_listening`]
+    /// does. `key` is what `client()` sends.
+    pub fn spawn(config_file: PathBuf, key: String, dir: &Path) -> Self {
+        let addr_file = dir.join(format!("addr-{}", rand_suffix()));
         let child = Command::new(env!("CARGO_BIN_EXE_l2rsi"))
             .args([
                 "--config",
@@ -153,16 +168,25 @@ impl Server {
             .stderr(Stdio::inherit())
             .spawn()
             .expect("spawn l2rsi serve");
-        let deadline = Instant::now() + Duration::from_secs(120);
-        let mut server = Self { child, base: String::new(), key, config_file };
-        loop {
-            if let Ok(addr) = std::fs::read_to_string(&addr_file) {
-                if !addr.is_empty() {
-                    server.base = format!("http://{addr}");
-                    return server;
-                }
+        Self { child, base: String::new(), key, config_file, addr_file }
+    }
+
+    /// Whether the server has written its address (it listens) yet.
+    pub fn listening(&mut self) -> bool {
+        if let Ok(addr) = std::fs::read_to_string(&self.addr_file) {
+            if !addr.is_empty() {
+                self.base = format!("http://{addr}");
+                return true;
             }
-            if let Ok(Some(status)) = server.child.try_wait() {
+        }
+        false
+    }
+
+    /// Waits until the server listens; panics if it exits first or takes longer than `timeout`.
+    pub fn wait_listening(&mut self, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        while !self.listening() {
+            if let Ok(Some(status)) = self.child.try_wait() {
                 panic!("l2rsi serve exited early: {status}");
             }
             assert!(Instant::now() < deadline, "server did not start in time");

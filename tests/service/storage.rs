@@ -555,3 +555,39 @@ async fn unknown_url_scheme_is_refused() {
         assert!(matches!(r, Err(StorageError::BadSessionUrl(_))), "{bad}");
     }
 }
+
+/// Start-up waits only for what waiting can fix: a PostgreSQL server that refuses connections
+/// is retried until the wait is over; a missing database on a running server, a bad URL and
+/// SQLite fail at once.
+#[tokio::test]
+async fn startup_waits_only_for_what_waiting_can_fix() {
+    use std::time::{Duration, Instant};
+    let pool = storage::PoolSettings::new(1);
+    let closed_port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let t = Instant::now();
+    let refused = format!("postgres://postgres@127.0.0.1:{closed_port}/postgres");
+    let e = storage::connect_waiting(&refused, &pool, Duration::from_millis(1200)).await.err().unwrap();
+    assert!(storage::is_transient_connect_error(&e), "{e}");
+    assert!(t.elapsed() >= Duration::from_millis(1200), "gave up after {:?}", t.elapsed());
+    assert!(t.elapsed() < Duration::from_secs(10), "waited {:?}", t.elapsed());
+
+    let long = Duration::from_secs(60);
+    let fails_at_once = |what: &str, t: Instant| {
+        assert!(t.elapsed() < Duration::from_secs(5), "{what} waited {:?}", t.elapsed());
+    };
+    let t = Instant::now();
+    assert!(matches!(storage::connect_waiting("mysql://x", &pool, long).await, Err(StorageError::BadUrl(_))));
+    fails_at_once("a bad URL", t);
+    // A folder that cannot be made is an I/O error, but no SQLite error is waited for.
+    let t = Instant::now();
+    assert!(storage::connect_waiting("sqlite:///proc/l2rsi/none.db", &pool, long).await.is_err());
+    fails_at_once("SQLite", t);
+    if let Ok(url) = std::env::var("L2RSI_TEST_POSTGRES_URL") {
+        let (server, _) = url.rsplit_once('/').unwrap();
+        let t = Instant::now();
+        let missing = format!("{server}/l2rsi_no_such_database");
+        let e = storage::connect_waiting(&missing, &pool, long).await.err().unwrap();
+        assert!(!storage::is_transient_connect_error(&e), "{e}");
+        fails_at_once("a missing database", t);
+    }
+}

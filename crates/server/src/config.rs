@@ -154,6 +154,12 @@ pub struct DatabaseConfig {
     pub max_connections: u32,
     /// Longest wait for a pooled connection (milliseconds) before 503 `storage_unavailable`.
     pub acquire_timeout_ms: u64,
+    /// How long start-up waits for a PostgreSQL database that is not reachable yet (refused or
+    /// timed-out connections, "the database system is starting up"), retrying with back-off,
+    /// before it fails (milliseconds; 0: after the first try). Each try waits up to
+    /// `acquire_timeout_ms`. A wrong URL, password or database name fails at once whatever this
+    /// says; SQLite never waits.
+    pub startup_timeout_ms: u64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -241,7 +247,12 @@ impl Default for ServerConfig {
 }
 impl Default for DatabaseConfig {
     fn default() -> Self {
-        Self { url: "sqlite://var/l2rsi.db".into(), max_connections: 8, acquire_timeout_ms: 2000 }
+        Self {
+            url: "sqlite://var/l2rsi.db".into(),
+            max_connections: 8,
+            acquire_timeout_ms: 2000,
+            startup_timeout_ms: 30_000,
+        }
     }
 }
 impl Default for OrtConfig {

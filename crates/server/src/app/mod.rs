@@ -64,7 +64,8 @@ impl Service {
             max_connections: config.database.max_connections,
             acquire_timeout: std::time::Duration::from_millis(config.database.acquire_timeout_ms.max(1)),
         };
-        let store = crate::storage::connect_with(&config.database.url, &pool).await?;
+        let wait = std::time::Duration::from_millis(config.database.startup_timeout_ms);
+        let store = crate::storage::connect_waiting(&config.database.url, &pool, wait).await?;
         store.migrate().await?;
         let idle_ms = config.sessions.idle_timeout_s.saturating_mul(1000);
         let (sessions, shared_rate): (DynSessionStore, _) = if config.sessions.store.is_empty() {

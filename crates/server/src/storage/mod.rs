@@ -359,6 +359,54 @@ pub async fn connect(url: &str, max_connections: u32) -> StorageResult<DynStore>
     connect_with(url, &PoolSettings::new(max_connections)).await
 }
 
+/// [`connect_with`], waiting up to `wait` for a PostgreSQL database that is not reachable yet:
+/// a replica started beside its database (compose, Kubernetes) or during a restart retries
+/// with back-off (0.2 s doubling to 2 s) while the failure is one that waiting can fix
+/// ([`is_transient_connect_error`]), logging each retry. Anything else, a SQLite URL, or the
+/// deadline passed returns the last error. Each try itself waits up to the pool's
+/// `acquire_timeout` (sqlx retries a refused connection within it), so start-up gives up
+/// within `wait + acquire_timeout`.
+pub async fn connect_waiting(
+    url: &str,
+    pool: &PoolSettings,
+    wait: std::time::Duration,
+) -> StorageResult<DynStore> {
+    use backon::Retryable;
+    let postgres = !url.starts_with("sqlite:");
+    let deadline = std::time::Instant::now() + wait;
+    let backoff = backon::ExponentialBuilder::default()
+        .with_min_delay(std::time::Duration::from_millis(200))
+        .with_max_delay(std::time::Duration::from_secs(2))
+        .with_factor(2.0)
+        .without_max_times();
+    (|| connect_with(url, pool))
+        .retry(backoff)
+        .sleep(tokio::time::sleep)
+        .when(|e| postgres && is_transient_connect_error(e) && std::time::Instant::now() < deadline)
+        .notify(|e, next| {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            tracing::warn!(
+                "the database is not reachable yet ({e}); retrying in {:.1} s, for up to {:.0} s more",
+                next.as_secs_f64(),
+                left.as_secs_f64()
+            );
+        })
+        .await
+}
+
+/// Whether a failed first connection may succeed if tried again later: the server refused or
+/// dropped it, it timed out, or PostgreSQL answered that it is starting up, shutting down or
+/// full (SQLSTATE 57P03, 53300). A bad URL, a refused password or a missing database is not.
+pub fn is_transient_connect_error(e: &StorageError) -> bool {
+    match e {
+        StorageError::Backend(sqlx::Error::Io(_) | sqlx::Error::PoolTimedOut) => true,
+        StorageError::Backend(sqlx::Error::Database(db)) => {
+            matches!(db.code().as_deref(), Some("57P03" | "53300"))
+        }
+        _ => false,
+    }
+}
+
 /// [`connect`] with every pool setting.
 pub async fn connect_with(url: &str, pool: &PoolSettings) -> StorageResult<DynStore> {
     if url.starts_with("sqlite:") {
