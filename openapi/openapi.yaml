@@ -3084,6 +3084,13 @@ components:
           format: double
           description: '`stpe-recover`: metres of the latest queries a cut window keeps.'
           default: 60.0
+        recover_snap_m:
+          type: number
+          format: double
+          description: |-
+            `stpe-recover`: an untrusted answer moves to the current query's first candidate when
+            that lies within this many metres of it and among STPE's first `top_n` (0: never).
+          default: 30.0
         recover_support_k:
           type: integer
           description: |-

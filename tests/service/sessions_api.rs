@@ -277,6 +277,10 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"recover_entry_support": -0.1}),
         json!({"recover_entry_support": 1e300}),
         json!({"recover_entry_support": "half"}),
+        // The snap radius is a distance in metres.
+        json!({"recover_snap_m": -1.0}),
+        json!({"recover_snap_m": 1e300}),
+        json!({"recover_snap_m": "near"}),
         // The entry rule's query count: beyond its bound, negative, fractional, overflow, a string.
         json!({"recover_entry_queries": 1_001}),
         json!({"recover_entry_queries": -1}),

@@ -234,6 +234,9 @@ pub struct RefineParams {
     /// map (when 3 or more) to have a component of their own mixture within `2r` of their place
     /// under the first candidate (0: no check).
     pub recover_entry_support: f64,
+    /// `stpe-recover`: an untrusted answer moves to the current query's first candidate when
+    /// that lies within this many metres of it and among STPE's first `top_n` (0: never).
+    pub recover_snap_m: f64,
 }
 
 impl Default for RefineParams {
@@ -266,6 +269,7 @@ impl Default for RefineParams {
             recover_keep_m: 60.0,
             recover_entry_queries: 50,
             recover_entry_support: 0.3,
+            recover_snap_m: 30.0,
         }
     }
 }
@@ -329,6 +333,7 @@ impl RefineParams {
         real("recover_disagree_m", self.recover_disagree_m, 0.0, false, 100_000.0)?;
         real("recover_keep_m", self.recover_keep_m, 0.0, false, 100_000.0)?;
         real("recover_entry_support", self.recover_entry_support, 0.0, false, 1.0)?;
+        real("recover_snap_m", self.recover_snap_m, 0.0, false, 100_000.0)?;
         // A query's STPE cost grows with the mixture components it sums: at most ⌈λ·L⌉ used
         // queries × K components each. Bounding the product bounds every session's CPU per query
         // (defaults: 15 × 30 = 450).

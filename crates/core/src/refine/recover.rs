@@ -49,6 +49,20 @@
 //! (`none` 79.1; every seed above it now, three were below), S 97.9 → 97.7, G 95.1 → 95.2, the
 //! cross-scene cities and Andorra −0.6 … +0.2 (`reports/accuracy/robust/`).
 //!
+//! **Snapping an untrusted answer.** STPE's top is the submap where the window's mixtures
+//! peak; when they disagree by a submap or two (odometry drift over the window, the map's edge),
+//! that peak lies 20–40 m from where the current query matches best, while single queries are
+//! right within 30 m about three times in four. So an untrusted answer moves to the current
+//! query's first candidate when that lies within `recover_snap_m` (30 m: the eight neighbouring
+//! submaps) of it and STPE ranks it among its first `top_n` ([`snap_to_query`]). Only the answer
+//! moves: the window, the cut and the entry rule see STPE's outcome as before. Recall@1 of
+//! `stpe-recover` over route seeds 1–4 (int8 v3-small, `reports/accuracy/robust/`), before → with
+//! it: ±250 m map 88.0 → 90.1 % (each seed at or above `none` now; one was 2.5 points below),
+//! ±90 m 93.4 → 93.4, S 97.8 → 98.0, G 97.3 → 97.4, Porto 82.4 → 82.0, Monaco 91.1 → 91.0,
+//! Munich 89.0 → 90.3, Andorra 94.6 → 94.6. A radius of 60 m (`2r`) was worse on S (−1.4 points
+//! on one seed); letting any of the query's candidates near the top answer, not only its first,
+//! was worse on all three Liechtenstein maps.
+//!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
 //! of the map's submaps (at least 3), so a 71-submap map clusters 7 candidates per query.
@@ -192,8 +206,40 @@ fn trusted(p: &RefineParams, out: &StpeOutcome) -> bool {
     super::trust(p, out.used, top, out.rival, spread, out.mode_on_map).0
 }
 
-/// One `stpe-recover` step; returns the STPE outcome of the (possibly cut) window.
+/// The answer of an untrusted outcome moved onto the current query's own best match next to it:
+/// when the query's first candidate lies within `recover_snap_m` of the outcome's top and STPE
+/// ranks it among its first `top_n`, it moves to the front of the ranking. Scores stay STPE's
+/// (so the first entry may score below the second); the window and the estimate are untouched.
+fn snap_to_query(p: &RefineParams, mut out: StpeOutcome, cands: &[Candidate]) -> StpeOutcome {
+    let (Some(top), Some(c1)) = (out.top.first(), cands.first()) else { return out };
+    if p.recover_snap_m <= 0.0
+        || (c1.centre[0] - top.centre[0]).hypot(c1.centre[1] - top.centre[1]) > p.recover_snap_m
+        || trusted(p, &out)
+    {
+        return out;
+    }
+    if let Some(j) = out.top.iter().position(|t| t.id == c1.submap) {
+        out.top[..=j].rotate_right(1);
+    }
+    out
+}
+
+/// One `stpe-recover` step; returns the STPE outcome of the (possibly cut) window, its answer
+/// moved onto the current query's best match nearby when it is not trusted ([`snap_to_query`]).
 pub(crate) fn step(
+    st: &mut RecoverState,
+    map: &MapIndex,
+    p: &RefineParams,
+    seq: u64,
+    cands: &[Candidate],
+    track: ([f64; 2], f64),
+) -> StpeOutcome {
+    let out = window_step(st, map, p, seq, cands, track);
+    snap_to_query(p, out, cands)
+}
+
+/// The window part of [`step`]: STPE, the off-map pruning, the entry rule and the cut.
+fn window_step(
     st: &mut RecoverState,
     map: &MapIndex,
     p: &RefineParams,
@@ -246,4 +292,60 @@ pub(crate) fn step(
     st.unsupported_m = 0.0;
     st.cuts = st.cuts.saturating_add(1);
     alt
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::refine::Estimate;
+
+    fn scored(id: u32, e: f64, score: f64) -> Scored {
+        Scored { id, centre: [e, 0.0], score, sim: None }
+    }
+
+    /// An outcome ranking submaps 0, 1, 2 at 0, 20 and 40 m east; trusted when `used` is 8 or more.
+    fn outcome(used: usize) -> StpeOutcome {
+        StpeOutcome {
+            top: vec![scored(0, 0.0, 3.0), scored(1, 20.0, 1.0), scored(2, 40.0, 0.5)],
+            total: 4.5,
+            rival: 0.5,
+            scored: 3,
+            estimate: Some(Estimate { position: [0.0, 0.0], cov: [[1.0, 0.0], [0.0, 1.0]] }),
+            mode_on_map: true,
+            window_len: used,
+            used,
+        }
+    }
+
+    fn query_matching(submap: u32, e: f64) -> Vec<Candidate> {
+        vec![
+            Candidate { submap, centre: [e, 0.0], similarity: 0.9 },
+            Candidate { submap: 7, centre: [500.0, 0.0], similarity: 0.8 },
+        ]
+    }
+
+    fn ids(out: &StpeOutcome) -> Vec<u32> {
+        out.top.iter().map(|t| t.id).collect()
+    }
+
+    #[test]
+    fn an_untrusted_answer_moves_to_the_query_s_best_match_next_to_it() {
+        let p = RefineParams::default();
+        assert!(!trusted(&p, &outcome(2)) && trusted(&p, &outcome(8)));
+        // The query's best match is the neighbour 20 m away: it answers, the rest keep their order.
+        let out = snap_to_query(&p, outcome(2), &query_matching(1, 20.0));
+        assert_eq!(ids(&out), [1, 0, 2]);
+        assert_eq!(out.top[0].score, 1.0, "scores stay STPE's");
+        // A trusted answer is kept.
+        assert_eq!(ids(&snap_to_query(&p, outcome(8), &query_matching(1, 20.0))), [0, 1, 2]);
+        // 40 m is beyond recover_snap_m (30 m); a snap radius of 0 never moves the answer.
+        assert_eq!(ids(&snap_to_query(&p, outcome(2), &query_matching(2, 40.0))), [0, 1, 2]);
+        let off = RefineParams { recover_snap_m: 0.0, ..RefineParams::default() };
+        assert_eq!(ids(&snap_to_query(&off, outcome(2), &query_matching(1, 20.0))), [0, 1, 2]);
+        // A match next to the answer that STPE does not rank among its top is not brought in.
+        assert_eq!(ids(&snap_to_query(&p, outcome(2), &query_matching(9, 10.0))), [0, 1, 2]);
+        // The query agrees already, or has no candidates: nothing changes.
+        assert_eq!(ids(&snap_to_query(&p, outcome(2), &query_matching(0, 0.0))), [0, 1, 2]);
+        assert_eq!(ids(&snap_to_query(&p, outcome(2), &[])), [0, 1, 2]);
+    }
 }

@@ -656,14 +656,15 @@ fn filled_map(road_map: &MapIndex) -> MapIndex {
 }
 
 /// `stpe-recover` is STPE while its estimate stays supported and the track on the map: with the
-/// cut out of reach and the road map's holes and margins filled with submaps (so no window
-/// query is ever put off the map), every ranking equals `stpe`'s bit for bit.
+/// cut out of reach, the snap off and the road map's holes and margins filled with submaps (so no
+/// window query is ever put off the map), every ranking equals `stpe`'s bit for bit.
 #[test]
 fn stpe_recover_without_a_cut_is_stpe() {
     let model = CandidateModel { c: 120, k: 30, p_hit: 0.6, p_top1: 0.4, neighbours: 2 };
     let d = drive(200, model, 12);
     let full = filled_map(&d.map);
-    let p = RefineParams { top_c: 120, recover_disagree_m: 100_000.0, ..Default::default() };
+    let p =
+        RefineParams { top_c: 120, recover_disagree_m: 100_000.0, recover_snap_m: 0.0, ..Default::default() };
     let (stpe, _) = run(Refiner::Stpe, &p, &full, &d.route, &d.sens, &d.cands, 1);
     let (rec, s) = run(Refiner::StpeRecover, &p, &full, &d.route, &d.sens, &d.cands, 1);
     for (a, b) in stpe.iter().zip(&rec) {
