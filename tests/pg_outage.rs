@@ -139,30 +139,50 @@ fn query(seq: u64) -> Value {
     json!({"seq": seq, "yaw": 0.0, "odom": {"x": seq as f64 * 5.0, "y": 0.0, "yaw": 0.0}, "bev_png_base64": b64})
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn postgres_outage_answers_503_quickly_and_recovers() {
-    let Some(pg) = PrivatePostgres::start() else { return };
-    let dir = tempfile::tempdir().unwrap();
-    let mut config = common::test_config(dir.path(), &pg.url());
+/// The tests' config on `pg` (rate limit off) with a `side_m` square synthetic city imported as
+/// map `city`.
+async fn config_with_city(
+    pg: &PrivatePostgres,
+    dir: &std::path::Path,
+    side_m: f64,
+    seed: u64,
+) -> l2rsi::config::Config {
+    let mut config = common::test_config(dir, &pg.url());
     config.auth.requests_per_s = 0;
-    // The outage is answered within the production default's wait for a connection, not the
-    // tests' longer one.
-    config.database.acquire_timeout_ms = l2rsi::config::DatabaseConfig::default().acquire_timeout_ms;
     let raster = l2rsi::raster::synthetic::city(&l2rsi::raster::synthetic::CityParams {
-        width_m: 400.0,
-        height_m: 400.0,
+        width_m: side_m,
+        height_m: side_m,
         pixel_m: 0.5,
-        seed: 5,
+        seed,
         ..Default::default()
     });
     common::import_city(&config, &raster).await;
-    let server = common::Server::start(&config, dir.path());
+    config
+}
+
+/// Opens a session on map `city` and posts its query 0 (both must succeed); returns the
+/// session's queries URL and the answer.
+async fn session_with_first_query(server: &common::Server) -> (String, Value) {
     let client = server.client();
     let (s, b, _) = timed(client.post(server.url("/v1/sessions")).json(&json!({"map": "city"}))).await;
     assert_eq!(s, 201, "{b}");
     let queries = server.url(&format!("/v1/sessions/{}/queries", b["id"].as_str().unwrap()));
     let (s, b, _) = timed(client.post(&queries).json(&json!({"queries": [query(0)]}))).await;
     assert_eq!(s, 200, "{b}");
+    (queries, b)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_outage_answers_503_quickly_and_recovers() {
+    let Some(pg) = PrivatePostgres::start() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = config_with_city(&pg, dir.path(), 400.0, 5).await;
+    // The outage is answered within the production default's wait for a connection, not the
+    // tests' longer one.
+    config.database.acquire_timeout_ms = l2rsi::config::DatabaseConfig::default().acquire_timeout_ms;
+    let server = common::Server::start(&config, dir.path());
+    let client = server.client();
+    let (queries, _) = session_with_first_query(&server).await;
 
     pg.ctl_stop();
     let outage = Instant::now();
@@ -215,16 +235,7 @@ async fn postgres_outage_answers_503_quickly_and_recovers() {
 async fn a_replica_started_before_its_database_waits_for_it() {
     let Some(pg) = PrivatePostgres::start() else { return };
     let dir = tempfile::tempdir().unwrap();
-    let mut config = common::test_config(dir.path(), &pg.url());
-    config.auth.requests_per_s = 0;
-    let raster = l2rsi::raster::synthetic::city(&l2rsi::raster::synthetic::CityParams {
-        width_m: 300.0,
-        height_m: 300.0,
-        pixel_m: 0.5,
-        seed: 6,
-        ..Default::default()
-    });
-    common::import_city(&config, &raster).await;
+    let mut config = config_with_city(&pg, dir.path(), 300.0, 6).await;
     let waits_briefly = {
         let mut c = config.clone();
         // Each try waits up to acquire_timeout_ms (sqlx retries a refused connection within it).
@@ -263,11 +274,6 @@ async fn a_replica_started_before_its_database_waits_for_it() {
     let back = Instant::now();
     server.wait_listening(Duration::from_secs(60));
     eprintln!("listening {:?} after PostgreSQL was back", back.elapsed());
-    let client = server.client();
-    let (s, b, _) = timed(client.post(server.url("/v1/sessions")).json(&json!({"map": "city"}))).await;
-    assert_eq!(s, 201, "{b}");
-    let queries = server.url(&format!("/v1/sessions/{}/queries", b["id"].as_str().unwrap()));
-    let (s, b, _) = timed(client.post(&queries).json(&json!({"queries": [query(0)]}))).await;
-    assert_eq!(s, 200, "{b}");
+    let (_, b) = session_with_first_query(&server).await;
     assert_eq!(b["results"][0]["seq"], 0);
 }

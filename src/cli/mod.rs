@@ -105,11 +105,7 @@ pub enum Command {
 
 /// The configured database, connected (one connection: a CLI command) and migrated.
 async fn open_store(config: &Config) -> anyhow::Result<crate::storage::DynStore> {
-    let wait = std::time::Duration::from_millis(config.database.startup_timeout_ms);
-    let pool = crate::storage::PoolSettings::new(1);
-    let store = crate::storage::connect_waiting(&config.database.url, &pool, wait).await?;
-    store.migrate().await?;
-    Ok(store)
+    Ok(crate::storage::open_configured(&config.database, 1).await?)
 }
 
 pub fn load_config(cli: &Cli) -> anyhow::Result<Config> {

@@ -60,13 +60,8 @@ pub const BODY_UNIT: u64 = 64 << 10;
 impl Service {
     /// Connects to the database, applies migrations and loads the encoder.
     pub async fn open(config: Config) -> anyhow::Result<Arc<Self>> {
-        let pool = crate::storage::PoolSettings {
-            max_connections: config.database.max_connections,
-            acquire_timeout: std::time::Duration::from_millis(config.database.acquire_timeout_ms.max(1)),
-        };
-        let wait = std::time::Duration::from_millis(config.database.startup_timeout_ms);
-        let store = crate::storage::connect_waiting(&config.database.url, &pool, wait).await?;
-        store.migrate().await?;
+        let store =
+            crate::storage::open_configured(&config.database, config.database.max_connections).await?;
         let idle_ms = config.sessions.idle_timeout_s.saturating_mul(1000);
         let (sessions, shared_rate): (DynSessionStore, _) = if config.sessions.store.is_empty() {
             (store.clone(), None)

@@ -394,6 +394,23 @@ pub async fn connect_waiting(
         .await
 }
 
+/// The database of `db` (its URL, acquire timeout and start-up wait), connected with at most
+/// `max_connections` connections ([`connect_waiting`]) and migrated: what the service and the
+/// CLI commands open.
+pub async fn open_configured(
+    db: &crate::config::DatabaseConfig,
+    max_connections: u32,
+) -> StorageResult<DynStore> {
+    let pool = PoolSettings {
+        max_connections,
+        acquire_timeout: std::time::Duration::from_millis(db.acquire_timeout_ms.max(1)),
+    };
+    let wait = std::time::Duration::from_millis(db.startup_timeout_ms);
+    let store = connect_waiting(&db.url, &pool, wait).await?;
+    store.migrate().await?;
+    Ok(store)
+}
+
 /// Whether a failed first connection may succeed if tried again later: the server refused or
 /// dropped it, it timed out, or PostgreSQL answered that it is starting up, shutting down or
 /// full (SQLSTATE 57P03, 53300). A bad URL, a refused password or a missing database is not.
