@@ -73,15 +73,16 @@ pub fn run_index_bench(o: &IndexBenchOptions) -> anyhow::Result<String> {
         queries.iter().map(|q| exact_search(&m, q, o.k).iter().map(|h| h.submap).collect()).collect();
     let exact_ms = t.elapsed().as_secs_f64() * 1e3 / o.queries as f64;
     let t = Instant::now();
-    let index = HnswIndex::build(&m, o.params);
+    let built = HnswIndex::build(&m, o.params);
     let build_s = t.elapsed().as_secs_f64();
     let dir = tempfile::tempdir()?;
     let path = dir.path().join("bench");
     let t = Instant::now();
-    index.save(&path)?;
+    built.save(&path)?;
     let dump_s = t.elapsed().as_secs_f64();
+    drop(built);
     let t = Instant::now();
-    let reloaded = HnswIndex::load(&path, m.len())?;
+    let reloaded = HnswIndex::load(&path, &m)?;
     let reload_s = t.elapsed().as_secs_f64();
     report += &format!(
         "index bench: {} × {}-d clustered descriptors, M={}, ef_construction={}, {} queries, k={}, {} rayon threads\n",
@@ -95,20 +96,27 @@ pub fn run_index_bench(o: &IndexBenchOptions) -> anyhow::Result<String> {
     );
     report += &format!("build {build_s:.2} s, dump {dump_s:.2} s, reload {reload_s:.2} s; exact search {exact_ms:.2} ms/query\n");
     let queries: Vec<&[f32]> = queries.iter().map(|q| q.as_slice()).collect();
-    report += &ef_table(&reloaded, &queries, &truth, o.k, &o.ef);
+    report += &ef_table(&reloaded, &m, &queries, &truth, o.k, &o.ef);
     Ok(report)
 }
 
 /// Latency and recall@k against `truth` (the exact top-k of each query) for each `ef`, as a
 /// Markdown table.
-fn ef_table(index: &HnswIndex, queries: &[&[f32]], truth: &[HashSet<u32>], k: usize, ef: &[usize]) -> String {
+fn ef_table(
+    index: &HnswIndex,
+    descriptors: &DescriptorMatrix,
+    queries: &[&[f32]],
+    truth: &[HashSet<u32>],
+    k: usize,
+    ef: &[usize],
+) -> String {
     let mut table = String::from("| ef | p50 ms | p99 ms | recall@k |\n|---|---|---|---|\n");
     for &e in ef {
         let mut lat = Vec::with_capacity(queries.len());
         let mut found = 0usize;
         for (q, t_set) in queries.iter().zip(truth) {
             let t = Instant::now();
-            let hits = index.search(q, k, e);
+            let hits = index.search(descriptors, q, k, e);
             lat.push(t.elapsed().as_secs_f64() * 1e3);
             found += hits.iter().filter(|h| t_set.contains(&h.submap)).count();
         }
@@ -165,7 +173,7 @@ pub fn run_index_recall(
         queries.len(),
         manifest.name
     );
-    report += &ef_table(hnsw, &queries, &truth, k, ef);
+    report += &ef_table(hnsw, &map.descriptors, &queries, &truth, k, ef);
     Ok(report)
 }
 

@@ -96,7 +96,7 @@ impl LoadedMap {
     /// built, exact search otherwise.
     pub fn search(&self, query: &[f32], k: usize, search: SearchKind, ef: usize) -> Vec<Hit> {
         match (search, &self.hnsw) {
-            (SearchKind::Hnsw, Some(h)) => h.search(query, k, ef),
+            (SearchKind::Hnsw, Some(h)) => h.search(&self.descriptors, query, k, ef),
             _ => exact_search(&self.descriptors, query, k),
         }
     }

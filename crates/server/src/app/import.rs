@@ -144,11 +144,9 @@ pub async fn import_raster(
     drop(tiles);
     if !submaps.descriptors.is_empty() {
         let (index, rec) = (index.clone(), record.clone());
-        tokio::task::spawn_blocking(move || {
-            super::maps::load_or_build_index(&index, &rec, &submaps.descriptors)
-        })
-        .await
-        .map_err(|e| AppError::internal(format!("index build failed: {e}")))?;
+        tokio::task::spawn_blocking(move || super::maps::cache_index(&index, &rec, &submaps.descriptors))
+            .await
+            .map_err(|e| AppError::internal(format!("index build failed: {e}")))?;
     }
     Ok(record)
 }

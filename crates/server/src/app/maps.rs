@@ -7,7 +7,7 @@ use crate::config::IndexConfig;
 use crate::storage::{DynStore, MapRecord};
 use l2rsi_core::encoder::Encoder;
 use l2rsi_core::geo::UtmCrs;
-use l2rsi_core::index::{DescriptorMatrix, HnswIndex, HnswParams};
+use l2rsi_core::index::{BuiltGraph, DescriptorMatrix, HnswIndex, HnswParams};
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::{Arc, RwLock};
@@ -32,32 +32,55 @@ pub fn index_cache_dir(config: &IndexConfig, record: &MapRecord) -> PathBuf {
     config.cache_dir.join(format!("{safe}-{}", record.import_id))
 }
 
-/// Loads the cached graph or, when it is missing or stale, builds and caches it.
+fn build_index(config: &IndexConfig, record: &MapRecord, descriptors: &DescriptorMatrix) -> BuiltGraph {
+    let started = std::time::Instant::now();
+    let built =
+        HnswIndex::build(descriptors, HnswParams { m: config.m, ef_construction: config.ef_construction });
+    tracing::info!(map = %record.name, seconds = started.elapsed().as_secs_f64(), "index built");
+    built
+}
+
+/// Builds a new import's graph and writes it to the cache, for the replicas that will load it.
+pub fn cache_index(config: &IndexConfig, record: &MapRecord, descriptors: &DescriptorMatrix) {
+    let dir = index_cache_dir(config, record);
+    if let Err(e) = build_index(config, record, descriptors).save(&dir) {
+        tracing::warn!(map = %record.name, error = %e, "index not cached");
+    }
+}
+
+/// Loads the cached graph or, when it is missing or stale, builds and caches it. `None` (the
+/// map is then searched exactly) only when the graph can be written neither to the cache nor to
+/// a temporary folder.
 pub fn load_or_build_index(
     config: &IndexConfig,
     record: &MapRecord,
     descriptors: &DescriptorMatrix,
-) -> HnswIndex {
+) -> Option<HnswIndex> {
     let dir = index_cache_dir(config, record);
-    match HnswIndex::load(&dir, descriptors.len()) {
+    match HnswIndex::load(&dir, descriptors) {
         Ok(index) => {
             tracing::info!(map = %record.name, dir = %dir.display(), "index reloaded");
-            index
+            return Some(index);
         }
-        Err(reason) => {
-            tracing::info!(map = %record.name, %reason, "building index");
-            let started = std::time::Instant::now();
-            let index = HnswIndex::build(
-                descriptors,
-                HnswParams { m: config.m, ef_construction: config.ef_construction },
-            );
-            tracing::info!(map = %record.name, seconds = started.elapsed().as_secs_f64(), "index built");
-            if let Err(e) = index.save(&dir) {
-                tracing::warn!(map = %record.name, error = %e, "index not cached");
-            }
-            index
-        }
+        Err(reason) => tracing::info!(map = %record.name, %reason, "building index"),
     }
+    let built = build_index(config, record, descriptors);
+    let index = match built.save(&dir) {
+        Ok(()) => {
+            // The reload below holds a second copy of the graph; the built one is not needed.
+            drop(built);
+            HnswIndex::load(&dir, descriptors)
+        }
+        Err(e) => {
+            tracing::warn!(map = %record.name, error = %e, "index not cached");
+            built.into_index(descriptors)
+        }
+    };
+    index
+        .inspect_err(
+            |e| tracing::error!(map = %record.name, error = %e, "no index: the map is searched exactly"),
+        )
+        .ok()
 }
 
 impl MapRegistry {
@@ -97,7 +120,8 @@ impl MapRegistry {
         let config = self.config.clone();
         let loaded = tokio::task::spawn_blocking(move || {
             let hnsw = (!submaps.descriptors.is_empty())
-                .then(|| load_or_build_index(&config, &record, &submaps.descriptors));
+                .then(|| load_or_build_index(&config, &record, &submaps.descriptors))
+                .flatten();
             let points: Vec<[f64; 2]> = submaps.centres.iter().map(|c| [c.e, c.n]).collect();
             let refine_index =
                 l2rsi_core::refine::MapIndex::new(&points, record.params.stride_m).map_err(|e| e.to_string());
@@ -215,4 +239,70 @@ impl crate::app::Service {
 /// The 404 of a map name that names no map.
 pub(super) fn map_not_found(name: &str) -> AppError {
     AppError::not_found("map_not_found", format!("no map named {name:?}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::storage::RasterMeta;
+    use l2rsi_core::raster::Bounds;
+    use rand::{Rng, SeedableRng};
+
+    fn record() -> MapRecord {
+        MapRecord {
+            id: 1,
+            name: "city/one".into(),
+            epsg: 32632,
+            bounds: Bounds { min_e: 0.0, min_n: 0.0, max_e: 100.0, max_n: 100.0 },
+            raster: RasterMeta {
+                source: "city.tif".into(),
+                source_sha256: "00".into(),
+                width: 200,
+                height: 200,
+                pixel_m: 0.5,
+            },
+            model_sha256: "11".into(),
+            model_name: "test".into(),
+            descriptor_dim: 16,
+            input_px: 128,
+            params: Default::default(),
+            submap_count: 600,
+            import_id: "import-1".into(),
+            created_at_ms: 0,
+        }
+    }
+
+    fn descriptors() -> DescriptorMatrix {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let mut data: Vec<f32> = (0..600 * 16).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        data.chunks_exact_mut(16).for_each(l2rsi_core::encoder::normalise);
+        DescriptorMatrix::new(16, data)
+    }
+
+    fn top(index: &HnswIndex, d: &DescriptorMatrix) -> Vec<Vec<u32>> {
+        (0..600)
+            .step_by(37)
+            .map(|i| index.search(d, d.row(i), 10, 64).iter().map(|h| h.submap).collect())
+            .collect()
+    }
+
+    /// The replica that builds a graph searches what the replicas that reload it search; a
+    /// cache that cannot be written still gives a searchable graph.
+    #[test]
+    fn a_built_graph_answers_as_its_reload_and_survives_an_unwritable_cache() {
+        let d = descriptors();
+        let tmp = tempfile::tempdir().unwrap();
+        let config = IndexConfig { cache_dir: tmp.path().join("index"), ..Default::default() };
+        let built = load_or_build_index(&config, &record(), &d).expect("built");
+        assert!(index_cache_dir(&config, &record()).join("index.hnsw.graph").is_file());
+        let reloaded = load_or_build_index(&config, &record(), &d).expect("reloaded");
+        assert_eq!(top(&built, &d), top(&reloaded, &d));
+        assert!(top(&built, &d).iter().enumerate().all(|(i, hits)| hits[0] == (i * 37) as u32));
+
+        // A cache folder under a plain file cannot be made: the graph goes through a temporary folder.
+        std::fs::write(tmp.path().join("file"), b"x").unwrap();
+        let blocked = IndexConfig { cache_dir: tmp.path().join("file").join("index"), ..Default::default() };
+        let uncached = load_or_build_index(&blocked, &record(), &d).expect("uncached graph");
+        assert!(top(&uncached, &d).iter().enumerate().all(|(i, hits)| hits[0] == (i * 37) as u32));
+    }
 }
