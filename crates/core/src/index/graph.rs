@@ -170,7 +170,7 @@ impl SearchGraph {
             }
         }
         let ef = ef.max(k);
-        let nearest = self.search_layer0(&dist, pivot, ef);
+        let nearest = beam_search(&self.layers[0], descriptors, query, pivot, ef);
         nearest
             .into_sorted_vec()
             .into_iter()
@@ -178,45 +178,54 @@ impl SearchGraph {
             .map(|e| Hit { submap: e.row, similarity: 1.0 - e.dist })
             .collect()
     }
+}
 
-    /// The beam search of `hnsw_rs`'s `search_layer` on layer 0: `ef` nearest found, as a max-heap.
-    fn search_layer0(&self, dist: &impl Fn(u32) -> f32, start: u32, ef: usize) -> BinaryHeap<Entry> {
-        let capacity = ef.max(2);
-        let mut nearest = BinaryHeap::with_capacity(capacity);
-        // Candidates hold negated distances, so the max-heap pops the nearest first.
-        let mut candidates = BinaryHeap::with_capacity(capacity);
-        let mut visited = vec![0u64; self.len.div_ceil(64)];
-        let mut visit = |row: u32| {
-            let (word, bit) = (row as usize / 64, 1u64 << (row % 64));
-            let fresh = visited[word] & bit == 0;
-            visited[word] |= bit;
-            fresh
-        };
-        visit(start);
-        let d = dist(start);
-        candidates.push(Entry { dist: -d, row: start });
-        nearest.push(Entry { dist: d, row: start });
-        let layer0 = &self.layers[0];
-        while let Some(c) = candidates.pop() {
-            let farthest = nearest.peek().map_or(f32::INFINITY, |f: &Entry| f.dist);
-            if -c.dist > farthest {
-                break;
+/// The beam search of `hnsw_rs`'s `search_layer` on layer 0 from `start`: the `ef` nearest
+/// found, as a max-heap. Also compiled for AVX2 and picked at run time: the distance is nearly all
+/// of its time, and the same adds and multiplies in the same order give the same distances.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn beam_search(
+    layer0: &Layer,
+    descriptors: &DescriptorMatrix,
+    query: &[f32],
+    start: u32,
+    ef: usize,
+) -> BinaryHeap<Entry> {
+    let dist = |row: u32| ClampedDotDistance.eval(query, descriptors.row(row as usize));
+    let capacity = ef.max(2);
+    let mut nearest = BinaryHeap::with_capacity(capacity);
+    // Candidates hold negated distances, so the max-heap pops the nearest first.
+    let mut candidates = BinaryHeap::with_capacity(capacity);
+    let mut visited = vec![0u64; descriptors.len().div_ceil(64)];
+    let mut visit = |row: u32| {
+        let (word, bit) = (row as usize / 64, 1u64 << (row % 64));
+        let fresh = visited[word] & bit == 0;
+        visited[word] |= bit;
+        fresh
+    };
+    visit(start);
+    let d = dist(start);
+    candidates.push(Entry { dist: -d, row: start });
+    nearest.push(Entry { dist: d, row: start });
+    while let Some(c) = candidates.pop() {
+        let farthest = nearest.peek().map_or(f32::INFINITY, |f: &Entry| f.dist);
+        if -c.dist > farthest {
+            break;
+        }
+        for &e in layer0.neighbours(c.row) {
+            if !visit(e) {
+                continue;
             }
-            for &e in layer0.neighbours(c.row) {
-                if !visit(e) {
-                    continue;
-                }
-                let farthest = nearest.peek().map_or(f32::INFINITY, |f: &Entry| f.dist);
-                let d = dist(e);
-                if d < farthest || nearest.len() < ef {
-                    candidates.push(Entry { dist: -d, row: e });
-                    nearest.push(Entry { dist: d, row: e });
-                    if nearest.len() > ef {
-                        nearest.pop();
-                    }
+            let farthest = nearest.peek().map_or(f32::INFINITY, |f: &Entry| f.dist);
+            let d = dist(e);
+            if d < farthest || nearest.len() < ef {
+                candidates.push(Entry { dist: -d, row: e });
+                nearest.push(Entry { dist: d, row: e });
+                if nearest.len() > ef {
+                    nearest.pop();
                 }
             }
         }
-        nearest
     }
+    nearest
 }
