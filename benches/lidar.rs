@@ -108,6 +108,13 @@ fn main() {
         *v = ((i / 128 / 4 + i % 128 / 3) % 5) as u8;
     }
     time("rotate 128 px BEV to north-up", None, 3000, || heading_up.heading_up_to_north_up(0.7));
+    // Its one-hot encoding into the encoder's input (every BEV pays it once).
+    let mut input = Vec::with_capacity(5 * 128 * 128);
+    time("one-hot 128 px BEV", None, 3000, || {
+        input.clear();
+        heading_up.one_hot_into(&mut input);
+        input.len()
+    });
     println!();
 
     let mut c = Criterion::default()

@@ -150,7 +150,7 @@ impl SemanticImage {
         // once per row and only added per pixel: the same roundings, the same pixels as
         // rotating every cell (the tests compare both forms bit for bit).
         let (s, c) = yaw.sin_cos();
-        let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+        let cx = w as f64 / 2.0;
         // Per column `(p, q)` and per row `(p, q)`: the source pixel is at `(su, sv)` about the
         // centre, north-up su = −(q_col + q_row), sv = p_col + p_row (ENU → body:
         // x = u cos + v sin, y = −u sin + v cos, source = (−y, x)); heading-up
@@ -165,31 +165,54 @@ impl SemanticImage {
                 }
             })
             .collect();
-        for (r, out_row) in out.data.chunks_exact_mut(w.max(1)).take(h).enumerate() {
-            let v = cy - (r as f64 + 0.5);
-            let (pr, qr) = if to_north_up { (v * s, v * c) } else { (v * c, v * s) };
-            for (cell, &(pc, qc)) in out_row.iter_mut().zip(&column_terms) {
-                let (su, sv) = if to_north_up { (-(qc + qr), pc + pr) } else { (pr - pc, qr + qc) };
-                // The source pixel is ⌊·⌋ of these. For a value ≥ 0 (NaN is not) that is the
-                // truncating cast, and ⌊v⌋ ≥ 0 exactly when v ≥ 0: no call to libm's `floor`
-                // (the baseline x86-64 target has no rounding instruction), same pixels.
-                let (sc, sr) = (su + cx, cy - sv);
-                if sc >= 0.0 && sr >= 0.0 && (sc as usize) < w && (sr as usize) < h {
-                    *cell = self.data[sr as usize * w + sc as usize];
-                }
-            }
-        }
+        sample_rotated(&self.data, &mut out.data, (w, h), &column_terms, (s, c), to_north_up);
         out
     }
 
     /// One-hot encoding `[NUM_CLASSES, H, W]` appended to `out` (encoder input, SPEC §4); a
     /// value past the last class counts as the last class.
     pub fn one_hot_into(&self, out: &mut Vec<f32>) {
-        out.reserve(NUM_CLASSES * self.data.len());
-        // One pass per plane writes each value once (no zero fill, then scattered ones).
-        for k in 0..NUM_CLASSES as u8 {
-            let last = usize::from(k) == NUM_CLASSES - 1;
-            out.extend(self.data.iter().map(|&v| f32::from(u8::from(v == k || (last && v > k)))));
+        one_hot_planes(&self.data, out);
+    }
+}
+
+/// `SemanticImage::one_hot_into` on the image's pixels. Also compiled for AVX2 and picked at run
+/// time (eight comparisons per instruction instead of four); the values are the same either way.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn one_hot_planes(pixels: &[u8], out: &mut Vec<f32>) {
+    out.reserve(NUM_CLASSES * pixels.len());
+    // One pass per plane writes each value once (no zero fill, then scattered ones).
+    for k in 0..NUM_CLASSES as u8 {
+        let last = usize::from(k) == NUM_CLASSES - 1;
+        out.extend(pixels.iter().map(|&v| f32::from(u8::from(v == k || (last && v > k)))));
+    }
+}
+
+/// The per-pixel part of `SemanticImage::rotate_view`: each output row of `out` (`w × h`) takes
+/// the source pixel its rotated centre falls in. Also compiled for AVX2 and picked at run time
+/// (the coordinate arithmetic vectorises); the same operations in the same order, the same pixels.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn sample_rotated(
+    src: &[u8],
+    out: &mut [u8],
+    (w, h): (usize, usize),
+    column_terms: &[(f64, f64)],
+    (s, c): (f64, f64),
+    to_north_up: bool,
+) {
+    let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+    for (r, out_row) in out.chunks_exact_mut(w.max(1)).take(h).enumerate() {
+        let v = cy - (r as f64 + 0.5);
+        let (pr, qr) = if to_north_up { (v * s, v * c) } else { (v * c, v * s) };
+        for (cell, &(pc, qc)) in out_row.iter_mut().zip(column_terms) {
+            let (su, sv) = if to_north_up { (-(qc + qr), pc + pr) } else { (pr - pc, qr + qc) };
+            // The source pixel is ⌊·⌋ of these. For a value ≥ 0 (NaN is not) that is the
+            // truncating cast, and ⌊v⌋ ≥ 0 exactly when v ≥ 0: no call to libm's `floor`
+            // (the baseline x86-64 target has no rounding instruction), same pixels.
+            let (sc, sr) = (su + cx, cy - sv);
+            if sc >= 0.0 && sr >= 0.0 && (sc as usize) < w && (sr as usize) < h {
+                *cell = src[sr as usize * w + sc as usize];
+            }
         }
     }
 }
