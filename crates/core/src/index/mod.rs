@@ -160,7 +160,7 @@ impl std::fmt::Debug for BuiltGraph {
     }
 }
 
-/// An HNSW graph over a map's descriptors, ready to search (see [`graph::SearchGraph`]).
+/// An HNSW graph over a map's descriptors, ready to search (see [`SearchGraph`]).
 #[derive(Debug)]
 pub struct HnswIndex {
     graph: SearchGraph,
