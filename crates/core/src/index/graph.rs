@@ -72,7 +72,7 @@ impl Ord for Entry {
 /// The links of a reloaded HNSW graph, by map row, and its entry point.
 #[derive(Debug)]
 pub struct SearchGraph {
-    /// `layers[l]` holds every row's links on layer `l` (empty lists above a row's own level).
+    /// `layers[l]` holds every row's links on layer `l`, for the layers up to the entry point's.
     layers: Vec<Layer>,
     entry: u32,
     len: usize,
@@ -103,8 +103,11 @@ impl SearchGraph {
             let own_level = point.get_point_id().0 as usize;
             level[row] = Some(own_level);
             top = top.max(own_level);
-            let mut per_layer = Vec::with_capacity(own_level + 1);
-            for neighbours in point.get_neighborhood_id().into_iter().take(own_level + 1) {
+            // Every layer's list, not only those up to the point's own level: `hnsw_rs` graphs hold
+            // links on layers above a point's level (and to points below the layer), and its
+            // search follows them, so this one must too.
+            let mut per_layer = Vec::new();
+            for neighbours in point.get_neighborhood_id() {
                 let mut ids = Vec::with_capacity(neighbours.len());
                 for nb in neighbours {
                     if nb.d_id >= n {
@@ -113,6 +116,9 @@ impl SearchGraph {
                     ids.push(nb.d_id as u32);
                 }
                 per_layer.push(ids);
+            }
+            while per_layer.last().is_some_and(Vec::is_empty) {
+                per_layer.pop();
             }
             links[row] = per_layer;
         }

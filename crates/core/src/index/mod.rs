@@ -349,7 +349,8 @@ mod tests {
 
     /// The flat search returns what `hnsw_rs`'s own search returns on the same reloaded graph:
     /// the same neighbours, in the same order, with the same distances, for every query, every
-    /// `k` and `ef`, on a map with many exact ties (duplicated descriptors) and on one point.
+    /// `k` and `ef`, on a map with many exact ties (duplicated descriptors), on a sparse graph
+    /// with many layers and on one point.
     #[test]
     fn flat_search_returns_what_hnsw_rs_returns() {
         let mut m = clustered(2500, 24, 4);
@@ -357,10 +358,16 @@ mod tests {
         let (head, tail) = m.data.split_at_mut(2000 * 24);
         tail.copy_from_slice(&head[..500 * 24]);
         let one = DescriptorMatrix::new(24, m.data[..24].to_vec());
-        for (name, m) in [("clustered with ties", &m), ("one point", &one)] {
+        // M = 4 gives the graph five or six layers, so the upper-layer steps are exercised too.
+        let sparse = HnswParams { m: 4, ef_construction: 40 };
+        for (name, m, params) in [
+            ("clustered with ties", &m, HnswParams::default()),
+            ("clustered with ties, M = 4", &m, sparse),
+            ("one point", &one, HnswParams::default()),
+        ] {
             let dir = tempfile::tempdir().unwrap();
             let path = dir.path().join("g");
-            HnswIndex::build(m, HnswParams::default()).save(&path).unwrap();
+            HnswIndex::build(m, params).save(&path).unwrap();
             let flat = HnswIndex::load(&path, m).unwrap();
             let mut io = HnswIo::new(&path, BASENAME);
             let reference: Hnsw<'_, f32, ClampedDotDistance> = io.load_hnsw().unwrap();
