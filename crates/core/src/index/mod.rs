@@ -358,11 +358,14 @@ mod tests {
         let (head, tail) = m.data.split_at_mut(2000 * 24);
         tail.copy_from_slice(&head[..500 * 24]);
         let one = DescriptorMatrix::new(24, m.data[..24].to_vec());
-        // M = 4 gives the graph five or six layers, so the upper-layer steps are exercised too.
-        let sparse = HnswParams { m: 4, ef_construction: 40 };
+        // M = 4 gives the graph six or seven layers, so the upper-layer steps are exercised too
+        // (it found links above a point's own level, which M = 16 graphs rarely follow).
+        let other = clustered(1500, 48, 11);
         for (name, m, params) in [
             ("clustered with ties", &m, HnswParams::default()),
-            ("clustered with ties, M = 4", &m, sparse),
+            ("clustered with ties, M = 4", &m, HnswParams { m: 4, ef_construction: 40 }),
+            ("clustered with ties, M = 8", &m, HnswParams { m: 8, ef_construction: 100 }),
+            ("48-d, M = 32", &other, HnswParams { m: 32, ef_construction: 200 }),
             ("one point", &one, HnswParams::default()),
         ] {
             let dir = tempfile::tempdir().unwrap();
