@@ -180,7 +180,7 @@ impl SearchGraph {
         nearest
             .into_sorted_vec()
             .into_iter()
-            .take(k.min(ef))
+            .take(k)
             .map(|e| Hit { submap: e.row, similarity: 1.0 - e.dist })
             .collect()
     }

@@ -199,11 +199,7 @@ impl HnswIndex {
     /// `k`). `descriptors` must be the matrix the graph was loaded over.
     pub fn search(&self, descriptors: &DescriptorMatrix, query: &[f32], k: usize, ef: usize) -> Vec<Hit> {
         debug_assert_eq!(descriptors.len(), self.graph.len());
-        let k = k.min(self.graph.len());
-        if k == 0 {
-            return Vec::new();
-        }
-        let mut hits = self.graph.search(descriptors, query, k, ef.max(k));
+        let mut hits = self.graph.search(descriptors, query, k.min(self.graph.len()), ef);
         // The clamped distance loses the order above similarity 1: sort by similarity, then row.
         hits.sort_by(|a, b| b.similarity.total_cmp(&a.similarity).then(a.submap.cmp(&b.submap)));
         hits
