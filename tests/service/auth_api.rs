@@ -158,7 +158,32 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     }
     assert!(checked >= 15, "{checked}");
 
-    // Revoked (by the admin route, then by the CLI): 401 at once.
+    // On PostgreSQL a replica answers for a key it has checked from memory (no read per
+    // request); SQLite has no change notification and reads the key every time.
+    let metrics = |server: &common::Server| {
+        let url = server.url("/metrics");
+        async move { reqwest::get(url).await.unwrap().text().await.unwrap() }
+    };
+    let from_cache = |text: &str| {
+        text.lines()
+            .find(|l| l.starts_with("l2rsi_key_checks_total{source=\"cache\"}"))
+            .and_then(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
+            .unwrap_or(0)
+    };
+    let postgres = url.starts_with("postgres");
+    let before = from_cache(&metrics(&server).await);
+    for _ in 0..5 {
+        assert_eq!(status(&read, &reqwest::Method::GET, &server.url("/v1/maps")).await.0, 200);
+    }
+    let cached = from_cache(&metrics(&server).await) - before;
+    if postgres {
+        assert!(cached >= 4, "{cached} of 5 checks of a known key from the cache");
+    } else {
+        assert_eq!(cached, 0);
+    }
+
+    // Revoked (by the admin route, then by the CLI): 401 at once (by the CLI, on PostgreSQL,
+    // once its notification has arrived).
     let r = admin.delete(server.url(&format!("/v1/keys/{}", keys["read"].0))).send().await.unwrap();
     assert_eq!(r.status(), 204);
     let (s, b, _) = status(&read, &reqwest::Method::GET, &server.url("/v1/maps")).await;
@@ -172,7 +197,17 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
         .output()
         .unwrap();
     assert!(out.status.success());
-    assert_eq!(status(&query, &reqwest::Method::GET, &server.url("/v1/maps")).await.0, 401);
+    if postgres {
+        // The server cached the key; the CLI's revocation reaches it by PostgreSQL's
+        // notification, milliseconds after the commit.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(3);
+        while status(&query, &reqwest::Method::GET, &server.url("/v1/maps")).await.0 != 401 {
+            assert!(std::time::Instant::now() < deadline, "a key revoked by the CLI is still accepted");
+            tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+        }
+    } else {
+        assert_eq!(status(&query, &reqwest::Method::GET, &server.url("/v1/maps")).await.0, 401);
+    }
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_l2rsi"))
         .arg("--config")
         .arg(&server.config_file)

@@ -96,6 +96,56 @@ async fn inconsistent_input_is_refused(url: String, _dir: PathBuf) {
     assert!(store.get_map("bad").await.unwrap().is_none(), "nothing half-written");
 }
 
+/// Key changes: PostgreSQL's feed reports every committed change to a key (from any
+/// connection) and its loss; SQLite has no feed.
+async fn key_changes_are_reported(url: String, _dir: PathBuf) {
+    use l2rsi::storage::{ApiKeyRecord, KeyChange};
+    use std::time::Duration;
+    let store = storage::connect(&url, 2).await.unwrap();
+    store.migrate().await.unwrap();
+    let key = |id: &str| ApiKeyRecord {
+        id: id.into(),
+        name: "fleet".into(),
+        scopes: "query".into(),
+        secret_sha256: format!("{id:0>64}"),
+        created_at_ms: 1,
+        revoked_at_ms: None,
+    };
+    store.create_key(&key("a")).await.unwrap();
+    store.create_key(&key("b")).await.unwrap();
+    let Some(mut feed) = store.key_changes().await.unwrap() else {
+        assert_eq!(store.backend(), "sqlite", "only SQLite has no key-change feed");
+        return;
+    };
+    assert_eq!(feed.next().await.unwrap(), KeyChange::Listening);
+    async fn next(feed: &mut Box<dyn storage::KeyChanges>) -> storage::StorageResult<KeyChange> {
+        tokio::time::timeout(Duration::from_secs(5), feed.next()).await.expect("no change reported")
+    }
+    // A revocation by another connection (a second store: another replica or the CLI).
+    let other = storage::connect(&url, 1).await.unwrap();
+    assert_eq!(other.revoke_key("a", 5, false).await.unwrap(), storage::RevokeOutcome::Revoked);
+    assert_eq!(next(&mut feed).await.unwrap(), KeyChange::Changed);
+    // Creating a key changes nothing a cache holds (unknown keys are never cached): no event.
+    store.create_key(&key("c")).await.unwrap();
+    assert!(tokio::time::timeout(Duration::from_millis(300), feed.next()).await.is_err());
+    // A revocation by the feed's own store notifies it too.
+    store.revoke_key("b", 6, false).await.unwrap();
+    assert_eq!(next(&mut feed).await.unwrap(), KeyChange::Changed);
+    // The feed's connection ends (as in a database restart): reported, then it listens again.
+    let pg = sqlx::PgPool::connect(&url).await.unwrap();
+    sqlx::query(
+        "SELECT pg_terminate_backend(pid) FROM pg_stat_activity \
+         WHERE datname = current_database() AND query LIKE 'LISTEN%' AND pid <> pg_backend_pid()",
+    )
+    .execute(&pg)
+    .await
+    .unwrap();
+    assert_eq!(next(&mut feed).await.unwrap(), KeyChange::Interrupted);
+    assert_eq!(next(&mut feed).await.unwrap(), KeyChange::Listening);
+    other.revoke_key("c", 7, false).await.unwrap();
+    assert_eq!(next(&mut feed).await.unwrap(), KeyChange::Changed);
+}
+
 fn job(id: &str, map: &str, at_ms: i64) -> ImportJobRecord {
     ImportJobRecord {
         id: id.into(),
@@ -544,6 +594,7 @@ session_backends!(session_window_turns, replicas_taking_turns_see_the_same_windo
 both_backends!(maps, maps_round_trip);
 both_backends!(import_jobs, import_jobs_lifecycle);
 both_backends!(refusals, inconsistent_input_is_refused);
+both_backends!(key_changes, key_changes_are_reported);
 
 #[tokio::test]
 async fn unknown_url_scheme_is_refused() {

@@ -33,11 +33,16 @@ pub struct AuthConfig {
     pub requests_per_s: u32,
     /// Requests a key may send at once above the sustained rate.
     pub burst: u32,
+    /// On PostgreSQL, how long a replica may answer from memory for a key it has checked, in
+    /// seconds (0: read the key on every request). A change to any key, committed by any
+    /// process, empties every replica's cache when PostgreSQL notifies it; this bound only
+    /// matters should a notification be lost without the connection failing.
+    pub key_cache_s: u64,
 }
 
 impl Default for AuthConfig {
     fn default() -> Self {
-        Self { enabled: true, requests_per_s: 200, burst: 400 }
+        Self { enabled: true, requests_per_s: 200, burst: 400, key_cache_s: 5 }
     }
 }
 

@@ -19,6 +19,8 @@ pub struct Metrics {
     /// Per query: `bev`, `encoder`, `search`, `refine`.
     pub stage_duration: HistogramVec,
     pub auth_failures: IntCounterVec,
+    /// API-key checks by where the key was found: `cache` or `database`.
+    pub key_checks: IntCounterVec,
     pub rate_limited: IntCounter,
     pub sessions_active: IntGaugeVec,
     pub map_submaps: IntGaugeVec,
@@ -65,6 +67,13 @@ impl Metrics {
             ),
             &["reason"],
         )?;
+        let key_checks = IntCounterVec::new(
+            Opts::new(
+                "l2rsi_key_checks_total",
+                "API-key checks by where the key was read: cache (PostgreSQL only) or database",
+            ),
+            &["source"],
+        )?;
         let rate_limited =
             IntCounter::new("l2rsi_rate_limited_total", "Requests refused by the per-key rate limit (429)")?;
         let sessions_active = IntGaugeVec::new(
@@ -101,6 +110,7 @@ impl Metrics {
             Box::new(http_duration.clone()),
             Box::new(stage_duration.clone()),
             Box::new(auth_failures.clone()),
+            Box::new(key_checks.clone()),
             Box::new(rate_limited.clone()),
             Box::new(sessions_active.clone()),
             Box::new(map_submaps.clone()),
@@ -120,6 +130,7 @@ impl Metrics {
             http_duration,
             stage_duration,
             auth_failures,
+            key_checks,
             rate_limited,
             sessions_active,
             map_submaps,

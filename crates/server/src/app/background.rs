@@ -1,5 +1,6 @@
-//! Work a server does on its own, beside requests: expiring idle sessions and ending import
-//! jobs whose server stopped. Every replica may run it: each step is idempotent.
+//! Work a server does on its own, beside requests: expiring idle sessions, ending import jobs
+//! whose server stopped, and following the API-key change feed that lets it cache keys. Every
+//! replica may run it: each step is idempotent.
 
 use super::Service;
 use std::sync::Arc;
@@ -9,6 +10,15 @@ use std::time::Duration;
 pub async fn start(service: Arc<Service>) {
     if let Err(e) = service.recover_import_jobs().await {
         tracing::warn!(error = %e, "cannot end the import jobs left by a previous server");
+    }
+    if service.config.auth.enabled && service.config.auth.key_cache_s > 0 {
+        match service.store.key_changes().await {
+            Ok(Some(feed)) => {
+                tokio::spawn(service.key_cache.clone().follow(feed));
+            }
+            Ok(None) => {}
+            Err(e) => tracing::warn!(error = %e, "no API-key change feed; reading keys from the database"),
+        }
     }
     tokio::spawn(expire_sessions_forever(service.clone()));
     tokio::spawn(end_stale_imports_forever(service));

@@ -1,6 +1,7 @@
 //! API keys: created, listed and revoked here (by the CLI and the admin routes), checked on
-//! every request by [`Service::authenticate`]. Every check reads the database, so a key revoked
-//! on one replica is refused by all of them at once.
+//! every request by [`Service::authenticate`]. A check reads the database, or on PostgreSQL the
+//! replica's [`super::key_cache::KeyCache`], which every committed change to a key empties as
+//! PostgreSQL notifies it; so a key revoked anywhere is refused by every replica at once.
 
 use super::{AppError, Service};
 use crate::auth::{self, Scope};
@@ -114,7 +115,10 @@ impl Service {
     }
 
     pub async fn revoke_key(&self, id: &str) -> Result<(), AppError> {
-        revoke_key(self.store.as_ref(), id).await
+        let revoked = revoke_key(self.store.as_ref(), id).await;
+        // This replica need not wait for the notification of its own change.
+        self.key_cache.invalidate();
+        revoked
     }
 
     /// The key behind a bearer secret, if it exists and is not revoked.
@@ -122,8 +126,20 @@ impl Service {
         if !secret.starts_with(auth::SECRET_PREFIX) {
             return Ok(Err(AuthFailure::Unknown));
         }
-        let Some(record) = self.store.key_by_hash(&auth::hash_secret(secret)).await? else {
-            return Ok(Err(AuthFailure::Unknown));
+        let hash = auth::hash_secret(secret);
+        let record = match self.key_cache.get(&hash) {
+            Some(record) => {
+                self.metrics.key_checks.with_label_values(&["cache"]).inc();
+                record
+            }
+            None => {
+                let read_at = self.key_cache.generation();
+                let found = self.store.key_by_hash(&hash).await?;
+                self.metrics.key_checks.with_label_values(&["database"]).inc();
+                let Some(record) = found else { return Ok(Err(AuthFailure::Unknown)) };
+                self.key_cache.put(&hash, record.clone(), read_at);
+                record
+            }
         };
         if record.revoked_at_ms.is_some() {
             return Ok(Err(AuthFailure::Revoked));

@@ -9,6 +9,7 @@ pub mod embedder;
 pub mod error;
 pub mod import;
 pub mod import_jobs;
+pub mod key_cache;
 pub mod keys;
 pub mod localize;
 pub mod maps;
@@ -42,6 +43,8 @@ pub struct Service {
     pub session_headers: session_headers::SessionHeaders,
     pub metrics: crate::metrics::Metrics,
     pub rate_limiter: Option<keys::KeyRateLimiter>,
+    /// Checked API keys (used only while the store's change feed listens: PostgreSQL).
+    pub key_cache: Arc<key_cache::KeyCache>,
     /// Where every CPU-bound step of a request runs (bounded; sheds load when full).
     pub compute: compute::ComputePool,
     /// Request-body bytes that may be held at once, in units of [`BODY_UNIT`] bytes.
@@ -85,6 +88,8 @@ impl Service {
         let maps = MapRegistry::new(config.index.clone());
         let metrics = crate::metrics::Metrics::new(&encoder.info().name)?;
         let rate_limiter = keys::rate_limiter(&config.auth);
+        let key_cache =
+            Arc::new(key_cache::KeyCache::new(std::time::Duration::from_secs(config.auth.key_cache_s)));
         let compute = compute::ComputePool::new(
             config.server.compute_workers,
             config.server.compute_queue,
@@ -106,6 +111,7 @@ impl Service {
             session_headers: session_headers::SessionHeaders::new(SESSION_HEADERS_KEPT),
             metrics,
             rate_limiter,
+            key_cache,
             compute,
             body_budget,
             import_slots,

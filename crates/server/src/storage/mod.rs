@@ -301,6 +301,10 @@ pub trait Store: SessionStore {
     /// Marks the key revoked (keeping the first revocation time). With `keep_an_admin`, the
     /// last active key with scope `admin` is not revoked ([`RevokeOutcome::LastAdmin`]).
     async fn revoke_key(&self, id: &str, at_ms: i64, keep_an_admin: bool) -> StorageResult<RevokeOutcome>;
+    /// The changes to the API keys that any process commits, as they commit, where the store
+    /// can tell (PostgreSQL: a trigger on `api_keys` notifies a channel this listens to); `None`
+    /// where it cannot (SQLite). Each call opens a new feed.
+    async fn key_changes(&self) -> StorageResult<Option<Box<dyn KeyChanges>>>;
 
     /// A new import job; a conflict when another job for the same map name is active.
     async fn create_import_job(&self, job: &ImportJobRecord) -> StorageResult<()>;
@@ -328,6 +332,26 @@ pub trait Store: SessionStore {
 
 pub type DynStore = Arc<dyn Store>;
 
+/// What a [`KeyChanges`] feed saw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum KeyChange {
+    /// The feed listens (again): changes from now on will be seen, earlier ones may have been
+    /// missed.
+    Listening,
+    /// A change to some key was committed.
+    Changed,
+    /// The feed's connection was lost: changes are not seen until the next `Listening`.
+    Interrupted,
+}
+
+/// Changes to the API keys, from [`Store::key_changes`].
+#[async_trait]
+pub trait KeyChanges: Send {
+    /// Waits for what happens next; the first call connects and gives `Listening`. After an
+    /// `Interrupted` or an error the next call connects again.
+    async fn next(&mut self) -> StorageResult<KeyChange>;
+}
+
 /// What [`Store::revoke_key`] did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RevokeOutcome {
@@ -338,7 +362,7 @@ pub enum RevokeOutcome {
 }
 
 /// The newest migration of `migrations/{sqlite,postgres}/` (a test keeps it in step).
-pub const SCHEMA_VERSION: i64 = 5;
+pub const SCHEMA_VERSION: i64 = 6;
 
 /// Connection-pool settings of a store.
 #[derive(Debug, Clone)]

@@ -18,10 +18,14 @@ const INSERT_BATCH: usize = 1000;
 
 pub struct SqliteStore {
     pool: SqlitePool,
+    windows: session_update::WindowCache,
 }
 
 pub struct PgStore {
     pool: PgPool,
+    /// How the pool connects, for the key-change listener's own connection.
+    options: PgConnectOptions,
+    windows: session_update::WindowCache,
 }
 
 impl SqliteStore {
@@ -45,7 +49,7 @@ impl SqliteStore {
             .test_before_acquire(false)
             .connect_with(opts)
             .await?;
-        Ok(Self { pool })
+        Ok(Self { pool, windows: Default::default() })
     }
 
     pub fn pool(&self) -> &SqlitePool {
@@ -62,6 +66,7 @@ impl PgStore {
         // the default plan cache PostgreSQL re-planned the session read on every execution
         // (0.2–0.3 ms, as long as running it); a generic plan is made once per connection.
         let options = PgConnectOptions::from_str(url)?.options([("plan_cache_mode", "force_generic_plan")]);
+        let listener_options = options.clone();
         let pool = PgPoolOptions::new()
             .max_connections(pool.max_connections.max(1))
             // Short, so that an outage answers 503 quickly instead of piling requests up.
@@ -81,11 +86,59 @@ impl PgStore {
             })
             .connect_with(options)
             .await?;
-        Ok(Self { pool })
+        Ok(Self { pool, options: listener_options, windows: Default::default() })
     }
 
     pub fn pool(&self) -> &PgPool {
         &self.pool
+    }
+
+    async fn open_key_changes(&self) -> StorageResult<Option<Box<dyn KeyChanges>>> {
+        // A pool of one connection of its own: the listener holds it for as long as it listens,
+        // and the statements' pool keeps all of its connections.
+        let pool = PgPoolOptions::new().max_connections(1).connect_lazy_with(self.options.clone());
+        Ok(Some(Box::new(PgKeyChanges { pool, listener: None })))
+    }
+}
+
+impl SqliteStore {
+    async fn open_key_changes(&self) -> StorageResult<Option<Box<dyn KeyChanges>>> {
+        Ok(None)
+    }
+}
+
+/// The channel migration 6's trigger on `api_keys` notifies.
+const KEY_CHANGES_CHANNEL: &str = "l2rsi_api_keys";
+
+/// LISTEN on [`KEY_CHANGES_CHANNEL`] over a connection of its own.
+struct PgKeyChanges {
+    pool: PgPool,
+    listener: Option<sqlx::postgres::PgListener>,
+}
+
+#[async_trait]
+impl KeyChanges for PgKeyChanges {
+    async fn next(&mut self) -> StorageResult<KeyChange> {
+        let Some(listener) = self.listener.as_mut() else {
+            let mut listener = sqlx::postgres::PgListener::connect_with(&self.pool).await?;
+            // A lost connection is reported at once (`Interrupted`), not after sqlx has
+            // reconnected on its own, so that no change can pass while the loss is unknown.
+            listener.eager_reconnect(false);
+            listener.listen(KEY_CHANGES_CHANNEL).await?;
+            self.listener = Some(listener);
+            return Ok(KeyChange::Listening);
+        };
+        match listener.try_recv().await {
+            Ok(Some(_)) => Ok(KeyChange::Changed),
+            Ok(None) => {
+                self.listener = None;
+                Ok(KeyChange::Interrupted)
+            }
+            Err(e) => {
+                self.listener = None;
+                Err(e.into())
+            }
+        }
     }
 }
 
@@ -419,6 +472,10 @@ macro_rules! impl_store {
                 .await?;
                 tx.commit().await?;
                 Ok(if n.rows_affected() > 0 { RevokeOutcome::Revoked } else { RevokeOutcome::NotFound })
+            }
+
+            async fn key_changes(&self) -> StorageResult<Option<Box<dyn KeyChanges>>> {
+                self.open_key_changes().await
             }
 
             async fn create_import_job(&self, j: &ImportJobRecord) -> StorageResult<()> {

@@ -12,8 +12,90 @@
 //!   the write changes nothing and the update runs again on what that post left, where its
 //!   sequence numbers are now replays. Before this (issue 15) a post took six round trips:
 //!   BEGIN, SELECT … FOR UPDATE, the window rows, INSERT, UPDATE, COMMIT.
+//! - Both keep the STPE window each session had when this process last wrote it
+//!   ([`WindowCache`]): a read whose session row shows that nobody wrote the session since
+//!   (the same `query_count`, `last_seq` and `window_from_seq`) takes the window from there and
+//!   does not read the ≈ 50 window rows (≈ 30 KiB) again. Query rows are written once and never
+//!   change, and every applied query raises `query_count`, so that check is exact across
+//!   replicas.
 
 use super::*;
+use std::sync::{Arc, Mutex};
+
+/// Sessions whose window a store keeps (≈ 30 KiB each at L = 50): a replica's share of a fleet;
+/// a session beyond it reads its window rows, nothing else changes.
+const WINDOWS_KEPT: usize = 1024;
+
+/// `(seq, window entry)` of a session's window rows, shared between the cache and a read.
+type WindowRows = Arc<Vec<(u64, Vec<u8>)>>;
+
+/// A session's window rows as this process wrote them, with the session row's version.
+struct CachedWindow {
+    version: WindowVersion,
+    rows: WindowRows,
+}
+
+/// What identifies a session's window: any write to the session changes `query_count`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct WindowVersion {
+    query_count: u64,
+    last_seq: Option<u64>,
+    window_from_seq: Option<u64>,
+}
+
+impl WindowVersion {
+    fn of(s: &SessionRecord) -> Self {
+        Self { query_count: s.query_count, last_seq: s.last_seq, window_from_seq: s.window_from_seq }
+    }
+}
+
+/// The windows of recently written sessions (least recently used out first).
+pub(in crate::storage) struct WindowCache {
+    entries: Mutex<hashlink::LruCache<String, CachedWindow>>,
+}
+
+impl Default for WindowCache {
+    fn default() -> Self {
+        Self { entries: Mutex::new(hashlink::LruCache::new(WINDOWS_KEPT)) }
+    }
+}
+
+impl WindowCache {
+    fn get(&self, id: &str) -> Option<(WindowVersion, WindowRows)> {
+        let mut entries = self.entries.lock().ok()?;
+        entries.get(id).map(|c| (c.version, c.rows.clone()))
+    }
+
+    /// Keeps the window `session` has after an update that started from `before` (the rows it
+    /// read) and wrote `rows`.
+    fn put_written(&self, session: &SessionRecord, before: &[(u64, Vec<u8>)], rows: &[QueryRow]) {
+        let window = match session.window_from_seq {
+            None => Vec::new(),
+            Some(from) => before
+                .iter()
+                .filter(|(seq, _)| *seq >= from)
+                .cloned()
+                .chain(
+                    rows.iter()
+                        .filter(|q| q.seq >= from)
+                        .filter_map(|q| Some((q.seq, q.window_entry.clone()?))),
+                )
+                .collect(),
+        };
+        if let Ok(mut entries) = self.entries.lock() {
+            entries.insert(
+                session.id.clone(),
+                CachedWindow { version: WindowVersion::of(session), rows: Arc::new(window) },
+            );
+        }
+    }
+
+    fn forget(&self, id: &str) {
+        if let Ok(mut entries) = self.entries.lock() {
+            entries.remove(id);
+        }
+    }
+}
 
 /// How often a PostgreSQL update runs again after losing a race before it answers 503
 /// `session_busy` (the client retries with the same seq). Losing needs another post to the
@@ -40,14 +122,21 @@ impl SqliteStore {
         rows.iter().map(|r| Ok((r.try_get::<i64, _>("seq")? as u64, r.try_get("window_entry")?))).collect()
     }
 
-    /// Session `id` with its window rows, read on `conn` (inside the caller's transaction).
-    async fn session_in(conn: &mut sqlx::SqliteConnection, id: &str) -> StorageResult<Option<SessionRecord>> {
+    /// Session `id` without its window rows, read on `conn`.
+    async fn session_row_in(
+        conn: &mut sqlx::SqliteConnection,
+        id: &str,
+    ) -> StorageResult<Option<SessionRecord>> {
         let row = sqlx::query(&format!("SELECT {SESSION_COLUMNS} FROM sessions WHERE id = $1"))
             .bind(id)
             .fetch_optional(&mut *conn)
             .await?;
-        let Some(row) = row else { return Ok(None) };
-        let mut session = session_from_row(&row)?;
+        row.as_ref().map(session_from_row).transpose()
+    }
+
+    /// Session `id` with its window rows, read on `conn` (inside the caller's transaction).
+    async fn session_in(conn: &mut sqlx::SqliteConnection, id: &str) -> StorageResult<Option<SessionRecord>> {
+        let Some(mut session) = Self::session_row_in(conn, id).await? else { return Ok(None) };
         session.window_rows = Self::window_rows(conn, id, session.window_from_seq).await?;
         Ok(Some(session))
     }
@@ -70,9 +159,15 @@ impl SqliteStore {
         // The write lock is taken before the session is read, so two posts (in any process)
         // cannot both start from the same state.
         let mut tx = self.pool().begin_with("BEGIN IMMEDIATE").await?;
-        let Some(session) = Self::session_in(&mut tx, id).await? else {
+        let Some(mut session) = Self::session_row_in(&mut tx, id).await? else {
+            self.windows.forget(id);
             return Err(StorageError::NotFound(format!("no session {id:?}")));
         };
+        let before = match self.windows.get(id) {
+            Some((version, rows)) if version == WindowVersion::of(&session) => rows,
+            _ => Arc::new(Self::window_rows(&mut tx, id, session.window_from_seq).await?),
+        };
+        session.window_rows = (*before).clone();
         let mut stored = Vec::with_capacity(seqs.len());
         for &seq in seqs {
             // Only applied numbers have rows, and none is past `last_seq`.
@@ -119,24 +214,29 @@ impl SqliteStore {
         .execute(&mut *tx)
         .await?;
         tx.commit().await?;
+        self.windows.put_written(&session, &before, &rows);
         Ok(written(session, &rows))
     }
 }
 
 /// The session, its window rows and the stored answers of `seqs` (`None` where not applied),
 /// in one statement and so from one snapshot. The query rows are aggregated into arrays so that
-/// the session row, state included, comes back once and not once per window row.
+/// the session row, state included, comes back once and not once per window row. When the
+/// session row is still at the version `$3`–`$5` of the window this process holds
+/// (`window_cached`), the window rows are not read: the condition depends on the session row
+/// only, so PostgreSQL tests it once before it would scan them.
 static PG_READ_SESSION: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
-    let in_window = "q.seq >= sessions.window_from_seq AND q.window_entry IS NOT NULL";
+    let cached = "(sessions.query_count = $3 AND sessions.last_seq IS NOT DISTINCT FROM $4 \
+                  AND sessions.window_from_seq IS NOT DISTINCT FROM $5)";
     format!(
-        "SELECT {SESSION_COLUMNS}, agg.window_seqs, agg.window_entries, agg.answer_seqs, agg.answers \
+        "SELECT {SESSION_COLUMNS}, {cached} AS window_cached, w.window_seqs, w.window_entries, \
+         a.answer_seqs, a.answers \
          FROM sessions LEFT JOIN LATERAL (SELECT \
-         array_agg(q.seq ORDER BY q.seq) FILTER (WHERE {in_window}) AS window_seqs, \
-         array_agg(q.window_entry ORDER BY q.seq) FILTER (WHERE {in_window}) AS window_entries, \
-         array_agg(q.seq) FILTER (WHERE q.seq = ANY($2)) AS answer_seqs, \
-         array_agg(q.result) FILTER (WHERE q.seq = ANY($2)) AS answers \
-         FROM session_queries q WHERE q.session_id = sessions.id \
-         AND (q.seq >= sessions.window_from_seq OR q.seq = ANY($2))) agg ON TRUE \
+         array_agg(q.seq ORDER BY q.seq) AS window_seqs, array_agg(q.window_entry ORDER BY q.seq) AS window_entries \
+         FROM session_queries q WHERE NOT {cached} AND q.session_id = sessions.id \
+         AND q.seq >= sessions.window_from_seq AND q.window_entry IS NOT NULL) w ON TRUE \
+         LEFT JOIN LATERAL (SELECT array_agg(q.seq) AS answer_seqs, array_agg(q.result) AS answers \
+         FROM session_queries q WHERE q.session_id = sessions.id AND q.seq = ANY($2)) a ON TRUE \
          WHERE sessions.id = $1"
     )
 });
@@ -155,33 +255,57 @@ const PG_WRITE_SESSION: &str = "WITH up AS (\
      SELECT COUNT(*) FROM up";
 
 impl PgStore {
+    /// The session with its window rows (shared with the window cache: `Arc`), and the stored
+    /// answers of `seqs`.
     async fn read_session(
         &self,
         id: &str,
         seqs: &[u64],
-    ) -> StorageResult<Option<(SessionRecord, Vec<Option<String>>)>> {
+    ) -> StorageResult<Option<(SessionRecord, WindowRows, Vec<Option<String>>)>> {
         let wanted: Vec<i64> = seqs.iter().map(|&s| s as i64).collect();
-        let row = sqlx::query(&PG_READ_SESSION).bind(id).bind(&wanted).fetch_optional(self.pool()).await?;
-        let Some(row) = row else { return Ok(None) };
-        let mut session = session_from_row(&row)?;
-        let window_seqs: Vec<i64> = row.try_get::<Option<Vec<i64>>, _>("window_seqs")?.unwrap_or_default();
-        let window_entries: Vec<Vec<u8>> =
-            row.try_get::<Option<Vec<Vec<u8>>>, _>("window_entries")?.unwrap_or_default();
-        if window_seqs.len() != window_entries.len() {
-            return Err(StorageError::Corrupt(format!("session {id:?}: window rows do not pair up")));
-        }
-        session.window_rows = window_seqs.into_iter().map(|s| s as u64).zip(window_entries).collect();
+        let cached = self.windows.get(id);
+        let version = cached.as_ref().map(|(v, _)| *v);
+        let row = sqlx::query(&PG_READ_SESSION)
+            .bind(id)
+            .bind(&wanted)
+            // -1: no window held, which no session's count equals.
+            .bind(version.map_or(-1, |v| v.query_count as i64))
+            .bind(version.and_then(|v| v.last_seq).map(|v| v as i64))
+            .bind(version.and_then(|v| v.window_from_seq).map(|v| v as i64))
+            .fetch_optional(self.pool())
+            .await?;
+        let Some(row) = row else {
+            self.windows.forget(id);
+            return Ok(None);
+        };
+        let session = session_from_row(&row)?;
+        let window = match cached {
+            Some((_, rows)) if row.try_get::<bool, _>("window_cached")? => rows,
+            _ => {
+                let window_seqs: Vec<i64> =
+                    row.try_get::<Option<Vec<i64>>, _>("window_seqs")?.unwrap_or_default();
+                let window_entries: Vec<Vec<u8>> =
+                    row.try_get::<Option<Vec<Vec<u8>>>, _>("window_entries")?.unwrap_or_default();
+                if window_seqs.len() != window_entries.len() {
+                    return Err(StorageError::Corrupt(format!("session {id:?}: window rows do not pair up")));
+                }
+                Arc::new(window_seqs.into_iter().map(|s| s as u64).zip(window_entries).collect())
+            }
+        };
         let answer_seqs: Vec<i64> = row.try_get::<Option<Vec<i64>>, _>("answer_seqs")?.unwrap_or_default();
         let answers: Vec<String> = row.try_get::<Option<Vec<String>>, _>("answers")?.unwrap_or_default();
         let stored = wanted
             .iter()
             .map(|seq| answer_seqs.iter().position(|s| s == seq).and_then(|i| answers.get(i).cloned()))
             .collect();
-        Ok(Some((session, stored)))
+        Ok(Some((session, window, stored)))
     }
 
     pub(super) async fn read_session_with_window(&self, id: &str) -> StorageResult<Option<SessionRecord>> {
-        Ok(self.read_session(id, &[]).await?.map(|(session, _)| session))
+        Ok(self.read_session(id, &[]).await?.map(|(mut session, window, _)| {
+            session.window_rows = (*window).clone();
+            session
+        }))
     }
 
     pub(super) async fn apply_session_update(
@@ -191,9 +315,10 @@ impl PgStore {
         update: SessionUpdate,
     ) -> StorageResult<SessionRecord> {
         for _ in 0..PG_UPDATE_ATTEMPTS {
-            let Some((session, stored)) = self.read_session(id, seqs).await? else {
+            let Some((mut session, before, stored)) = self.read_session(id, seqs).await? else {
                 return Err(StorageError::NotFound(format!("no session {id:?}")));
             };
+            session.window_rows = (*before).clone();
             let read_as = (session.query_count as i64, session.last_seq.map(|v| v as i64));
             let (mut session, rows) = update(session, stored).await.map_err(StorageError::Rejected)?;
             let now = now_ms();
@@ -215,6 +340,7 @@ impl PgStore {
                 .await?;
             if updated == 1 {
                 session.updated_at_ms = now;
+                self.windows.put_written(&session, &before, &rows);
                 return Ok(written(session, &rows));
             }
             // Another post was written meanwhile, or the session is gone: read again.
