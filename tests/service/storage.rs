@@ -372,6 +372,18 @@ async fn session_windows_live_in_their_query_rows(db: String, store: String, _di
     let full = store.get_session_with_window("w").await.unwrap().unwrap();
     assert_eq!((full.window_from_seq, full.window_rows.len(), full.query_count), (None, 0, 8));
     assert!(store.list_sessions("m", 10).await.unwrap()[0].window_rows.is_empty());
+    // Split again with a start before the whole state's queries: the rows written earlier
+    // count again (3, 4, 6, 7 hold entries), on the next update of the same store too.
+    window_update(&store, vec![8], Some(3), vec![]).await.unwrap();
+    let fresh = store.get_session_with_window("w").await.unwrap().unwrap().window_rows;
+    assert_eq!(fresh, vec![entry(3), entry(4), entry(6), entry(7)]);
+    window_update(&store, vec![9], Some(1), fresh).await.unwrap();
+    // The start moved back before the old one: row 1 counts again.
+    let moved_back = vec![entry(1), entry(3), entry(4), entry(6), entry(7), entry(9)];
+    window_update(&store, vec![10], Some(4), moved_back).await.unwrap();
+    window_update(&store, vec![11], Some(10), vec![entry(4), entry(6), entry(7), entry(9), entry(10)])
+        .await
+        .unwrap();
     assert!(store.delete_session("w").await.unwrap());
     assert!(store.get_session_with_window("w").await.unwrap().is_none());
 }

@@ -66,27 +66,52 @@ impl WindowCache {
         entries.get(id).map(|c| (c.version, c.rows.clone()))
     }
 
-    /// Keeps the window `session` has after an update that started from `before` (the rows it
-    /// read) and wrote `rows`.
-    fn put_written(&self, session: &SessionRecord, before: &[(u64, Vec<u8>)], rows: &[QueryRow]) {
+    /// Keeps the window `session` has after an update that read it at version `read` with the
+    /// window rows `before` and wrote `rows`. The rows from the new `window_from_seq` on are
+    /// known only when it did not move back past what was read: otherwise (a start before the
+    /// old one, or after a state that held its whole window) query rows written earlier may
+    /// hold entries that were not read, and the session is forgotten instead.
+    fn put_written(
+        &self,
+        session: &SessionRecord,
+        read: WindowVersion,
+        before: &[(u64, Vec<u8>)],
+        rows: &[QueryRow],
+    ) {
         let window = match session.window_from_seq {
-            None => Vec::new(),
-            Some(from) => before
-                .iter()
-                .filter(|(seq, _)| *seq >= from)
-                .cloned()
-                .chain(
-                    rows.iter()
-                        .filter(|q| q.seq >= from)
-                        .filter_map(|q| Some((q.seq, q.window_entry.clone()?))),
-                )
-                .collect(),
+            None => Some(Vec::new()),
+            Some(from) => {
+                let known = match (read.window_from_seq, read.last_seq) {
+                    (Some(old), _) if old <= from => true,
+                    // Every row from `from` on is one this update wrote.
+                    (_, Some(last)) => from > last,
+                    (_, None) => true,
+                };
+                known.then(|| {
+                    before
+                        .iter()
+                        .filter(|(seq, _)| *seq >= from)
+                        .cloned()
+                        .chain(
+                            rows.iter()
+                                .filter(|q| q.seq >= from)
+                                .filter_map(|q| Some((q.seq, q.window_entry.clone()?))),
+                        )
+                        .collect()
+                })
+            }
         };
-        if let Ok(mut entries) = self.entries.lock() {
-            entries.insert(
-                session.id.clone(),
-                CachedWindow { version: WindowVersion::of(session), rows: Arc::new(window) },
-            );
+        let Ok(mut entries) = self.entries.lock() else { return };
+        match window {
+            Some(window) => {
+                entries.insert(
+                    session.id.clone(),
+                    CachedWindow { version: WindowVersion::of(session), rows: Arc::new(window) },
+                );
+            }
+            None => {
+                entries.remove(&session.id);
+            }
         }
     }
 
@@ -163,8 +188,9 @@ impl SqliteStore {
             self.windows.forget(id);
             return Err(StorageError::NotFound(format!("no session {id:?}")));
         };
+        let read = WindowVersion::of(&session);
         let before = match self.windows.get(id) {
-            Some((version, rows)) if version == WindowVersion::of(&session) => rows,
+            Some((version, rows)) if version == read => rows,
             _ => Arc::new(Self::window_rows(&mut tx, id, session.window_from_seq).await?),
         };
         session.window_rows = (*before).clone();
@@ -214,7 +240,7 @@ impl SqliteStore {
         .execute(&mut *tx)
         .await?;
         tx.commit().await?;
-        self.windows.put_written(&session, &before, &rows);
+        self.windows.put_written(&session, read, &before, &rows);
         Ok(written(session, &rows))
     }
 }
@@ -319,6 +345,7 @@ impl PgStore {
                 return Err(StorageError::NotFound(format!("no session {id:?}")));
             };
             session.window_rows = (*before).clone();
+            let read = WindowVersion::of(&session);
             let read_as = (session.query_count as i64, session.last_seq.map(|v| v as i64));
             let (mut session, rows) = update(session, stored).await.map_err(StorageError::Rejected)?;
             let now = now_ms();
@@ -340,7 +367,7 @@ impl PgStore {
                 .await?;
             if updated == 1 {
                 session.updated_at_ms = now;
-                self.windows.put_written(&session, &before, &rows);
+                self.windows.put_written(&session, read, &before, &rows);
                 return Ok(written(session, &rows));
             }
             // Another post was written meanwhile, or the session is gone: read again.
