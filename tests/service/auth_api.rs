@@ -171,16 +171,21 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
             .unwrap_or(0)
     };
     let postgres = url.starts_with("postgres");
+    if postgres {
+        // The cache serves once the replica's listener listens (moments after start).
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        let start = from_cache(&metrics(&server).await);
+        while from_cache(&metrics(&server).await) == start {
+            assert!(std::time::Instant::now() < deadline, "no key check was served from the cache");
+            assert_eq!(status(&read, &reqwest::Method::GET, &server.url("/v1/maps")).await.0, 200);
+        }
+    }
     let before = from_cache(&metrics(&server).await);
     for _ in 0..5 {
         assert_eq!(status(&read, &reqwest::Method::GET, &server.url("/v1/maps")).await.0, 200);
     }
     let cached = from_cache(&metrics(&server).await) - before;
-    if postgres {
-        assert!(cached >= 4, "{cached} of 5 checks of a known key from the cache");
-    } else {
-        assert_eq!(cached, 0);
-    }
+    assert_eq!(cached, if postgres { 5 } else { 0 }, "checks of a known key served from the cache");
 
     // Revoked (by the admin route, then by the CLI): 401 at once (by the CLI, on PostgreSQL,
     // once its notification has arrived).
@@ -190,6 +195,8 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     assert_eq!(s, 401);
     assert!(b["error"]["message"].as_str().unwrap().contains("revoked"), "{b}");
     assert_eq!(admin.delete(server.url("/v1/keys/knope")).send().await.unwrap().status(), 404);
+    // The query key is checked (and so cached on PostgreSQL) just before the CLI revokes it.
+    assert_eq!(status(&query, &reqwest::Method::GET, &server.url("/v1/maps")).await.0, 403);
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_l2rsi"))
         .arg("--config")
         .arg(&server.config_file)
