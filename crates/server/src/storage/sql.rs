@@ -19,6 +19,9 @@ const INSERT_BATCH: usize = 1000;
 pub struct SqliteStore {
     pool: SqlitePool,
     windows: session_update::WindowCache,
+    /// Session updates of this process take turns here, in arrival order, before they take
+    /// SQLite's write lock (see `session_update`).
+    update_turns: tokio::sync::Mutex<()>,
 }
 
 pub struct PgStore {
@@ -49,7 +52,7 @@ impl SqliteStore {
             .test_before_acquire(false)
             .connect_with(opts)
             .await?;
-        Ok(Self { pool, windows: Default::default() })
+        Ok(Self { pool, windows: Default::default(), update_turns: tokio::sync::Mutex::new(()) })
     }
 
     pub fn pool(&self) -> &SqlitePool {

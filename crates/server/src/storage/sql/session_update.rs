@@ -181,6 +181,10 @@ impl SqliteStore {
         seqs: &[u64],
         update: SessionUpdate,
     ) -> StorageResult<SessionRecord> {
+        // Posts of this process queue on a fair async lock first: waiting for SQLite's own lock
+        // means its busy handler's sleeps (growing to 100 ms), which served some posts seconds
+        // late under load while others went first.
+        let _turn = self.update_turns.lock().await;
         // The write lock is taken before the session is read, so two posts (in any process)
         // cannot both start from the same state.
         let mut tx = self.pool().begin_with("BEGIN IMMEDIATE").await?;
