@@ -2,7 +2,8 @@
 //!
 //! - **SQLite** runs in the process: a statement costs a hop to the connection's worker thread,
 //!   not a network round trip. An update takes the database write lock (`BEGIN IMMEDIATE`),
-//!   reads, runs the update once and writes, so concurrent posts queue on the lock.
+//!   reads, runs the update once and writes, so concurrent posts queue on the lock — first on
+//!   the store's fair async lock, so that within a process none waits in SQLite's busy handler.
 //! - **PostgreSQL** is shared by replicas over the network, where each statement is a round
 //!   trip and costs the database a backend wake-up. An update is optimistic and takes two:
 //!   one statement reads the session, its window rows and the batch's stored answers from one
