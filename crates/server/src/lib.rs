@@ -7,5 +7,6 @@ pub mod app;
 pub mod auth;
 pub mod config;
 pub mod http;
+pub mod lru;
 pub mod metrics;
 pub mod storage;

@@ -19,8 +19,10 @@ pub struct Metrics {
     /// Per query: `bev`, `encoder`, `search`, `refine`.
     pub stage_duration: HistogramVec,
     pub auth_failures: IntCounterVec,
-    /// API-key checks by where the key was found: `cache` or `database`.
-    pub key_checks: IntCounterVec,
+    /// API-key checks answered from the replica's cache, and read from the database: the two
+    /// series of `l2rsi_key_checks_total{source}`, resolved once (every request counts one).
+    pub key_checks_cached: IntCounter,
+    pub key_checks_read: IntCounter,
     pub rate_limited: IntCounter,
     pub sessions_active: IntGaugeVec,
     pub map_submaps: IntGaugeVec,
@@ -130,7 +132,8 @@ impl Metrics {
             http_duration,
             stage_duration,
             auth_failures,
-            key_checks,
+            key_checks_cached: key_checks.with_label_values(&["cache"]),
+            key_checks_read: key_checks.with_label_values(&["database"]),
             rate_limited,
             sessions_active,
             map_submaps,

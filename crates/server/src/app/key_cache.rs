@@ -8,9 +8,10 @@
 //! Every entry is also read again after `max_age`, a bound for a notification lost without its
 //! connection failing. Unknown secrets are never cached: they are read every time.
 
+use crate::lru::SharedLru;
 use crate::storage::{ApiKeyRecord, KeyChange, KeyChanges};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// Keys kept at most (the least recently used goes first); a fleet uses a handful.
@@ -19,6 +20,7 @@ const KEYS_KEPT: usize = 4096;
 /// After a feed error, how long before it connects again.
 const RECONNECT_AFTER: Duration = Duration::from_secs(1);
 
+#[derive(Clone)]
 struct Entry {
     record: ApiKeyRecord,
     at: Instant,
@@ -26,7 +28,7 @@ struct Entry {
 }
 
 pub struct KeyCache {
-    entries: Mutex<hashlink::LruCache<String, Entry>>,
+    entries: SharedLru<Entry>,
     /// Raised by every change: an entry from an older generation is not used.
     generation: AtomicU64,
     /// Whether the feed listens now.
@@ -38,7 +40,7 @@ impl KeyCache {
     /// Not live until [`KeyCache::follow`] has heard the feed listen.
     pub fn new(max_age: Duration) -> Self {
         Self {
-            entries: Mutex::new(hashlink::LruCache::new(KEYS_KEPT)),
+            entries: SharedLru::new(KEYS_KEPT),
             generation: AtomicU64::new(0),
             live: AtomicBool::new(false),
             max_age,
@@ -57,10 +59,8 @@ impl KeyCache {
         if !self.live.load(Ordering::SeqCst) {
             return None;
         }
-        let generation = self.generation();
-        let mut entries = self.entries.lock().ok()?;
-        let e = entries.get(secret_sha256)?;
-        (e.generation == generation && e.at.elapsed() < self.max_age).then(|| e.record.clone())
+        let e = self.entries.get(secret_sha256)?;
+        (e.generation == self.generation() && e.at.elapsed() < self.max_age).then_some(e.record)
     }
 
     /// Keeps `record`, read when the generation was `read_at`.
@@ -68,18 +68,13 @@ impl KeyCache {
         if !self.live.load(Ordering::SeqCst) || read_at != self.generation() {
             return;
         }
-        if let Ok(mut entries) = self.entries.lock() {
-            entries
-                .insert(secret_sha256.to_string(), Entry { record, at: Instant::now(), generation: read_at });
-        }
+        self.entries.insert(secret_sha256, Entry { record, at: Instant::now(), generation: read_at });
     }
 
     /// Forgets every key (a key changed, or changes may have been missed).
     pub fn invalidate(&self) {
         self.generation.fetch_add(1, Ordering::SeqCst);
-        if let Ok(mut entries) = self.entries.lock() {
-            entries.clear();
-        }
+        self.entries.clear();
     }
 
     fn set_live(&self, live: bool) {

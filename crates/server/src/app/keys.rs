@@ -129,13 +129,13 @@ impl Service {
         let hash = auth::hash_secret(secret);
         let record = match self.key_cache.get(&hash) {
             Some(record) => {
-                self.metrics.key_checks.with_label_values(&["cache"]).inc();
+                self.metrics.key_checks_cached.inc();
                 record
             }
             None => {
                 let read_at = self.key_cache.generation();
                 let found = self.store.key_by_hash(&hash).await?;
-                self.metrics.key_checks.with_label_values(&["database"]).inc();
+                self.metrics.key_checks_read.inc();
                 let Some(record) = found else { return Ok(Err(AuthFailure::Unknown)) };
                 self.key_cache.put(&hash, record.clone(), read_at);
                 record

@@ -6,7 +6,7 @@
 //! decided inside that update, never from the cache.
 
 use l2rsi_core::refine::{RefineParams, Refiner};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 /// The immutable part of a session.
 #[derive(Debug, Clone, PartialEq)]
@@ -17,43 +17,9 @@ pub struct SessionHeader {
     pub params: RefineParams,
 }
 
-/// A bounded, least-recently-used cache of [`SessionHeader`]s by session id.
-pub struct SessionHeaders {
-    cache: Mutex<hashlink::LruCache<String, Arc<SessionHeader>>>,
-}
-
-impl SessionHeaders {
-    /// Holds at most `capacity` (at least 1) headers, about 300 bytes each.
-    pub fn new(capacity: usize) -> Self {
-        Self { cache: Mutex::new(hashlink::LruCache::new(capacity.max(1))) }
-    }
-
-    pub fn get(&self, id: &str) -> Option<Arc<SessionHeader>> {
-        self.cache.lock().ok()?.get(id).cloned()
-    }
-
-    pub fn insert(&self, id: &str, header: Arc<SessionHeader>) {
-        if let Ok(mut c) = self.cache.lock() {
-            c.insert(id.to_string(), header);
-        }
-    }
-
-    /// Forgets a session that was deleted or found expired (a poisoned lock forgets nothing,
-    /// which is safe: the update re-checks the session anyway).
-    pub fn forget(&self, id: &str) {
-        if let Ok(mut c) = self.cache.lock() {
-            c.remove(id);
-        }
-    }
-
-    pub fn len(&self) -> usize {
-        self.cache.lock().map(|c| c.len()).unwrap_or(0)
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-}
+/// A bounded, least-recently-used cache of [`SessionHeader`]s by session id (about 300 bytes
+/// each).
+pub type SessionHeaders = crate::lru::SharedLru<Arc<SessionHeader>>;
 
 #[cfg(test)]
 mod tests {

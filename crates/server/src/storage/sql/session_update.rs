@@ -21,7 +21,8 @@
 //!   replicas.
 
 use super::*;
-use std::sync::{Arc, Mutex};
+use crate::lru::SharedLru;
+use std::sync::Arc;
 
 /// Sessions whose window a store keeps (≈ 30 KiB each at L = 50): a replica's share of a fleet;
 /// a session beyond it reads its window rows, nothing else changes.
@@ -31,6 +32,7 @@ const WINDOWS_KEPT: usize = 1024;
 type WindowRows = Arc<Vec<(u64, Vec<u8>)>>;
 
 /// A session's window rows as this process wrote them, with the session row's version.
+#[derive(Clone)]
 struct CachedWindow {
     version: WindowVersion,
     rows: WindowRows,
@@ -52,19 +54,18 @@ impl WindowVersion {
 
 /// The windows of recently written sessions (least recently used out first).
 pub(in crate::storage) struct WindowCache {
-    entries: Mutex<hashlink::LruCache<String, CachedWindow>>,
+    entries: SharedLru<CachedWindow>,
 }
 
 impl Default for WindowCache {
     fn default() -> Self {
-        Self { entries: Mutex::new(hashlink::LruCache::new(WINDOWS_KEPT)) }
+        Self { entries: SharedLru::new(WINDOWS_KEPT) }
     }
 }
 
 impl WindowCache {
     fn get(&self, id: &str) -> Option<(WindowVersion, WindowRows)> {
-        let mut entries = self.entries.lock().ok()?;
-        entries.get(id).map(|c| (c.version, c.rows.clone()))
+        self.entries.get(id).map(|c| (c.version, c.rows))
     }
 
     /// Keeps the window `session` has after an update that read it at version `read` with the
@@ -102,24 +103,17 @@ impl WindowCache {
                 })
             }
         };
-        let Ok(mut entries) = self.entries.lock() else { return };
         match window {
-            Some(window) => {
-                entries.insert(
-                    session.id.clone(),
-                    CachedWindow { version: WindowVersion::of(session), rows: Arc::new(window) },
-                );
-            }
-            None => {
-                entries.remove(&session.id);
-            }
+            Some(window) => self.entries.insert(
+                &session.id,
+                CachedWindow { version: WindowVersion::of(session), rows: Arc::new(window) },
+            ),
+            None => self.entries.forget(&session.id),
         }
     }
 
     fn forget(&self, id: &str) {
-        if let Ok(mut entries) = self.entries.lock() {
-            entries.remove(id);
-        }
+        self.entries.forget(id);
     }
 }
 
