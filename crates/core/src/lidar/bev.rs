@@ -151,19 +151,83 @@ pub fn bev_from_points(
     Ok(acc.finish(cloud.len()))
 }
 
-/// The loop of [`bev_from_points`], one point at a time, so that a parser can feed the points
-/// of an upload straight in without building a cloud first (`kitti::bev_from_kitti`).
+/// Points buffered before they are projected together (a block fits in the L1 cache).
+const BLOCK: usize = 64;
+
+/// The loop of [`bev_from_points`], fed one point at a time, so that a parser can feed the
+/// points of an upload straight in without building a cloud first (`kitti::bev_from_kitti`).
+/// Points are buffered and projected a block at a time ([`project_block`], vectorised) before
+/// each kept point is folded into its cell in input order, so the image and the statistics are
+/// those of projecting and folding each point as it comes.
 pub(crate) struct BevAccumulator<'a> {
     lut: &'a LabelLut,
-    params: BevParams,
-    half: f64,
-    inv_cell: f64,
-    pxf: f64,
-    sin: f64,
-    cos: f64,
+    geometry: Geometry,
+    min_z: f32,
+    max_z: f32,
     top: Vec<f32>,
     img: SemanticImage,
     st: BevStats,
+    /// The buffered block: `len` points' coordinates and classes.
+    len: usize,
+    xs: [f32; BLOCK],
+    ys: [f32; BLOCK],
+    zs: [f32; BLOCK],
+    classes: [u8; BLOCK],
+    /// Per buffered point, its cell, or −1 when it is not kept (set by [`project_block`]).
+    cells: [i32; BLOCK],
+}
+
+/// What [`project_block`] needs to place a point: the rotation, the square and the z range.
+#[derive(Clone, Copy)]
+struct Geometry {
+    half: f64,
+    inv_cell: f64,
+    pxf: f64,
+    px: i32,
+    sin: f64,
+    cos: f64,
+    /// `min_z` and `max_z` clamped to finite values, so that `lo ≤ z ≤ hi` also refuses a
+    /// non-finite z (and means `min_z ≤ z ≤ max_z` for a finite one).
+    lo: f32,
+    hi: f32,
+}
+
+/// The cell of each of `n` points (−1 when the point is not kept: unmapped class, z outside the
+/// range, non-finite, or outside the square). Branch-free so that it vectorises; also compiled
+/// for AVX2 and picked at run time. The arithmetic is the per-point rule's, in the same order
+/// (`E = x cosψ − y sinψ`, `u = (E + d/2) / c`, …; Rust never fuses it into FMAs), so every
+/// point lands in the same cell either way.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn project_block(
+    g: &Geometry,
+    (xs, ys, zs): (&[f32; BLOCK], &[f32; BLOCK], &[f32; BLOCK]),
+    classes: &[u8; BLOCK],
+    cells: &mut [i32; BLOCK],
+) {
+    // 1.5 · 2⁵²: adding it to an integer-valued f64 in [0, 2³¹) leaves that integer in the low
+    // 32 bits of the sum, a conversion that vectorises (`as i32` saturates lane by lane).
+    const TO_INT: f64 = 6_755_399_441_055_744.0;
+    for k in 0..BLOCK {
+        let (x, y, z) = (f64::from(xs[k]), f64::from(ys[k]), zs[k]);
+        let e = x * g.cos - y * g.sin;
+        let n = x * g.sin + y * g.cos;
+        // Continuous cell coordinates; the half-open ranges follow the module doc. A NaN or
+        // infinite x or y gives a non-finite u or v, which fails these comparisons.
+        let u = (e + g.half) * g.inv_cell;
+        let v = (g.half - n) * g.inv_cell;
+        let kept = (classes[k] != UNKNOWN)
+            & (z >= g.lo)
+            & (z <= g.hi)
+            & (u >= 0.0)
+            & (u < g.pxf)
+            & (v >= 0.0)
+            & (v < g.pxf);
+        // A kept u, v lies in [0, px): its floor is the truncation `u as usize` would give.
+        let (u, v) = if kept { (u, v) } else { (0.0, 0.0) };
+        let col = (u.floor() + TO_INT).to_bits() as i32;
+        let row = (v.floor() + TO_INT).to_bits() as i32;
+        cells[k] = if kept { row * g.px + col } else { -1 };
+    }
 }
 
 impl<'a> BevAccumulator<'a> {
@@ -174,60 +238,84 @@ impl<'a> BevAccumulator<'a> {
         }
         let px = params.input_px;
         let (sin, cos) = yaw_enu.sin_cos();
-        Ok(Self {
-            lut,
-            params: *params,
+        let geometry = Geometry {
             half: params.submap_m / 2.0,
             inv_cell: px as f64 / params.submap_m,
             pxf: px as f64,
+            // validate() keeps input_px ≤ MAX_PX, so cells fit an i32.
+            px: px as i32,
             sin,
             cos,
+            lo: params.min_z.max(f32::MIN),
+            hi: params.max_z.min(f32::MAX),
+        };
+        Ok(Self {
+            lut,
+            geometry,
+            min_z: params.min_z,
+            max_z: params.max_z,
             top: vec![f32::NEG_INFINITY; px * px],
             img: SemanticImage::empty(px, px),
             st: BevStats::default(),
+            len: 0,
+            xs: [0.0; BLOCK],
+            ys: [0.0; BLOCK],
+            zs: [0.0; BLOCK],
+            classes: [UNKNOWN; BLOCK],
+            cells: [-1; BLOCK],
         })
     }
 
     /// One point in `base_link`; counted in the first [`BevStats`] bucket that applies.
     #[inline]
     pub(crate) fn push(&mut self, x: f32, y: f32, z: f32, label: u32) {
+        if self.len == BLOCK {
+            self.flush();
+        }
+        let k = self.len;
+        (self.xs[k], self.ys[k], self.zs[k]) = (x, y, z);
+        self.classes[k] = self.lut.class_of(label);
+        self.len = k + 1;
+    }
+
+    /// Projects the buffered block and folds its points into their cells, in input order: a
+    /// cell takes the class of its top-most point, the first one on a tie.
+    fn flush(&mut self) {
+        project_block(&self.geometry, (&self.xs, &self.ys, &self.zs), &self.classes, &mut self.cells);
+        let n = std::mem::take(&mut self.len);
+        for k in 0..n {
+            let (z, class) = (self.zs[k], self.classes[k]);
+            let Ok(cell) = usize::try_from(self.cells[k]) else {
+                self.count_dropped(self.xs[k], self.ys[k], z, class);
+                continue;
+            };
+            self.st.kept += 1;
+            if let (Some(t), Some(c)) = (self.top.get_mut(cell), self.img.data.get_mut(cell)) {
+                if z > *t {
+                    *t = z;
+                    *c = class;
+                }
+            }
+        }
+    }
+
+    /// The bucket of a point that was not kept, in the order [`BevStats`] documents.
+    fn count_dropped(&mut self, x: f32, y: f32, z: f32, class: u8) {
         let st = &mut self.st;
         if !(x.is_finite() && y.is_finite() && z.is_finite()) {
             st.non_finite += 1;
-            return;
-        }
-        let class = self.lut.class_of(label);
-        if class == UNKNOWN {
+        } else if class == UNKNOWN {
             st.ignored_class += 1;
-            return;
-        }
-        if z < self.params.min_z || z > self.params.max_z {
+        } else if z < self.min_z || z > self.max_z {
             st.z_filtered += 1;
-            return;
-        }
-        let (x, y) = (x as f64, y as f64);
-        let e = x * self.cos - y * self.sin;
-        let n = x * self.sin + y * self.cos;
-        // Continuous cell coordinates; the half-open ranges follow the module doc.
-        let u = (e + self.half) * self.inv_cell;
-        let v = (self.half - n) * self.inv_cell;
-        let pxf = self.pxf;
-        if !(u >= 0.0 && u < pxf && v >= 0.0 && v < pxf) {
+        } else {
             st.out_of_square += 1;
-            return;
-        }
-        let i = (v as usize) * self.params.input_px + (u as usize);
-        st.kept += 1;
-        if let (Some(t), Some(cell)) = (self.top.get_mut(i), self.img.data.get_mut(i)) {
-            if z > *t {
-                *t = z;
-                *cell = class;
-            }
         }
     }
 
     /// The image and its statistics; `points_in` is every point of the input.
     pub(crate) fn finish(mut self, points_in: usize) -> (SemanticImage, BevStats) {
+        self.flush();
         self.st.points_in = points_in;
         self.st.occupied_cells = self.img.data.iter().filter(|&&v| v != UNKNOWN).count();
         (self.img, self.st)
@@ -346,6 +434,95 @@ mod tests {
         }
         let c = cloud(&[([0.2, 0.2, -1.0], 40), ([0.3, 0.3, -0.5], 50), ([0.3, 0.2, -0.75], 48)]);
         assert_eq!(bev_from_points(&c, 0.0, &lut, &p).unwrap().0.get(30, 29), BUILDING);
+    }
+
+    /// The per-point rule as SPEC §3 states it (the accumulator before it projected in blocks):
+    /// the oracle the blocked accumulator must equal, image and statistics.
+    fn reference(cloud: &PointCloud, yaw: f64, lut: &LabelLut, p: &BevParams) -> (SemanticImage, BevStats) {
+        let px = p.input_px;
+        let (half, inv_cell, pxf) = (p.submap_m / 2.0, px as f64 / p.submap_m, px as f64);
+        let (sin, cos) = yaw.sin_cos();
+        let mut top = vec![f32::NEG_INFINITY; px * px];
+        let mut img = SemanticImage::empty(px, px);
+        let mut st = BevStats { points_in: cloud.len(), ..BevStats::default() };
+        for (&[x, y, z], &label) in cloud.xyz.iter().zip(&cloud.labels) {
+            if !(x.is_finite() && y.is_finite() && z.is_finite()) {
+                st.non_finite += 1;
+                continue;
+            }
+            let class = lut.class_of(label);
+            if class == UNKNOWN {
+                st.ignored_class += 1;
+                continue;
+            }
+            if z < p.min_z || z > p.max_z {
+                st.z_filtered += 1;
+                continue;
+            }
+            let (x, y) = (x as f64, y as f64);
+            let (e, n) = (x * cos - y * sin, x * sin + y * cos);
+            let (u, v) = ((e + half) * inv_cell, (half - n) * inv_cell);
+            if !(u >= 0.0 && u < pxf && v >= 0.0 && v < pxf) {
+                st.out_of_square += 1;
+                continue;
+            }
+            let i = (v as usize) * px + (u as usize);
+            st.kept += 1;
+            if z > top[i] {
+                top[i] = z;
+                img.data[i] = class;
+            }
+        }
+        st.occupied_cells = img.data.iter().filter(|&&v| v != UNKNOWN).count();
+        (img, st)
+    }
+
+    #[test]
+    fn blocks_equal_the_per_point_rule() {
+        let lut = LabelLut::default();
+        let mut s = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        // Points on cell edges (multiples of the cell side, the square's edges), ties, huge and
+        // non-finite coordinates, unknown labels; lengths around the block size.
+        let special =
+            [0.0, -0.0, 30.0, -30.0, 29.999_998, -30.000_002, 1e30, -1e30, f32::MAX, f32::MIN_POSITIVE];
+        let non_finite = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY];
+        for n in [0, 1, BLOCK - 1, BLOCK, BLOCK + 1, 3 * BLOCK + 7, 5_000] {
+            let mut c = PointCloud::default();
+            for _ in 0..n {
+                let mut coord = |scale: f32| match next() % 16 {
+                    0 => special[(next() % special.len() as u64) as usize],
+                    1 => non_finite[(next() % 3) as usize],
+                    2 => ((next() % 129) as f32 - 64.0) * (60.0 / 128.0),
+                    _ => ((next() % 20_000) as f32 / 10_000.0 - 1.0) * scale,
+                };
+                let (x, y, z) = (coord(40.0), coord(40.0), coord(15.0).clamp(-20.0, 40.0));
+                let label = [40u32, 44, 48, 50, 70, 72, 0, 10, 252, (5 << 16) | 50][(next() % 10) as usize];
+                let z = if next() % 20 == 0 { non_finite[(next() % 3) as usize] } else { z };
+                c.push([x, y, z], label);
+            }
+            for (yaw, px, min_z, max_z) in [
+                (0.0, 128, -10.0, 30.0),
+                (0.7, 128, -10.0, 30.0),
+                (FRAC_PI_2, 64, -10.0, 30.0),
+                (-2.5, 7, f32::NEG_INFINITY, f32::INFINITY),
+                (PI, 1, 0.0, 0.0),
+                (1e3, 4096, -1.0, 2.0),
+            ] {
+                let p = BevParams { input_px: px, min_z, max_z, ..BevParams::default() };
+                let got = bev_from_points(&c, yaw, &lut, &p).unwrap();
+                assert_eq!(
+                    got,
+                    reference(&c, yaw, &lut, &p),
+                    "{n} points, yaw {yaw}, {px} px, z [{min_z}, {max_z}]"
+                );
+            }
+        }
     }
 
     #[test]
