@@ -3,6 +3,7 @@
 //! other), body and multipart limits checked while reading (413), never after.
 
 use super::error::{body_error, body_error_too_large, ApiError};
+use super::multipart;
 use super::AppState;
 use crate::app::error::ErrorKind;
 use crate::app::query::{Part, Parts};
@@ -121,7 +122,8 @@ impl FromRequest<AppState> for MultipartBody {
     }
 }
 
-pub fn multipart_error(e: axum::extract::multipart::MultipartError) -> ApiError {
+/// A `multer` error of a map import (which streams its raster through `multer`) in the error shape.
+pub fn multer_error(e: axum::extract::multipart::MultipartError) -> ApiError {
     if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
         body_error_too_large()
     } else {
@@ -134,117 +136,53 @@ pub fn multipart_error(e: axum::extract::multipart::MultipartError) -> ApiError 
 }
 
 /// Reads every part of a multipart body, refusing more than `server.max_parts` parts (413)
-/// as soon as one too many starts, and more than `server.max_body_bytes` in all.
+/// and more than `server.max_body_bytes` in all (413 as soon as the body exceeds it). The parts
+/// are slices of the frames the body arrived in (`http/multipart.rs`: no copy of a cloud).
 pub async fn read_parts(req: Request, s: &AppState) -> Result<Parts, ApiError> {
+    use http_body_util::BodyExt;
+    let limit = s.config.server.max_body_bytes;
     let declared =
         req.headers().get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
-    if declared.is_some_and(|n| n > s.config.server.max_body_bytes as u64) {
+    if declared.is_some_and(|n| n > limit as u64) {
         return Err(body_error_too_large());
     }
-    let mut mp = axum::extract::Multipart::from_request(req, s).await.map_err(|e| {
-        ApiError::new(
-            ErrorKind::BadRequest,
-            "bad_multipart",
-            format!("malformed multipart body: {}", e.body_text()),
-        )
-    })?;
-    let max_parts = s.config.server.max_parts;
-    let mut parts = Vec::new();
-    while let Some(field) = mp.next_field().await.map_err(multipart_error)? {
-        if parts.len() == max_parts {
-            return Err(ApiError::new(
-                ErrorKind::PayloadTooLarge,
-                "too_many_parts",
-                format!("at most {max_parts} multipart parts per request (server.max_parts)"),
-            ));
+    let content_type = req.headers().get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("");
+    let boundary = multipart::boundary(content_type).map_err(multipart_error)?;
+    let mut body = req.into_body();
+    let mut frames = multipart::Frames::default();
+    while let Some(frame) = body.frame().await {
+        let Ok(data) = frame.map_err(body_error)?.into_data() else { continue }; // trailers
+        if frames.bytes_pushed() + data.len() > limit {
+            return Err(body_error_too_large());
         }
-        let name = field.name().unwrap_or("").to_string();
-        let file_name = field.file_name().map(str::to_string);
-        let chunks = field_chunks(field).await?;
-        parts.push(Part { name, file_name, chunks });
+        frames.push(data);
     }
-    Ok(Parts { parts })
+    let parts = frames.parts(&boundary, s.config.server.max_parts).map_err(multipart_error)?;
+    Ok(Parts {
+        parts: parts
+            .into_iter()
+            .map(|p| Part { name: p.name, file_name: p.file_name, chunks: p.chunks })
+            .collect(),
+    })
 }
 
-/// A part's chunks as they arrive, kept as they are: no copy (`Field::bytes` grows one buffer as
-/// the chunks come, which copied a multi-megabyte cloud several times over; joining them once
-/// still copied it once). Whoever needs one buffer asks [`Part::bytes`].
-async fn field_chunks(mut field: axum::extract::multipart::Field<'_>) -> Result<Vec<bytes::Bytes>, ApiError> {
-    let mut chunks = ChunkList::default();
-    while let Some(chunk) = field.chunk().await.map_err(multipart_error)? {
-        chunks.push(chunk);
-    }
-    Ok(chunks.finish())
-}
-
-/// Chunks under this size are gathered into one buffer as they arrive.
-const SMALL_CHUNK: usize = 4096;
-
-/// A part's chunks: large ones kept as they came, small ones gathered into buffers of at least
-/// [`SMALL_CHUNK`] bytes (each of their bytes copied once), so a body trickled in tiny segments
-/// costs a bounded number of `Bytes`, not one per segment.
-#[derive(Default)]
-struct ChunkList {
-    chunks: Vec<bytes::Bytes>,
-    small: bytes::BytesMut,
-}
-
-impl ChunkList {
-    fn push(&mut self, chunk: bytes::Bytes) {
-        if chunk.len() >= SMALL_CHUNK {
-            self.flush_small();
-            self.chunks.push(chunk);
-            return;
+/// A refused multipart body in the error shape: 400 `bad_multipart`, 413 `too_many_parts`.
+fn multipart_error(e: multipart::MultipartError) -> ApiError {
+    match e {
+        multipart::MultipartError::Malformed(what) => {
+            ApiError::new(ErrorKind::BadRequest, "bad_multipart", format!("malformed multipart body: {what}"))
         }
-        self.small.extend_from_slice(&chunk);
-        if self.small.len() >= SMALL_CHUNK {
-            self.flush_small();
-        }
-    }
-
-    fn flush_small(&mut self) {
-        if !self.small.is_empty() {
-            self.chunks.push(self.small.split().freeze());
-        }
-    }
-
-    fn finish(mut self) -> Vec<bytes::Bytes> {
-        self.flush_small();
-        self.chunks
+        multipart::MultipartError::TooManyParts(max) => ApiError::new(
+            ErrorKind::PayloadTooLarge,
+            "too_many_parts",
+            format!("at most {max} multipart parts per request (server.max_parts)"),
+        ),
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn tiny_chunks_are_gathered_and_large_ones_kept() {
-        let bytes: Vec<u8> = (0..100_000u32).map(|i| (i % 251) as u8).collect();
-        // 100,000 one-byte chunks: at most one `Bytes` per 4 KiB, the same bytes in order.
-        let mut list = ChunkList::default();
-        for b in &bytes {
-            list.push(bytes::Bytes::copy_from_slice(std::slice::from_ref(b)));
-        }
-        let chunks = list.finish();
-        assert!(chunks.len() <= bytes.len() / SMALL_CHUNK + 1, "{} chunks", chunks.len());
-        assert_eq!(chunks.concat(), bytes);
-        // Large chunks are the very buffers that came (no copy); small ones between them keep
-        // their place.
-        let (big1, big2) =
-            (bytes::Bytes::from(bytes[..50_000].to_vec()), bytes::Bytes::from(bytes[50_010..].to_vec()));
-        let mut list = ChunkList::default();
-        list.push(big1.clone());
-        for k in 50_000..50_010 {
-            list.push(bytes::Bytes::copy_from_slice(&bytes[k..k + 1]));
-        }
-        list.push(big2.clone());
-        let chunks = list.finish();
-        assert_eq!(chunks.len(), 3);
-        assert_eq!((chunks[0].as_ptr(), chunks[2].as_ptr()), (big1.as_ptr(), big2.as_ptr()));
-        assert_eq!(chunks.concat(), bytes);
-        assert!(ChunkList::default().finish().is_empty());
-    }
 
     #[test]
     fn media_types_ignore_parameters_and_case() {

@@ -2,7 +2,7 @@
 //! `GET /v1/jobs/{id}` and `GET /v1/jobs` report it. The job itself is `app::import_jobs`.
 
 use super::error::{ApiError, ErrorBody};
-use super::extract::{media_type, multipart_error, unsupported, ApiPath, ApiQuery};
+use super::extract::{media_type, multer_error, unsupported, ApiPath, ApiQuery};
 use super::AppState;
 use crate::app::error::ErrorKind;
 use crate::app::import_jobs::{ImportJob, ImportRequest, RasterFormat, RasterUpload};
@@ -56,7 +56,7 @@ pub async fn import_map(State(s): State<AppState>, req: Request) -> Result<Respo
         )
     })?;
     let (mut request, mut world_file, mut raster) = (None, None, None);
-    while let Some(field) = mp.next_field().await.map_err(multipart_error)? {
+    while let Some(field) = mp.next_field().await.map_err(multer_error)? {
         let name = field.name().unwrap_or("").to_string();
         let seen = match name.as_str() {
             "import" => request.is_some(),
@@ -109,7 +109,7 @@ async fn small_part(
 ) -> Result<bytes::Bytes, ApiError> {
     let mut field = field;
     let mut out = bytes::BytesMut::new();
-    while let Some(chunk) = field.chunk().await.map_err(multipart_error)? {
+    while let Some(chunk) = field.chunk().await.map_err(multer_error)? {
         if out.len() + chunk.len() > SMALL_PART_LIMIT {
             return Err(ApiError::new(
                 ErrorKind::PayloadTooLarge,
@@ -141,7 +141,7 @@ async fn spool(
     let mut file = tokio::io::BufWriter::with_capacity(1 << 20, tokio::fs::File::from_std(file));
     let limit = s.config.import.max_upload_bytes;
     let (mut hasher, mut bytes, mut head) = (Sha256::new(), 0u64, Vec::with_capacity(RasterFormat::HEAD_LEN));
-    while let Some(chunk) = field.chunk().await.map_err(multipart_error)? {
+    while let Some(chunk) = field.chunk().await.map_err(multer_error)? {
         bytes += chunk.len() as u64;
         if bytes > limit {
             return Err(ApiError::new(

@@ -12,6 +12,7 @@ pub mod jobs;
 pub mod keys;
 pub mod maps;
 pub mod metrics;
+pub mod multipart;
 pub mod openapi;
 pub mod server;
 pub mod sessions;
