@@ -8,6 +8,11 @@
 # Environment: L2RSI_BIN (target/release/l2rsi), RUNS (3), LIMIT (all the drive's queries),
 # L2RSI_INDEX__CACHE_DIR (var/bench-replay/index); PERF=1 also records a `perf` profile of the
 # server during the timed runs into var/bench-replay/perf.data and prints its top.
+# AGAINST=OTHER_BINARY measures two binaries side by side: a second server of OTHER_BINARY on
+# the same database, the runs alternated between the two (A, B, A, B, …), and at the end each
+# server's CPU over all its runs and their ratio. One server per run drifts ±20 % from run to
+# run on a shared 2-core VM; the two servers of one run see the same drift. (OTHER_BINARY must
+# accept the same settings and the database's migrations.)
 # Example (reports/throughput.md): a 2.2 km crop of the Liechtenstein world around Vaduz and a
 # 1.5 km drive through it, see the KITTI section there.
 set -euo pipefail
@@ -29,21 +34,50 @@ for kv in "$@"; do export "${kv?}"; done
 KEY=$("$BIN" key create --name "bench-replay" --scope query 2>/dev/null | tail -1)
 . scripts/serve_bg.sh
 serve_bg
+servers=("$SERVER") urls=("$URL") bins=("$BIN")
+if [ -n "${AGAINST:-}" ]; then
+  [ -x "$AGAINST" ] || { echo "bench_replay: AGAINST=$AGAINST is not an executable" >&2; exit 1; }
+  W_FIRST=$W BIN_FIRST=$BIN
+  W=$W/against BIN=$AGAINST
+  mkdir -p "$W"
+  serve_bg
+  W=$W_FIRST BIN=$BIN_FIRST
+  servers+=("$SERVER") urls+=("$URL") bins+=("$AGAINST")
+  trap 'kill ${servers[*]} 2>/dev/null || true' EXIT
+  SERVER=${servers[0]}
+fi
 limit=()
 [ -n "${LIMIT:-}" ] && limit=(--limit "$LIMIT")
 # Warm-up: the map is loaded and its index read on the first query.
-"$BIN" replay --server "$URL" --map "$MAP" --key "$KEY" --rate-hz 0 --limit 5 "$DRIVE" >/dev/null
+for url in "${urls[@]}"; do
+  "$BIN" replay --server "$url" --map "$MAP" --key "$KEY" --rate-hz 0 --limit 5 "$DRIVE" >/dev/null
+done
 tck=$(getconf CLK_TCK)
+cpu_of() { awk '{print $14 + $15}' "/proc/$1/stat"; }
+ticks=() queries=()
 perf_start
 for _ in $(seq "$RUNS"); do
-  c0=$(cpu)
-  out=$("$BIN" replay --server "$URL" --map "$MAP" --key "$KEY" --rate-hz 0 "${limit[@]}" "$DRIVE" 2>&1)
-  c1=$(cpu)
-  # replay's last line: "N queries; estimate within 30 m … for P % of them …"
-  summary=$(tail -1 <<<"$out")
-  n=${summary%% queries*}
-  [[ "$n" =~ ^[0-9]+$ ]] && [ "$n" -gt 0 ] || { echo "bench_replay: replay said: $summary" >&2; exit 1; }
-  python3 -c "import sys; c0, c1, t, n = map(float, sys.argv[1:5]); print(f'server CPU {1000 * (c1 - c0) / t / n:.2f} ms/query over {int(n)} queries; {sys.argv[5]}')" \
-    "$c0" "$c1" "$tck" "$n" "${summary#*; }"
+  for i in "${!servers[@]}"; do
+    c0=$(cpu_of "${servers[$i]}")
+    out=$("$BIN" replay --server "${urls[$i]}" --map "$MAP" --key "$KEY" --rate-hz 0 "${limit[@]}" "$DRIVE" 2>&1)
+    c1=$(cpu_of "${servers[$i]}")
+    # replay's last line: "N queries; estimate within 30 m … for P % of them …"
+    summary=$(tail -1 <<<"$out")
+    n=${summary%% queries*}
+    [[ "$n" =~ ^[0-9]+$ ]] && [ "$n" -gt 0 ] || { echo "bench_replay: replay said: $summary" >&2; exit 1; }
+    ticks[i]=$(( ${ticks[i]:-0} + c1 - c0 )) queries[i]=$(( ${queries[i]:-0} + n ))
+    label=""
+    [ ${#servers[@]} -gt 1 ] && label="${bins[$i]}: "
+    python3 -c "import sys; c0, c1, t, n = map(float, sys.argv[1:5]); print(f'{sys.argv[6]}server CPU {1000 * (c1 - c0) / t / n:.2f} ms/query over {int(n)} queries; {sys.argv[5]}')" \
+      "$c0" "$c1" "$tck" "$n" "${summary#*; }" "$label"
+  done
 done
 perf_stop
+if [ ${#servers[@]} -gt 1 ]; then
+  python3 -c "
+import sys
+t = float(sys.argv[1]); (ta, na, tb, nb), (a, b) = map(float, sys.argv[2:6]), sys.argv[6:8]
+ma, mb = 1000 * ta / t / na, 1000 * tb / t / nb
+print(f'side by side: {a} {ma:.2f} ms/query, {b} {mb:.2f} ms/query over {int(na)} queries each; ratio {mb / ma:.3f}')
+" "$tck" "${ticks[0]}" "${queries[0]}" "${ticks[1]}" "${queries[1]}" "${bins[0]}" "${bins[1]}"
+fi
