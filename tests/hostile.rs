@@ -254,7 +254,7 @@ async fn hostile_inputs(db_url: String, dir: PathBuf) {
     }
     assert_alive(&client, &server).await;
 
-    // Too many multipart parts, refused while reading.
+    // Too many multipart parts, refused before the handler sees any.
     let mut body =
         String::from("--B\r\ncontent-disposition: form-data; name=\"queries\"\r\n\r\n{\"queries\": []}\r\n");
     for i in 0..300 {

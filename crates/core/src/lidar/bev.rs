@@ -192,12 +192,13 @@ struct Geometry {
     hi: f32,
 }
 
-/// The cell of each of `n` points (−1 when the point is not kept: unmapped class, z outside the
+/// The cell of each buffered point (−1 when the point is not kept: unmapped class, z outside the
 /// range, non-finite, or outside the square). Branch-free so that it vectorises; also compiled
-/// for AVX2 and picked at run time. The arithmetic is the per-point rule's, in the same order
+/// for AVX2 and for SSE4.1 (whose `roundsd` is the floor; the x86-64 baseline calls libm's) and
+/// picked at run time. The arithmetic is the per-point rule's, in the same order
 /// (`E = x cosψ − y sinψ`, `u = (E + d/2) / c`, …; Rust never fuses it into FMAs), so every
 /// point lands in the same cell either way.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets("x86_64+avx2+fma", "x86_64+sse4.1"))]
 fn project_block(
     g: &Geometry,
     (xs, ys, zs): (&[f32; BLOCK], &[f32; BLOCK], &[f32; BLOCK]),

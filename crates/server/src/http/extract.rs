@@ -1,6 +1,7 @@
 //! Request extraction that answers every refusal in the one JSON error shape: query strings and
 //! path segments (axum's own rejections are plain text), bodies by content type (415 for any
-//! other), body and multipart limits checked while reading (413), never after.
+//! other), the body limit checked while reading (413) and the part count as the parts are read
+//! (413), before any handler sees them.
 
 use super::error::{body_error, body_error_too_large, ApiError};
 use super::multipart;
