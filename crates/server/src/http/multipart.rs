@@ -18,6 +18,8 @@ pub const SMALL_FRAME: usize = 4096;
 const MAX_HEADER_BYTES: usize = 8 * 1024;
 /// The most headers a part may have.
 const MAX_HEADERS: usize = 32;
+/// The most transport padding (spaces and tabs) after a boundary.
+const MAX_PADDING: usize = 64;
 
 /// Why a body was refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -174,10 +176,14 @@ impl Frames {
             if self.starts_with_at(pos, b"--") {
                 return Ok(parts); // the close delimiter; an epilogue is ignored
             }
-            // Transport padding (linear white space), then the CRLF that ends the boundary line.
-            while self.starts_with_at(pos, b" ") || self.starts_with_at(pos, b"\t") {
-                pos += 1;
+            // Transport padding (linear white space, at most MAX_PADDING bytes), then the CRLF
+            // that ends the boundary line.
+            let padding = self.copy(pos, pos + MAX_PADDING + 1);
+            let padded = padding.iter().take_while(|&&b| b == b' ' || b == b'\t').count();
+            if padded > MAX_PADDING {
+                return Err(malformed("a boundary line is not followed by CRLF"));
             }
+            pos += padded;
             if !self.starts_with_at(pos, b"\r\n") {
                 return Err(if pos >= self.len {
                     malformed("the body ends before its closing boundary")
@@ -192,11 +198,12 @@ impl Frames {
             let (headers, content_start) = if self.starts_with_at(pos, b"\r\n") {
                 (Vec::new(), pos + 2)
             } else {
-                let end = self
-                    .find(&header_end, pos)
-                    .filter(|&e| e - pos <= MAX_HEADER_BYTES)
+                // Searched within the limit only: a part without a blank line costs 8 KiB.
+                let window = self.copy(pos, pos + MAX_HEADER_BYTES + 4);
+                let end = header_end
+                    .find(&window)
                     .ok_or_else(|| malformed("a part's headers do not end within 8 KiB"))?;
-                (self.copy(pos, end + 4), end + 4)
+                (window[..end + 4].to_vec(), pos + end + 4)
             };
             let (name, file_name) = disposition(&headers)?;
             let content_end = self
@@ -479,10 +486,13 @@ mod tests {
             (format!("--B\r\nX: {}\r\n\r\nx\r\n--B--", "v".repeat(9_000)), "do not end within 8 KiB"),
             ("--B\r\nbad header line\r\n\r\nx\r\n--B--".to_string(), "do not parse"),
             (format!("--B\r\n{}\r\nx\r\n--B--", "a: b\r\n".repeat(40)), "more than 32 headers"),
+            (format!("--B{}\r\n\r\nx\r\n--B--", " ".repeat(65)), "not followed by CRLF"),
         ] {
             let e = ours(frames(body.as_bytes(), &[1]), "B").unwrap_err();
             assert!(e.to_string().contains(what), "{body:?}: {e}");
         }
+        let padded = format!("--B{}\r\n\r\nx\r\n--B--", " \t".repeat(32));
+        assert_eq!(ours(frames(padded.as_bytes(), &[5]), "B").unwrap().len(), 1);
         let many = format!("{}--B--", "--B\r\n\r\nx\r\n".repeat(5));
         assert_eq!(frames(many.as_bytes(), &[]).parts("B", 5).map(|p| p.len()), Ok(5));
         assert_eq!(frames(many.as_bytes(), &[]).parts("B", 4).unwrap_err(), MultipartError::TooManyParts(4));
