@@ -18,6 +18,11 @@
 # REFINER (stpe), RUNS (3), DATABASE (postgres, or sqlite), PG (postgres://postgres@127.0.0.1:5432), MAP_TIF (a map raster to use
 # instead of the generated city, e.g. var/li/satellite.tif of `sim world`); PERF=1 also records a `perf`
 # profile of the server during the timed runs into var/bench-server/perf.data and prints its top.
+# AGAINST=OTHER_BINARY measures two binaries side by side: a second server of OTHER_BINARY on the
+# same database, each run's load sent to one then the other (every figure per load, labelled by
+# binary), and at the end each server's CPU over all its loads and their ratio: one server per
+# run drifts ±20 % on a shared 2-core VM, and the two servers of one run see the same drift.
+# (OTHER_BINARY must accept the same settings and the database's migrations.)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${L2RSI_BIN:-target/release/l2rsi}
@@ -35,6 +40,18 @@ DB=l2rsi_bench_server
 bench_map "$@"
 . scripts/serve_bg.sh
 serve_bg
+servers=("$SERVER") urls=("$URL") bins=("$BIN")
+if [ -n "${AGAINST:-}" ]; then
+  [ -x "$AGAINST" ] || { echo "bench_server: AGAINST=$AGAINST is not an executable" >&2; exit 1; }
+  W_FIRST=$W BIN_FIRST=$BIN
+  W=$W/against BIN=$AGAINST
+  mkdir -p "$W"
+  serve_bg
+  W=$W_FIRST BIN=$BIN_FIRST
+  servers+=("$SERVER") urls+=("$URL") bins+=("$AGAINST")
+  trap 'kill ${servers[*]} 2>/dev/null || true' EXIT
+  SERVER=${servers[0]}
+fi
 if [ "${DATABASE:-postgres}" = sqlite ]; then
   WRITTEN="written"
   lsn() { awk '/^write_bytes/ {print $2}' "/proc/$SERVER/io"; }
@@ -68,16 +85,25 @@ db_net() {
 }
 tck=$(getconf CLK_TCK)
 n=$((SESSIONS * QUERIES))
-# One warm-up run (the map is loaded and its index read on the first query).
-"$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$TIF" \
-  --sessions 4 --queries 5 --refiner "$REFINER" >/dev/null
+# One warm-up run per server (the map is loaded and its index read on the first query).
+for url in "${urls[@]}"; do
+  "$BIN" bench sessions-load --url "$url" --key "$KEY" --map bench --raster "$TIF" \
+    --sessions 4 --queries 5 --refiner "$REFINER" >/dev/null
+done
+ticks=()
 perf_start
 for run in $(seq "$RUNS"); do
+ for i in "${!servers[@]}"; do
+  SERVER=${servers[$i]}
+  label=""
+  [ ${#servers[@]} -gt 1 ] && label="${bins[$i]}: "
   c0=$(cpu); l0=$(lsn); d0=$(db_cpu); t0=$(db_net); f0=$(faults)
-  out=$("$BIN" bench sessions-load --url "$URL" --key "$KEY" --map bench --raster "$TIF" \
+  out=$("$BIN" bench sessions-load --url "${urls[$i]}" --key "$KEY" --map bench --raster "$TIF" \
     --sessions "$SESSIONS" --queries "$QUERIES" --refiner "$REFINER" --seed "$run")
   c1=$(cpu); l1=$(lsn); d1=$(db_cpu); t1=$(db_net); f1=$(faults)
+  ticks[i]=$(( ${ticks[i]:-0} + c1 - c0 ))
   wal=$(bytes_between "$l0" "$l1")
+  echo -n "$label"
   python3 - "$c0" "$c1" "$tck" "$n" "$wal" "$WRITTEN" "$out" "$d0" "$d1" "$t0" "$t1" "$f0" "$f1" <<'EOF'
 import sys
 c0, c1, tck, n, wal = (float(v) for v in sys.argv[1:6])
@@ -97,5 +123,15 @@ if after:
 faults = (float(sys.argv[13]) - float(sys.argv[12])) / n
 print(f"server CPU {1000 * (c1 - c0) / tck / n:.2f} ms/query, {faults:.0f} page faults/query{db_text}, {sys.argv[6]} {wal / n / 1024:.1f} KiB/query over {int(n)} queries; {summary}")
 EOF
+ done
 done
+SERVER=${servers[0]}
 perf_stop
+if [ ${#servers[@]} -gt 1 ]; then
+  python3 -c "
+import sys
+t, n, ta, tb = map(float, sys.argv[1:5]); a, b = sys.argv[5:7]
+ma, mb = 1000 * ta / t / n, 1000 * tb / t / n
+print(f'side by side: {a} {ma:.3f} ms/query, {b} {mb:.3f} ms/query over {int(n)} queries each; ratio {mb / ma:.3f}')
+" "$tck" "$((n * RUNS))" "${ticks[0]}" "${ticks[1]}" "${bins[0]}" "${bins[1]}"
+fi
