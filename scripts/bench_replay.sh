@@ -33,19 +33,7 @@ export L2RSI_DATABASE__URL="$DB" L2RSI_INDEX__CACHE_DIR="${L2RSI_INDEX__CACHE_DI
 for kv in "$@"; do export "${kv?}"; done
 KEY=$("$BIN" key create --name "bench-replay" --scope query 2>/dev/null | tail -1)
 . scripts/serve_bg.sh
-serve_bg
-servers=("$SERVER") urls=("$URL") bins=("$BIN")
-if [ -n "${AGAINST:-}" ]; then
-  [ -x "$AGAINST" ] || { echo "bench_replay: AGAINST=$AGAINST is not an executable" >&2; exit 1; }
-  W_FIRST=$W BIN_FIRST=$BIN
-  W=$W/against BIN=$AGAINST
-  mkdir -p "$W"
-  serve_bg
-  W=$W_FIRST BIN=$BIN_FIRST
-  servers+=("$SERVER") urls+=("$URL") bins+=("$AGAINST")
-  trap 'kill ${servers[*]} 2>/dev/null || true' EXIT
-  SERVER=${servers[0]}
-fi
+serve_pair bench_replay
 limit=()
 [ -n "${LIMIT:-}" ] && limit=(--limit "$LIMIT")
 # Warm-up: the map is loaded and its index read on the first query.
@@ -53,14 +41,13 @@ for url in "${urls[@]}"; do
   "$BIN" replay --server "$url" --map "$MAP" --key "$KEY" --rate-hz 0 --limit 5 "$DRIVE" >/dev/null
 done
 tck=$(getconf CLK_TCK)
-cpu_of() { awk '{print $14 + $15}' "/proc/$1/stat"; }
 ticks=() queries=()
 perf_start
 for _ in $(seq "$RUNS"); do
   for i in "${!servers[@]}"; do
-    c0=$(cpu_of "${servers[$i]}")
+    c0=$(cpu "${servers[$i]}")
     out=$("$BIN" replay --server "${urls[$i]}" --map "$MAP" --key "$KEY" --rate-hz 0 "${limit[@]}" "$DRIVE" 2>&1)
-    c1=$(cpu_of "${servers[$i]}")
+    c1=$(cpu "${servers[$i]}")
     # replay's last line: "N queries; estimate within 30 m … for P % of them …"
     summary=$(tail -1 <<<"$out")
     n=${summary%% queries*}
@@ -74,10 +61,5 @@ for _ in $(seq "$RUNS"); do
 done
 perf_stop
 if [ ${#servers[@]} -gt 1 ]; then
-  python3 -c "
-import sys
-t = float(sys.argv[1]); (ta, na, tb, nb), (a, b) = map(float, sys.argv[2:6]), sys.argv[6:8]
-ma, mb = 1000 * ta / t / na, 1000 * tb / t / nb
-print(f'side by side: {a} {ma:.2f} ms/query, {b} {mb:.2f} ms/query over {int(na)} queries each; ratio {mb / ma:.3f}')
-" "$tck" "${ticks[0]}" "${queries[0]}" "${ticks[1]}" "${queries[1]}" "${bins[0]}" "${bins[1]}"
+  side_by_side "${ticks[0]}" "${queries[0]}" "${ticks[1]}" "${queries[1]}"
 fi

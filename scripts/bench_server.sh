@@ -39,19 +39,7 @@ DB=l2rsi_bench_server
 . scripts/bench_map.sh
 bench_map "$@"
 . scripts/serve_bg.sh
-serve_bg
-servers=("$SERVER") urls=("$URL") bins=("$BIN")
-if [ -n "${AGAINST:-}" ]; then
-  [ -x "$AGAINST" ] || { echo "bench_server: AGAINST=$AGAINST is not an executable" >&2; exit 1; }
-  W_FIRST=$W BIN_FIRST=$BIN
-  W=$W/against BIN=$AGAINST
-  mkdir -p "$W"
-  serve_bg
-  W=$W_FIRST BIN=$BIN_FIRST
-  servers+=("$SERVER") urls+=("$URL") bins+=("$AGAINST")
-  trap 'kill ${servers[*]} 2>/dev/null || true' EXIT
-  SERVER=${servers[0]}
-fi
+serve_pair bench_server
 if [ "${DATABASE:-postgres}" = sqlite ]; then
   WRITTEN="written"
   lsn() { awk '/^write_bytes/ {print $2}' "/proc/$SERVER/io"; }
@@ -128,10 +116,5 @@ done
 SERVER=${servers[0]}
 perf_stop
 if [ ${#servers[@]} -gt 1 ]; then
-  python3 -c "
-import sys
-t, n, ta, tb = map(float, sys.argv[1:5]); a, b = sys.argv[5:7]
-ma, mb = 1000 * ta / t / n, 1000 * tb / t / n
-print(f'side by side: {a} {ma:.3f} ms/query, {b} {mb:.3f} ms/query over {int(n)} queries each; ratio {mb / ma:.3f}')
-" "$tck" "$((n * RUNS))" "${ticks[0]}" "${ticks[1]}" "${bins[0]}" "${bins[1]}"
+  side_by_side "${ticks[0]}" "$((n * RUNS))" "${ticks[1]}" "$((n * RUNS))"
 fi

@@ -63,14 +63,19 @@ pub fn unsupported(accepted: &str, got: &str) -> ApiError {
     )
 }
 
-/// Reads a request body fully, within `limit` bytes (413 as soon as it is exceeded, before
-/// reading on when the declared length already exceeds it).
-pub async fn body_bytes(req: Request, limit: usize) -> Result<bytes::Bytes, ApiError> {
-    let declared =
-        req.headers().get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
+/// 413 before reading a body whose declared length already exceeds `limit`.
+fn refuse_declared_over(headers: &HeaderMap, limit: usize) -> Result<(), ApiError> {
+    let declared = headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
     if declared.is_some_and(|n| n > limit as u64) {
         return Err(body_error_too_large());
     }
+    Ok(())
+}
+
+/// Reads a request body fully, within `limit` bytes (413 as soon as it is exceeded, before
+/// reading on when the declared length already exceeds it).
+pub async fn body_bytes(req: Request, limit: usize) -> Result<bytes::Bytes, ApiError> {
+    refuse_declared_over(req.headers(), limit)?;
     axum::body::to_bytes(req.into_body(), limit).await.map_err(body_error)
 }
 
@@ -142,11 +147,7 @@ pub fn multer_error(e: axum::extract::multipart::MultipartError) -> ApiError {
 pub async fn read_parts(req: Request, s: &AppState) -> Result<Parts, ApiError> {
     use http_body_util::BodyExt;
     let limit = s.config.server.max_body_bytes;
-    let declared =
-        req.headers().get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
-    if declared.is_some_and(|n| n > limit as u64) {
-        return Err(body_error_too_large());
-    }
+    refuse_declared_over(req.headers(), limit)?;
     let content_type = req.headers().get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("");
     let boundary = multipart::boundary(content_type).map_err(multipart_error)?;
     let mut body = req.into_body();
