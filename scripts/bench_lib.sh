@@ -14,6 +14,16 @@ box() { echo "$((VADUZ_E - $1)),$((VADUZ_N - $1)),$((VADUZ_E + $1)),$((VADUZ_N +
 # test routes; the map li-dev is this square.
 DEV_BOX=537950,5222930,539350,5224330
 
+# The Andorra world of the benchmark and of training: the valley from Sant Julià de Lòria to
+# Encamp (Andorra la Vella and Escaldes, villages, mountain roads and forest), about 9 × 11 km.
+ANDORRA_BBOX=1.47,42.45,1.58,42.55
+
+# The held-back rural test (the rural test of models trained on Andorra): Liechtenstein's
+# Unterland, 6 × 6 km of villages (Ruggell, Schellenberg, Gamprin, Mauren, Eschen), farmland and
+# the forested Eschnerberg, 7 km north of the Vaduz test routes. No query or map submap within
+# 200 m of it is ever exported for training (train_robust.sh HOLD_BACK=1).
+UNTERLAND_BOX=537500,5228000,543500,5234000
+
 # `model_name [MODEL]`: the file stem of MODEL, else of $L2RSI_ENCODER__MODEL, else of the model
 # that config.toml names (reports and databases are kept per model).
 model_name() {

@@ -4,9 +4,9 @@
 # each evaluated on the maps MAPS (default "li-S li-G") of the configured database with the
 # configured encoder, then mean / min / max per map and refiner (scripts/summarize_seeds.py).
 # Needs the Liechtenstein world and the maps of scripts/bench_accuracy.sh (or bench_int8.sh).
-# CITIES (e.g. "porto monaco munich", default none) adds the cross-scene cities (and "andorra",
-# the rural test): their world and map are made if missing, and SEEDS 2 km routes are driven in
-# each.
+# CITIES (e.g. "porto monaco munich", default none) adds the cross-scene cities (and "andorra"
+# or "unterland", the rural tests): their world and map are made if missing, and SEEDS 2 km
+# routes are driven in each.
 # SENSOR (e.g. hdl64e, default os1-64) drives the same routes with another LiDAR preset
 # (drives li-test-route-<seed>-<sensor>, report folders <map>-<sensor>). STEPS ("drives eval")
 # picks the steps: "drives" alone only simulates (scripts/train_robust.sh keeps away from them).
@@ -44,19 +44,24 @@ for s in $SEEDS; do
     done
   fi
 done
-# andorra is the rural test (never trained on): the valley from Sant Julià de Lòria to Encamp,
-# villages, mountain roads and forest, about 9 × 11 km.
+# andorra is the rural test of the models never trained on it (ANDORRA_BBOX, bench_lib.sh);
+# unterland the rural test of those trained on Andorra: the held-back part of Liechtenstein
+# (UNTERLAND_BOX), on the Liechtenstein world, its map that box, its routes inside it.
 declare -A OSM=([porto]=porto-2020 [monaco]=monaco-2016 [munich]=munchen-2020 [andorra]=andorra-2020)
-declare -A CROP=([andorra]="--bbox 1.47,42.45,1.58,42.55")
+declare -A CROP=([andorra]="--bbox $ANDORRA_BBOX")
 for city in ${CITIES:-}; do
+  world=$OUT/$city import_crop=() route_box=()
+  if [ "$city" = unterland ]; then
+    world=$LI import_crop=(--crop-utm "$UNTERLAND_BOX") route_box=(--bbox-utm "$UNTERLAND_BOX")
+  fi
   # shellcheck disable=SC2086
-  [ -f "$OUT/$city/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/${OSM[$city]}.osm.pbf" \
-    --out-dir "$OUT/$city" --seed 1 ${CROP[$city]:-} >/dev/null
-  has_map "$city" || "$BIN" map import "$OUT/$city/satellite.tif" --name "$city" --replace >/dev/null
+  [ -f "$world/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/${OSM[$city]}.osm.pbf" \
+    --out-dir "$world" --seed 1 ${CROP[$city]:-} >/dev/null
+  has_map "$city" || "$BIN" map import "$world/satellite.tif" --name "$city" --replace "${import_crop[@]}" >/dev/null
   for s in $SEEDS; do
     d=$OUT/drives/$city-route-$s$sfx
-    [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$OUT/$city/world_drive.json" --out-dir "$d" --length-m 2000 \
-      --seed $((s * 100 + 3)) --route shortest-paths --sensor "$SENSOR" >/dev/null
+    [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$world/world_drive.json" --out-dir "$d" --length-m 2000 \
+      --seed $((s * 100 + 3)) --route shortest-paths --sensor "$SENSOR" "${route_box[@]}" >/dev/null
     if has eval; then
       "$BIN" eval --drive "$d" --map "$city" --out-dir "$REPORT/$city$sfx/seed-$s" --seed "$s" >/dev/null
     fi

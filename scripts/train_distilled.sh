@@ -7,7 +7,9 @@
 # (training/README.md, "Distilling a smaller encoder").
 # Usage: scripts/train_distilled.sh
 # Env: OUT (var/bench), NAME (l2rsi-cnn-v3-small), TEACHER (models/l2rsi-cnn-v3.onnx, float32),
-#      CHANNELS (16,32,64,128), EPOCHS (12), DISTILL_WEIGHT (10), TRAIN_ARGS, DEVICE (cpu)
+#      CHANNELS (16,32,64,128), EPOCHS (12), DISTILL_WEIGHT (10), TRAIN_ARGS, DEVICE (cpu),
+#      ANDORRA_DRIVES and HOLD_BACK (scripts/train_robust.sh: a third region, the Unterland held
+#      back; the datasets are then exported under NAME)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-var/bench}
@@ -16,12 +18,14 @@ TEACHER=${TEACHER:-models/l2rsi-cnn-v3.onnx}
 CHANNELS=${CHANNELS:-16,32,64,128}
 RUN=var/runs/$NAME
 . scripts/bench_lib.sh
-# The teacher's training data (its dataset folders are named after the teacher).
+# The teacher's training data (its dataset folders are named after the teacher), or with
+# ANDORRA_DRIVES / HOLD_BACK set, the student's own (named after the student).
 TEACHER_NAME=$(basename "$TEACHER" .onnx)
-OUT=$OUT NAME=$TEACHER_NAME scripts/train_robust.sh --data-only
-LI_DATA=$OUT/train-data-$TEACHER_NAME-li
-BAL_DATA=$OUT/train-data-$TEACHER_NAME-baltimore
-train_and_export "$NAME" "$RUN" "$LI_DATA" --data "$LI_DATA" "$BAL_DATA" --drop-buildings-p 0.15 \
+DATA_NAME=$TEACHER_NAME
+if [ "${ANDORRA_DRIVES:-0}" != 0 ] || [ "${HOLD_BACK:-0}" != 0 ]; then DATA_NAME=$NAME; fi
+mapfile -t datasets < <(OUT=$OUT NAME=$DATA_NAME scripts/train_robust.sh --data-only | tail -n 4 | grep "/train-data-$DATA_NAME-")
+LI_DATA=${datasets[0]}
+train_and_export "$NAME" "$RUN" "$LI_DATA" --data "${datasets[@]}" --drop-buildings-p 0.15 \
   --channels "$CHANNELS" --teacher "$TEACHER" --distill-weight "${DISTILL_WEIGHT:-10}"
 PYTHONPATH=.deps/python python3 training/quantize.py --model "models/$NAME.onnx" --data "$LI_DATA" \
   --out "models/$NAME-int8.onnx"

@@ -8,12 +8,17 @@
 #      regions: Liechtenstein (≥ 200 m from every test query) and Baltimore (a US street grid with
 #      few mapped buildings). Andorra is the rural *test* and the cross-scene cities are never
 #      trained on;
+#      With ANDORRA_DRIVES > 0 a third region, Andorra (the valley towns of the old rural test:
+#      then the rural test is Liechtenstein's Unterland, UNTERLAND_BOX of bench_lib.sh, and
+#      HOLD_BACK=1 keeps every query and map submap within 200 m of it out of the export);
 #   3. one `dataset export` per region, merged by training/train.py (one region per UTM zone);
 #   4. training with the road-layout augmentation (`--drop-buildings-p`), export, SHA-256,
 #      static int8 quantisation calibrated on the Liechtenstein training BEVs and submaps.
 # Usage: scripts/train_robust.sh [--data-only]
 # Env: OUT (var/bench), NAME (l2rsi-cnn-v3), EPOCHS (12), LI_DRIVES (3), BAL_DRIVES (2),
-#      RANDOMISE_EVERY_M (100), TRAIN_ARGS (extra train.py arguments), DEVICE (cpu)
+#      ANDORRA_DRIVES (0), HOLD_BACK (0; 1 = the Unterland is never exported), RANDOMISE_EVERY_M
+#      (100), TRAIN_ARGS (extra train.py arguments), DEVICE (cpu)
+# Prints the dataset folders of the regions, one per line, as its last output with --data-only.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
@@ -22,6 +27,8 @@ NAME=${NAME:-l2rsi-cnn-v3}
 EPOCHS=${EPOCHS:-12}
 LI_DRIVES=${LI_DRIVES:-3}
 BAL_DRIVES=${BAL_DRIVES:-2}
+AND_DRIVES=${ANDORRA_DRIVES:-0}
+HOLD_BACK=${HOLD_BACK:-0}
 EVERY=${RANDOMISE_EVERY_M:-100}
 RUN=var/runs/$NAME
 BIN=target/release/l2rsi
@@ -53,20 +60,41 @@ for i in $(seq 1 "$BAL_DRIVES"); do
     --length-m 10000 --seed $((130 + i)) --randomise-sensor-every-m "$EVERY"
   bal_train+=(--train "$d")
 done
+AND=$OUT/andorra
+and_train=()
+if [ "$AND_DRIVES" -gt 0 ]; then
+  [ -f "$AND/satellite.tif" ] || "$BIN" sim world --osm "$DATA/andorra-2020.osm.pbf" --out-dir "$AND" --seed 1 \
+    --bbox "$ANDORRA_BBOX"
+  # Routes between distant points: a random walk would circle one village.
+  for i in $(seq 1 "$AND_DRIVES"); do
+    d=$DRIVES/and-rtrain-$i
+    [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$AND/world_drive.json" --out-dir "$d" \
+      --length-m 10000 --seed $((140 + i)) --route shortest-paths --randomise-sensor-every-m "$EVERY"
+    and_train+=(--train "$d")
+  done
+fi
 
 # 3. One dataset per region (no map submap or query within 200 m of a test query).
 excl=()
 for d in "${tests[@]}"; do [ "$d" = "$DRIVES/li-dev" ] || excl+=(--exclude-near "$d"); done
+if [ "$HOLD_BACK" = 1 ]; then excl+=(--exclude-bbox-utm "$UNTERLAND_BOX"); fi
 LI_DATA=$OUT/train-data-$NAME-li
 BAL_DATA=$OUT/train-data-$NAME-baltimore
 [ -f "$LI_DATA/queries.json" ] || "$BIN" dataset export --raster "$OUT/liechtenstein/satellite.tif" "${li_train[@]}" \
   --val "$DRIVES/li-dev" "${excl[@]}" --exclude-radius-m 200 --margin-m 100 --out "$LI_DATA"
 [ -f "$BAL_DATA/queries.json" ] || "$BIN" dataset export --raster "$BAL/satellite.tif" "${bal_train[@]}" \
   --margin-m 100 --out "$BAL_DATA"
-if [ "${1:-}" = "--data-only" ]; then exit 0; fi
+datasets=("$LI_DATA" "$BAL_DATA")
+if [ "$AND_DRIVES" -gt 0 ]; then
+  AND_DATA=$OUT/train-data-$NAME-andorra
+  [ -f "$AND_DATA/queries.json" ] || "$BIN" dataset export --raster "$AND/satellite.tif" "${and_train[@]}" \
+    --margin-m 100 --out "$AND_DATA"
+  datasets+=("$AND_DATA")
+fi
+if [ "${1:-}" = "--data-only" ]; then printf '%s\n' "${datasets[@]}"; exit 0; fi
 
 # 4. Train, export, quantise.
-train_and_export "$NAME" "$RUN" "$LI_DATA" --data "$LI_DATA" "$BAL_DATA" --drop-buildings-p 0.15
+train_and_export "$NAME" "$RUN" "$LI_DATA" --data "${datasets[@]}" --drop-buildings-p 0.15
 PYTHONPATH=.deps/python python3 training/quantize.py --model "models/$NAME.onnx" --data "$LI_DATA" \
   --out "models/$NAME-int8.onnx"
 (cd models && sha256sum "$NAME-int8.onnx" > "$NAME-int8.onnx.sha256")

@@ -22,6 +22,10 @@ pub enum DatasetCommand {
         /// --exclude-radius-m of any of their queries is exported.
         #[arg(long = "exclude-near")]
         exclude_near: Vec<PathBuf>,
+        /// A region held back from training, `min_e,min_n,max_e,max_n` (repeatable): no query or
+        /// map submap inside it or within --exclude-radius-m of it is exported.
+        #[arg(long = "exclude-bbox-utm", allow_hyphen_values = true)]
+        exclude_bbox_utm: Vec<String>,
         #[arg(long, default_value_t = 200.0)]
         exclude_radius_m: f64,
         /// Map submaps inside `min_e,min_n,max_e,max_n`; default: the drives' extent ± --margin-m.
@@ -49,6 +53,7 @@ pub async fn run(command: DatasetCommand) -> anyhow::Result<()> {
             train,
             val,
             exclude_near,
+            exclude_bbox_utm,
             exclude_radius_m,
             bbox_utm,
             margin_m,
@@ -61,6 +66,11 @@ pub async fn run(command: DatasetCommand) -> anyhow::Result<()> {
                 .map(crate::raster::Bounds::parse_csv)
                 .transpose()
                 .map_err(|e| anyhow::anyhow!("--bbox-utm {e}"))?;
+            let exclude_boxes = exclude_bbox_utm
+                .iter()
+                .map(|b| crate::raster::Bounds::parse_csv(b))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| anyhow::anyhow!("--exclude-bbox-utm {e}"))?;
             let drives = train
                 .into_iter()
                 .map(|dir| crate::dataset::DriveInput { dir, split: "train".into() })
@@ -71,6 +81,7 @@ pub async fn run(command: DatasetCommand) -> anyhow::Result<()> {
                 map_bounds,
                 margin_m,
                 exclude: exclude_near,
+                exclude_boxes,
                 exclude_radius_m,
                 map_band_m: (band_m > 0.0).then_some(band_m),
                 input_px: px,

@@ -29,6 +29,9 @@ pub struct ExportOptions {
     pub margin_m: f64,
     /// Drives whose queries no exported map submap or query may come near (the test drive).
     pub exclude: Vec<PathBuf>,
+    /// Regions held back from training (a whole test region, not only its drives): no query or
+    /// map submap within `exclude_radius_m` of any of these boxes is exported.
+    pub exclude_boxes: Vec<Bounds>,
     pub exclude_radius_m: f64,
     /// Without `map_bounds`: export only map submaps within this distance of a query (a band
     /// along the drives, which holds the positives and the nearby hard negatives).
@@ -54,6 +57,13 @@ pub struct ExportSummary {
     pub map_submaps: usize,
     pub map_submaps_excluded: usize,
     pub bounds: [f64; 4],
+}
+
+/// Is `p` within `r` of the box (inside it included)?
+fn near_box(p: [f64; 2], b: &Bounds, r: f64) -> bool {
+    let dx = (b.min_e - p[0]).max(p[0] - b.max_e).max(0.0);
+    let dn = (b.min_n - p[1]).max(p[1] - b.max_n).max(0.0);
+    dx.hypot(dn) < r.max(0.0) || (dx == 0.0 && dn == 0.0)
 }
 
 fn near_any(p: [f64; 2], points: &[[f64; 2]], r: f64) -> bool {
@@ -102,7 +112,10 @@ pub fn export(raster: &SemanticRaster, o: &ExportOptions, out: &Path) -> anyhow:
         let (m, _) = DriveManifest::load(e)?;
         excluded_pts.extend(m.queries.iter().map(|q| [q.truth.x, q.truth.y]));
     }
-    let excluded = NearIndex::new(&excluded_pts, o.exclude_radius_m);
+    let near_drives = NearIndex::new(&excluded_pts, o.exclude_radius_m);
+    let excluded = |p: [f64; 2]| {
+        near_drives.near(p) || o.exclude_boxes.iter().any(|b| near_box(p, b, o.exclude_radius_m))
+    };
     let bev = BevParams::with_px(o.input_px);
     let mut entries = Vec::new();
     let mut images = Vec::new();
@@ -123,7 +136,7 @@ pub fn export(raster: &SemanticRaster, o: &ExportOptions, out: &Path) -> anyhow:
         }
         for q in &m.queries {
             let truth = [q.truth.x, q.truth.y];
-            if excluded.near(truth) {
+            if excluded(truth) {
                 queries_excluded += 1;
                 continue;
             }
@@ -161,7 +174,7 @@ pub fn export(raster: &SemanticRaster, o: &ExportOptions, out: &Path) -> anyhow:
     };
     let all: Vec<_> = all.into_iter().filter(|c| band.as_ref().is_none_or(|b| b.near([c.e, c.n]))).collect();
     let (kept, dropped): (Vec<&l2rsi_core::submap::SubmapCentre>, Vec<_>) =
-        all.iter().partition(|c| !excluded.near([c.e, c.n]));
+        all.iter().partition(|c| !excluded([c.e, c.n]));
     // Cut from the full raster so submaps at the box edge see past it, as at import.
     write_images(
         &out.join("map.u8"),
@@ -249,6 +262,7 @@ mod tests {
             map_bounds: Some(b),
             margin_m: 0.0,
             exclude: vec![test.clone()],
+            exclude_boxes: Vec::new(),
             exclude_radius_m: 100.0,
             map_band_m: None,
             input_px: 32,
@@ -296,5 +310,48 @@ mod tests {
             let p = [c[0].as_f64().expect("e"), c[1].as_f64().expect("n")];
             assert!(near_any(p, &kept, 50.0), "{p:?} is outside the band");
         }
+    }
+
+    #[test]
+    fn a_held_back_box_keeps_its_queries_and_submaps_out() {
+        let raster = city(&CityParams {
+            width_m: 600.0,
+            height_m: 400.0,
+            pixel_m: 0.5,
+            seed: 3,
+            ..Default::default()
+        });
+        let b = raster.bounds();
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let train = tmp.path().join("train");
+        // 30 queries every 10 m from 100 m to 390 m east of the raster's west edge.
+        write_drive(&train, "train", [b.min_e + 100.0, b.min_n + 200.0], 30, raster.crs.epsg());
+        // A box from 300 m east onwards, with a 50 m margin: queries east of 250 m are held back.
+        let held = Bounds { min_e: b.min_e + 300.0, min_n: b.min_n, max_e: b.max_e, max_n: b.max_n };
+        let opts = ExportOptions {
+            drives: vec![DriveInput { dir: train, split: "train".into() }],
+            map_bounds: Some(b),
+            margin_m: 0.0,
+            exclude: Vec::new(),
+            exclude_boxes: vec![held],
+            exclude_radius_m: 50.0,
+            map_band_m: None,
+            input_px: 32,
+            lut: LabelLut::default(),
+            parse: ParseOptions::default(),
+        };
+        let out = tmp.path().join("data");
+        let s = export(&raster, &opts, &out).expect("export");
+        assert_eq!((s.queries, s.queries_excluded), (16, 14), "{s:?}");
+        let map: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("map.json")).expect("read")).expect("json");
+        let centres = map["centres"].as_array().expect("centres");
+        assert!(!centres.is_empty() && s.map_submaps_excluded > 0, "{s:?}");
+        for c in centres {
+            let e = c[0].as_f64().expect("e");
+            assert!(e <= b.min_e + 250.0, "submap at {e} is within 50 m of the held-back box");
+        }
+        assert!(near_box([b.min_e + 400.0, b.min_n + 10.0], &held, 0.0), "inside counts");
+        assert!(!near_box([b.min_e + 240.0, b.min_n + 10.0], &held, 50.0));
     }
 }
