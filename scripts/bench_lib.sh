@@ -18,11 +18,12 @@ DEV_BOX=537950,5222930,539350,5224330
 # Encamp (Andorra la Vella and Escaldes, villages, mountain roads and forest), about 9 × 11 km.
 ANDORRA_BBOX=1.47,42.45,1.58,42.55
 
-# The held-back rural test (the rural test of models trained on Andorra): Liechtenstein's
-# Unterland, 6 × 6 km of villages (Ruggell, Schellenberg, Gamprin, Mauren, Eschen), farmland and
-# the forested Eschnerberg, 7 km north of the Vaduz test routes. No query or map submap within
-# 200 m of it is ever exported for training (train_robust.sh HOLD_BACK=1).
-UNTERLAND_BOX=537500,5228000,543500,5234000
+# The held-back rural test (the rural test of models trained on Andorra): Liechtenstein's south,
+# 12 × 7.5 km of Triesen, Balzers, the south of Triesenberg, the mountain villages of Steg and
+# Malbun, forest and alpine roads, from 1 km south of the L map. No training drive of v3 went
+# there (its three Liechtenstein drives circle the Unterland, north of 5,228 km), and with
+# train_robust.sh HOLD_BACK=1 no query or map submap within 200 m of it is ever exported.
+LI_SOUTH_BOX=535500,5210500,547500,5218000
 
 # `model_name [MODEL]`: the file stem of MODEL, else of $L2RSI_ENCODER__MODEL, else of the model
 # that config.toml names (reports and databases are kept per model).

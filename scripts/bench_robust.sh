@@ -5,7 +5,7 @@
 #   - the test routes around Vaduz on S, M, L and G (OS1-64, the training sensor), and the same
 #     routes driven with the HDL-64E, VLP-32C and OS1-128 presets on S and G;
 #   - the cross-scene cities (Porto, Monaco, Munich) and the rural tests (Andorra, and the
-#     Unterland of Liechtenstein held back from the models trained on Andorra; CITIES picks);
+#     south of Liechtenstein, held back from the models trained on Andorra; CITIES picks);
 #   - a tiny map (±90 m around the Vaduz centre, 49 submaps) and a small one (±250 m, 376
 #     submaps): refined against single queries;
 #   - a roads-only map and world (`sim world --no-buildings`, 6 × 6 km around Vaduz, map S), and
@@ -18,7 +18,7 @@
 # `rm -r var/bench/drives/<name>` once their reports are written.
 # Usage: scripts/bench_robust.sh [MODEL.onnx]   (default: the configured encoder)
 # Env: SEEDS ("1 2 3 4"), SENSORS ("hdl64e vlp32c os1-128"), STEPS ("maps seeds sensors cities
-#      tiny roads roads-country gap"), CITIES ("porto monaco munich andorra unterland"), OUT
+#      tiny roads roads-country gap"), CITIES ("porto monaco munich andorra li-south"), OUT
 #      (var/bench), KEEP_MAPS (1: the maps step keeps the maps
 #      the model's database holds; 0 re-imports them).
 set -euo pipefail
@@ -54,7 +54,7 @@ if has seeds; then OUT=$OUT MAPS="li-S li-M li-L li-G" scripts/bench_seeds.sh >/
 if has sensors; then
   for s in $SENSORS; do OUT=$OUT MAPS="li-S li-G" SENSOR=$s scripts/bench_seeds.sh >/dev/null; done
 fi
-if has cities; then OUT=$OUT MAPS="" CITIES="${CITIES:-porto monaco munich andorra unterland}" scripts/bench_seeds.sh >/dev/null; fi
+if has cities; then OUT=$OUT MAPS="" CITIES="${CITIES:-porto monaco munich andorra li-south}" scripts/bench_seeds.sh >/dev/null; fi
 if has tiny; then
   for size in tiny:90 small:250; do
     m=li-${size%%:*}
@@ -97,7 +97,7 @@ for m in li-S li-M li-L li-G; do
   [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m")
   for s in $SENSORS; do [ -d "$SEEDREPORT/$m-$s" ] && rows+=("$m $s=$SEEDREPORT/$m-$s"); done
 done
-for m in porto monaco munich andorra unterland li-tiny li-small roads-only roads-only-G; do [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m"); done
+for m in porto monaco munich andorra li-south li-tiny li-small roads-only roads-only-G; do [ -d "$SEEDREPORT/$m" ] && rows+=("$m=$SEEDREPORT/$m"); done
 for g in "$OUT"/gap/report-"$MODEL_NAME"/gap-*; do [ -d "$g" ] && rows+=("$(basename "$g")=$g"); done
 TABLE=$SEEDREPORT/robust.md
 {

@@ -5,7 +5,7 @@
 # configured encoder, then mean / min / max per map and refiner (scripts/summarize_seeds.py).
 # Needs the Liechtenstein world and the maps of scripts/bench_accuracy.sh (or bench_int8.sh).
 # CITIES (e.g. "porto monaco munich", default none) adds the cross-scene cities (and "andorra"
-# or "unterland", the rural tests): their world and map are made if missing, and SEEDS 2 km
+# or "li-south", the rural tests): their world and map are made if missing, and SEEDS 2 km
 # routes are driven in each.
 # SENSOR (e.g. hdl64e, default os1-64) drives the same routes with another LiDAR preset
 # (drives li-test-route-<seed>-<sensor>, report folders <map>-<sensor>). STEPS ("drives eval")
@@ -45,14 +45,14 @@ for s in $SEEDS; do
   fi
 done
 # andorra is the rural test of the models never trained on it (ANDORRA_BBOX, bench_lib.sh);
-# unterland the rural test of those trained on Andorra: the held-back part of Liechtenstein
-# (UNTERLAND_BOX), on the Liechtenstein world, its map that box, its routes inside it.
+# li-south the rural test of those trained on Andorra: the held-back part of Liechtenstein
+# (LI_SOUTH_BOX), on the Liechtenstein world, its map that box, its routes inside it.
 declare -A OSM=([porto]=porto-2020 [monaco]=monaco-2016 [munich]=munchen-2020 [andorra]=andorra-2020)
 declare -A CROP=([andorra]="--bbox $ANDORRA_BBOX")
 for city in ${CITIES:-}; do
   world=$OUT/$city import_crop=() route_box=()
-  if [ "$city" = unterland ]; then
-    world=$LI import_crop=(--crop-utm "$UNTERLAND_BOX") route_box=(--bbox-utm "$UNTERLAND_BOX")
+  if [ "$city" = li-south ]; then
+    world=$LI import_crop=(--crop-utm "$LI_SOUTH_BOX") route_box=(--bbox-utm "$LI_SOUTH_BOX")
   fi
   # shellcheck disable=SC2086
   [ -f "$world/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/${OSM[$city]}.osm.pbf" \

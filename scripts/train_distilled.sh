@@ -8,8 +8,8 @@
 # Usage: scripts/train_distilled.sh
 # Env: OUT (var/bench), NAME (l2rsi-cnn-v3-small), TEACHER (models/l2rsi-cnn-v3.onnx, float32),
 #      CHANNELS (16,32,64,128), EPOCHS (12), DISTILL_WEIGHT (10), TRAIN_ARGS, DEVICE (cpu),
-#      ANDORRA_DRIVES and HOLD_BACK (scripts/train_robust.sh: a third region, the Unterland held
-#      back; the datasets are then exported under NAME)
+#      ANDORRA_DRIVES and HOLD_BACK (scripts/train_robust.sh: a third region, Liechtenstein's south
+#      held back; the datasets are then exported under NAME)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-var/bench}

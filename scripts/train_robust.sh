@@ -9,14 +9,14 @@
 #      few mapped buildings). Andorra is the rural *test* and the cross-scene cities are never
 #      trained on;
 #      With ANDORRA_DRIVES > 0 a third region, Andorra (the valley towns of the old rural test:
-#      then the rural test is Liechtenstein's Unterland, UNTERLAND_BOX of bench_lib.sh, and
+#      then the rural test is Liechtenstein's south, LI_SOUTH_BOX of bench_lib.sh, and
 #      HOLD_BACK=1 keeps every query and map submap within 200 m of it out of the export);
 #   3. one `dataset export` per region, merged by training/train.py (one region per UTM zone);
 #   4. training with the road-layout augmentation (`--drop-buildings-p`), export, SHA-256,
 #      static int8 quantisation calibrated on the Liechtenstein training BEVs and submaps.
 # Usage: scripts/train_robust.sh [--data-only]
 # Env: OUT (var/bench), NAME (l2rsi-cnn-v3), EPOCHS (12), LI_DRIVES (3), BAL_DRIVES (2),
-#      ANDORRA_DRIVES (0), HOLD_BACK (0; 1 = the Unterland is never exported), RANDOMISE_EVERY_M
+#      ANDORRA_DRIVES (0), HOLD_BACK (0; 1 = Liechtenstein's south is never exported), RANDOMISE_EVERY_M
 #      (100), TRAIN_ARGS (extra train.py arguments), DEVICE (cpu)
 # Prints the dataset folders of the regions, one per line, as its last output with --data-only.
 set -euo pipefail
@@ -77,7 +77,7 @@ fi
 # 3. One dataset per region (no map submap or query within 200 m of a test query).
 excl=()
 for d in "${tests[@]}"; do [ "$d" = "$DRIVES/li-dev" ] || excl+=(--exclude-near "$d"); done
-if [ "$HOLD_BACK" = 1 ]; then excl+=(--exclude-bbox-utm "$UNTERLAND_BOX"); fi
+if [ "$HOLD_BACK" = 1 ]; then excl+=(--exclude-bbox-utm "$LI_SOUTH_BOX"); fi
 LI_DATA=$OUT/train-data-$NAME-li
 BAL_DATA=$OUT/train-data-$NAME-baltimore
 [ -f "$LI_DATA/queries.json" ] || "$BIN" dataset export --raster "$OUT/liechtenstein/satellite.tif" "${li_train[@]}" \
