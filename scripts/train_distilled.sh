@@ -24,6 +24,7 @@ TEACHER_NAME=$(basename "$TEACHER" .onnx)
 DATA_NAME=$TEACHER_NAME
 if [ "${ANDORRA_DRIVES:-0}" != 0 ] || [ "${HOLD_BACK:-0}" != 0 ]; then DATA_NAME=$NAME; fi
 mapfile -t datasets < <(OUT=$OUT NAME=$DATA_NAME scripts/train_robust.sh --data-only | tail -n 4 | grep "/train-data-$DATA_NAME-")
+[ "${#datasets[@]}" -ge 2 ] || { echo "train_distilled: scripts/train_robust.sh --data-only gave no datasets" >&2; exit 1; }
 LI_DATA=${datasets[0]}
 train_and_export "$NAME" "$RUN" "$LI_DATA" --data "${datasets[@]}" --drop-buildings-p 0.15 \
   --channels "$CHANNELS" --teacher "$TEACHER" --distill-weight "${DISTILL_WEIGHT:-10}"
