@@ -279,6 +279,35 @@ impl<'a> BevAccumulator<'a> {
         self.len = k + 1;
     }
 
+    /// Whole KITTI records in place (`points` 16 bytes each, `labels` 4, as many of each), as
+    /// [`Self::push`] of every one in order: copied straight into the block's columns, a block
+    /// at a time, instead of one call (and one full-block test) per point.
+    pub(crate) fn push_records(&mut self, points: &[u8], labels: &[u8]) {
+        let (mut points, mut labels) = (points.chunks_exact(16), labels.chunks_exact(4));
+        loop {
+            if self.len == BLOCK {
+                self.flush();
+            }
+            let k0 = self.len;
+            let (xs, ys, zs, classes) =
+                (&mut self.xs[k0..], &mut self.ys[k0..], &mut self.zs[k0..], &mut self.classes[k0..]);
+            let mut filled = 0;
+            // The block's free slots come first: a zip stops at its first iterator's end before
+            // it takes an item from the second, so no record is taken for a full block.
+            let slots = xs.iter_mut().zip(ys.iter_mut().zip(zs)).zip(classes);
+            for (((x, (y, z)), class), (p, l)) in slots.zip(points.by_ref().zip(labels.by_ref())) {
+                let label;
+                (*x, *y, *z, label) = super::kitti::decode_record(p, l);
+                *class = self.lut.class_of(label);
+                filled += 1;
+            }
+            self.len = k0 + filled;
+            if self.len < BLOCK {
+                return;
+            }
+        }
+    }
+
     /// Projects the buffered block and folds its points into their cells, in input order: a
     /// cell takes the class of its top-most point, the first one on a tie.
     fn flush(&mut self) {

@@ -77,28 +77,42 @@ impl<'a, B: AsRef<[u8]>, const N: usize> Records<'a, B, N> {
     }
 }
 
-/// Calls `f` with `(x, y, z, label)` of every record of a scan in chunks, in order: the runs of
-/// whole records that the current chunks of both streams hold are read in place (one tight
-/// loop, the whole scan when it is one buffer), a record across a boundary through a copy.
-fn for_each_record<B: AsRef<[u8]>>(bin: &[B], labels: &[B], mut f: impl FnMut(f32, f32, f32, u32)) {
-    let word =
-        |b: &[u8], o: usize| b.get(o..o + 4).and_then(|s| <[u8; 4]>::try_from(s).ok()).unwrap_or([0; 4]);
-    let mut emit = |p: &[u8], l: &[u8]| {
-        let coord = |o: usize| f32::from_le_bytes(word(p, o));
-        f(coord(0), coord(4), coord(8), u32::from_le_bytes(word(l, 0)));
-    };
+/// Calls `run` with the records of a scan in chunks, in order, as pairs of slices holding the
+/// same number of whole records (`.bin` and `.label`): the runs that the current chunks of both
+/// streams hold are passed in place (the whole scan when it is one buffer), a record across a
+/// boundary as a copy of one record.
+fn for_each_run<B: AsRef<[u8]>>(bin: &[B], labels: &[B], mut run: impl FnMut(&[u8], &[u8])) {
     let (mut points, mut labels) = (Records::<B, POINT_BYTES>::new(bin), Records::<B, 4>::new(labels));
     loop {
-        let run = (points.current.len() / POINT_BYTES).min(labels.current.len() / 4);
-        let (run_points, points_tail) = points.current.split_at(run * POINT_BYTES);
-        let (run_labels, labels_tail) = labels.current.split_at(run * 4);
-        for (p, l) in run_points.chunks_exact(POINT_BYTES).zip(run_labels.chunks_exact(4)) {
-            emit(p, l);
+        let n = (points.current.len() / POINT_BYTES).min(labels.current.len() / 4);
+        let (run_points, points_tail) = points.current.split_at(n * POINT_BYTES);
+        let (run_labels, labels_tail) = labels.current.split_at(n * 4);
+        if n > 0 {
+            run(run_points, run_labels);
         }
         (points.current, labels.current) = (points_tail, labels_tail);
         let (Some(p), Some(l)) = (points.next_record(), labels.next_record()) else { return };
-        emit(&p, &l);
+        run(&p, &l);
     }
+}
+
+/// Calls `f` with `(x, y, z, label)` of every record of a scan in chunks, in order.
+fn for_each_record<B: AsRef<[u8]>>(bin: &[B], labels: &[B], mut f: impl FnMut(f32, f32, f32, u32)) {
+    for_each_run(bin, labels, |points, labels| {
+        for (p, l) in points.chunks_exact(POINT_BYTES).zip(labels.chunks_exact(4)) {
+            let (x, y, z, label) = decode_record(p, l);
+            f(x, y, z, label);
+        }
+    });
+}
+
+/// `(x, y, z, label)` of one `.bin` record (remission ignored) and its label, little-endian.
+#[inline(always)]
+pub(crate) fn decode_record(point: &[u8], label: &[u8]) -> (f32, f32, f32, u32) {
+    let word =
+        |b: &[u8], o: usize| b.get(o..o + 4).and_then(|s| <[u8; 4]>::try_from(s).ok()).unwrap_or([0; 4]);
+    let coord = |o: usize| f32::from_le_bytes(word(point, o));
+    (coord(0), coord(4), coord(8), u32::from_le_bytes(word(label, 0)))
 }
 
 /// Total length of a stream in chunks.
@@ -143,7 +157,7 @@ pub fn bev_from_kitti_chunks<B: AsRef<[u8]>>(
 ) -> Result<(SemanticImage, BevStats), LidarError> {
     let n = check(stream_len(bin), stream_len(labels), opts)?;
     let mut acc = BevAccumulator::new(yaw_enu, lut, params)?;
-    for_each_record(bin, labels, |x, y, z, label| acc.push(x, y, z, label));
+    for_each_run(bin, labels, |points, labels| acc.push_records(points, labels));
     Ok(acc.finish(n))
 }
 
