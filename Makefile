@@ -1,5 +1,5 @@
 # Shortcuts for the scripts (each script installs what it needs).
-.PHONY: demo test bench-accuracy bench-robust train-data train train-robust train-distilled train-distilled-xs
+.PHONY: demo test bench-accuracy bench-robust train-data train train-robust train-distilled train-distilled-xs train-v4-small
 
 demo:
 	scripts/demo.sh
@@ -32,6 +32,11 @@ train-robust:
 # Optional: l2rsi-cnn-v3-small, v3 distilled into half its width (the default encoder).
 train-distilled:
 	scripts/train_distilled.sh
+
+# Issue 17: v3 distilled into half its width on three regions (Andorra's towns added, Liechtenstein's
+# south held back as the rural test; models/l2rsi-cnn-v4-small.md).
+train-v4-small:
+	NAME=l2rsi-cnn-v4-small TEACHER=models/l2rsi-cnn-v3.onnx ANDORRA_DRIVES=3 HOLD_BACK=1 scripts/train_distilled.sh
 
 # Optional: l2rsi-cnn-v3-xs, v3-small distilled into half its width again (a throughput option).
 train-distilled-xs:
