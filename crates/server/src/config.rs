@@ -268,7 +268,7 @@ impl Default for OrtConfig {
 impl Default for EncoderConfig {
     fn default() -> Self {
         Self {
-            model: "models/l2rsi-cnn-v3-small-int8.onnx".into(),
+            model: "models/l2rsi-cnn-v4-small-int8.onnx".into(),
             threads: 1,
             batch_size: 32,
             spin_wait: false,
