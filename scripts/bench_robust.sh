@@ -18,9 +18,9 @@
 # `rm -r var/bench/drives/<name>` once their reports are written.
 # Usage: scripts/bench_robust.sh [MODEL.onnx]   (default: the configured encoder)
 # Env: SEEDS ("1 2 3 4"), SENSORS ("hdl64e vlp32c os1-128"), STEPS ("maps seeds sensors cities
-#      tiny roads roads-country gap"), CITIES ("porto monaco munich andorra li-south"), OUT
-#      (var/bench), KEEP_MAPS (1: the maps step keeps the maps
-#      the model's database holds; 0 re-imports them).
+#      tiny roads roads-country gap"), CITIES ("porto monaco munich andorra li-south"; leave
+#      andorra out for a model trained on it, e.g. the default v4-small), OUT (var/bench),
+#      KEEP_MAPS (1: the maps step keeps the maps the model's database holds; 0 re-imports them).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
