@@ -103,7 +103,8 @@ TABLE=$SEEDREPORT/robust.md
 {
   echo "# $MODEL_NAME: robustness benchmark (scripts/bench_robust.sh, $(echo "$SEEDS" | wc -w) drive seeds per row)"
   echo
-  python3 scripts/summarize_seeds.py "${rows[@]}"
+  # Only this run's seeds: bench_seeds.sh may have added others to the same folders.
+  python3 scripts/summarize_seeds.py --seeds "${SEEDS// /,}" "${rows[@]}"
 } | tee "$TABLE"
 # The committed report is replaced only by a table that holds every row it had: a run of some
 # STEPS on a fresh var/ measures only those rows, and must not drop the others from reports/.

@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Mean, min and max over drive seeds of `l2rsi eval` reports (report.json), per map and refiner.
 
-Usage: scripts/summarize_seeds.py LABEL=DIR [LABEL=DIR ...] > summary.md
-Each DIR holds one sub-folder per seed with a report.json (e.g. var/bench/seeds/li-S/seed-3/).
+Usage: scripts/summarize_seeds.py [--seeds 1,2,3,4] LABEL=DIR [LABEL=DIR ...] > summary.md
+Each DIR holds one sub-folder per seed with a report.json (e.g. var/bench/seeds/li-S/seed-3/);
+--seeds reads only those seeds' sub-folders (a folder may hold more seeds than a table is of).
 Recall@1 and the robustness figures are averaged over seeds; trusted precision and recall are
 also pooled over every answer of every seed (the share a fleet would see). "Trusted off the map"
 counts, over all seeds, the trusted answers to queries with no submap within the radius (always
@@ -28,9 +29,18 @@ def main():
         sys.exit(__doc__)
     print("| map | refiner | seeds | R@1 % mean (min–max) | longest wrong stretch m | trusted precision % | trusted recall % | pooled trusted precision / recall % | R@30 % | R@1 reachable % | trusted off the map |")
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for arg in sys.argv[1:]:
+    args = sys.argv[1:]
+    seeds = None
+    if args[:1] == ["--seeds"] and len(args) > 1:
+        seeds = [s for s in args[1].split(",") if s]
+        args = args[2:]
+    for arg in args:
         label, _, folder = arg.partition("=")
-        reports = [json.load(open(p)) for p in sorted(glob.glob(os.path.join(folder, "*", "report.json")))]
+        if seeds is None:
+            paths = sorted(glob.glob(os.path.join(folder, "*", "report.json")))
+        else:
+            paths = [p for s in seeds if os.path.exists(p := os.path.join(folder, f"seed-{s}", "report.json"))]
+        reports = [json.load(open(p)) for p in paths]
         if not reports:
             sys.exit(f"no */report.json under {folder}")
         for refiner in [r["refiner"] for r in reports[0]["results"]]:
