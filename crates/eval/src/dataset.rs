@@ -241,15 +241,30 @@ mod tests {
         .expect("save");
     }
 
+    /// The synthetic 600 × 400 m city both export tests cut from.
+    fn test_city() -> SemanticRaster {
+        city(&CityParams { width_m: 600.0, height_m: 400.0, pixel_m: 0.5, seed: 3, ..Default::default() })
+    }
+
+    /// Export options for one training drive into the box `b`, 32 px, nothing excluded.
+    fn options(train: &Path, b: Bounds) -> ExportOptions {
+        ExportOptions {
+            drives: vec![DriveInput { dir: train.to_path_buf(), split: "train".into() }],
+            map_bounds: Some(b),
+            margin_m: 0.0,
+            exclude: Vec::new(),
+            exclude_boxes: Vec::new(),
+            exclude_radius_m: 0.0,
+            map_band_m: None,
+            input_px: 32,
+            lut: LabelLut::default(),
+            parse: ParseOptions::default(),
+        }
+    }
+
     #[test]
     fn export_writes_bevs_and_map_submaps_away_from_the_test_drive() {
-        let raster = city(&CityParams {
-            width_m: 600.0,
-            height_m: 400.0,
-            pixel_m: 0.5,
-            seed: 3,
-            ..Default::default()
-        });
+        let raster = test_city();
         let b = raster.bounds();
         let epsg = raster.crs.epsg();
         let tmp = tempfile::tempdir().expect("tempdir");
@@ -257,18 +272,8 @@ mod tests {
         write_drive(&train, "train", [b.min_e + 100.0, b.min_n + 200.0], 30, epsg);
         // The test drive overlaps the end of the training drive.
         write_drive(&test, "test", [b.min_e + 350.0, b.min_n + 200.0], 5, epsg);
-        let opts = ExportOptions {
-            drives: vec![DriveInput { dir: train.clone(), split: "train".into() }],
-            map_bounds: Some(b),
-            margin_m: 0.0,
-            exclude: vec![test.clone()],
-            exclude_boxes: Vec::new(),
-            exclude_radius_m: 100.0,
-            map_band_m: None,
-            input_px: 32,
-            lut: LabelLut::default(),
-            parse: ParseOptions::default(),
-        };
+        let opts =
+            ExportOptions { exclude: vec![test.clone()], exclude_radius_m: 100.0, ..options(&train, b) };
         let out = tmp.path().join("data");
         let s = export(&raster, &opts, &out).expect("export");
         // Training queries east of 250 m come within 100 m of the test drive (starting at 350 m).
@@ -314,13 +319,7 @@ mod tests {
 
     #[test]
     fn a_held_back_box_keeps_its_queries_and_submaps_out() {
-        let raster = city(&CityParams {
-            width_m: 600.0,
-            height_m: 400.0,
-            pixel_m: 0.5,
-            seed: 3,
-            ..Default::default()
-        });
+        let raster = test_city();
         let b = raster.bounds();
         let tmp = tempfile::tempdir().expect("tempdir");
         let train = tmp.path().join("train");
@@ -328,18 +327,7 @@ mod tests {
         write_drive(&train, "train", [b.min_e + 100.0, b.min_n + 200.0], 30, raster.crs.epsg());
         // A box from 300 m east onwards, with a 50 m margin: queries east of 250 m are held back.
         let held = Bounds { min_e: b.min_e + 300.0, min_n: b.min_n, max_e: b.max_e, max_n: b.max_n };
-        let opts = ExportOptions {
-            drives: vec![DriveInput { dir: train, split: "train".into() }],
-            map_bounds: Some(b),
-            margin_m: 0.0,
-            exclude: Vec::new(),
-            exclude_boxes: vec![held],
-            exclude_radius_m: 50.0,
-            map_band_m: None,
-            input_px: 32,
-            lut: LabelLut::default(),
-            parse: ParseOptions::default(),
-        };
+        let opts = ExportOptions { exclude_boxes: vec![held], exclude_radius_m: 50.0, ..options(&train, b) };
         let out = tmp.path().join("data");
         let s = export(&raster, &opts, &out).expect("export");
         assert_eq!((s.queries, s.queries_excluded), (16, 14), "{s:?}");
