@@ -120,6 +120,17 @@ pub fn load_config(cli: &Cli) -> anyhow::Result<Config> {
     Ok(config)
 }
 
+/// The async runtime's worker threads for `serve` (`server.async_workers`); `None` for the
+/// other commands (tokio's default) and for a configuration that does not load, whose error
+/// [`run`] reports.
+pub fn async_workers(cli: &Cli) -> Option<usize> {
+    if !matches!(cli.command, Command::Serve { .. }) {
+        return None;
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    load_config(cli).ok().map(|c| c.server.async_worker_threads(cores))
+}
+
 pub fn init_tracing(config: &Config) {
     let filter = tracing_subscriber::EnvFilter::try_from_env("L2RSI_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&config.log.level));

@@ -142,6 +142,9 @@ pub struct ServerConfig {
     pub compute_workers: usize,
     /// Jobs that may wait for a compute worker; beyond that requests get 503 `overloaded`.
     pub compute_queue: usize,
+    /// Worker threads of `l2rsi serve`'s async runtime (connections, HTTP, database I/O);
+    /// 0 = half the CPU cores, at least one. See [`ServerConfig::async_worker_threads`].
+    pub async_workers: usize,
     /// `/readyz` answers 503 when the database does not answer within this many milliseconds.
     pub readiness_timeout_ms: u64,
     /// Request bodies held in memory at once, in bytes (by their declared length; a chunked body
@@ -244,12 +247,28 @@ impl Default for ServerConfig {
             max_connections: 4096,
             compute_workers: 0,
             compute_queue: 64,
+            async_workers: 0,
             readiness_timeout_ms: 1000,
             max_inflight_body_bytes: 1 << 30,
             cors_allowed_origins: Vec::new(),
         }
     }
 }
+impl ServerConfig {
+    /// The async runtime's worker threads on a machine of `cores` CPU cores: `async_workers`, or
+    /// when 0 half the cores, at least one. The CPU-heavy work of a request runs on the compute
+    /// pool and the encoder's thread, so the async workers mostly wait; each one that parks and
+    /// is woken again for the next step of a request costs a context switch, and tokio's default
+    /// of one per core made a KITTI query cost ≈ 9 more of them (`reports/throughput.md`).
+    pub fn async_worker_threads(&self, cores: usize) -> usize {
+        if self.async_workers > 0 {
+            self.async_workers
+        } else {
+            (cores / 2).max(1)
+        }
+    }
+}
+
 impl Default for DatabaseConfig {
     fn default() -> Self {
         Self {
@@ -344,6 +363,14 @@ mod tests {
         let raw: toml::Value = toml::from_str(&text).unwrap();
         let defaults = toml::Value::try_from(Config::default()).unwrap();
         assert_eq!(raw, defaults, "config.toml must list every setting");
+    }
+
+    #[test]
+    fn async_workers_default_to_half_the_cores() {
+        let auto = ServerConfig::default();
+        assert_eq!([1, 2, 4, 16].map(|cores| auto.async_worker_threads(cores)), [1, 1, 2, 8]);
+        let three = ServerConfig { async_workers: 3, ..ServerConfig::default() };
+        assert_eq!(three.async_worker_threads(2), 3);
     }
 
     #[test]
