@@ -50,9 +50,11 @@ if has maps; then
   # maps this model's database already holds are kept (KEEP_MAPS=0 re-imports them).
   KEEP_MAPS=${KEEP_MAPS:-1} OUT=$OUT STEPS=maps REPORT=$OUT/maps-$MODEL_NAME scripts/bench_accuracy.sh "${MODEL:-}" >/dev/null
 fi
-if has seeds; then OUT=$OUT MAPS="li-S li-M li-L li-G" scripts/bench_seeds.sh >/dev/null; fi
+# CITIES="" here: a caller's CITIES (exported, for the cities step) would otherwise make these
+# steps drive and evaluate every city too (with each sensor: ≈ 34 GB of drives more).
+if has seeds; then OUT=$OUT MAPS="li-S li-M li-L li-G" CITIES="" scripts/bench_seeds.sh >/dev/null; fi
 if has sensors; then
-  for s in $SENSORS; do OUT=$OUT MAPS="li-S li-G" SENSOR=$s scripts/bench_seeds.sh >/dev/null; done
+  for s in $SENSORS; do OUT=$OUT MAPS="li-S li-G" SENSOR=$s CITIES="" scripts/bench_seeds.sh >/dev/null; done
 fi
 if has cities; then OUT=$OUT MAPS="" CITIES="${CITIES:-porto monaco munich andorra li-south}" scripts/bench_seeds.sh >/dev/null; fi
 if has tiny; then
