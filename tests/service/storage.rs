@@ -308,6 +308,55 @@ async fn sessions_keep_their_last_answer_once(db: String, store: String, _dir: P
     assert!(store.create_session(&session("s0", None)).await.is_err(), "an id is created once");
 }
 
+/// A batch of more query rows than one SQLite statement writes (256) is written whole, each row
+/// with its own values, the session row once, and read back in order.
+async fn large_batches_are_written_whole(db: String, store: String, _dir: PathBuf) {
+    let store = session_store(&db, &store).await;
+    store.create_session(&session("big", None)).await.unwrap();
+    let n = 600u64;
+    let seqs: Vec<u64> = (0..n).collect();
+    let updated = store
+        .update_session(
+            "big",
+            &seqs,
+            Box::new(move |mut rec, stored| {
+                Box::pin(async move {
+                    assert_eq!(stored.len(), n as usize);
+                    rec.last_seq = Some(n - 1);
+                    rec.query_count = n;
+                    rec.state = vec![7; 33];
+                    Ok((rec, (0..n).map(row).collect()))
+                })
+            }),
+        )
+        .await
+        .unwrap();
+    assert_eq!(updated.last_result, Some(row(n - 1).result));
+    let got = store.get_session("big").await.unwrap().unwrap();
+    assert_eq!((got.last_seq, got.query_count, got.state), (Some(n - 1), n, vec![7; 33]));
+    let track = store.session_track("big").await.unwrap();
+    assert_eq!(track, (0..n).map(|s| (s, row(s).track)).collect::<Vec<_>>());
+    // Re-sent numbers find each its own stored answer, across the statements' boundaries (Redis
+    // keeps the newest 256 answers only: `session_store`'s bound).
+    let resent = vec![0, 255, 256, 511, 512, n - 1];
+    let kept_from = if store.keeps_window_rows() { 0 } else { n - 256 };
+    store
+        .update_session(
+            "big",
+            &resent.clone(),
+            Box::new(move |rec, stored| {
+                let want: Vec<Option<String>> =
+                    resent.iter().map(|&s| (s >= kept_from).then(|| row(s).result)).collect();
+                Box::pin(async move {
+                    assert_eq!(stored, want);
+                    Ok((rec, vec![]))
+                })
+            }),
+        )
+        .await
+        .unwrap();
+}
+
 /// An update writes `entries` (seq → window entry) into new query rows `seqs` and moves the
 /// window start to `from`; it asserts the rows it was handed.
 async fn window_update(
@@ -596,6 +645,7 @@ async fn redis_sessions_keep_their_newest_answers() {
 }
 
 session_backends!(sessions, sessions_keep_their_last_answer_once);
+session_backends!(session_large_batches, large_batches_are_written_whole);
 session_backends!(session_races, concurrent_posts_apply_each_query_once);
 session_backends!(session_refusals, refused_updates_change_nothing);
 session_backends!(session_unknown, unknown_sessions_are_absent);

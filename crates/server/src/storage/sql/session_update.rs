@@ -123,6 +123,39 @@ impl WindowCache {
 /// session is being hammered.
 const PG_UPDATE_ATTEMPTS: usize = 8;
 
+/// Query rows written by one SQLite statement at most (5 parameters each, far below SQLite's
+/// 32,766): a batch of up to this many queries is written in one statement.
+const SQLITE_ROWS_AT_ONCE: usize = 256;
+
+/// The SQL that writes `rows` new query rows and, when `with_session`, the session row. Its
+/// parameters: `$1`–`$6` the session's state, `window_from_seq`, `last_seq`, `query_count`,
+/// the time (ms) and id (bound even where unused), then per row its seq, track x and y,
+/// result and window entry.
+fn sqlite_write_sql(rows: usize, with_session: bool) -> String {
+    let mut sql = String::new();
+    if rows > 0 {
+        sql.push_str(
+            "INSERT INTO session_queries (session_id, seq, track_x, track_y, result, window_entry, \
+             created_at_ms) VALUES ",
+        );
+        for r in 0..rows {
+            let p = 7 + 5 * r;
+            if r > 0 {
+                sql.push_str(", ");
+            }
+            sql.push_str(&format!("($6, ${p}, ${}, ${}, ${}, ${}, $5)", p + 1, p + 2, p + 3, p + 4));
+        }
+        sql.push(';');
+    }
+    if with_session {
+        sql.push_str(
+            "UPDATE sessions SET state = $1, window_from_seq = $2, last_seq = $3, query_count = $4, \
+             last_result = NULL, updated_at_ms = $5 WHERE id = $6;",
+        );
+    }
+    sql
+}
+
 impl SqliteStore {
     /// `(seq, window entry)` of session `id`'s query rows from `from` on that hold one.
     async fn window_rows(
@@ -210,34 +243,35 @@ impl SqliteStore {
         }
         let (mut session, rows) = update(session, stored).await.map_err(StorageError::Rejected)?;
         let now = now_ms();
-        for q in &rows {
-            sqlx::query(
-                "INSERT INTO session_queries (session_id, seq, track_x, track_y, result, window_entry, \
-                 created_at_ms) VALUES ($1, $2, $3, $4, $5, $6, $7)",
-            )
-            .bind(id)
-            .bind(q.seq as i64)
-            .bind(q.track[0])
-            .bind(q.track[1])
-            .bind(&q.result)
-            .bind(&q.window_entry)
-            .bind(now)
-            .execute(&mut *tx)
-            .await?;
-        }
         session.updated_at_ms = now;
-        sqlx::query(
-            "UPDATE sessions SET state = $1, window_from_seq = $2, last_seq = $3, query_count = $4, \
-             last_result = NULL, updated_at_ms = $5 WHERE id = $6",
-        )
-        .bind(&session.state)
-        .bind(session.window_from_seq.map(|v| v as i64))
-        .bind(session.last_seq.map(|v| v as i64))
-        .bind(session.query_count as i64)
-        .bind(now)
-        .bind(id)
-        .execute(&mut *tx)
-        .await?;
+        // The session row and the new query rows in one statement (one hop to the connection's
+        // worker, not one per row and one more for the session); at most `SQLITE_ROWS_AT_ONCE`
+        // rows to a statement, the last of them with the session row's update.
+        let mut chunks = rows.chunks(SQLITE_ROWS_AT_ONCE).peekable();
+        loop {
+            let chunk = chunks.next().unwrap_or_default();
+            let last = chunks.peek().is_none();
+            let sql = sqlite_write_sql(chunk.len(), last);
+            let mut statement = sqlx::query(&sql)
+                .bind(&session.state)
+                .bind(session.window_from_seq.map(|v| v as i64))
+                .bind(session.last_seq.map(|v| v as i64))
+                .bind(session.query_count as i64)
+                .bind(now)
+                .bind(id);
+            for q in chunk {
+                statement = statement
+                    .bind(q.seq as i64)
+                    .bind(q.track[0])
+                    .bind(q.track[1])
+                    .bind(&q.result)
+                    .bind(&q.window_entry);
+            }
+            statement.execute(&mut *tx).await?;
+            if last {
+                break;
+            }
+        }
         tx.commit().await?;
         self.windows.put_written(&session, read, &before, &rows);
         Ok(written(session, &rows))
