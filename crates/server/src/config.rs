@@ -254,6 +254,7 @@ impl Default for ServerConfig {
         }
     }
 }
+
 impl ServerConfig {
     /// The async runtime's worker threads on a machine of `cores` CPU cores: `async_workers`, or
     /// when 0 half the cores, at least one. The CPU-heavy work of a request runs on the compute
