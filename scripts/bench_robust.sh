@@ -31,9 +31,12 @@ OUT=${OUT:-var/bench}
 export SEEDS=${SEEDS:-1 2 3 4}
 SENSORS=${SENSORS:-hdl64e vlp32c os1-128}
 STEPS=${STEPS:-maps seeds sensors cities tiny roads roads-country gap}
+CITIES=${CITIES:-porto monaco munich andorra li-south}
 # A caller's `STEPS=sensors scripts/bench_robust.sh` exports it; bench_seeds.sh reads STEPS too and
-# would then drive without evaluating, so it stays this script's own.
-export -n STEPS
+# would then drive without evaluating, so it stays this script's own. CITIES likewise: exported,
+# it would make the seeds and sensors steps drive and evaluate every city too (with each sensor
+# ≈ 34 GB of drives more); only the cities step passes it on.
+export -n STEPS CITIES
 has() { [[ " $STEPS " == *" $1 "* ]]; }
 MODEL=${1:-}
 if [ -n "$MODEL" ]; then export L2RSI_ENCODER__MODEL=$MODEL; fi
@@ -50,13 +53,11 @@ if has maps; then
   # maps this model's database already holds are kept (KEEP_MAPS=0 re-imports them).
   KEEP_MAPS=${KEEP_MAPS:-1} OUT=$OUT STEPS=maps REPORT=$OUT/maps-$MODEL_NAME scripts/bench_accuracy.sh "${MODEL:-}" >/dev/null
 fi
-# CITIES="" here: a caller's CITIES (exported, for the cities step) would otherwise make these
-# steps drive and evaluate every city too (with each sensor: ≈ 34 GB of drives more).
-if has seeds; then OUT=$OUT MAPS="li-S li-M li-L li-G" CITIES="" scripts/bench_seeds.sh >/dev/null; fi
+if has seeds; then OUT=$OUT MAPS="li-S li-M li-L li-G" scripts/bench_seeds.sh >/dev/null; fi
 if has sensors; then
-  for s in $SENSORS; do OUT=$OUT MAPS="li-S li-G" SENSOR=$s CITIES="" scripts/bench_seeds.sh >/dev/null; done
+  for s in $SENSORS; do OUT=$OUT MAPS="li-S li-G" SENSOR=$s scripts/bench_seeds.sh >/dev/null; done
 fi
-if has cities; then OUT=$OUT MAPS="" CITIES="${CITIES:-porto monaco munich andorra li-south}" scripts/bench_seeds.sh >/dev/null; fi
+if has cities; then OUT=$OUT MAPS="" CITIES="$CITIES" scripts/bench_seeds.sh >/dev/null; fi
 if has tiny; then
   for size in tiny:90 small:250; do
     m=li-${size%%:*}

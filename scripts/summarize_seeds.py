@@ -10,6 +10,7 @@ counts, over all seeds, the trusted answers to queries with no submap within the
 wrong; maps smaller than the drives).
 """
 
+import argparse
 import glob
 import json
 import os
@@ -25,16 +26,14 @@ def fmt(values, scale=100.0, digits=1):
 
 
 def main():
-    if len(sys.argv) < 2:
-        sys.exit(__doc__)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", help="comma-separated seeds: read only their seed-N sub-folders")
+    parser.add_argument("rows", nargs="+", metavar="LABEL=DIR")
+    opts = parser.parse_args()
+    seeds = [s for s in opts.seeds.split(",") if s] if opts.seeds else None
     print("| map | refiner | seeds | R@1 % mean (min–max) | longest wrong stretch m | trusted precision % | trusted recall % | pooled trusted precision / recall % | R@30 % | R@1 reachable % | trusted off the map |")
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    args = sys.argv[1:]
-    seeds = None
-    if args[:1] == ["--seeds"] and len(args) > 1:
-        seeds = [s for s in args[1].split(",") if s]
-        args = args[2:]
-    for arg in args:
+    for arg in opts.rows:
         label, _, folder = arg.partition("=")
         if seeds is None:
             paths = sorted(glob.glob(os.path.join(folder, "*", "report.json")))

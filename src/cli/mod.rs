@@ -121,14 +121,13 @@ pub fn load_config(cli: &Cli) -> anyhow::Result<Config> {
 }
 
 /// The async runtime's worker threads for `serve` (`server.async_workers`); `None` for the
-/// other commands (tokio's default) and for a configuration that does not load, whose error
-/// [`run`] reports.
-pub fn async_workers(cli: &Cli) -> Option<usize> {
+/// other commands (tokio's default).
+pub fn async_workers(cli: &Cli, config: &Config) -> Option<usize> {
     if !matches!(cli.command, Command::Serve { .. }) {
         return None;
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    load_config(cli).ok().map(|c| c.server.async_worker_threads(cores))
+    Some(config.server.async_worker_threads(cores))
 }
 
 pub fn init_tracing(config: &Config) {
@@ -144,8 +143,8 @@ pub fn init_tracing(config: &Config) {
     };
 }
 
-pub async fn run(cli: Cli) -> anyhow::Result<()> {
-    let mut config = load_config(&cli)?;
+/// Runs the command with `config` ([`load_config`], read before the runtime was built).
+pub async fn run(cli: Cli, mut config: Config) -> anyhow::Result<()> {
     init_tracing(&config);
     match cli.command {
         Command::Serve { bind, addr_file } => {
