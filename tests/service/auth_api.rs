@@ -158,8 +158,8 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
     }
     assert!(checked >= 15, "{checked}");
 
-    // On PostgreSQL a replica answers for a key it has checked from memory (no read per
-    // request); SQLite has no change notification and reads the key every time.
+    // A server answers for a key it has checked from memory (no read per request), once its
+    // key-change feed listens: PostgreSQL's LISTEN, SQLite's first read of the change counter.
     let metrics = |server: &common::Server| {
         let url = server.url("/metrics");
         async move { reqwest::get(url).await.unwrap().text().await.unwrap() }
@@ -170,25 +170,22 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
             .and_then(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
             .unwrap_or(0)
     };
-    let postgres = url.starts_with("postgres");
-    if postgres {
-        // The cache serves once the replica's listener listens (moments after start).
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
-        let start = from_cache(&metrics(&server).await);
-        while from_cache(&metrics(&server).await) == start {
-            assert!(std::time::Instant::now() < deadline, "no key check was served from the cache");
-            assert_eq!(status(&read, &reqwest::Method::GET, &server.url("/v1/maps")).await.0, 200);
-        }
+    // The cache serves once the feed listens (moments after start).
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let start = from_cache(&metrics(&server).await);
+    while from_cache(&metrics(&server).await) == start {
+        assert!(std::time::Instant::now() < deadline, "no key check was served from the cache");
+        assert_eq!(status(&read, &reqwest::Method::GET, &server.url("/v1/maps")).await.0, 200);
     }
     let before = from_cache(&metrics(&server).await);
     for _ in 0..5 {
         assert_eq!(status(&read, &reqwest::Method::GET, &server.url("/v1/maps")).await.0, 200);
     }
     let cached = from_cache(&metrics(&server).await) - before;
-    assert_eq!(cached, if postgres { 5 } else { 0 }, "checks of a known key served from the cache");
+    assert_eq!(cached, 5, "checks of a known key served from the cache");
 
-    // Revoked (by the admin route, then by the CLI): 401 at once (by the CLI, on PostgreSQL,
-    // once its notification has arrived).
+    // Revoked (by the admin route, then by the CLI): 401 at once (by the CLI once the server
+    // has heard of it: PostgreSQL's notification, SQLite's next read of the counter).
     let r = admin.delete(server.url(&format!("/v1/keys/{}", keys["read"].0))).send().await.unwrap();
     assert_eq!(r.status(), 204);
     let (s, b, _) = status(&read, &reqwest::Method::GET, &server.url("/v1/maps")).await;
@@ -204,16 +201,12 @@ async fn keys_and_scopes(url: String, dir: PathBuf) {
         .output()
         .unwrap();
     assert!(out.status.success());
-    if postgres {
-        // The server cached the key; the CLI's revocation reaches it by PostgreSQL's
-        // notification, milliseconds after the commit.
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(3);
-        while status(&query, &reqwest::Method::GET, &server.url("/v1/maps")).await.0 != 401 {
-            assert!(std::time::Instant::now() < deadline, "a key revoked by the CLI is still accepted");
-            tokio::time::sleep(std::time::Duration::from_millis(10)).await;
-        }
-    } else {
-        assert_eq!(status(&query, &reqwest::Method::GET, &server.url("/v1/maps")).await.0, 401);
+    // The server cached the key; the CLI's revocation reaches it by PostgreSQL's notification,
+    // milliseconds after the commit, or by SQLite's counter, within 250 ms.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(3);
+    while status(&query, &reqwest::Method::GET, &server.url("/v1/maps")).await.0 != 401 {
+        assert!(std::time::Instant::now() < deadline, "a key revoked by the CLI is still accepted");
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
     }
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_l2rsi"))
         .arg("--config")

@@ -96,8 +96,9 @@ async fn inconsistent_input_is_refused(url: String, _dir: PathBuf) {
     assert!(store.get_map("bad").await.unwrap().is_none(), "nothing half-written");
 }
 
-/// Key changes: PostgreSQL's feed reports every committed change to a key (from any
-/// connection) and its loss; SQLite has no feed.
+/// Key changes: the feed reports every committed change to a key (from any connection: another
+/// replica or the CLI) — PostgreSQL's as it commits, SQLite's at its next poll of the counter —
+/// and PostgreSQL's the loss of its connection.
 async fn key_changes_are_reported(url: String, _dir: PathBuf) {
     use l2rsi::storage::{ApiKeyRecord, KeyChange};
     use std::time::Duration;
@@ -113,10 +114,7 @@ async fn key_changes_are_reported(url: String, _dir: PathBuf) {
     };
     store.create_key(&key("a")).await.unwrap();
     store.create_key(&key("b")).await.unwrap();
-    let Some(mut feed) = store.key_changes().await.unwrap() else {
-        assert_eq!(store.backend(), "sqlite", "only SQLite has no key-change feed");
-        return;
-    };
+    let mut feed = store.key_changes().await.unwrap().expect("every backend has a key-change feed");
     assert_eq!(feed.next().await.unwrap(), KeyChange::Listening);
     async fn next(feed: &mut Box<dyn storage::KeyChanges>) -> storage::StorageResult<KeyChange> {
         tokio::time::timeout(Duration::from_secs(5), feed.next()).await.expect("no change reported")
@@ -125,12 +123,21 @@ async fn key_changes_are_reported(url: String, _dir: PathBuf) {
     let other = storage::connect(&url, 1).await.unwrap();
     assert_eq!(other.revoke_key("a", 5, false).await.unwrap(), storage::RevokeOutcome::Revoked);
     assert_eq!(next(&mut feed).await.unwrap(), KeyChange::Changed);
-    // Creating a key changes nothing a cache holds (unknown keys are never cached): no event.
+    // Creating a key changes nothing a cache holds (unknown keys are never cached): no event
+    // (over two of SQLite's polls).
     store.create_key(&key("c")).await.unwrap();
-    assert!(tokio::time::timeout(Duration::from_millis(300), feed.next()).await.is_err());
-    // A revocation by the feed's own store notifies it too.
+    assert!(tokio::time::timeout(Duration::from_millis(600), feed.next()).await.is_err());
+    // A revocation by the feed's own store notifies it too, as does a deleted key (by hand).
     store.revoke_key("b", 6, false).await.unwrap();
     assert_eq!(next(&mut feed).await.unwrap(), KeyChange::Changed);
+    if store.backend() == "sqlite" {
+        let sqlite = sqlx::SqlitePool::connect(&url).await.unwrap();
+        sqlx::query("DELETE FROM api_keys WHERE id = 'c'").execute(&sqlite).await.unwrap();
+        assert_eq!(next(&mut feed).await.unwrap(), KeyChange::Changed);
+        // Nothing else changed: no event.
+        assert!(tokio::time::timeout(Duration::from_millis(600), feed.next()).await.is_err());
+        return;
+    }
     // The feed's connection ends (as in a database restart): reported, then it listens again.
     let pg = sqlx::PgPool::connect(&url).await.unwrap();
     sqlx::query(

@@ -33,10 +33,11 @@ pub struct AuthConfig {
     pub requests_per_s: u32,
     /// Requests a key may send at once above the sustained rate.
     pub burst: u32,
-    /// On PostgreSQL, how long a replica may answer from memory for a key it has checked, in
-    /// seconds (0: read the key on every request). A change to any key, committed by any
-    /// process, empties every replica's cache when PostgreSQL notifies it; this bound only
-    /// matters should a notification be lost without the connection failing.
+    /// How long a server may answer from memory for a key it has checked, in seconds (0: read
+    /// the key on every request). A change to any key, committed by any process, empties every
+    /// replica's cache when PostgreSQL notifies it (SQLite: within 250 ms, when the server next
+    /// reads the change counter); this bound only matters should a notification be lost
+    /// without the connection failing.
     pub key_cache_s: u64,
 }
 

@@ -1,12 +1,14 @@
 //! The API keys a replica has checked, kept in memory so that a request does not read its key
-//! from the database (one round trip of three per session query on PostgreSQL, issue 15).
+//! from the database (one round trip of three per session query on PostgreSQL, one statement
+//! of five on SQLite; issue 15).
 //!
-//! A cached key is used only while the store's change feed ([`crate::storage::KeyChanges`],
-//! PostgreSQL's LISTEN/NOTIFY) listens: any committed change to any key — a revocation by
-//! another replica, by the CLI or by hand — empties the cache when its notification arrives,
-//! and a lost feed connection empties it and stops its use until the feed listens again.
-//! Every entry is also read again after `max_age`, a bound for a notification lost without its
-//! connection failing. Unknown secrets are never cached: they are read every time.
+//! A cached key is used only while the store's change feed ([`crate::storage::KeyChanges`]:
+//! PostgreSQL's LISTEN/NOTIFY, SQLite's polled change counter) listens: any committed change to
+//! any key — a revocation by another replica, by the CLI or by hand — empties the cache when
+//! the feed reports it, and a lost feed connection empties it and stops its use until the feed
+//! listens again. Every entry is also read again after `max_age`, a bound for a notification
+//! lost without its connection failing. Unknown secrets are never cached: they are read every
+//! time.
 
 use crate::lru::SharedLru;
 use crate::storage::{ApiKeyRecord, KeyChange, KeyChanges};

@@ -1,7 +1,8 @@
 //! API keys: created, listed and revoked here (by the CLI and the admin routes), checked on
-//! every request by [`Service::authenticate`]. A check reads the database, or on PostgreSQL the
-//! replica's [`super::key_cache::KeyCache`], which every committed change to a key empties as
-//! PostgreSQL notifies it; so a key revoked anywhere is refused by every replica at once.
+//! every request by [`Service::authenticate`]. A check reads the database, or the replica's
+//! [`super::key_cache::KeyCache`], which every committed change to a key empties: as PostgreSQL
+//! notifies it, so a key revoked anywhere is refused by every replica at once; on SQLite when the
+//! server next polls the change counter (250 ms; its own revocations at once).
 
 use super::{AppError, Service};
 use crate::auth::{self, Scope};

@@ -301,9 +301,10 @@ pub trait Store: SessionStore {
     /// Marks the key revoked (keeping the first revocation time). With `keep_an_admin`, the
     /// last active key with scope `admin` is not revoked ([`RevokeOutcome::LastAdmin`]).
     async fn revoke_key(&self, id: &str, at_ms: i64, keep_an_admin: bool) -> StorageResult<RevokeOutcome>;
-    /// The changes to the API keys that any process commits, as they commit, where the store
-    /// can tell (PostgreSQL: a trigger on `api_keys` notifies a channel this listens to); `None`
-    /// where it cannot (SQLite). Each call opens a new feed.
+    /// The changes to the API keys that any process commits, where the store can tell
+    /// (PostgreSQL: a trigger on `api_keys` notifies a channel this listens to, as they commit;
+    /// SQLite: triggers raise a counter that the feed reads every 250 ms); `None` where it
+    /// cannot. Each call opens a new feed.
     async fn key_changes(&self) -> StorageResult<Option<Box<dyn KeyChanges>>>;
 
     /// A new import job; a conflict when another job for the same map name is active.
@@ -362,7 +363,7 @@ pub enum RevokeOutcome {
 }
 
 /// The newest migration of `migrations/{sqlite,postgres}/` (a test keeps it in step).
-pub const SCHEMA_VERSION: i64 = 6;
+pub const SCHEMA_VERSION: i64 = 7;
 
 /// Connection-pool settings of a store.
 #[derive(Debug, Clone)]

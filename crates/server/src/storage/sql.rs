@@ -106,7 +106,55 @@ impl PgStore {
 
 impl SqliteStore {
     async fn open_key_changes(&self) -> StorageResult<Option<Box<dyn KeyChanges>>> {
-        Ok(None)
+        Ok(Some(Box::new(SqliteKeyChanges { pool: self.pool.clone(), seen: None })))
+    }
+}
+
+/// How often a SQLite server reads migration 7's key-change counter: a key revoked by another
+/// process (the CLI, `sqlite3`) is refused by this one at most this long after the commit.
+/// Four reads a second cost nothing beside a fleet's queries, each of which no longer reads
+/// its key.
+const SQLITE_KEY_POLL: std::time::Duration = std::time::Duration::from_millis(250);
+
+/// SQLite cannot notify another process: polls the counter that migration 7's triggers raise
+/// on every change to `api_keys`. The counter is in the file, so no change is missed between
+/// two reads, nor while reads fail (after a failed read the feed reports `Listening` anew and
+/// the cache starts empty anyway).
+struct SqliteKeyChanges {
+    pool: SqlitePool,
+    /// The counter at the last read; `None` before the first and after a failed read.
+    seen: Option<i64>,
+}
+
+impl SqliteKeyChanges {
+    async fn read(&self) -> StorageResult<i64> {
+        Ok(sqlx::query_scalar("SELECT generation FROM api_key_generation WHERE id = 1")
+            .fetch_one(&self.pool)
+            .await?)
+    }
+}
+
+#[async_trait]
+impl KeyChanges for SqliteKeyChanges {
+    async fn next(&mut self) -> StorageResult<KeyChange> {
+        let Some(seen) = self.seen else {
+            self.seen = Some(self.read().await?);
+            return Ok(KeyChange::Listening);
+        };
+        loop {
+            tokio::time::sleep(SQLITE_KEY_POLL).await;
+            match self.read().await {
+                Ok(now) if now == seen => {}
+                Ok(now) => {
+                    self.seen = Some(now);
+                    return Ok(KeyChange::Changed);
+                }
+                Err(e) => {
+                    self.seen = None;
+                    return Err(e);
+                }
+            }
+        }
     }
 }
 
