@@ -3079,6 +3079,22 @@ components:
             map (when 3 or more) to have a component of their own mixture within `2r` of their place
             under the first candidate (0: no check).
           default: 0.3
+        recover_hold_m:
+          type: number
+          format: double
+          description: |-
+            `stpe-recover`: for this many metres of travel after its last trusted answer, an
+            untrusted answer farther than `recover_hold_radius_m` from that answer moved on by the
+            track (dead reckoning) gives way to the submap there, unless it is steady (the trust
+            rule's stability check) or the entry rule's (0: never).
+          default: 400.0
+        recover_hold_radius_m:
+          type: number
+          format: double
+          description: |-
+            `stpe-recover`: how far (m) an untrusted answer may lie from the dead-reckoned last
+            trusted answer before that is answered instead.
+          default: 60.0
         recover_keep_m:
           type: number
           format: double

@@ -109,8 +109,9 @@ pub enum Refiner {
     Stpe,
     /// Particle-filter baseline.
     Pf,
-    /// STPE whose window is cut when its estimate loses the support of the latest queries
-    /// (module [`recover`]).
+    /// STPE whose window is cut when its estimate loses the support of the latest queries and
+    /// whose answer dead-reckons from its last trusted one through a blind stretch (module
+    /// [`recover`]).
     #[serde(rename = "stpe-recover")]
     #[cfg_attr(feature = "openapi", schema(rename = "stpe-recover"))]
     StpeRecover,
@@ -237,6 +238,14 @@ pub struct RefineParams {
     /// `stpe-recover`: an untrusted answer moves to the current query's first candidate when
     /// that lies within this many metres of it and among STPE's first `top_n` (0: never).
     pub recover_snap_m: f64,
+    /// `stpe-recover`: for this many metres of travel after its last trusted answer, an
+    /// untrusted answer farther than `recover_hold_radius_m` from that answer moved on by the
+    /// track (dead reckoning) gives way to the submap there, unless it is steady (the trust
+    /// rule's stability check) or the entry rule's (0: never).
+    pub recover_hold_m: f64,
+    /// `stpe-recover`: how far (m) an untrusted answer may lie from the dead-reckoned last
+    /// trusted answer before that is answered instead.
+    pub recover_hold_radius_m: f64,
 }
 
 impl Default for RefineParams {
@@ -270,6 +279,8 @@ impl Default for RefineParams {
             recover_entry_queries: 50,
             recover_entry_support: 0.3,
             recover_snap_m: 30.0,
+            recover_hold_m: 400.0,
+            recover_hold_radius_m: 60.0,
         }
     }
 }
@@ -334,6 +345,8 @@ impl RefineParams {
         real("recover_keep_m", self.recover_keep_m, 0.0, false, 100_000.0)?;
         real("recover_entry_support", self.recover_entry_support, 0.0, false, 1.0)?;
         real("recover_snap_m", self.recover_snap_m, 0.0, false, 100_000.0)?;
+        real("recover_hold_m", self.recover_hold_m, 0.0, false, 100_000.0)?;
+        real("recover_hold_radius_m", self.recover_hold_radius_m, 0.0, false, 100_000.0)?;
         // A query's STPE cost grows with the mixture components it sums: at most ⌈λ·L⌉ used
         // queries × K components each. Bounding the product bounds every session's CPU per query
         // (defaults: 15 × 30 = 450).

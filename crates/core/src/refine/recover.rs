@@ -63,15 +63,29 @@
 //! on one seed); letting any of the query's candidates near the top answer, not only its first,
 //! was worse on all three Liechtenstein maps.
 //!
+//! **Dead reckoning through a blind stretch.** Where the queries do not see the true place for
+//! a few hundred metres (its submaps are not among their top 30), STPE's window fills with
+//! their noise, and its answer jumps between look-alikes a kilometre away, while the track
+//! alone would have kept the vehicle where it last was sure of. So after each step the last
+//! trusted answer is the session's *fix*; for `recover_hold_m` (400 m) of travel after it, an
+//! untrusted answer farther than `recover_hold_radius_m` (60 m) from the fix moved on by the
+//! track (`c_fix + p̂_t − p̂_fix`) gives way to the submap at that place ([`hold_dead_reckoned`]).
+//! It stands when it is *steady* (the trust rule's stability check on the answers before the
+//! hold: the one `trust_stable_queries` back, moved on by the track, within `trust_stable_m` of
+//! it), a coherent alternative rather than a jump, and when it is the entry rule's. Only the
+//! answer moves, never trusted; the window and the estimate stay STPE's.
+//!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
 //! of the map's submaps (at least 3), so a 71-submap map clusters 7 candidates per query.
 
 use serde::{Deserialize, Serialize};
 
+use std::collections::VecDeque;
+
 use super::rank::Scored;
 use super::stpe::{self, StpeOutcome, StpeState, WindowQuery};
-use super::{Candidate, MapIndex, RefineParams};
+use super::{Candidate, MapIndex, RecentAnswer, RefineParams};
 
 /// `stpe-recover` session state: the STPE window and the travel since the estimate was last
 /// supported by the current query's candidates.
@@ -85,6 +99,23 @@ pub struct RecoverState {
     pub last_dist: Option<f64>,
     /// Times the window was cut (diagnostics).
     pub cuts: u32,
+    /// The last trusted answer, which [`hold_dead_reckoned`] moves on by the track.
+    #[serde(default)]
+    pub fix: Option<Fix>,
+    /// The answers before the hold of the last `trust_stable_queries` queries, oldest first.
+    #[serde(default)]
+    pub unheld: VecDeque<RecentAnswer>,
+}
+
+/// A trusted answer and where the track was when it was given.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Fix {
+    /// The answer's submap centre.
+    pub centre: [f64; 2],
+    /// Track position `p̂` at that query.
+    pub pos: [f64; 2],
+    /// Travelled distance at that query.
+    pub dist: f64,
 }
 
 /// `k` for a map of `submaps`: the session's `k`, at most a tenth of the map, at least 3.
@@ -234,11 +265,81 @@ pub(crate) fn step(
     cands: &[Candidate],
     track: ([f64; 2], f64),
 ) -> StpeOutcome {
-    let out = window_step(st, map, p, seq, cands, track);
-    snap_to_query(p, out, cands)
+    let (out, entered) = window_step(st, map, p, seq, cands, track);
+    let out = snap_to_query(p, out, cands);
+    hold_dead_reckoned(st, map, p, out, entered, track)
 }
 
-/// The window part of [`step`]: STPE, the off-map pruning, the entry rule and the cut.
+/// Dead reckoning from the last trusted answer (module doc): a trusted outcome becomes the
+/// session's fix; an untrusted one whose answer is neither steady nor the entry rule's and lies
+/// more than `recover_hold_radius_m` from the fix moved on by the track since (`c_fix + p̂_t −
+/// p̂_fix`), within `recover_hold_m` of travel after it, answers the submap at that place
+/// instead, when the map has one there and the whole window would have been made on the map.
+/// The held submap goes first with the score STPE gave it (0 if outside STPE's `top_n`), and
+/// STPE's top becomes its rival, so it is never trusted; the rest of the ranking, the window
+/// and the estimate stay STPE's.
+fn hold_dead_reckoned(
+    st: &mut RecoverState,
+    map: &MapIndex,
+    p: &RefineParams,
+    mut out: StpeOutcome,
+    entered: bool,
+    (pos, dist): ([f64; 2], f64),
+) -> StpeOutcome {
+    if p.recover_hold_m <= 0.0 {
+        return out;
+    }
+    let Some(top) = out.top.first() else {
+        st.unheld.clear();
+        return out;
+    };
+    // Whether the answer moved with the vehicle over the last `trust_stable_queries` queries
+    // (the trust rule's stability check, on the answers before the hold): a steady alternative
+    // to the fix, not a jump between look-alikes.
+    let k = p.trust_stable_queries;
+    let steady = k > 0
+        && st.unheld.len() == k
+        && st.unheld.front().is_some_and(|old| {
+            let expected = [old.answer[0] + pos[0] - old.pos[0], old.answer[1] + pos[1] - old.pos[1]];
+            (top.centre[0] - expected[0]).hypot(top.centre[1] - expected[1]) <= p.trust_stable_m
+        });
+    st.unheld.push_back(RecentAnswer { pos, answer: top.centre });
+    while st.unheld.len() > k {
+        st.unheld.pop_front();
+    }
+    if trusted(p, &out) {
+        st.fix = Some(Fix { centre: top.centre, pos, dist });
+        return out;
+    }
+    // A steady answer, or the entry rule's (the current query's own ranking), stands.
+    if steady || entered {
+        return out;
+    }
+    let Some(fix) = st.fix.filter(|f| dist - f.dist <= p.recover_hold_m) else { return out };
+    let here = [fix.centre[0] + pos[0] - fix.pos[0], fix.centre[1] + pos[1] - fix.pos[1]];
+    if (top.centre[0] - here[0]).hypot(top.centre[1] - here[1]) <= p.recover_hold_radius_m {
+        return out;
+    }
+    // On a map not much larger than the window the vehicle may have been off it: the fix
+    // holds only where the whole window, were the vehicle there now, was made on the map.
+    if !st.stpe.window.iter().all(|q| on_map_if_at(map, p.r_m, here, pos, q)) {
+        return out;
+    }
+    let Some(id) = map.at_node(here[0], here[1]) else { return out };
+    let Some(centre) = map.centre(id) else { return out };
+    let stpe_top = top.score;
+    let held = match out.top.iter().position(|t| t.id == id) {
+        Some(j) => out.top.remove(j),
+        None => Scored { id, centre, score: 0.0, sim: None },
+    };
+    out.top.insert(0, held);
+    out.top.truncate(p.top_n.max(1));
+    out.rival = out.rival.max(stpe_top);
+    out
+}
+
+/// The window part of [`step`]: STPE, the off-map pruning, the entry rule and the cut; whether
+/// the entry rule answered.
 fn window_step(
     st: &mut RecoverState,
     map: &MapIndex,
@@ -246,7 +347,7 @@ fn window_step(
     seq: u64,
     cands: &[Candidate],
     (pos, dist): ([f64; 2], f64),
-) -> StpeOutcome {
+) -> (StpeOutcome, bool) {
     let k = effective_k(p.k, map.len());
     let params = RefineParams { k, ..p.clone() };
     let mut out = stpe::step(&mut st.stpe, map, &params, seq, cands, (pos, dist));
@@ -254,10 +355,12 @@ fn window_step(
         st.stpe = trial;
         out = alt;
     }
+    let mut entered = false;
     if p.recover_entry_queries > 0 {
         let entering = cands.first().is_some_and(|c| just_entered_at(st, map, p, c.centre));
         if entering && !trusted(p, &out) {
             out = single_query_outcome(cands, p.top_n, st.stpe.window.len());
+            entered = true;
         }
     }
     let travelled = st.last_dist.map_or(0.0, |d| (dist - d).max(0.0));
@@ -273,12 +376,12 @@ fn window_step(
     };
     if supported_by(out.top.first()) {
         st.unsupported_m = 0.0;
-        return out;
+        return (out, entered);
     }
     st.unsupported_m += travelled;
     // A trusted answer (a clear winner over enough queries) is not second-guessed.
     if st.unsupported_m <= p.recover_disagree_m || trusted(p, &out) {
-        return out;
+        return (out, entered);
     }
     // A trial cut: query t scored on the queries of the last `recover_keep_m` metres only. It
     // is kept only when its top is supported by the current candidates, so a hard stretch
@@ -286,12 +389,12 @@ fn window_step(
     let (trial, alt) =
         rescore_keeping(st, map, &params, (seq, cands), (pos, dist), |q| dist - q.dist <= p.recover_keep_m);
     if !supported_by(alt.top.first()) {
-        return out;
+        return (out, entered);
     }
     st.stpe = trial;
     st.unsupported_m = 0.0;
     st.cuts = st.cuts.saturating_add(1);
-    alt
+    (alt, false)
 }
 
 #[cfg(test)]
@@ -326,6 +429,66 @@ mod tests {
 
     fn ids(out: &StpeOutcome) -> Vec<u32> {
         out.top.iter().map(|t| t.id).collect()
+    }
+
+    /// An untrusted outcome answering submap 50 (1 km east), then 51 and 5 (100 m east).
+    fn far_outcome() -> StpeOutcome {
+        StpeOutcome {
+            top: vec![scored(50, 1000.0, 3.0), scored(51, 1020.0, 1.0), scored(5, 100.0, 0.5)],
+            ..outcome(2)
+        }
+    }
+
+    /// A street of submaps every 20 m from x = 0 to 2 km (ids 0..=100).
+    fn street() -> MapIndex {
+        let centres: Vec<[f64; 2]> = (0..=100).map(|i| [20.0 * i as f64, 0.0]).collect();
+        MapIndex::new(&centres, 20.0).unwrap()
+    }
+
+    #[test]
+    fn an_untrusted_answer_far_from_the_dead_reckoned_fix_gives_way_to_it() {
+        let (map, p) = (street(), RefineParams::default());
+        let hold = |st: &mut RecoverState, out: StpeOutcome, x: f64, entered: bool| {
+            hold_dead_reckoned(st, &map, &p, out, entered, ([x, 0.0], x))
+        };
+        let mut st = RecoverState::default();
+        // Nothing trusted yet: nothing to hold.
+        assert_eq!(ids(&hold(&mut st, far_outcome(), 0.0, false)), [50, 51, 5]);
+        // A trusted answer at submap 0 with the track at the origin becomes the fix, unchanged.
+        assert_eq!(ids(&hold(&mut st, outcome(8), 0.0, false)), [0, 1, 2]);
+        assert_eq!(st.fix, Some(Fix { centre: [0.0, 0.0], pos: [0.0, 0.0], dist: 0.0 }));
+        // 100 m on, the vehicle is at submap 5 if the fix was right: it answers, with STPE's
+        // score for it and STPE's top as its rival, so never trusted.
+        let held = hold(&mut st, far_outcome(), 100.0, false);
+        assert_eq!(ids(&held), [5, 50, 51]);
+        assert_eq!((held.top[0].score, held.rival), (0.5, 3.0));
+        assert!(!trusted(&p, &held));
+        // At 300 m, submap 15, which STPE did not rank: it goes first with score 0.
+        let held = hold(&mut st, far_outcome(), 300.0, false);
+        assert_eq!((ids(&held), held.top[0].score), (vec![15, 50, 51, 5], 0.0));
+        // An answer within 60 m of the dead-reckoned place stands, as does the entry rule's.
+        let near = StpeOutcome { top: vec![scored(7, 140.0, 3.0), scored(50, 1000.0, 1.0)], ..outcome(2) };
+        assert_eq!(ids(&hold(&mut st, near, 100.0, false)), [7, 50]);
+        assert_eq!(ids(&hold(&mut st, far_outcome(), 100.0, true)), [50, 51, 5]);
+        // Beyond 400 m of travel after the fix, or off the map, nothing is held; the fix stays.
+        assert_eq!(ids(&hold(&mut st, far_outcome(), 401.0, false)), [50, 51, 5]);
+        let off_map = hold_dead_reckoned(&mut st, &map, &p, far_outcome(), false, ([0.0, 300.0], 300.0));
+        assert_eq!(ids(&off_map), [50, 51, 5]);
+        assert!(st.fix.is_some());
+        // A steady answer stands: one that has moved with the track over the last eight queries
+        // (here the vehicle stands still and so does the answer).
+        let mut st = RecoverState::default();
+        hold(&mut st, outcome(8), 0.0, false);
+        let held: Vec<Vec<u32>> = (0..10).map(|_| ids(&hold(&mut st, far_outcome(), 100.0, false))).collect();
+        assert!(held[..8].iter().all(|h| h[0] == 5), "{held:?}");
+        assert_eq!(held[8..], [vec![50, 51, 5], vec![50, 51, 5]]);
+        // With the hold off, nothing is held and no fix is kept.
+        let off = RefineParams { recover_hold_m: 0.0, ..RefineParams::default() };
+        let mut st = RecoverState::default();
+        hold_dead_reckoned(&mut st, &map, &off, outcome(8), false, ([0.0, 0.0], 0.0));
+        assert_eq!(st.fix, None);
+        let out = hold_dead_reckoned(&mut st, &map, &off, far_outcome(), false, ([100.0, 0.0], 100.0));
+        assert_eq!(ids(&out), [50, 51, 5]);
     }
 
     #[test]

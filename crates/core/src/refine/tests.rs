@@ -656,15 +656,21 @@ fn filled_map(road_map: &MapIndex) -> MapIndex {
 }
 
 /// `stpe-recover` is STPE while its estimate stays supported and the track on the map: with the
-/// cut out of reach, the snap off and the road map's holes and margins filled with submaps (so no
-/// window query is ever put off the map), every ranking equals `stpe`'s bit for bit.
+/// cut out of reach, the snap and the hold off and the road map's holes and margins filled with
+/// submaps (so no window query is ever put off the map), every ranking equals `stpe`'s bit for
+/// bit.
 #[test]
 fn stpe_recover_without_a_cut_is_stpe() {
     let model = CandidateModel { c: 120, k: 30, p_hit: 0.6, p_top1: 0.4, neighbours: 2 };
     let d = drive(200, model, 12);
     let full = filled_map(&d.map);
-    let p =
-        RefineParams { top_c: 120, recover_disagree_m: 100_000.0, recover_snap_m: 0.0, ..Default::default() };
+    let p = RefineParams {
+        top_c: 120,
+        recover_disagree_m: 100_000.0,
+        recover_snap_m: 0.0,
+        recover_hold_m: 0.0,
+        ..Default::default()
+    };
     let (stpe, _) = run(Refiner::Stpe, &p, &full, &d.route, &d.sens, &d.cands, 1);
     let (rec, s) = run(Refiner::StpeRecover, &p, &full, &d.route, &d.sens, &d.cands, 1);
     for (a, b) in stpe.iter().zip(&rec) {
@@ -717,6 +723,55 @@ fn stpe_recover_leaves_a_look_alike_sooner_than_stpe() {
     assert!(stpe >= rec + 8, "stpe took {stpe} queries, stpe-recover {rec}");
     let FilterState::StpeRecover(st) = &s.filter else { panic!() };
     assert_eq!(st.cuts, 1, "one cut, at the switch");
+}
+
+/// A stretch where the queries see nothing: on the street y = 0 the candidates show the true
+/// submap for 40 queries (200 m; trusted well before its end), then for 60 queries (300 m) one
+/// unrelated submap each, scattered over the parallel street, then the truth again. STPE's
+/// window carries the truth for a while, then follows the noise; `stpe-recover` answers its last
+/// trusted answer moved on by the track through most of the stretch (here until an answer in
+/// the noise is trusted near its end).
+#[test]
+fn stpe_recover_dead_reckons_through_a_blind_stretch() {
+    let map = two_streets();
+    let p = RefineParams::default();
+    let right = |refiner: Refiner| -> Vec<bool> {
+        let mut s = SessionState::new(refiner, 1);
+        (0..120u64)
+            .map(|t| {
+                let x = 5.0 * t as f64;
+                let node = (x / 20.0).round() as u32;
+                let c = if (40..100).contains(&t) {
+                    vec![cand(&map, 101 + (node * 37 + t as u32 * 11) % 101, 0.9)]
+                } else {
+                    vec![cand(&map, node, 0.9)]
+                };
+                let out = step(&mut s, &map, &p, &query(t, x, &c)).unwrap();
+                out.ranking.first().is_some_and(|r| (r.centre[0] - x).abs() <= 30.0 && r.centre[1] == 0.0)
+            })
+            .collect()
+    };
+    let (stpe, rec) = (right(Refiner::Stpe), right(Refiner::StpeRecover));
+    let blind = |v: &[bool]| v[40..100].iter().filter(|&&b| b).count();
+    eprintln!("right in the blind stretch: stpe {}, stpe-recover {} of 60", blind(&stpe), blind(&rec));
+    assert!(blind(&rec) >= 50 && blind(&stpe) + 10 <= blind(&rec), "stpe {stpe:?}, stpe-recover {rec:?}");
+    assert!(rec[110..].iter().all(|&b| b), "stpe-recover right again 50 m after the stretch: {rec:?}");
+    // Without the hold, stpe-recover's cut follows the noise too.
+    let off = RefineParams { recover_hold_m: 0.0, ..RefineParams::default() };
+    let mut s = SessionState::new(Refiner::StpeRecover, 1);
+    let mut right_off = 0;
+    for t in 0..100u64 {
+        let x = 5.0 * t as f64;
+        let node = (x / 20.0).round() as u32;
+        let c = if t >= 40 {
+            vec![cand(&map, 101 + (node * 37 + t as u32 * 11) % 101, 0.9)]
+        } else {
+            vec![cand(&map, node, 0.9)]
+        };
+        let out = step(&mut s, &map, &off, &query(t, x, &c)).unwrap();
+        right_off += usize::from(t >= 40 && out.ranking.first().is_some_and(|r| r.centre[1] == 0.0));
+    }
+    assert!(right_off + 10 <= blind(&rec), "without the hold: {right_off} of 60");
 }
 
 /// A map not much larger than the window: a 180 m square (81 submaps) that the vehicle

@@ -1,20 +1,22 @@
 //! How a session's refinement state is stored. Three formats, told apart by their first byte:
 //!
-//! - **Split** (`4`, the SQL stores): the STPE window is not in the state. Each window query
+//! - **Split** (`6`, the SQL stores): the STPE window is not in the state. Each window query
 //!   is written once, in `postcard`, into the row of the query that made it
 //!   (`session_queries.window_entry`), and the state keeps the rest: the track, the filter's
 //!   scalars and the sequence numbers of its window rows. A query then writes its own ~1.2 KB
 //!   entry and a small state instead of rewriting the whole window (61 KB at L = 50); the window
 //!   is read back from at most `L` rows. Window entries are never changed once pushed (STPE
 //!   pushes, trims from the front and cuts; none edits an entry), which is what makes this exact.
-//! - **Whole** (`3`, the Redis store, and a state before its first query): the whole state in
+//! - **Whole** (`5`, the Redis store, and a state before its first query): the whole state in
 //!   `postcard`.
 //! - **JSON** (`{`, written by earlier versions): read as such.
 //!
 //! Bytes `1` (whole) and `2` (split) are those two formats as versions before the trust rule's
 //! stability check wrote them, without `SessionState::recent_answers`: they read with none, so
 //! such a session's next `trust_stable_queries` answers are not trusted; its rankings go on
-//! unchanged.
+//! unchanged. Bytes `3` (whole) and `4` (split) are the formats before `stpe-recover` kept its
+//! last trusted answer (`RecoverState::fix`): they read without one, so such a session dead
+//! reckons from its next trusted answer on; sessions of the other refiners read unchanged.
 //!
 //! Every `f64` is kept bit for bit in all three, so a session continues exactly after a restart
 //! or on another replica. Sessions stored whole or as JSON migrate without a pause: their next
@@ -22,18 +24,25 @@
 //! until they leave the window, and puts every new one in its row.
 
 use super::AppError;
-use l2rsi_core::refine::stpe::WindowQuery;
-use l2rsi_core::refine::{FilterState, SessionState, Track};
+use l2rsi_core::refine::pf::PfState;
+use l2rsi_core::refine::recover::RecoverState;
+use l2rsi_core::refine::stpe::{StpeState, WindowQuery};
+use l2rsi_core::refine::{FilterState, RecentAnswer, SessionState, Track};
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 
 /// Format byte of a whole `postcard` state before `recent_answers`.
 const POSTCARD_V1: u8 = 1;
 /// Format byte of a split state (window queries in their rows) before `recent_answers`.
 const SPLIT_V1: u8 = 2;
-/// Format byte of a whole `postcard` state.
+/// Format byte of a whole `postcard` state before `RecoverState::fix`.
 const POSTCARD_V2: u8 = 3;
-/// Format byte of a split state.
+/// Format byte of a split state before `RecoverState::fix`.
 const SPLIT_V2: u8 = 4;
+/// Format byte of a whole `postcard` state.
+const POSTCARD_V3: u8 = 5;
+/// Format byte of a split state.
+const SPLIT_V3: u8 = 6;
 
 /// What is stored for a state: its bytes, and for a split state the first sequence number whose
 /// row may hold a window entry (where the store starts reading them) and the entries to write.
@@ -67,13 +76,68 @@ struct SessionStateV1 {
     seed: u64,
     last_seq: Option<u64>,
     track: Track,
-    filter: FilterState,
+    filter: FilterStateV2,
 }
 
 impl From<SessionStateV1> for SessionState {
     fn from(v: SessionStateV1) -> Self {
         let SessionStateV1 { seed, last_seq, track, filter } = v;
-        SessionState { seed, last_seq, track, filter, recent_answers: Default::default() }
+        SessionState { seed, last_seq, track, filter: filter.into(), recent_answers: Default::default() }
+    }
+}
+
+/// A state as versions before `RecoverState::fix` stored it (formats `3` and `4`).
+#[derive(Serialize, Deserialize)]
+struct SessionStateV2 {
+    seed: u64,
+    last_seq: Option<u64>,
+    track: Track,
+    filter: FilterStateV2,
+    recent_answers: VecDeque<RecentAnswer>,
+}
+
+impl From<SessionStateV2> for SessionState {
+    fn from(v: SessionStateV2) -> Self {
+        let SessionStateV2 { seed, last_seq, track, filter, recent_answers } = v;
+        SessionState { seed, last_seq, track, filter: filter.into(), recent_answers }
+    }
+}
+
+/// `FilterState` before `RecoverState::fix` (the same variants, in the same order).
+#[derive(Serialize, Deserialize)]
+enum FilterStateV2 {
+    None,
+    Stpe(StpeState),
+    Pf(PfState),
+    StpeRecover(RecoverStateV2),
+}
+
+/// `RecoverState` before its `fix`.
+#[derive(Serialize, Deserialize)]
+struct RecoverStateV2 {
+    stpe: StpeState,
+    unsupported_m: f64,
+    last_dist: Option<f64>,
+    cuts: u32,
+}
+
+impl From<FilterStateV2> for FilterState {
+    fn from(v: FilterStateV2) -> Self {
+        match v {
+            FilterStateV2::None => FilterState::None,
+            FilterStateV2::Stpe(s) => FilterState::Stpe(s),
+            FilterStateV2::Pf(s) => FilterState::Pf(s),
+            FilterStateV2::StpeRecover(RecoverStateV2 { stpe, unsupported_m, last_dist, cuts }) => {
+                FilterState::StpeRecover(RecoverState {
+                    stpe,
+                    unsupported_m,
+                    last_dist,
+                    cuts,
+                    fix: None,
+                    unheld: VecDeque::new(),
+                })
+            }
+        }
     }
 }
 
@@ -87,7 +151,7 @@ fn unreadable(e: &dyn std::fmt::Display) -> AppError {
 
 /// The whole state, for stores that keep no window rows.
 pub fn encode(state: &SessionState) -> Result<Vec<u8>, AppError> {
-    postcard::to_extend(state, vec![POSTCARD_V2]).map_err(internal)
+    postcard::to_extend(state, vec![POSTCARD_V3]).map_err(internal)
 }
 
 /// The split form of `state` after an update that applied the queries `new_seqs` (ascending).
@@ -118,7 +182,7 @@ pub fn encode_split(
         }
     }
     let bytes =
-        postcard::to_extend(&SplitRef { state, rows_from: from, row_offsets: &offsets }, vec![SPLIT_V2]);
+        postcard::to_extend(&SplitRef { state, rows_from: from, row_offsets: &offsets }, vec![SPLIT_V3]);
     // Put the window back whole before reporting any error: the caller's state is unchanged.
     if let Some(st) = state.filter.stpe_window_mut() {
         st.window.extend(rows);
@@ -132,14 +196,18 @@ pub fn decode(bytes: &[u8], rows: &[(u64, Vec<u8>)]) -> Result<SessionState, App
     fn read<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, AppError> {
         postcard::from_bytes(&bytes[1..]).map_err(|e| unreadable(&e))
     }
+    /// A split state of an older version, its state brought up to date.
+    fn older<S: serde::de::DeserializeOwned + Into<SessionState>>(bytes: &[u8]) -> Result<Split, AppError> {
+        let Split::<S> { state, rows_from, row_offsets } = read(bytes)?;
+        Ok(Split { state: state.into(), rows_from, row_offsets })
+    }
     match bytes.first() {
-        Some(&POSTCARD_V2) => read(bytes),
+        Some(&POSTCARD_V3) => read(bytes),
+        Some(&POSTCARD_V2) => read::<SessionStateV2>(bytes).map(Into::into),
         Some(&POSTCARD_V1) => read::<SessionStateV1>(bytes).map(Into::into),
-        Some(&SPLIT_V2) => with_window_rows(read(bytes)?, rows),
-        Some(&SPLIT_V1) => {
-            let Split { state, rows_from, row_offsets } = read::<Split<SessionStateV1>>(bytes)?;
-            with_window_rows(Split { state: state.into(), rows_from, row_offsets }, rows)
-        }
+        Some(&SPLIT_V3) => with_window_rows(read(bytes)?, rows),
+        Some(&SPLIT_V2) => with_window_rows(older::<SessionStateV2>(bytes)?, rows),
+        Some(&SPLIT_V1) => with_window_rows(older::<SessionStateV1>(bytes)?, rows),
         Some(b'{') => serde_json::from_slice(bytes).map_err(|e| unreadable(&e)),
         Some(other) => Err(unreadable(&format!("unknown format byte {other}"))),
         None => Err(unreadable(&"empty")),
@@ -216,6 +284,83 @@ mod tests {
         s
     }
 
+    /// `filter` as versions before `RecoverState::fix` stored it.
+    fn filter_v2(filter: &FilterState) -> FilterStateV2 {
+        match filter.clone() {
+            FilterState::None => FilterStateV2::None,
+            FilterState::Stpe(s) => FilterStateV2::Stpe(s),
+            FilterState::Pf(s) => FilterStateV2::Pf(s),
+            FilterState::StpeRecover(RecoverState { stpe, unsupported_m, last_dist, cuts, .. }) => {
+                FilterStateV2::StpeRecover(RecoverStateV2 { stpe, unsupported_m, last_dist, cuts })
+            }
+        }
+    }
+
+    /// `state` as versions before `RecoverState::fix` stored it: whole (format 3) and split
+    /// (format 4, from `split`, a split state of the current format).
+    fn v2_bytes(state: &SessionState, split: &[u8]) -> (Vec<u8>, Vec<u8>) {
+        let v2 = |s: &SessionState| SessionStateV2 {
+            seed: s.seed,
+            last_seq: s.last_seq,
+            track: s.track.clone(),
+            filter: filter_v2(&s.filter),
+            recent_answers: s.recent_answers.clone(),
+        };
+        let whole = postcard::to_extend(&v2(state), vec![POSTCARD_V2]).unwrap();
+        let Split { state: inline, rows_from, row_offsets } =
+            postcard::from_bytes::<Split>(&split[1..]).unwrap();
+        let split = postcard::to_extend(
+            &SplitRef { state: &v2(&inline), rows_from, row_offsets: &row_offsets },
+            vec![SPLIT_V2],
+        )
+        .unwrap();
+        (whole, split)
+    }
+
+    #[test]
+    fn states_of_the_version_before_the_recover_fix_read_without_it() {
+        // An stpe-recover session with a window, a fix, answers before the hold and every other
+        // field set.
+        let busy = busy_state();
+        let FilterState::Stpe(window) = busy.filter.clone() else { unreachable!() };
+        let fix = l2rsi_core::refine::recover::Fix {
+            centre: [691_020.0, 5_334_040.0],
+            pos: [1.0 / 3.0, 2.5],
+            dist: 0.1,
+        };
+        let recover = RecoverState {
+            stpe: window,
+            unsupported_m: 0.1 + 0.2,
+            last_dist: Some(205.1),
+            cuts: 3,
+            fix: Some(fix),
+            unheld: [RecentAnswer { pos: [0.5, 1.0 / 7.0], answer: [691_040.0, 5_334_040.0] }].into(),
+        };
+        let s = SessionState { filter: FilterState::StpeRecover(recover), ..busy };
+        let mut live = s.clone();
+        let enc = encode_split(&mut live, Some(30), &[49]).unwrap();
+        assert_eq!(enc.state[0], SPLIT_V3);
+        let rows: Vec<(u64, Vec<u8>)> =
+            (30..50u64).map(|j| (j, postcard::to_allocvec(&window_query(j)).unwrap())).collect();
+        assert_eq!(decode(&enc.state, &rows).unwrap(), s, "the current split format keeps the fix");
+        assert_eq!(decode(&encode(&s).unwrap(), &[]).unwrap(), s, "and so does the whole one");
+        let (whole, split) = v2_bytes(&s, &enc.state);
+        let mut without = s.clone();
+        if let FilterState::StpeRecover(r) = &mut without.filter {
+            (r.fix, r.unheld) = (None, VecDeque::new());
+        }
+        assert_eq!(decode(&whole, &[]).unwrap(), without);
+        assert_eq!(decode(&split, &rows).unwrap(), without);
+        // The other refiners' states read unchanged.
+        let stpe = busy_state();
+        let mut live = stpe.clone();
+        let enc = encode_split(&mut live, Some(30), &[49]).unwrap();
+        let (whole, split) = v2_bytes(&stpe, &enc.state);
+        assert_eq!(decode(&whole, &[]).unwrap(), stpe);
+        assert_eq!(decode(&split, &rows).unwrap(), stpe);
+        assert!(decode(&whole[..whole.len() / 2], &[]).unwrap_err().to_string().contains("unreadable"));
+    }
+
     /// `state` as versions before `recent_answers` stored it: whole (format 1) and split
     /// (format 2, from `split`, a split state of the current format).
     fn v1_bytes(state: &SessionState, split: &[u8]) -> (Vec<u8>, Vec<u8>) {
@@ -223,7 +368,7 @@ mod tests {
             seed: s.seed,
             last_seq: s.last_seq,
             track: s.track.clone(),
-            filter: s.filter.clone(),
+            filter: filter_v2(&s.filter),
         };
         let whole = postcard::to_extend(&v1(state), vec![POSTCARD_V1]).unwrap();
         let Split { state: inline, rows_from, row_offsets } =
@@ -259,7 +404,7 @@ mod tests {
     fn states_round_trip_bit_for_bit_and_smaller_than_json() {
         let s = busy_state();
         let bytes = encode(&s).unwrap();
-        assert_eq!(bytes[0], POSTCARD_V2);
+        assert_eq!(bytes[0], POSTCARD_V3);
         assert_eq!(decode(&bytes, &[]).unwrap(), s);
         let json = serde_json::to_vec(&s).unwrap();
         eprintln!("state at L = 50, 30 components each: postcard {} B, JSON {} B", bytes.len(), json.len());
@@ -320,7 +465,7 @@ mod tests {
                 }
             }
             let enc = encode_split(&mut live, from, &news).unwrap();
-            assert_eq!(enc.state[0], SPLIT_V2);
+            assert_eq!(enc.state[0], SPLIT_V3);
             for (s, e) in enc.entries {
                 assert!(news.contains(&s));
                 rows.0.insert(s, e);
@@ -386,7 +531,7 @@ mod tests {
         for refiner in [Refiner::None, Refiner::Pf] {
             let mut s = SessionState::new(refiner, 3);
             let enc = encode_split(&mut s, None, &[0]).unwrap();
-            assert_eq!((enc.state[0], enc.window_from_seq, enc.entries.len()), (POSTCARD_V2, None, 0));
+            assert_eq!((enc.state[0], enc.window_from_seq, enc.entries.len()), (POSTCARD_V3, None, 0));
             assert_eq!(decode(&enc.state, &[]).unwrap(), s);
         }
     }
