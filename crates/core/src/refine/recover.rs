@@ -87,8 +87,8 @@ use super::rank::Scored;
 use super::stpe::{self, StpeOutcome, StpeState, WindowQuery};
 use super::{Candidate, MapIndex, RecentAnswer, RefineParams};
 
-/// `stpe-recover` session state: the STPE window and the travel since the estimate was last
-/// supported by the current query's candidates.
+/// `stpe-recover` session state: the STPE window, the travel since the estimate was last
+/// supported by the current query's candidates, and what the hold dead-reckons from.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct RecoverState {
     /// The STPE window (same rules as `stpe`).
