@@ -734,8 +734,7 @@ fn stpe_recover_leaves_a_look_alike_sooner_than_stpe() {
 #[test]
 fn stpe_recover_dead_reckons_through_a_blind_stretch() {
     let map = two_streets();
-    let p = RefineParams::default();
-    let right = |refiner: Refiner| -> Vec<bool> {
+    let right = |refiner: Refiner, p: &RefineParams| -> Vec<bool> {
         let mut s = SessionState::new(refiner, 1);
         (0..120u64)
             .map(|t| {
@@ -746,32 +745,25 @@ fn stpe_recover_dead_reckons_through_a_blind_stretch() {
                 } else {
                     vec![cand(&map, node, 0.9)]
                 };
-                let out = step(&mut s, &map, &p, &query(t, x, &c)).unwrap();
+                let out = step(&mut s, &map, p, &query(t, x, &c)).unwrap();
                 out.ranking.first().is_some_and(|r| (r.centre[0] - x).abs() <= 30.0 && r.centre[1] == 0.0)
             })
             .collect()
     };
-    let (stpe, rec) = (right(Refiner::Stpe), right(Refiner::StpeRecover));
-    let blind = |v: &[bool]| v[40..100].iter().filter(|&&b| b).count();
-    eprintln!("right in the blind stretch: stpe {}, stpe-recover {} of 60", blind(&stpe), blind(&rec));
-    assert!(blind(&rec) >= 50 && blind(&stpe) + 10 <= blind(&rec), "stpe {stpe:?}, stpe-recover {rec:?}");
-    assert!(rec[110..].iter().all(|&b| b), "stpe-recover right again 50 m after the stretch: {rec:?}");
+    let p = RefineParams::default();
+    let (stpe, rec) = (right(Refiner::Stpe, &p), right(Refiner::StpeRecover, &p));
     // Without the hold, stpe-recover's cut follows the noise too.
-    let off = RefineParams { recover_hold_m: 0.0, ..RefineParams::default() };
-    let mut s = SessionState::new(Refiner::StpeRecover, 1);
-    let mut right_off = 0;
-    for t in 0..100u64 {
-        let x = 5.0 * t as f64;
-        let node = (x / 20.0).round() as u32;
-        let c = if t >= 40 {
-            vec![cand(&map, 101 + (node * 37 + t as u32 * 11) % 101, 0.9)]
-        } else {
-            vec![cand(&map, node, 0.9)]
-        };
-        let out = step(&mut s, &map, &off, &query(t, x, &c)).unwrap();
-        right_off += usize::from(t >= 40 && out.ranking.first().is_some_and(|r| r.centre[1] == 0.0));
-    }
-    assert!(right_off + 10 <= blind(&rec), "without the hold: {right_off} of 60");
+    let off = right(Refiner::StpeRecover, &RefineParams { recover_hold_m: 0.0, ..p.clone() });
+    let blind = |v: &[bool]| v[40..100].iter().filter(|&&b| b).count();
+    eprintln!(
+        "right in the blind stretch (of 60): stpe {}, stpe-recover {}, without the hold {}",
+        blind(&stpe),
+        blind(&rec),
+        blind(&off)
+    );
+    assert!(blind(&rec) >= 50 && blind(&stpe) + 10 <= blind(&rec), "stpe {stpe:?}, stpe-recover {rec:?}");
+    assert!(blind(&off) + 10 <= blind(&rec), "without the hold: {off:?}");
+    assert!(rec[110..].iter().all(|&b| b), "stpe-recover right again 50 m after the stretch: {rec:?}");
 }
 
 /// A map not much larger than the window: a 180 m square (81 submaps) that the vehicle
