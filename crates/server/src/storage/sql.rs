@@ -303,7 +303,11 @@ macro_rules! impl_store {
                         map.descriptor_dim
                     )));
                 }
-                let mut tx = self.pool.begin().await?;
+                // Locked from the start: on SQLite a deferred transaction that reads and then
+                // writes fails at once ("database is locked", no busy wait) when another
+                // connection wrote in between, e.g. a session post or the import's own progress
+                // during an import over HTTP.
+                let mut tx = self.pool.begin_with($begin_locked).await?;
                 let existing: Option<i64> = sqlx::query_scalar("SELECT id FROM maps WHERE name = $1")
                     .bind(&map.name)
                     .fetch_optional(&mut *tx)
@@ -431,7 +435,8 @@ macro_rules! impl_store {
             }
 
             async fn delete_map(&self, name: &str) -> StorageResult<bool> {
-                let mut tx = self.pool.begin().await?;
+                // Locked from the start, as `insert_map`: it reads before it writes.
+                let mut tx = self.pool.begin_with($begin_locked).await?;
                 let id: Option<i64> = sqlx::query_scalar("SELECT id FROM maps WHERE name = $1")
                     .bind(name)
                     .fetch_optional(&mut *tx)
