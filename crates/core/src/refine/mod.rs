@@ -769,10 +769,19 @@ fn answer_drift(state: &mut SessionState, k: usize, answer: Option<[f64; 2]>) ->
         recent.clear();
         return None;
     };
-    let pos = state.track.pos;
-    // The answer k queries back, moved as the track moved since: where the vehicle is now if
-    // that answer was right.
-    let drift = (recent.len() == k).then(|| {
+    follow_answer(recent, k, state.track.pos, answer)
+}
+
+/// How far `answer`, given at track position `pos`, lies from the answer `k` queries back in
+/// `recent` moved as the track moved since (where the vehicle is now if that one was right;
+/// `None` until `recent` holds `k`); then `answer` joins `recent`, which keeps the last `k`.
+pub(crate) fn follow_answer(
+    recent: &mut VecDeque<RecentAnswer>,
+    k: usize,
+    pos: [f64; 2],
+    answer: [f64; 2],
+) -> Option<f64> {
+    let drift = (k > 0 && recent.len() == k).then(|| {
         let old = recent[0];
         let expected = [old.answer[0] + pos[0] - old.pos[0], old.answer[1] + pos[1] - old.pos[1]];
         (answer[0] - expected[0]).hypot(answer[1] - expected[1])

@@ -296,17 +296,8 @@ fn hold_dead_reckoned(
     // Whether the answer moved with the vehicle over the last `trust_stable_queries` queries
     // (the trust rule's stability check, on the answers before the hold): a steady alternative
     // to the fix, not a jump between look-alikes.
-    let k = p.trust_stable_queries;
-    let steady = k > 0
-        && st.unheld.len() == k
-        && st.unheld.front().is_some_and(|old| {
-            let expected = [old.answer[0] + pos[0] - old.pos[0], old.answer[1] + pos[1] - old.pos[1]];
-            (top.centre[0] - expected[0]).hypot(top.centre[1] - expected[1]) <= p.trust_stable_m
-        });
-    st.unheld.push_back(RecentAnswer { pos, answer: top.centre });
-    while st.unheld.len() > k {
-        st.unheld.pop_front();
-    }
+    let steady = super::follow_answer(&mut st.unheld, p.trust_stable_queries, pos, top.centre)
+        .is_some_and(|drift| drift <= p.trust_stable_m);
     if trusted(p, &out) {
         st.fix = Some(Fix { centre: top.centre, pos, dist });
         return out;

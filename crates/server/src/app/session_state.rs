@@ -306,12 +306,23 @@ mod tests {
             filter: filter_v2(&s.filter),
             recent_answers: s.recent_answers.clone(),
         };
-        let whole = postcard::to_extend(&v2(state), vec![POSTCARD_V2]).unwrap();
+        older_bytes(state, split, v2, (POSTCARD_V2, SPLIT_V2))
+    }
+
+    /// `state` whole and `split` (a split state of the current format) rewritten as an older
+    /// version stored them: each state converted by `old`, under format bytes `whole`/`split`.
+    fn older_bytes<S: Serialize>(
+        state: &SessionState,
+        split: &[u8],
+        old: impl Fn(&SessionState) -> S,
+        (whole_byte, split_byte): (u8, u8),
+    ) -> (Vec<u8>, Vec<u8>) {
+        let whole = postcard::to_extend(&old(state), vec![whole_byte]).unwrap();
         let Split { state: inline, rows_from, row_offsets } =
             postcard::from_bytes::<Split>(&split[1..]).unwrap();
         let split = postcard::to_extend(
-            &SplitRef { state: &v2(&inline), rows_from, row_offsets: &row_offsets },
-            vec![SPLIT_V2],
+            &SplitRef { state: &old(&inline), rows_from, row_offsets: &row_offsets },
+            vec![split_byte],
         )
         .unwrap();
         (whole, split)
@@ -370,15 +381,7 @@ mod tests {
             track: s.track.clone(),
             filter: filter_v2(&s.filter),
         };
-        let whole = postcard::to_extend(&v1(state), vec![POSTCARD_V1]).unwrap();
-        let Split { state: inline, rows_from, row_offsets } =
-            postcard::from_bytes::<Split>(&split[1..]).unwrap();
-        let split = postcard::to_extend(
-            &SplitRef { state: &v1(&inline), rows_from, row_offsets: &row_offsets },
-            vec![SPLIT_V1],
-        )
-        .unwrap();
-        (whole, split)
+        older_bytes(state, split, v1, (POSTCARD_V1, SPLIT_V1))
     }
 
     #[test]
