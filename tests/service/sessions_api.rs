@@ -281,6 +281,13 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"recover_snap_m": -1.0}),
         json!({"recover_snap_m": 1e300}),
         json!({"recover_snap_m": "near"}),
+        // The hold's distances in metres.
+        json!({"recover_hold_m": -1.0}),
+        json!({"recover_hold_m": 1e300}),
+        json!({"recover_hold_m": null}),
+        json!({"recover_hold_radius_m": -0.5}),
+        json!({"recover_hold_radius_m": 1e300}),
+        json!({"recover_hold_radius_m": "far"}),
         // The entry rule's query count: beyond its bound, negative, fractional, overflow, a string.
         json!({"recover_entry_queries": 1_001}),
         json!({"recover_entry_queries": -1}),
