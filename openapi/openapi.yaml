@@ -2082,7 +2082,9 @@ components:
           oneOf:
           - type: 'null'
           - $ref: '#/components/schemas/Refiner'
-            description: '`stpe` (default), `pf` or `none`.'
+            description: |-
+              `stpe-recover` (default: the benchmark's best), `stpe` (the paper's method, SPEC §5), `pf`
+              or `none`.
       additionalProperties: false
     CreatedKey:
       type: object
@@ -3095,6 +3097,16 @@ components:
             `stpe-recover`: how far (m) an untrusted answer may lie from the dead-reckoned last
             trusted answer before that is answered instead.
           default: 60.0
+        recover_k:
+          type: integer
+          description: |-
+            `stpe-recover`: its STPE window's K, the candidates clustered per query (in place of
+            `k`, which stays the paper's 30 for `stpe`). 7 by the benchmark over every row
+            (`reports/accuracy/robust/`): with this encoder a query's first few candidates hold most
+            of its evidence, and the clusters of candidates 8–30 are mostly look-alikes whose mass
+            the window accumulates.
+          default: 7
+          minimum: 0
         recover_keep_m:
           type: number
           format: double

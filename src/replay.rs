@@ -21,9 +21,9 @@ pub struct ReplayArgs {
     /// API key with scope `query`.
     #[arg(long, env = "L2RSI_KEY", hide_env_values = true)]
     pub key: String,
-    /// `stpe`, `pf` or `none`.
-    #[arg(long, default_value = "stpe")]
-    pub refiner: String,
+    /// `stpe-recover`, `stpe`, `pf` or `none` (default: the server's, `stpe-recover`).
+    #[arg(long)]
+    pub refiner: Option<String>,
     /// Queries per second (0 = as fast as the server answers).
     #[arg(long, default_value_t = 4.0)]
     pub rate_hz: f64,
@@ -72,7 +72,10 @@ pub async fn run(args: &ReplayArgs, on_session: impl FnOnce(&str)) -> anyhow::Re
         client
             .post(format!("{base}/v1/sessions"))
             .header("authorization", &auth)
-            .json(&json!({"map": args.map, "refiner": args.refiner}))
+            .json(&match &args.refiner {
+                Some(refiner) => json!({"map": args.map, "refiner": refiner}),
+                None => json!({"map": args.map}),
+            })
             .send()
             .await
             .with_context(|| format!("cannot reach {base}"))?,

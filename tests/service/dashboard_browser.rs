@@ -234,7 +234,7 @@ async fn dashboard_shows_a_replayed_drive_converge_onto_the_truth() {
         server: server.base.clone(),
         map: "munich".into(),
         key: query_key,
-        refiner: "stpe".into(),
+        refiner: None,
         rate_hz: 6.0,
         batch: 1,
         limit: None,

@@ -288,6 +288,14 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"recover_hold_radius_m": -0.5}),
         json!({"recover_hold_radius_m": 1e300}),
         json!({"recover_hold_radius_m": "far"}),
+        // stpe-recover's K: within [1, 500], its mixtures within the window's bound, a count.
+        json!({"recover_k": 0}),
+        json!({"recover_k": 501}),
+        json!({"recover_k": -7}),
+        json!({"recover_k": 7.5}),
+        json!({"recover_k": null}),
+        json!({"recover_k": "seven"}),
+        json!({"recover_k": 400, "lambda": 1.0, "window_len": 100}),
         // The entry rule's query count: beyond its bound, negative, fractional, overflow, a string.
         json!({"recover_entry_queries": 1_001}),
         json!({"recover_entry_queries": -1}),
@@ -315,6 +323,11 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         post(&client, &server.url("/v1/sessions"), &json!({"map": "city", "refiner": "stpe-recover"})).await;
     assert_eq!(s, 201, "{b}");
     assert_eq!(b["refiner"], "stpe-recover");
+    // Without a refiner a session runs the benchmark's best, `stpe-recover`, with its own K.
+    let (s, b) = post(&client, &server.url("/v1/sessions"), &json!({"map": "city"})).await;
+    assert_eq!(s, 201, "{b}");
+    assert_eq!(b["refiner"], "stpe-recover");
+    assert_eq!((b["params"]["k"].as_u64(), b["params"]["recover_k"].as_u64()), (Some(30), Some(7)), "{b}");
     let (s, _) = post(&client, &server.url("/v1/sessions"), &json!({"map": "elsewhere"})).await;
     assert_eq!(s, 404);
 

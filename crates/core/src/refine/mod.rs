@@ -218,6 +218,12 @@ pub struct RefineParams {
     pub trust_stable_queries: usize,
     /// Trust rule: the distance (m) of that check.
     pub trust_stable_m: f64,
+    /// `stpe-recover`: its STPE window's K, the candidates clustered per query (in place of
+    /// `k`, which stays the paper's 30 for `stpe`). 7 by the benchmark over every row
+    /// (`reports/accuracy/robust/`): with this encoder a query's first few candidates hold most
+    /// of its evidence, and the clusters of candidates 8–30 are mostly look-alikes whose mass
+    /// the window accumulates.
+    pub recover_k: usize,
     /// `stpe-recover`: the top submap is supported when it lies within `2r` of one of the
     /// current query's first this many candidates.
     pub recover_support_k: usize,
@@ -273,6 +279,7 @@ impl Default for RefineParams {
             trust_min_similarity: 0.7,
             trust_stable_queries: 8,
             trust_stable_m: 30.0,
+            recover_k: 7,
             recover_support_k: 10,
             recover_disagree_m: 25.0,
             recover_keep_m: 60.0,
@@ -315,6 +322,7 @@ impl RefineParams {
         count("window_len", self.window_len, 1_000)?;
         count("pf_k", self.pf_k, 5_000)?;
         count("trust_min_used", self.trust_min_used, 1_000)?;
+        count("recover_k", self.recover_k, 500)?;
         count("recover_support_k", self.recover_support_k, 5_000)?;
         if self.trust_stable_queries > 1_000 {
             return Err(RefineError::InvalidParam {
@@ -351,14 +359,15 @@ impl RefineParams {
         // queries × K components each. Bounding the product bounds every session's CPU per query
         // (defaults: 15 × 30 = 450).
         let used = (self.lambda * self.window_len as f64).ceil();
-        if used * self.k as f64 > MAX_WINDOW_COMPONENTS as f64 {
-            return Err(RefineError::InvalidParam {
-                name: "k",
-                reason: format!(
-                    "⌈lambda·window_len⌉ × k = {used} × {} exceeds {MAX_WINDOW_COMPONENTS} mixture components",
-                    self.k
-                ),
-            });
+        for (name, k) in [("k", self.k), ("recover_k", self.recover_k)] {
+            if used * k as f64 > MAX_WINDOW_COMPONENTS as f64 {
+                return Err(RefineError::InvalidParam {
+                    name,
+                    reason: format!(
+                        "⌈lambda·window_len⌉ × {name} = {used} × {k} exceeds {MAX_WINDOW_COMPONENTS} mixture components"
+                    ),
+                });
+            }
         }
         Ok(())
     }
@@ -368,7 +377,8 @@ impl RefineParams {
     pub fn candidates_needed(&self, refiner: Refiner) -> usize {
         match refiner {
             Refiner::None => self.top_c,
-            Refiner::Stpe | Refiner::StpeRecover => self.top_c.max(self.k),
+            Refiner::Stpe => self.top_c.max(self.k),
+            Refiner::StpeRecover => self.top_c.max(self.recover_k),
             Refiner::Pf => self.top_c.max(self.pf_k),
         }
     }

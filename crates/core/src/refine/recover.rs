@@ -75,9 +75,20 @@
 //! it), a coherent alternative rather than a jump, and when it is the entry rule's. Only the
 //! answer moves, never trusted; the window and the estimate stay STPE's.
 //!
+//! **Its own K.** The window clusters each query's first `recover_k` (7) candidates, not
+//! STPE's `k` (30, the paper's and SPEC §5's, which `stpe` keeps). With this project's encoders
+//! the first candidate is right for half (the cross-scene cities) to three quarters (S) of the
+//! queries, and the later ones add recall slowly (one Porto drive: R@1 40, R@5 56, R@30 72 %)
+//! but a look-alike cluster of weight `1/K` each, whose mass the window accumulates and follows. Every row of the benchmark improved with a smaller K,
+//! monotonically from 30 down to 7 (5 was level with 7), over eight drive seeds: the cities
+//! 87.3 → 93.4 %, S 98.3 → 99.8, G 98.4 → 99.2, the HDL-64E 96.1 → 98.8, the south 91.1 → 97.1,
+//! the ±250 m map 85.8 → 96.5 (reachable), gap severity 1 84.9 → 87.1 %; the longest wrong
+//! stretch in the cities 500 → 170 m and the trust flag's recall 70 → 87 % there, its precision
+//! 99.2 → 99.5 % (`reports/accuracy/robust/`).
+//!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
-//! of the map's submaps (at least 3), so a 71-submap map clusters 7 candidates per query.
+//! of the map's submaps (at least 3), so a 49-submap map clusters 4 candidates per query.
 
 use serde::{Deserialize, Serialize};
 
@@ -118,7 +129,7 @@ pub struct Fix {
     pub dist: f64,
 }
 
-/// `k` for a map of `submaps`: the session's `k`, at most a tenth of the map, at least 3.
+/// `k` for a map of `submaps`: the session's `recover_k`, at most a tenth of the map, at least 3.
 pub fn effective_k(k: usize, submaps: usize) -> usize {
     k.min((submaps / 10).max(3))
 }
@@ -339,7 +350,7 @@ fn window_step(
     cands: &[Candidate],
     (pos, dist): ([f64; 2], f64),
 ) -> (StpeOutcome, bool) {
-    let k = effective_k(p.k, map.len());
+    let k = effective_k(p.recover_k, map.len());
     let params = RefineParams { k, ..p.clone() };
     let mut out = stpe::step(&mut st.stpe, map, &params, seq, cands, (pos, dist));
     if let Some((trial, alt)) = prune_off_map(st, map, &params, (seq, cands), (pos, dist), &out) {

@@ -666,6 +666,7 @@ fn stpe_recover_without_a_cut_is_stpe() {
     let full = filled_map(&d.map);
     let p = RefineParams {
         top_c: 120,
+        recover_k: 30,
         recover_disagree_m: 100_000.0,
         recover_snap_m: 0.0,
         recover_hold_m: 0.0,
@@ -882,7 +883,8 @@ fn stpe_recover_caps_k_on_small_maps_and_round_trips() {
     let map = MapIndex::new(&c, 20.0).unwrap();
     let cands: Vec<Candidate> = (0..30u32).map(|i| cand(&map, i, 0.9 - i as f32 * 0.01)).collect();
     let mut s = SessionState::new(Refiner::StpeRecover, 1);
-    step(&mut s, &map, &RefineParams::default(), &query(0, 0.0, &cands)).unwrap();
+    step(&mut s, &map, &RefineParams { recover_k: 30, ..Default::default() }, &query(0, 0.0, &cands))
+        .unwrap();
     let w = s.filter.stpe_window().unwrap();
     let weight: f64 = w.window[0].comps.iter().map(|c| c.a).sum();
     assert!((weight - 1.0).abs() < 1e-9, "A_m = N_m / K sums to one");
@@ -897,9 +899,38 @@ fn stpe_recover_caps_k_on_small_maps_and_round_trips() {
     assert_eq!(s.refiner(), Refiner::StpeRecover);
 }
 
+/// `stpe-recover` clusters `recover_k` candidates per query, whatever STPE's `k` says, and asks
+/// the index for at least that many; `stpe` keeps `k`.
+#[test]
+fn stpe_recover_clusters_recover_k_candidates() {
+    let c: Vec<[f64; 2]> = (0..400).map(|i| [20.0 * i as f64, 0.0]).collect();
+    let map = MapIndex::new(&c, 20.0).unwrap();
+    // Candidates 60 m apart: one DBSCAN cluster each.
+    let cands: Vec<Candidate> = (0..40u32).map(|i| cand(&map, 3 * i, 0.9 - i as f32 * 0.01)).collect();
+    let components = |refiner: Refiner, p: &RefineParams| {
+        let mut s = SessionState::new(refiner, 1);
+        step(&mut s, &map, p, &query(0, 0.0, &cands)).unwrap();
+        s.filter.stpe_window().unwrap().window[0].comps.len()
+    };
+    let d = RefineParams::default();
+    assert_eq!((d.k, d.recover_k), (30, 7));
+    assert_eq!(components(Refiner::StpeRecover, &d), 7);
+    assert_eq!(components(Refiner::StpeRecover, &RefineParams { k: 3, ..d.clone() }), 7);
+    assert_eq!(components(Refiner::StpeRecover, &RefineParams { recover_k: 12, ..d.clone() }), 12);
+    assert_eq!(components(Refiner::Stpe, &d), 30);
+    let p = RefineParams { top_c: 5, recover_k: 40, ..d.clone() };
+    assert_eq!((p.candidates_needed(Refiner::StpeRecover), p.candidates_needed(Refiner::Stpe)), (40, 30));
+    // The mixture bound holds for either K.
+    let big = RefineParams { recover_k: 500, window_len: 100, lambda: 1.0, ..d.clone() };
+    assert!(matches!(big.validate(), Err(RefineError::InvalidParam { name: "recover_k", .. })), "{big:?}");
+    assert!(RefineParams { recover_k: 200, ..big }.validate().is_ok());
+}
+
 #[test]
 fn stpe_recover_parameters_are_bounded() {
     for p in [
+        RefineParams { recover_k: 0, ..Default::default() },
+        RefineParams { recover_k: 501, ..Default::default() },
         RefineParams { recover_support_k: 0, ..Default::default() },
         RefineParams { recover_support_k: 5_001, ..Default::default() },
         RefineParams { recover_disagree_m: f64::NAN, ..Default::default() },

@@ -22,7 +22,8 @@ use utoipa::ToSchema;
 pub struct CreateSession {
     /// Map to localise on.
     pub map: String,
-    /// `stpe` (default), `pf` or `none`.
+    /// `stpe-recover` (default: the benchmark's best), `stpe` (the paper's method, SPEC §5), `pf`
+    /// or `none`.
     pub refiner: Option<Refiner>,
     /// Refinement parameters (SPEC §5); missing ones take their defaults, unknown ones are refused.
     #[schema(value_type = Option<RefineParams>)]
@@ -239,7 +240,7 @@ impl Service {
 
     pub async fn create_session(&self, req: CreateSession) -> Result<SessionInfo, AppError> {
         let map = self.maps.get(&self.store, &self.encoder, &req.map).await?;
-        let refiner = req.refiner.unwrap_or(Refiner::Stpe);
+        let refiner = req.refiner.unwrap_or(Refiner::StpeRecover);
         let params: RefineParams = match req.params {
             Some(v) => serde_json::from_value(v)
                 .map_err(|e| AppError::unprocessable("bad_params", format!("refinement parameters: {e}")))?,
