@@ -75,6 +75,16 @@
 //! it), a coherent alternative rather than a jump, and when it is the entry rule's. Only the
 //! answer moves, never trusted; the window and the estimate stay STPE's.
 //!
+//! **Off the map by dead reckoning.** Within the same 400 m, while the fix moved on by the track
+//! has no submap within `r`, no answer is trusted (the outcome's mode is reported off the map, as
+//! STPE's own check would): a vehicle that drives off a map not much larger than the window
+//! carries mixtures that the track shifts to the map's edge, where the nearest submaps win
+//! clearly. Over the tiny and small maps' four seeds the trusted answers were right 80.3 % of the
+//! time, almost all the wrong ones off the map (388 of 399); with the check 86.2 % (recall 74.8 →
+//! 68.1 %). No other row changed by a single trusted answer (S, G, the cities, the south,
+//! roads-only, the gap table). Without the 400 m bound the check reached 97.0 %, but a fix that
+//! dead reckoning (or a wrong fix) puts off the map would then block trust for good.
+//!
 //! **Its own K.** The window clusters each query's first `recover_k` (7) candidates, not
 //! STPE's `k` (30, the paper's and SPEC §5's, which `stpe` keeps). With this project's encoders
 //! the first candidate is right for half (the cross-scene cities) to three quarters (S) of the
@@ -309,6 +319,15 @@ fn hold_dead_reckoned(
     // to the fix, not a jump between look-alikes.
     let steady = super::follow_answer(&mut st.unheld, p.trust_stable_queries, pos, top.centre)
         .is_some_and(|drift| drift <= p.trust_stable_m);
+    let fix = st.fix.filter(|f| dist - f.dist <= p.recover_hold_m);
+    let here = fix.map(|f| [f.centre[0] + pos[0] - f.pos[0], f.centre[1] + pos[1] - f.pos[1]]);
+    // Off the map by dead reckoning: the last fix moved on by the track has no submap within `r`,
+    // so no answer can be right; STPE's own mode check misses this on a map not much larger than
+    // the window, whose mixtures the track shifts to its edge.
+    if here.is_some_and(|h| p.trust_mode_on_map && !map.any_within(h[0], h[1], p.r_m)) {
+        out.mode_on_map = false;
+        return out;
+    }
     if trusted(p, &out) {
         st.fix = Some(Fix { centre: top.centre, pos, dist });
         return out;
@@ -317,8 +336,7 @@ fn hold_dead_reckoned(
     if steady || entered {
         return out;
     }
-    let Some(fix) = st.fix.filter(|f| dist - f.dist <= p.recover_hold_m) else { return out };
-    let here = [fix.centre[0] + pos[0] - fix.pos[0], fix.centre[1] + pos[1] - fix.pos[1]];
+    let Some(here) = here else { return out };
     if (top.centre[0] - here[0]).hypot(top.centre[1] - here[1]) <= p.recover_hold_radius_m {
         return out;
     }
@@ -491,6 +509,51 @@ mod tests {
         assert_eq!(st.fix, None);
         let out = hold_dead_reckoned(&mut st, &map, &off, far_outcome(), false, ([100.0, 0.0], 100.0));
         assert_eq!(ids(&out), [50, 51, 5]);
+    }
+
+    /// Once the last fix moved on by the track has left the map, no answer is trusted (its mode
+    /// is reported off the map) and the fix stays where it was; the check lapses with the hold,
+    /// `recover_hold_m` after the fix, and is off with `trust_mode_on_map`.
+    #[test]
+    fn no_answer_is_trusted_once_the_dead_reckoned_fix_is_off_the_map() {
+        let (map, p) = (street(), RefineParams::default());
+        // A clear answer at the street's submap nearest `x` (its last one is at 2000 m).
+        let answer_at = |x: f64| {
+            let e = (x / 20.0).round().min(100.0) * 20.0;
+            StpeOutcome { top: vec![scored((e / 20.0) as u32, e, 3.0), scored(1, 20.0, 1.0)], ..outcome(8) }
+        };
+        let step = |st: &mut RecoverState, q: &RefineParams, x: f64| {
+            hold_dead_reckoned(st, &map, q, answer_at(x), false, ([x, 0.0], x))
+        };
+        let mut st = RecoverState::default();
+        // Trusted 100 m and 40 m before the street's end, and 20 m past it (the last submap
+        // within r): each becomes the fix.
+        for x in [1900.0, 1960.0, 2020.0] {
+            let out = step(&mut st, &p, x);
+            assert!(trusted(&p, &out) && out.mode_on_map, "at {x} m");
+        }
+        let fix = st.fix;
+        assert_eq!(fix, Some(Fix { centre: [2000.0, 0.0], pos: [2020.0, 0.0], dist: 2020.0 }));
+        // 31 m and more past the last submap by dead reckoning: never trusted, the answer itself
+        // STPE's, the fix kept.
+        for x in [2051.0, 2200.0, 2420.0] {
+            let out = step(&mut st, &p, x);
+            assert!(!out.mode_on_map && !trusted(&p, &out), "at {x} m");
+            assert_eq!(ids(&out), [100, 1]);
+            assert_eq!(st.fix, fix);
+        }
+        // More than 400 m after the fix the dead reckoning lapses, and so does the check.
+        assert!(trusted(&p, &step(&mut st, &p, 2421.0)));
+        // Without the mode check, or without the hold, nothing changes off the map.
+        for q in [
+            RefineParams { trust_mode_on_map: false, ..RefineParams::default() },
+            RefineParams { recover_hold_m: 0.0, ..RefineParams::default() },
+        ] {
+            let mut st = RecoverState::default();
+            step(&mut st, &q, 2020.0);
+            let out = step(&mut st, &q, 2200.0);
+            assert!(out.mode_on_map && trusted(&q, &out), "{q:?}");
+        }
     }
 
     #[test]
