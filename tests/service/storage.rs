@@ -153,6 +153,24 @@ async fn key_changes_are_reported(url: String, _dir: PathBuf) {
     assert_eq!(next(&mut feed).await.unwrap(), KeyChange::Changed);
 }
 
+/// The stores' pools run no reaping sweep, neither an idle timeout nor a maximum lifetime:
+/// sqlx 0.8.6's sweep can wedge in a CPU spin that also blocks the runtime's shutdown (seen as
+/// `l2rsi key revoke` never exiting; `storage/sql.rs`).
+async fn pools_run_no_reaping_sweep(url: String, _dir: PathBuf) {
+    use l2rsi::storage::{PgStore, PoolSettings, SqliteStore};
+    let settings = PoolSettings::new(2);
+    let (idle, lifetime) = if url.starts_with("sqlite:") {
+        let store = SqliteStore::connect(&url, &settings).await.unwrap();
+        let o = store.pool().options();
+        (o.get_idle_timeout(), o.get_max_lifetime())
+    } else {
+        let store = PgStore::connect(&url, &settings).await.unwrap();
+        let o = store.pool().options();
+        (o.get_idle_timeout(), o.get_max_lifetime())
+    };
+    assert_eq!((idle, lifetime), (None, None));
+}
+
 fn job(id: &str, map: &str, at_ms: i64) -> ImportJobRecord {
     ImportJobRecord {
         id: id.into(),
@@ -664,6 +682,7 @@ both_backends!(maps, maps_round_trip);
 both_backends!(import_jobs, import_jobs_lifecycle);
 both_backends!(refusals, inconsistent_input_is_refused);
 both_backends!(key_changes, key_changes_are_reported);
+both_backends!(pools, pools_run_no_reaping_sweep);
 
 #[tokio::test]
 async fn unknown_url_scheme_is_refused() {

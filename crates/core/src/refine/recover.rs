@@ -1,7 +1,8 @@
 //! `stpe-recover`: STPE (module [`super::stpe`], unchanged) with a consistency check that
 //! shortens the window when the estimate and the evidence of the latest queries disagree
 //! (issue 17). Not part of the paper or SPEC §5; a separate refiner, so `stpe` stays the
-//! verified method.
+//! verified method. Since 2026-12-24 it is the default refiner of a session that names none:
+//! the benchmark decided (`reports/accuracy/robust/`), with its own K below.
 //!
 //! **Why.** STPE averages the mixtures of the last `L` queries (eq. 9). Once a look-alike place
 //! has collected more mass than the true one, the window keeps it on top for most of its 250 m,
@@ -89,8 +90,9 @@
 //! STPE's `k` (30, the paper's and SPEC §5's, which `stpe` keeps). With this project's encoders
 //! the first candidate is right for half (the cross-scene cities) to three quarters (S) of the
 //! queries, and the later ones add recall slowly (one Porto drive: R@1 40, R@5 56, R@30 72 %)
-//! but a look-alike cluster of weight `1/K` each, whose mass the window accumulates and follows. Every row of the benchmark improved with a smaller K,
-//! monotonically from 30 down to 7 (5 was level with 7), over eight drive seeds: the cities
+//! but a look-alike cluster of weight `1/K` each, whose mass the window accumulates and
+//! follows. Every row of the benchmark improved with a smaller K, monotonically from 30 down to
+//! 7 (5 was level with 7), over eight drive seeds: the cities
 //! 87.3 → 93.4 %, S 98.3 → 99.8, G 98.4 → 99.2, the HDL-64E 96.1 → 98.8, the south 91.1 → 97.1,
 //! the ±250 m map 85.8 → 96.5 (reachable), gap severity 1 84.9 → 87.1 %; the longest wrong
 //! stretch in the cities 500 → 170 m and the trust flag's recall 70 → 87 % there, its precision
