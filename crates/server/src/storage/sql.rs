@@ -31,14 +31,15 @@ pub struct PgStore {
     windows: session_update::WindowCache,
 }
 
-// Every pool here is built without an idle timeout or a maximum lifetime :
-// sqlx 0.8.6 runs a sweep over the idle connections when either is set, and a race between a
-// connection's return and another's acquisition can wrap its idle count to `usize::MAX`, after
-// which the sweep spins at 100 % CPU without ever awaiting, so its runtime never shuts down
-// (launchbadge/sqlx#3645; fixed upstream by #4289, after 0.8.6, the newest 0.8). Seen here as `l2rsi key revoke` spinning after its work
-// was done, in a CI run of `auth_api::keys::sqlite`, where SQLite's key-change poll shares the
-// pool. A local SQLite file needs no reaping; a PostgreSQL connection idle for a while is
-// pinged before use (`PG_PING_IDLE`), and one that a restarted database closed is replaced then.
+// Every pool here is built without an idle timeout or a maximum lifetime: sqlx 0.8.6 runs a
+// sweep over the idle connections when either is set, and a race between a connection's return
+// and another's acquisition can wrap its idle count to `usize::MAX`, after which the sweep spins
+// at 100 % CPU without ever awaiting, so its runtime never shuts down (launchbadge/sqlx#3645;
+// fixed upstream by #4289, after 0.8.6, the newest 0.8). Seen here as `l2rsi key revoke`
+// spinning after its work was done, in a CI run of `auth_api::keys::sqlite`, where SQLite's
+// key-change poll shares the pool. A local SQLite file needs no reaping; a PostgreSQL connection
+// idle for a while is pinged before use (`PG_PING_IDLE`), and one that a restarted database
+// closed is replaced then.
 
 impl SqliteStore {
     pub async fn connect(url: &str, pool: &PoolSettings) -> StorageResult<Self> {
