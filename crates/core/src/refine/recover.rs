@@ -82,9 +82,10 @@
 //! carries mixtures that the track shifts to the map's edge, where the nearest submaps win
 //! clearly. Over the tiny and small maps' four seeds the trusted answers were right 80.3 % of the
 //! time, almost all the wrong ones off the map (388 of 399); with the check 86.2 % (recall 74.8 →
-//! 68.1 %). No other row changed by a single trusted answer (S, G, the cities, the south,
-//! roads-only, the gap table). Without the 400 m bound the check reached 97.0 %, but a fix that
-//! dead reckoning (or a wrong fix) puts off the map would then block trust for good.
+//! 68.1 %). Of the 42,329 trusted answers of S, G, the cities, the south, roads-only and the gap
+//! table 16 lost their flag: 11 wrong ones on the gap maps and 5 right ones on G. Without the
+//! 400 m bound the check reached 97.0 %, but a fix that dead reckoning (or a wrong fix) puts off
+//! the map would then block trust for good.
 //!
 //! **Its own K.** The window clusters each query's first `recover_k` (7) candidates, not
 //! STPE's `k` (30, the paper's and SPEC §5's, which `stpe` keeps). With this project's encoders
