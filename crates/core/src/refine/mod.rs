@@ -782,6 +782,12 @@ fn answer_drift(state: &mut SessionState, k: usize, answer: Option<[f64; 2]>) ->
     follow_answer(recent, k, state.track.pos, answer)
 }
 
+/// `place` moved on by the track from `from` to `to` (`place + p̂_to − p̂_from`): where an answer
+/// given at track position `from` lies now, were it right.
+pub(crate) fn moved_on(place: [f64; 2], from: [f64; 2], to: [f64; 2]) -> [f64; 2] {
+    [place[0] + to[0] - from[0], place[1] + to[1] - from[1]]
+}
+
 /// How far `answer`, given at track position `pos`, lies from the answer `k` queries back in
 /// `recent` moved as the track moved since (where the vehicle is now if that one was right;
 /// `None` until `recent` holds `k`); then `answer` joins `recent`, which keeps the last `k`.
@@ -793,7 +799,7 @@ pub(crate) fn follow_answer(
 ) -> Option<f64> {
     let drift = (k > 0 && recent.len() == k).then(|| {
         let old = recent[0];
-        let expected = [old.answer[0] + pos[0] - old.pos[0], old.answer[1] + pos[1] - old.pos[1]];
+        let expected = moved_on(old.answer, old.pos, pos);
         (answer[0] - expected[0]).hypot(answer[1] - expected[1])
     });
     recent.push_back(RecentAnswer { pos, answer });

@@ -323,7 +323,7 @@ fn hold_dead_reckoned(
     let steady = super::follow_answer(&mut st.unheld, p.trust_stable_queries, pos, top.centre)
         .is_some_and(|drift| drift <= p.trust_stable_m);
     let fix = st.fix.filter(|f| dist - f.dist <= p.recover_hold_m);
-    let here = fix.map(|f| [f.centre[0] + pos[0] - f.pos[0], f.centre[1] + pos[1] - f.pos[1]]);
+    let here = fix.map(|f| super::moved_on(f.centre, f.pos, pos));
     // Off the map by dead reckoning: the last fix moved on by the track has no submap within `r`,
     // so no answer can be right; STPE's own mode check misses this on a map not much larger than
     // the window, whose mixtures the track shifts to its edge.

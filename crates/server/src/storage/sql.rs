@@ -31,15 +31,18 @@ pub struct PgStore {
     windows: session_update::WindowCache,
 }
 
-// Every pool here is built without an idle timeout or a maximum lifetime: sqlx 0.8.6 runs a
-// sweep over the idle connections when either is set, and a race between a connection's return
-// and another's acquisition can wrap its idle count to `usize::MAX`, after which the sweep spins
-// at 100 % CPU without ever awaiting, so its runtime never shuts down (launchbadge/sqlx#3645;
-// fixed upstream by #4289, after 0.8.6, the newest 0.8). Seen here as `l2rsi key revoke`
-// spinning after its work was done, in a CI run of `auth_api::keys::sqlite`, where SQLite's
-// key-change poll shares the pool. A local SQLite file needs no reaping; a PostgreSQL connection
-// idle for a while is pinged before use (`PG_PING_IDLE`), and one that a restarted database
-// closed is replaced then.
+/// Pool options with no idle timeout and no maximum lifetime; every pool here is built by it.
+/// sqlx 0.8.6 runs a sweep over the idle connections when either is set, and a race between a
+/// connection's return and another's acquisition can wrap its idle count to `usize::MAX`, after
+/// which the sweep spins at 100 % CPU without ever awaiting, so its runtime never shuts down
+/// (launchbadge/sqlx#3645; fixed upstream by #4289, after 0.8.6, the newest 0.8). Seen here as
+/// `l2rsi key revoke` spinning after its work was done, in a CI run of `auth_api::keys::sqlite`,
+/// where SQLite's key-change poll shares the pool. A local SQLite file needs no reaping; a
+/// PostgreSQL connection idle for a while is pinged before use (`PG_PING_IDLE`), and one that a
+/// restarted database closed is replaced then.
+fn without_reaping<DB: sqlx::Database>(options: sqlx::pool::PoolOptions<DB>) -> sqlx::pool::PoolOptions<DB> {
+    options.idle_timeout(None).max_lifetime(None)
+}
 
 impl SqliteStore {
     pub async fn connect(url: &str, pool: &PoolSettings) -> StorageResult<Self> {
@@ -54,11 +57,9 @@ impl SqliteStore {
                 std::fs::create_dir_all(dir).map_err(|e| StorageError::Backend(sqlx::Error::Io(e)))?;
             }
         }
-        let pool = SqlitePoolOptions::new()
+        let pool = without_reaping(SqlitePoolOptions::new())
             .max_connections(pool.max_connections.max(1))
             .acquire_timeout(pool.acquire_timeout)
-            .idle_timeout(None)
-            .max_lifetime(None)
             // A file in this process cannot drop the connection: no ping (a worker-thread hop)
             // before each statement.
             .test_before_acquire(false)
@@ -82,12 +83,10 @@ impl PgStore {
         // (0.2–0.3 ms, as long as running it); a generic plan is made once per connection.
         let options = PgConnectOptions::from_str(url)?.options([("plan_cache_mode", "force_generic_plan")]);
         let listener_options = options.clone();
-        let pool = PgPoolOptions::new()
+        let pool = without_reaping(PgPoolOptions::new())
             .max_connections(pool.max_connections.max(1))
             // Short, so that an outage answers 503 quickly instead of piling requests up.
             .acquire_timeout(pool.acquire_timeout)
-            .idle_timeout(None)
-            .max_lifetime(None)
             // sqlx pings every connection it hands out by default: a round trip before each
             // statement. Only one idle for a while is pinged here (a restarted database has
             // closed it); one in use that breaks fails its request with a 503, as any
@@ -113,11 +112,8 @@ impl PgStore {
     async fn open_key_changes(&self) -> StorageResult<Option<Box<dyn KeyChanges>>> {
         // A pool of one connection of its own: the listener holds it for as long as it listens,
         // and the statements' pool keeps all of its connections.
-        let pool = PgPoolOptions::new()
-            .max_connections(1)
-            .idle_timeout(None)
-            .max_lifetime(None)
-            .connect_lazy_with(self.options.clone());
+        let pool =
+            without_reaping(PgPoolOptions::new()).max_connections(1).connect_lazy_with(self.options.clone());
         Ok(Some(Box::new(PgKeyChanges { pool, listener: None })))
     }
 }
