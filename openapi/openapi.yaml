@@ -3081,6 +3081,14 @@ components:
             map (when 3 or more) to have a component of their own mixture within `2r` of their place
             under the first candidate (0: no check).
           default: 0.3
+        recover_fix_rival:
+          type: boolean
+          description: |-
+            `stpe-recover`, on maps with room for a window (see `recover_lambda`): within
+            `recover_hold_m` of its last trusted answer, an answer farther than
+            `recover_hold_radius_m` from that answer moved on by the track is not trusted (the fix is
+            its rival) and is held like an untrusted one. Off: `false`.
+          default: true
         recover_hold_m:
           type: number
           format: double
@@ -3112,6 +3120,27 @@ components:
           format: double
           description: '`stpe-recover`: metres of the latest queries a cut window keeps.'
           default: 60.0
+        recover_lambda:
+          type: number
+          format: double
+          description: |-
+            `stpe-recover`: λ of its window, the fraction of the window's queries whose mixtures it
+            sums, on maps with room for a whole window (at least `(2·window_m / grid)²` submaps, the
+            square a window's 250 m reach spans: 625 on the 20 m grid); smaller maps use `lambda`.
+            1 (all of them) by the benchmark over every row (`reports/accuracy/robust/`): with
+            `recover_k` components per query it can afford them, and the more queries vote, the
+            sooner a look-alike is outvoted. The trust rule still counts the used queries as
+            `lambda` would (`⌈lambda·n⌉` of a window of `n`), so a trusted answer needs as long a
+            window as with `lambda`.
+          default: 1.0
+        recover_off_map_m:
+          type: number
+          format: double
+          description: |-
+            `stpe-recover`: for this many metres of travel after its last trusted answer, no answer
+            is trusted while that answer moved on by the track has no submap within `r` (the vehicle
+            is off the map by dead reckoning).
+          default: 2000.0
         recover_snap_m:
           type: number
           format: double

@@ -296,6 +296,14 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"recover_k": null}),
         json!({"recover_k": "seven"}),
         json!({"recover_k": 400, "lambda": 1.0, "window_len": 100}),
+        // stpe-recover's λ: within (0, 1], a number; with recover_k its mixtures within the bound
+        // (its default of 1 with 300 × 100 is beyond it, whatever `lambda` says).
+        json!({"recover_lambda": 0.0}),
+        json!({"recover_lambda": 1.5}),
+        json!({"recover_lambda": -0.3}),
+        json!({"recover_lambda": null}),
+        json!({"recover_lambda": "all"}),
+        json!({"recover_k": 300, "lambda": 0.1, "window_len": 100}),
         // The entry rule's query count: beyond its bound, negative, fractional, overflow, a string.
         json!({"recover_entry_queries": 1_001}),
         json!({"recover_entry_queries": -1}),
@@ -328,6 +336,13 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
     assert_eq!(s, 201, "{b}");
     assert_eq!(b["refiner"], "stpe-recover");
     assert_eq!((b["params"]["k"].as_u64(), b["params"]["recover_k"].as_u64()), (Some(30), Some(7)), "{b}");
+    assert_eq!(
+        (b["params"]["lambda"].as_f64(), b["params"]["recover_lambda"].as_f64()),
+        (Some(0.3), Some(1.0))
+    );
+    let wide = json!({"map": "city", "params": {"recover_k": 300, "window_len": 100, "recover_lambda": 0.3}});
+    let (s, b) = post(&client, &server.url("/v1/sessions"), &wide).await;
+    assert_eq!(s, 201, "300 × ⌈0.3 · 100⌉ components are within the bound: {b}");
     let (s, _) = post(&client, &server.url("/v1/sessions"), &json!({"map": "elsewhere"})).await;
     assert_eq!(s, 404);
 

@@ -282,10 +282,7 @@ pub fn refine_drive(
             .with_context(|| format!("{refiner}: query {}", q.seq))?;
         run.refine_ms.push(ms(t.elapsed()));
         run.trusted.push(step.trusted);
-        run.trust_evidence.push(match refiner {
-            Refiner::Pf => step.pf_age as usize,
-            _ => step.used_queries,
-        });
+        run.trust_evidence.push(step.trust_evidence);
         run.trust_margin.push(step.margin);
         // What STPE's rule compares with trust_max_spread (PF's rule does not look at it).
         run.trust_spread.push(match refiner {

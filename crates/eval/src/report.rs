@@ -122,7 +122,8 @@ pub struct PerQuery {
     /// Refiner name → the answer's trust flag (the per-query view of the trusted precision and
     /// recall of each result).
     pub trusted: BTreeMap<String, bool>,
-    /// Refiner name → the trust rule's evidence (STPE used queries, PF age); with
+    /// Refiner name → the trust rule's evidence (STPE used queries as the rule counts them, PF
+    /// age); with
     /// `trust_margin` and `trust_spread` it lets another rule be replayed offline
     /// (`scripts/trust_sweep.py`).
     #[serde(default)]
@@ -197,14 +198,16 @@ impl Report {
         };
         let _ = writeln!(
             s,
-            "- search {kind} (ef {}), {} candidates per query; C = {}, K = {}, PF K = {}, σ_min = {} m, λ = {}, L = {}, scope {:?}; seed {}",
+            "- search {kind} (ef {}), {} candidates per query; C = {}, K = {} (stpe-recover {}), PF K = {}, σ_min = {} m, λ = {} (stpe-recover {} on maps with room for a window), L = {}, scope {:?}; seed {}",
             self.search.ef,
             self.search.candidates,
             self.params.top_c,
             self.params.k,
+            self.params.recover_k,
             self.params.pf_k,
             self.params.sigma_min_m,
             self.params.lambda,
+            self.params.recover_lambda,
             self.params.window_len,
             self.params.scope,
             self.seed

@@ -22,7 +22,8 @@
 //!
 //! **Trust rule.** `trusted` is true when all six hold:
 //! - enough evidence: STPE uses at least `trust_min_used` (8) queries (with λ = 0.3 that takes a
-//!   window of 24 queries, about 120 m at a query every 5 m); PF's cloud has survived at least
+//!   window of 24 queries, about 120 m at a query every 5 m; `stpe-recover`, which may use more
+//!   of its window, `recover_lambda`, counts them as λ would, so it needs as long a window); PF's cloud has survived at least
 //!   `trust_min_used` consecutive queries since its last (re)start;
 //! - a clear winner: the top score is at least `trust_min_ratio` (1.5) times the best score of any
 //!   submap more than `2r` from the top one (PF: particle counts and `2R`). Two submaps more than
@@ -224,6 +225,15 @@ pub struct RefineParams {
     /// of its evidence, and the clusters of candidates 8–30 are mostly look-alikes whose mass
     /// the window accumulates.
     pub recover_k: usize,
+    /// `stpe-recover`: λ of its window, the fraction of the window's queries whose mixtures it
+    /// sums, on maps with room for a whole window (at least `(2·window_m / grid)²` submaps, the
+    /// square a window's 250 m reach spans: 625 on the 20 m grid); smaller maps use `lambda`.
+    /// 1 (all of them) by the benchmark over every row (`reports/accuracy/robust/`): with
+    /// `recover_k` components per query it can afford them, and the more queries vote, the
+    /// sooner a look-alike is outvoted. The trust rule still counts the used queries as
+    /// `lambda` would (`⌈lambda·n⌉` of a window of `n`), so a trusted answer needs as long a
+    /// window as with `lambda`.
+    pub recover_lambda: f64,
     /// `stpe-recover`: the top submap is supported when it lies within `2r` of one of the
     /// current query's first this many candidates.
     pub recover_support_k: usize,
@@ -249,6 +259,15 @@ pub struct RefineParams {
     /// track (dead reckoning) gives way to the submap there, unless it is steady (the trust
     /// rule's stability check) or the entry rule's (0: never).
     pub recover_hold_m: f64,
+    /// `stpe-recover`: for this many metres of travel after its last trusted answer, no answer
+    /// is trusted while that answer moved on by the track has no submap within `r` (the vehicle
+    /// is off the map by dead reckoning).
+    pub recover_off_map_m: f64,
+    /// `stpe-recover`, on maps with room for a window (see `recover_lambda`): within
+    /// `recover_hold_m` of its last trusted answer, an answer farther than
+    /// `recover_hold_radius_m` from that answer moved on by the track is not trusted (the fix is
+    /// its rival) and is held like an untrusted one. Off: `false`.
+    pub recover_fix_rival: bool,
     /// `stpe-recover`: how far (m) an untrusted answer may lie from the dead-reckoned last
     /// trusted answer before that is answered instead.
     pub recover_hold_radius_m: f64,
@@ -280,6 +299,7 @@ impl Default for RefineParams {
             trust_stable_queries: 8,
             trust_stable_m: 30.0,
             recover_k: 7,
+            recover_lambda: 1.0,
             recover_support_k: 10,
             recover_disagree_m: 25.0,
             recover_keep_m: 60.0,
@@ -287,6 +307,8 @@ impl Default for RefineParams {
             recover_entry_support: 0.3,
             recover_snap_m: 30.0,
             recover_hold_m: 400.0,
+            recover_off_map_m: 2000.0,
+            recover_fix_rival: true,
             recover_hold_radius_m: 60.0,
         }
     }
@@ -338,6 +360,7 @@ impl RefineParams {
         }
         real("window_m", self.window_m, 0.0, false, 100_000.0)?;
         real("lambda", self.lambda, 0.0, true, 1.0)?;
+        real("recover_lambda", self.recover_lambda, 0.0, true, 1.0)?;
         real("r_m", self.r_m, 0.0, true, 200.0)?;
         real("eps_m", self.eps_m, 0.0, true, 200.0)?;
         real("sigma_min_m", self.sigma_min_m, 0.0, true, 200.0)?;
@@ -354,22 +377,43 @@ impl RefineParams {
         real("recover_entry_support", self.recover_entry_support, 0.0, false, 1.0)?;
         real("recover_snap_m", self.recover_snap_m, 0.0, false, 100_000.0)?;
         real("recover_hold_m", self.recover_hold_m, 0.0, false, 100_000.0)?;
+        real("recover_off_map_m", self.recover_off_map_m, 0.0, false, 1e7)?;
         real("recover_hold_radius_m", self.recover_hold_radius_m, 0.0, false, 100_000.0)?;
         // A query's STPE cost grows with the mixture components it sums: at most ⌈λ·L⌉ used
         // queries × K components each. Bounding the product bounds every session's CPU per query
-        // (defaults: 15 × 30 = 450).
-        let used = (self.lambda * self.window_len as f64).ceil();
-        for (name, k) in [("k", self.k), ("recover_k", self.recover_k)] {
+        // (defaults: `stpe` 15 × 30 = 450, `stpe-recover` 50 × 7 = 350).
+        for (name, k, lambda_name, lambda) in [
+            ("k", self.k, "lambda", self.lambda),
+            ("recover_k", self.recover_k, "recover_lambda", self.recover_lambda),
+        ] {
+            let used = (lambda * self.window_len as f64).ceil();
             if used * k as f64 > MAX_WINDOW_COMPONENTS as f64 {
                 return Err(RefineError::InvalidParam {
                     name,
                     reason: format!(
-                        "⌈lambda·window_len⌉ × {name} = {used} × {k} exceeds {MAX_WINDOW_COMPONENTS} mixture components"
+                        "⌈{lambda_name}·window_len⌉ × {name} = {used} × {k} exceeds {MAX_WINDOW_COMPONENTS} mixture components"
                     ),
                 });
             }
         }
         Ok(())
+    }
+
+    /// λ of `refiner`'s STPE window on a map of `submaps` submaps on a `grid_m` grid: `lambda`,
+    /// or for `stpe-recover` `recover_lambda` where the map has room for a whole window (see
+    /// that field). What STPE sums (eq. 9) and what the density map draws.
+    pub fn window_lambda(&self, refiner: Refiner, submaps: usize, grid_m: f64) -> f64 {
+        match refiner {
+            Refiner::StpeRecover if self.room_for_window(submaps, grid_m) => self.recover_lambda,
+            _ => self.lambda,
+        }
+    }
+
+    /// Whether a map of `submaps` submaps on a `grid_m` grid has room for a whole window: at
+    /// least as many as the square of side `2·window_m` holds (625 at the defaults). On a
+    /// smaller map a vehicle leaves and re-enters the map within a window.
+    pub fn room_for_window(&self, submaps: usize, grid_m: f64) -> bool {
+        submaps as f64 >= (2.0 * self.window_m / grid_m).powi(2)
     }
 
     /// How many candidates per query to ask of the index for `refiner`: C, or the refiner's K if
@@ -512,6 +556,9 @@ pub struct StepOutput {
     pub window_queries: usize,
     /// STPE: queries used after subsampling, `⌈λ·n⌉` (0 for other refiners).
     pub used_queries: usize,
+    /// The trust rule's evidence: STPE refiners' used queries as the rule counts them
+    /// (`stpe-recover` counts what `lambda` would use of its window), PF's queries survived.
+    pub trust_evidence: usize,
     /// PF: particles after this query / queries survived since the last (re)start.
     pub particles: usize,
     /// PF: queries survived since the last (re)start (0 for other refiners).
@@ -716,6 +763,7 @@ pub fn step(
         theta_align: state.track.align.theta,
         window_queries: 0,
         used_queries: 0,
+        trust_evidence: 0,
         particles: 0,
         pf_age: 0,
         scored: 0,
@@ -753,6 +801,7 @@ pub fn step(
                 trust(params, st.age as usize, top.map_or(0.0, |t| t.1), s.rival, 0.0, true);
             out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
             (out.particles, out.pf_age, out.scored) = (st.particles.len(), st.age, s.scored);
+            out.trust_evidence = st.age as usize;
         }
     }
     // The similarity floor and the stability check, after the refiner: `stpe-recover`'s own
@@ -815,8 +864,9 @@ fn stpe_output(out: &mut StepOutput, params: &RefineParams, s: stpe::StpeOutcome
     out.ranking = rank::to_ranked(&s.top, s.total, true);
     let spread = spread(params, s.estimate.as_ref());
     (out.trusted, out.margin) =
-        trust(params, s.used, top.map_or(0.0, |t| t.1), s.rival, spread, s.mode_on_map);
+        trust(params, s.evidence, top.map_or(0.0, |t| t.1), s.rival, spread, s.mode_on_map);
     out.mode_on_map = Some(s.mode_on_map);
     out.estimate = s.estimate.or_else(|| top.map(|(c, _)| square_estimate(c, params.r_m)));
     (out.window_queries, out.used_queries, out.scored) = (s.window_len, s.used, s.scored);
+    out.trust_evidence = s.evidence;
 }

@@ -251,6 +251,7 @@ fn single_query_outcome(cands: &[Candidate], top_n: usize, window_len: usize) ->
         mode_on_map: true,
         window_len,
         used: 0,
+        evidence: 0,
     }
 }
 
@@ -258,7 +259,7 @@ fn single_query_outcome(cands: &[Candidate], top_n: usize, window_len: usize) ->
 fn trusted(p: &RefineParams, out: &StpeOutcome) -> bool {
     let top = out.top.first().map_or(0.0, |t| t.score);
     let spread = super::spread(p, out.estimate.as_ref());
-    super::trust(p, out.used, top, out.rival, spread, out.mode_on_map).0
+    super::trust(p, out.evidence, top, out.rival, spread, out.mode_on_map).0
 }
 
 /// The answer of an untrusted outcome moved onto the current query's own best match next to it:
@@ -294,6 +295,23 @@ pub(crate) fn step(
     hold_dead_reckoned(st, map, p, out, entered, track)
 }
 
+/// Off the map by dead reckoning: within `recover_off_map_m` of travel after the last fix, the
+/// fix moved on by the track has no submap within `r`, so no answer can be right. STPE's own
+/// mode check misses this on a map not much larger than the window, whose mixtures the track
+/// shifts to its edge. Off with `trust_mode_on_map`.
+fn off_map_by_dead_reckoning(
+    st: &RecoverState,
+    map: &MapIndex,
+    p: &RefineParams,
+    (pos, dist): ([f64; 2], f64),
+) -> bool {
+    p.trust_mode_on_map
+        && st.fix.filter(|f| dist - f.dist <= p.recover_off_map_m).is_some_and(|f| {
+            let h = super::moved_on(f.centre, f.pos, pos);
+            !map.any_within(h[0], h[1], p.r_m)
+        })
+}
+
 /// Dead reckoning from the last trusted answer (module doc): a trusted outcome becomes the
 /// session's fix; an untrusted one whose answer is neither steady nor the entry rule's and lies
 /// more than `recover_hold_radius_m` from the fix moved on by the track since (`c_fix + p̂_t −
@@ -322,25 +340,31 @@ fn hold_dead_reckoned(
     // to the fix, not a jump between look-alikes.
     let steady = super::follow_answer(&mut st.unheld, p.trust_stable_queries, pos, top.centre)
         .is_some_and(|drift| drift <= p.trust_stable_m);
-    let fix = st.fix.filter(|f| dist - f.dist <= p.recover_hold_m);
-    let here = fix.map(|f| super::moved_on(f.centre, f.pos, pos));
-    // Off the map by dead reckoning: the last fix moved on by the track has no submap within `r`,
-    // so no answer can be right; STPE's own mode check misses this on a map not much larger than
-    // the window, whose mixtures the track shifts to its edge.
-    if here.is_some_and(|h| p.trust_mode_on_map && !map.any_within(h[0], h[1], p.r_m)) {
+    let here =
+        st.fix.filter(|f| dist - f.dist <= p.recover_hold_m).map(|f| super::moved_on(f.centre, f.pos, pos));
+    if off_map_by_dead_reckoning(st, map, p, (pos, dist)) {
         out.mode_on_map = false;
         return out;
     }
+    let (top_centre, top_score) = (top.centre, top.score);
     if trusted(p, &out) {
-        st.fix = Some(Fix { centre: top.centre, pos, dist });
-        return out;
+        let far_from_fix = here
+            .is_some_and(|h| (top_centre[0] - h[0]).hypot(top_centre[1] - h[1]) > p.recover_hold_radius_m);
+        let fix_rival = p.recover_fix_rival && p.room_for_window(map.len(), map.grid_m());
+        if !(fix_rival && far_from_fix) {
+            st.fix = Some(Fix { centre: top_centre, pos, dist });
+            return out;
+        }
+        // Away from the dead-reckoned fix within the hold: the fix is a rival it has not
+        // outlasted, so it is not trusted, and is held like any untrusted answer.
+        out.rival = out.rival.max(top_score);
     }
     // A steady answer, or the entry rule's (the current query's own ranking), stands.
     if steady || entered {
         return out;
     }
     let Some(here) = here else { return out };
-    if (top.centre[0] - here[0]).hypot(top.centre[1] - here[1]) <= p.recover_hold_radius_m {
+    if (top_centre[0] - here[0]).hypot(top_centre[1] - here[1]) <= p.recover_hold_radius_m {
         return out;
     }
     // On a map not much larger than the window the vehicle may have been off it: the fix
@@ -350,7 +374,7 @@ fn hold_dead_reckoned(
     }
     let Some(id) = map.at_node(here[0], here[1]) else { return out };
     let Some(centre) = map.centre(id) else { return out };
-    let stpe_top = top.score;
+    let stpe_top = top_score;
     let held = match out.top.iter().position(|t| t.id == id) {
         Some(j) => out.top.remove(j),
         None => Scored { id, centre, score: 0.0, sim: None },
@@ -372,11 +396,20 @@ fn window_step(
     (pos, dist): ([f64; 2], f64),
 ) -> (StpeOutcome, bool) {
     let k = effective_k(p.recover_k, map.len());
-    let params = RefineParams { k, ..p.clone() };
-    let mut out = stpe::step(&mut st.stpe, map, &params, seq, cands, (pos, dist));
+    let lambda = p.window_lambda(super::Refiner::StpeRecover, map.len(), map.grid_m());
+    let params = RefineParams { k, lambda, ..p.clone() };
+    // The trust rule counts the used queries as the session's `lambda` would, and off the map by
+    // dead reckoning no outcome is trusted (so the entry rule and the cut see it untrusted).
+    let off_map = off_map_by_dead_reckoning(st, map, p, (pos, dist));
+    let counted = |mut out: StpeOutcome| {
+        out.evidence = stpe::used_count(out.window_len, p.lambda);
+        out.mode_on_map &= !off_map;
+        out
+    };
+    let mut out = counted(stpe::step(&mut st.stpe, map, &params, seq, cands, (pos, dist)));
     if let Some((trial, alt)) = prune_off_map(st, map, &params, (seq, cands), (pos, dist), &out) {
         st.stpe = trial;
-        out = alt;
+        out = counted(alt);
     }
     let mut entered = false;
     if p.recover_entry_queries > 0 {
@@ -411,6 +444,7 @@ fn window_step(
     // where no place is supported does not throw the window away.
     let (trial, alt) =
         rescore_keeping(st, map, &params, (seq, cands), (pos, dist), |q| dist - q.dist <= p.recover_keep_m);
+    let alt = counted(alt);
     if !supported_by(alt.top.first()) {
         return (out, entered);
     }
@@ -440,6 +474,7 @@ mod tests {
             mode_on_map: true,
             window_len: used,
             used,
+            evidence: used,
         }
     }
 
@@ -515,8 +550,8 @@ mod tests {
     }
 
     /// Once the last fix moved on by the track has left the map, no answer is trusted (its mode
-    /// is reported off the map) and the fix stays where it was; the check lapses with the hold,
-    /// `recover_hold_m` after the fix, and is off with `trust_mode_on_map`.
+    /// is reported off the map) and the fix stays where it was; the check lapses
+    /// `recover_off_map_m` after the fix, and is off with `trust_mode_on_map` or without the hold.
     #[test]
     fn no_answer_is_trusted_once_the_dead_reckoned_fix_is_off_the_map() {
         let (map, p) = (street(), RefineParams::default());
@@ -545,8 +580,28 @@ mod tests {
             assert_eq!(ids(&out), [100, 1]);
             assert_eq!(st.fix, fix);
         }
-        // More than 400 m after the fix the dead reckoning lapses, and so does the check.
-        assert!(trusted(&p, &step(&mut st, &p, 2421.0)));
+        // The check lasts `recover_off_map_m` (2 km) after the fix, longer than the hold (400 m).
+        for x in [2421.0, 3000.0, 4020.0] {
+            assert!(!trusted(&p, &step(&mut st, &p, x)), "at {x} m");
+            assert_eq!(st.fix, fix);
+        }
+        // Then the dead reckoning lapses, and so does the check.
+        assert!(trusted(&p, &step(&mut st, &p, 4021.0)));
+        let short = RefineParams { recover_off_map_m: 400.0, ..p.clone() };
+        let mut st = RecoverState { fix, ..RecoverState::default() };
+        assert!(!trusted(&short, &step(&mut st, &short, 2420.0)));
+        assert!(trusted(&short, &step(&mut st, &short, 2421.0)));
+        // Inside the window step too: off the map by dead reckoning, STPE's outcome is untrusted
+        // (so the entry rule and the cut treat it as such).
+        let mut st = RecoverState { fix, ..RecoverState::default() };
+        let cands = query_matching(100, 2000.0);
+        for (seq, x) in [(0u64, 2200.0), (1, 2205.0)] {
+            let (out, _) = window_step(&mut st, &map, &p, seq, &cands, ([x, 0.0], x));
+            assert!(!out.mode_on_map, "at {x} m");
+        }
+        let mut st = RecoverState { fix, ..RecoverState::default() };
+        let (out, _) = window_step(&mut st, &map, &p, 0, &cands, ([2020.0, 0.0], 2020.0));
+        assert!(out.mode_on_map, "on the map by dead reckoning");
         // Without the mode check, or without the hold, nothing changes off the map.
         for q in [
             RefineParams { trust_mode_on_map: false, ..RefineParams::default() },
@@ -557,6 +612,59 @@ mod tests {
             let out = step(&mut st, &q, 2200.0);
             assert!(out.mode_on_map && trusted(&q, &out), "{q:?}");
         }
+    }
+
+    /// On a map with room for a window, an answer farther than `recover_hold_radius_m` from the
+    /// dead-reckoned fix is not trusted within the hold (the fix is its rival) and is held like an
+    /// untrusted one; near the fix, past the hold, on a smaller map or with the rule off it is
+    /// trusted and becomes the fix.
+    #[test]
+    fn an_answer_away_from_the_dead_reckoned_fix_is_not_trusted_within_the_hold() {
+        // 40 × 40 submaps 20 m apart: 1,600, room for a window (625).
+        let centres: Vec<[f64; 2]> =
+            (0..40).flat_map(|j| (0..40).map(move |i| [20.0 * i as f64, 20.0 * j as f64])).collect();
+        let map = MapIndex::new(&centres, 20.0).unwrap();
+        let p = RefineParams::default();
+        assert!(p.recover_fix_rival && p.room_for_window(map.len(), map.grid_m()));
+        assert!(!p.room_for_window(street().len(), 20.0));
+        let id_at = |e: f64, n: f64| map.at_node(e, n).unwrap();
+        // A clear answer at (e, n): trusted by the rule on its own.
+        let answer = |map: &MapIndex, id: u32| StpeOutcome {
+            top: vec![
+                Scored { id, centre: map.centre(id).unwrap(), score: 3.0, sim: None },
+                Scored { id: 1, centre: map.centre(1).unwrap(), score: 0.5, sim: None },
+            ],
+            ..outcome(8)
+        };
+        let go = |st: &mut RecoverState, q: &RefineParams, id: u32, x: f64, dist: f64| {
+            hold_dead_reckoned(st, &map, q, answer(&map, id), false, ([x, 0.0], dist))
+        };
+        let mut st = RecoverState::default();
+        assert!(trusted(&p, &go(&mut st, &p, id_at(0.0, 0.0), 0.0, 0.0)));
+        let fix = st.fix;
+        // 100 m on, a clear answer 500 m from where the fix has moved to: not trusted, held there.
+        let out = go(&mut st, &p, id_at(400.0, 400.0), 100.0, 100.0);
+        assert!(!trusted(&p, &out));
+        assert_eq!(out.top[0].id, id_at(100.0, 0.0));
+        assert_eq!(st.fix, fix);
+        // Near the moved-on fix it is trusted and becomes the fix.
+        assert!(trusted(&p, &go(&mut st, &p, id_at(120.0, 0.0), 120.0, 120.0)));
+        assert_eq!(st.fix.map(|f| f.centre), Some([120.0, 0.0]));
+        // Past the hold (400 m of travel after the fix) the far answer is trusted and is the fix.
+        let out = go(&mut st, &p, id_at(400.0, 400.0), 520.0, 520.1);
+        assert!(trusted(&p, &out) && out.top[0].id == id_at(400.0, 400.0));
+        assert_eq!(st.fix.map(|f| f.centre), Some([400.0, 400.0]));
+        // With the rule off the far answer is trusted within the hold too.
+        let off = RefineParams { recover_fix_rival: false, ..p.clone() };
+        let mut st = RecoverState::default();
+        go(&mut st, &off, id_at(0.0, 0.0), 0.0, 0.0);
+        assert!(trusted(&off, &go(&mut st, &off, id_at(400.0, 400.0), 100.0, 100.0)));
+        // On a map without room for a window (the street, 101 submaps) the rule does not apply.
+        let street = street();
+        let mut st = RecoverState::default();
+        hold_dead_reckoned(&mut st, &street, &p, answer(&street, 0), false, ([0.0, 0.0], 0.0));
+        let out = hold_dead_reckoned(&mut st, &street, &p, answer(&street, 50), false, ([100.0, 0.0], 100.0));
+        assert!(trusted(&p, &out) && out.top[0].id == 50);
     }
 
     #[test]

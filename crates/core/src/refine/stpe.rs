@@ -76,6 +76,9 @@ pub(crate) struct StpeOutcome {
     pub mode_on_map: bool,
     pub window_len: usize,
     pub used: usize,
+    /// The used queries as the trust rule counts them: `used` for `stpe`; `stpe-recover`, which
+    /// may use more of its window, counts what λ would use (`super::recover`).
+    pub evidence: usize,
 }
 
 /// Drops the queries `j` that left the window: `t − j ≥ len` (sequence numbers) or a track
@@ -100,10 +103,18 @@ pub fn subsample(n: usize, lambda: f64) -> Vec<usize> {
     if n == 0 {
         return Vec::new();
     }
-    let m = ((lambda * n as f64 - 1e-9).ceil().max(1.0) as usize).min(n);
+    let m = used_count(n, lambda);
     let mut idx: Vec<usize> = (0..m).map(|k| n - 1 - k * n / m).collect();
     idx.reverse();
     idx
+}
+
+/// How many of a window of `n` queries [`subsample`] uses: `⌈λ·n⌉`, at least 1 when `n > 0`.
+pub fn used_count(n: usize, lambda: f64) -> usize {
+    if n == 0 {
+        return 0;
+    }
+    ((lambda * n as f64 - 1e-9).ceil().max(1.0) as usize).min(n)
 }
 
 /// `P_t(x, y)` (eq. 9) at `points`, after the window's last step: the density the dashboard
@@ -196,6 +207,7 @@ pub(crate) fn step(
         mode_on_map,
         window_len: st.window.len(),
         used: used.len(),
+        evidence: used.len(),
     }
 }
 

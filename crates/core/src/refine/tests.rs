@@ -1,6 +1,7 @@
 //! End-to-end tests of `refine::step`.
 
 use rand::seq::SliceRandom;
+use rand::Rng;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -667,6 +668,7 @@ fn stpe_recover_without_a_cut_is_stpe() {
     let p = RefineParams {
         top_c: 120,
         recover_k: 30,
+        recover_lambda: 0.3,
         recover_disagree_m: 100_000.0,
         recover_snap_m: 0.0,
         recover_hold_m: 0.0,
@@ -924,6 +926,76 @@ fn stpe_recover_clusters_recover_k_candidates() {
     let big = RefineParams { recover_k: 500, window_len: 100, lambda: 1.0, ..d.clone() };
     assert!(matches!(big.validate(), Err(RefineError::InvalidParam { name: "recover_k", .. })), "{big:?}");
     assert!(RefineParams { recover_k: 200, ..big }.validate().is_ok());
+}
+
+/// `stpe-recover` sums every query of its window (`recover_lambda` 1) on a map with room for a
+/// window, `lambda`'s 0.3 of them on a smaller one, while the trust rule counts the used queries
+/// as `lambda` would on both: the first trusted answer comes no sooner than with λ = 0.3.
+#[test]
+fn stpe_recover_sums_the_whole_window_where_the_map_has_room_and_trusts_as_lambda_would() {
+    let d = RefineParams::default();
+    assert_eq!((d.lambda, d.recover_lambda), (0.3, 1.0));
+    // The window's reach, a 2·250 m square on the 20 m grid: 625 submaps.
+    assert_eq!(d.window_lambda(Refiner::StpeRecover, 625, 20.0), 1.0);
+    assert_eq!(d.window_lambda(Refiner::StpeRecover, 624, 20.0), 0.3);
+    assert_eq!(d.window_lambda(Refiner::StpeRecover, 157, 40.0), 1.0);
+    assert_eq!(d.window_lambda(Refiner::Stpe, 77_602, 20.0), 0.3);
+    // A query every 5 m along a street; the truth's submap first, then three random places
+    // farther than 1 km (which do not move with the track).
+    let run = |submaps: usize, p: &RefineParams| {
+        let c: Vec<[f64; 2]> = (0..submaps).map(|i| [20.0 * i as f64, 0.0]).collect();
+        let map = MapIndex::new(&c, 20.0).unwrap();
+        let mut s = SessionState::new(Refiner::StpeRecover, 1);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        (0..60u64)
+            .map(|t| {
+                let x = 5.0 * t as f64;
+                let here = (x / 20.0).round() as u32;
+                let mut ids = vec![here];
+                while ids.len() < 4 {
+                    let far = rng.random_range(here + 50..submaps as u32);
+                    if !ids.contains(&far) {
+                        ids.push(far);
+                    }
+                }
+                let out = step(&mut s, &map, p, &query(t, x, &ranked(&map, &ids, 4))).unwrap();
+                assert_eq!(out.trust_evidence, stpe::used_count(out.window_queries, p.lambda));
+                (out.window_queries, out.used_queries, out.trusted)
+            })
+            .collect::<Vec<_>>()
+    };
+    let first_trusted = |o: &[(usize, usize, bool)]| o.iter().position(|q| q.2);
+    let (large, small) = (run(700, &d), run(600, &d));
+    for &(n, used, _) in &large {
+        assert_eq!(used, n, "λ = 1 on a map with room for the window");
+    }
+    for &(n, used, _) in &small {
+        assert_eq!(used, stpe::used_count(n, 0.3), "λ = 0.3 on a smaller map");
+    }
+    let at_lambda = run(700, &RefineParams { recover_lambda: 0.3, ..d.clone() });
+    assert!(at_lambda.iter().zip(&large).all(|(a, b)| a.0 == b.0));
+    let first = first_trusted(&large).expect("trusted once the window holds enough queries");
+    assert_eq!(Some(first), first_trusted(&at_lambda));
+    // Trust needs `trust_min_used` (8) queries counted as λ = 0.3 counts them: 24 in the window.
+    assert!(
+        large[first].0 >= 24 && stpe::used_count(large[first].0, 0.3) >= d.trust_min_used,
+        "{:?}",
+        large[first]
+    );
+    // Counting the window itself would have trusted after 8 queries.
+    let uncounted = run(700, &RefineParams { lambda: 1.0, ..d.clone() });
+    assert!(first_trusted(&uncounted).unwrap() < first);
+    // recover_lambda is bounded, and bounds the mixtures with recover_k.
+    for bad in [0.0, -0.1, 1.01, f64::NAN] {
+        let p = RefineParams { recover_lambda: bad, ..d.clone() };
+        assert!(
+            matches!(p.validate(), Err(RefineError::InvalidParam { name: "recover_lambda", .. })),
+            "{bad}"
+        );
+    }
+    let wide = RefineParams { recover_k: 300, window_len: 100, ..d.clone() };
+    assert!(matches!(wide.validate(), Err(RefineError::InvalidParam { name: "recover_k", .. })));
+    assert!(RefineParams { recover_lambda: 0.3, ..wide }.validate().is_ok());
 }
 
 #[test]

@@ -44,7 +44,7 @@ impl DensityGrid {
 /// The grid's values (CPU work: at most [`MAX_CELLS`] cells × the window's components).
 fn density_values(
     state: &SessionState,
-    params: &RefineParams,
+    lambda: f64,
     [min_e, max_n]: [f64; 2],
     cell_m: f64,
     width: usize,
@@ -58,7 +58,7 @@ fn density_values(
                         .map(move |c| [min_e + (c as f64 + 0.5) * cell_m, max_n - (r as f64 + 0.5) * cell_m])
                 })
                 .collect();
-            stpe_density(state, params, &points).into_iter().map(|v| v as f32).collect()
+            stpe_density(state, lambda, &points).into_iter().map(|v| v as f32).collect()
         }
         FilterState::Pf(pf) => {
             let mut v = vec![0f32; width * height];
@@ -77,16 +77,18 @@ fn density_values(
     })
 }
 
-/// Components of the used queries of an STPE state (0 for other refiners).
-fn stpe_component_count(state: &SessionState, params: &RefineParams) -> usize {
+/// Components of the used queries of an STPE state with window λ `lambda` (0 for other
+/// refiners).
+fn stpe_component_count(state: &SessionState, lambda: f64) -> usize {
     let Some(st) = state.filter.stpe_window() else { return 0 };
-    subsample(st.window.len(), params.lambda).iter().map(|&j| st.window[j].comps.len()).sum()
+    subsample(st.window.len(), lambda).iter().map(|&j| st.window[j].comps.len()).sum()
 }
 
-/// `P_t(x, y)` (eq. 9) at arbitrary points, from an STPE state after its last step.
-pub fn stpe_density(state: &SessionState, params: &RefineParams, points: &[[f64; 2]]) -> Vec<f64> {
+/// `P_t(x, y)` (eq. 9) at arbitrary points, from an STPE state after its last step, whose
+/// window λ is `lambda` ([`RefineParams::window_lambda`]).
+pub fn stpe_density(state: &SessionState, lambda: f64, points: &[[f64; 2]]) -> Vec<f64> {
     let Some(st) = state.filter.stpe_window() else { return vec![0.0; points.len()] };
-    l2rsi_core::refine::stpe::density(&st.window, params.lambda, points)
+    l2rsi_core::refine::stpe::density(&st.window, lambda, points)
 }
 
 /// Columns and rows of a density grid over `bbox` with `cell_m` cells, computed in f64 and
@@ -121,10 +123,14 @@ impl Service {
     ) -> Result<DensityGrid, AppError> {
         let rec = self.session_with_window(id).await?;
         let map = self.store.get_map(&rec.map_name).await?;
-        let epsg = map.map(|m| m.epsg).unwrap_or(0);
+        let epsg = map.as_ref().map_or(0, |m| m.epsg);
         let state = super::session_state::decode(&rec.state, &rec.window_rows)?;
         let params: RefineParams =
             serde_json::from_str(&rec.params).map_err(|e| AppError::internal(e.to_string()))?;
+        // What the session's refiner sums on this map (eq. 9).
+        let lambda = map.as_ref().map_or(params.lambda, |m| {
+            params.window_lambda(state.refiner(), m.submap_count, m.params.stride_m)
+        });
         let [min_e, min_n, max_e, max_n] = match bbox {
             Some(b) => b,
             None => {
@@ -137,20 +143,20 @@ impl Service {
             }
         };
         let (width, height) = grid_size([min_e, min_n, max_e, max_n], cell_m)?;
-        let terms = (width * height) as f64 * stpe_component_count(&state, &params) as f64;
+        let terms = (width * height) as f64 * stpe_component_count(&state, lambda) as f64;
         if terms > MAX_DENSITY_TERMS {
             return Err(AppError::unprocessable(
                 "density_too_expensive",
                 format!(
                     "{width}×{height} cells × {} mixture components is more than {MAX_DENSITY_TERMS:e} terms: \
                      use a larger cell_m or a smaller bbox",
-                    stpe_component_count(&state, &params)
+                    stpe_component_count(&state, lambda)
                 ),
             ));
         }
         let values = self
             .compute
-            .run(move || density_values(&state, &params, [min_e, max_n], cell_m, width, height))
+            .run(move || density_values(&state, lambda, [min_e, max_n], cell_m, width, height))
             .await??;
         let max = values.iter().cloned().fold(0.0f32, f32::max);
         Ok(DensityGrid { epsg, min_e, max_n, cell_m, width, height, values, max })
