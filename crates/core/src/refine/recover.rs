@@ -76,16 +76,17 @@
 //! it), a coherent alternative rather than a jump, and when it is the entry rule's. Only the
 //! answer moves, never trusted; the window and the estimate stay STPE's.
 //!
-//! **Off the map by dead reckoning.** Within the same 400 m, while the fix moved on by the track
-//! has no submap within `r`, no answer is trusted (the outcome's mode is reported off the map, as
-//! STPE's own check would): a vehicle that drives off a map not much larger than the window
-//! carries mixtures that the track shifts to the map's edge, where the nearest submaps win
-//! clearly. Over the tiny and small maps' four seeds the trusted answers were right 80.3 % of the
-//! time, almost all the wrong ones off the map (388 of 399); with the check 86.2 % (recall 74.8 →
-//! 68.1 %). Of the 42,329 trusted answers of S, G, the cities, the south, roads-only and the gap
-//! table 16 lost their flag: 11 wrong ones on the gap maps and 5 right ones on G. Without the
-//! 400 m bound the check reached 97.0 %, but a fix that dead reckoning (or a wrong fix) puts off
-//! the map would then block trust for good.
+//! **Off the map by dead reckoning.** For `recover_off_map_m` (2 km) of travel after the fix,
+//! while the fix moved on by the track has no submap within `r`, no answer is trusted (the
+//! outcome's mode is reported off the map, as STPE's own check would, already inside the window
+//! step, so the entry rule and the cut treat the outcome as untrusted): a vehicle that drives off
+//! a map not much larger than the window carries mixtures that the track shifts to the map's
+//! edge, where the nearest submaps win clearly. Over the tiny and small maps' four seeds the
+//! trusted answers were right 80.3 % of the time without the check, almost all the wrong ones
+//! off the map (388 of 399); with it for the hold's 400 m, 86.2 %; for 2 km, 96.3 % (recall 68.1
+//! → 66.8 %), and every tiny-map seed at or above single queries (one was 1.6 points below).
+//! The bound stays: a fix that dead reckoning (or a wrong fix) puts off the map must not block
+//! trust for good (unbounded: 97.0 %). On the larger maps it changed nothing.
 //!
 //! **Its own K.** The window clusters each query's first `recover_k` (7) candidates, not
 //! STPE's `k` (30, the paper's and SPEC §5's, which `stpe` keeps). With this project's encoders
@@ -98,6 +99,28 @@
 //! the ±250 m map 85.8 → 96.5 (reachable), gap severity 1 84.9 → 87.1 %; the longest wrong
 //! stretch in the cities 500 → 170 m and the trust flag's recall 70 → 87 % there, its precision
 //! 99.2 → 99.5 % (`reports/accuracy/robust/`).
+//!
+//! **All of the window.** On a map with room for a whole window (at least `(2·window_m/grid)²`
+//! submaps, 625 at the defaults) the window sums every query's mixture, `recover_lambda` = 1,
+//! not STPE's subsample of `λ` = 0.3: with 7 components per query it can afford them (50 × 7 =
+//! 350 against STPE's 15 × 30), and the more queries vote, the sooner a look-alike that only some
+//! of them saw is outvoted. The trust rule still counts the used queries as `λ` would
+//! (`⌈λ·n⌉` of a window of `n`), so an answer is trusted after as long a window as before; counted
+//! as used, 8 queries were enough and precision fell by 0.4 points. On a smaller map the vehicle
+//! leaves and re-enters the map within a window, and λ = 1 cost the tiny map 10 points.
+//!
+//! **The fix as a rival.** On those maps, within the hold's 400 m, an answer farther than
+//! `recover_hold_radius_m` from the fix moved on by the track is not trusted even when the rule
+//! would trust it, and is held like an untrusted one (`recover_fix_rival`): it contradicts the
+//! last trusted answer, which dead reckoning still vouches for. On the gap maps a look-alike
+//! 480 m away took the flag for 20–30 queries at a time; with this rule the trusted answers of
+//! the 64 large-map drives were right 99.72 % of the time instead of 99.08 (gap severity 1 94.9 →
+//! 98.4 %, 2 94.1 → 98.6), with 93.3 % of the right answers trusted (94.1), and Recall@1 rose
+//! too (Porto 93.3 → 94.5 %). Not on the smaller maps, where a vehicle re-entering the map
+//! meets a fix it made before leaving (the ±250 m map lost 1.2 points and a quarter of its
+//! trusted answers with it).
+//!
+//! Figures of the last three, every row: `reports/accuracy/robust/README.md`.
 //!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
