@@ -3137,9 +3137,11 @@ components:
           type: number
           format: double
           description: |-
-            `stpe-recover`: for this many metres of travel after its last trusted answer, no answer
-            is trusted while that answer moved on by the track has no submap within `r` (the vehicle
-            is off the map by dead reckoning).
+            `stpe-recover`: for this many metres of travel after its last trusted answer (the hold's
+            fix, so not with the hold off), no answer is trusted while that answer moved on by the
+            track has no submap within `r` (the vehicle is off the map by dead reckoning). 2 km by
+            the tiny and small maps (`reports/accuracy/robust/`): the hold's 400 m left most of their
+            wrong trusted answers, given off the map.
           default: 2000.0
         recover_snap_m:
           type: number

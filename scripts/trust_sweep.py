@@ -3,8 +3,8 @@
 
 Usage: scripts/trust_sweep.py [--refiner stpe] [--rule U:R:S[:M[:F[:D]]] ...] LABEL=GLOB ...
 Each GLOB matches report.json files (e.g. 'var/bench/seeds/l2rsi-cnn-v3-int8/li-S/seed-[1-4]/report.json').
-A rule trusts an answer when the evidence (STPE used queries, PF age) is ≥ U, the top score is
-≥ R × the best rival's (no rival: clear) and, for the STPE refiners, the estimate's spread is
+A rule trusts an answer when the evidence (STPE used queries as the rule counts them, PF age)
+is ≥ U, the top score is ≥ R × the best rival's (no rival: clear) and, for the STPE refiners, the estimate's spread is
 ≤ S (`trust_min_used`, `trust_min_ratio`, `trust_max_spread`), and, when M is 1 (the default),
 the density's mode lies on the map (`trust_mode_on_map`; reports made before it was recorded
 replay with M = 0), and the current query's top similarity is ≥ F

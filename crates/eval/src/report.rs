@@ -123,8 +123,7 @@ pub struct PerQuery {
     /// recall of each result).
     pub trusted: BTreeMap<String, bool>,
     /// Refiner name → the trust rule's evidence (STPE used queries as the rule counts them, PF
-    /// age); with
-    /// `trust_margin` and `trust_spread` it lets another rule be replayed offline
+    /// age); with `trust_margin` and `trust_spread` it lets another rule be replayed offline
     /// (`scripts/trust_sweep.py`).
     #[serde(default)]
     pub trust_evidence: BTreeMap<String, usize>,

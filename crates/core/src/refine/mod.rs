@@ -23,8 +23,9 @@
 //! **Trust rule.** `trusted` is true when all six hold:
 //! - enough evidence: STPE uses at least `trust_min_used` (8) queries (with λ = 0.3 that takes a
 //!   window of 24 queries, about 120 m at a query every 5 m; `stpe-recover`, which may use more
-//!   of its window, `recover_lambda`, counts them as λ would, so it needs as long a window); PF's cloud has survived at least
-//!   `trust_min_used` consecutive queries since its last (re)start;
+//!   of its window, `recover_lambda`, counts them as λ would, so it needs as long a window);
+//!   PF's cloud has survived at least `trust_min_used` consecutive queries since its last
+//!   (re)start;
 //! - a clear winner: the top score is at least `trust_min_ratio` (1.5) times the best score of any
 //!   submap more than `2r` from the top one (PF: particle counts and `2R`). Two submaps more than
 //!   `2r` apart cannot both be within `r` of the truth (SPEC §6 counts a result as correct within
@@ -259,9 +260,11 @@ pub struct RefineParams {
     /// track (dead reckoning) gives way to the submap there, unless it is steady (the trust
     /// rule's stability check) or the entry rule's (0: never).
     pub recover_hold_m: f64,
-    /// `stpe-recover`: for this many metres of travel after its last trusted answer, no answer
-    /// is trusted while that answer moved on by the track has no submap within `r` (the vehicle
-    /// is off the map by dead reckoning).
+    /// `stpe-recover`: for this many metres of travel after its last trusted answer (the hold's
+    /// fix, so not with the hold off), no answer is trusted while that answer moved on by the
+    /// track has no submap within `r` (the vehicle is off the map by dead reckoning). 2 km by
+    /// the tiny and small maps (`reports/accuracy/robust/`): the hold's 400 m left most of their
+    /// wrong trusted answers, given off the map.
     pub recover_off_map_m: f64,
     /// `stpe-recover`, on maps with room for a window (see `recover_lambda`): within
     /// `recover_hold_m` of its last trusted answer, an answer farther than
