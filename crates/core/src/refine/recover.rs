@@ -245,7 +245,7 @@ fn just_entered_at(st: &RecoverState, map: &MapIndex, p: &RefineParams, c: [f64;
         .iter()
         .filter(|q| {
             let at = place_if_at(c, cur, q);
-            q.comps.iter().any(|m| (m.mu[0] - at[0]).hypot(m.mu[1] - at[1]) <= 2.0 * r_m)
+            q.comps.iter().any(|m| metres_apart(m.mu, at) <= 2.0 * r_m)
         })
         .count();
     supported as f64 >= p.recover_entry_support * on.len() as f64
@@ -291,10 +291,7 @@ fn trusted(p: &RefineParams, out: &StpeOutcome) -> bool {
 /// (so the first entry may score below the second); the window and the estimate are untouched.
 fn snap_to_query(p: &RefineParams, mut out: StpeOutcome, cands: &[Candidate]) -> StpeOutcome {
     let (Some(top), Some(c1)) = (out.top.first(), cands.first()) else { return out };
-    if p.recover_snap_m <= 0.0
-        || (c1.centre[0] - top.centre[0]).hypot(c1.centre[1] - top.centre[1]) > p.recover_snap_m
-        || trusted(p, &out)
-    {
+    if p.recover_snap_m <= 0.0 || metres_apart(c1.centre, top.centre) > p.recover_snap_m || trusted(p, &out) {
         return out;
     }
     if let Some(j) = out.top.iter().position(|t| t.id == c1.submap) {
@@ -329,10 +326,19 @@ fn off_map_by_dead_reckoning(
     (pos, dist): ([f64; 2], f64),
 ) -> bool {
     p.trust_mode_on_map
-        && st.fix.filter(|f| dist - f.dist <= p.recover_off_map_m).is_some_and(|f| {
-            let h = super::moved_on(f.centre, f.pos, pos);
-            !map.any_within(h[0], h[1], p.r_m)
-        })
+        && fix_moved_on(st, p.recover_off_map_m, (pos, dist))
+            .is_some_and(|h| !map.any_within(h[0], h[1], p.r_m))
+}
+
+/// The last fix moved on by the track to track position `pos` (`c_fix + p̂_t − p̂_fix`), while
+/// the vehicle has travelled at most `within_m` since it (travelled distance `dist` now).
+fn fix_moved_on(st: &RecoverState, within_m: f64, (pos, dist): ([f64; 2], f64)) -> Option<[f64; 2]> {
+    st.fix.filter(|f| dist - f.dist <= within_m).map(|f| super::moved_on(f.centre, f.pos, pos))
+}
+
+/// Straight-line distance (m) between two map points.
+fn metres_apart(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
 }
 
 /// Dead reckoning from the last trusted answer (module doc): a trusted outcome becomes the
@@ -363,16 +369,14 @@ fn hold_dead_reckoned(
     // to the fix, not a jump between look-alikes.
     let steady = super::follow_answer(&mut st.unheld, p.trust_stable_queries, pos, top.centre)
         .is_some_and(|drift| drift <= p.trust_stable_m);
-    let here =
-        st.fix.filter(|f| dist - f.dist <= p.recover_hold_m).map(|f| super::moved_on(f.centre, f.pos, pos));
+    let here = fix_moved_on(st, p.recover_hold_m, (pos, dist));
     if off_map_by_dead_reckoning(st, map, p, (pos, dist)) {
         out.mode_on_map = false;
         return out;
     }
     let (top_centre, top_score) = (top.centre, top.score);
+    let far_from_fix = here.is_some_and(|h| metres_apart(top_centre, h) > p.recover_hold_radius_m);
     if trusted(p, &out) {
-        let far_from_fix = here
-            .is_some_and(|h| (top_centre[0] - h[0]).hypot(top_centre[1] - h[1]) > p.recover_hold_radius_m);
         let fix_rival = p.recover_fix_rival && p.room_for_window(map.len(), map.grid_m());
         if !(fix_rival && far_from_fix) {
             st.fix = Some(Fix { centre: top_centre, pos, dist });
@@ -386,10 +390,7 @@ fn hold_dead_reckoned(
     if steady || entered {
         return out;
     }
-    let Some(here) = here else { return out };
-    if (top_centre[0] - here[0]).hypot(top_centre[1] - here[1]) <= p.recover_hold_radius_m {
-        return out;
-    }
+    let Some(here) = here.filter(|_| far_from_fix) else { return out };
     // On a map not much larger than the window the vehicle may have been off it: the fix
     // holds only where the whole window, were the vehicle there now, was made on the map.
     if !st.stpe.window.iter().all(|q| on_map_if_at(map, p.r_m, here, pos, q)) {
@@ -447,10 +448,7 @@ fn window_step(
     let supported_by = |top: Option<&Scored>| {
         top.is_none_or(|t| {
             let reach = 2.0 * p.r_m;
-            cands
-                .iter()
-                .take(p.recover_support_k)
-                .any(|c| (c.centre[0] - t.centre[0]).hypot(c.centre[1] - t.centre[1]) <= reach)
+            cands.iter().take(p.recover_support_k).any(|c| metres_apart(c.centre, t.centre) <= reach)
         })
     };
     if supported_by(out.top.first()) {

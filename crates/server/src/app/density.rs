@@ -143,14 +143,14 @@ impl Service {
             }
         };
         let (width, height) = grid_size([min_e, min_n, max_e, max_n], cell_m)?;
-        let terms = (width * height) as f64 * stpe_component_count(&state, lambda) as f64;
+        let components = stpe_component_count(&state, lambda);
+        let terms = (width * height) as f64 * components as f64;
         if terms > MAX_DENSITY_TERMS {
             return Err(AppError::unprocessable(
                 "density_too_expensive",
                 format!(
-                    "{width}×{height} cells × {} mixture components is more than {MAX_DENSITY_TERMS:e} terms: \
-                     use a larger cell_m or a smaller bbox",
-                    stpe_component_count(&state, lambda)
+                    "{width}×{height} cells × {components} mixture components is more than {MAX_DENSITY_TERMS:e} terms: \
+                     use a larger cell_m or a smaller bbox"
                 ),
             ));
         }
