@@ -1,5 +1,5 @@
 # Shortcuts for the scripts (each script installs what it needs).
-.PHONY: demo test bench-accuracy bench-robust train-data train train-robust train-distilled train-distilled-xs train-v4-small
+.PHONY: demo test bench-accuracy bench-robust train-data train train-robust train-distilled train-distilled-xs train-v4-small train-v5-small
 
 demo:
 	scripts/demo.sh
@@ -37,6 +37,11 @@ train-distilled:
 # south held back as the rural test; models/l2rsi-cnn-v4-small.md).
 train-v4-small:
 	NAME=l2rsi-cnn-v4-small TEACHER=models/l2rsi-cnn-v3.onnx ANDORRA_DRIVES=3 HOLD_BACK=1 scripts/train_distilled.sh
+
+# v4-small's data and recipe plus the map-side gap augmentation (issue 17: older maps of
+# Liechtenstein and Andorra at severities 1 and 2, half the pairs).
+train-v5-small:
+	NAME=l2rsi-cnn-v5-small TEACHER=models/l2rsi-cnn-v3.onnx ANDORRA_DRIVES=3 HOLD_BACK=1 GAP_SEVERITIES="1 2" scripts/train_distilled.sh
 
 # Optional: l2rsi-cnn-v3-xs, v3-small distilled into half its width again (a throughput option).
 train-distilled-xs:

@@ -9,7 +9,9 @@
 # Env: OUT (var/bench), NAME (l2rsi-cnn-v3-small), TEACHER (models/l2rsi-cnn-v3.onnx, float32),
 #      CHANNELS (16,32,64,128), EPOCHS (12), DISTILL_WEIGHT (10), TRAIN_ARGS, DEVICE (cpu),
 #      ANDORRA_DRIVES and HOLD_BACK (scripts/train_robust.sh: a third region, Liechtenstein's south
-#      held back; the datasets are then exported under NAME)
+#      held back; the datasets are then exported under NAME), GAP_SEVERITIES (scripts/train_robust.sh
+#      step 3b: older maps of Liechtenstein and Andorra; the student sees them, the teacher the
+#      current map) and GAP_P (0.5, the share of pairs shown an older map)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-var/bench}
@@ -23,10 +25,17 @@ RUN=var/runs/$NAME
 TEACHER_NAME=$(basename "$TEACHER" .onnx)
 DATA_NAME=$TEACHER_NAME
 if [ "${ANDORRA_DRIVES:-0}" != 0 ] || [ "${HOLD_BACK:-0}" != 0 ]; then DATA_NAME=$NAME; fi
-mapfile -t datasets < <(OUT=$OUT NAME=$DATA_NAME scripts/train_robust.sh --data-only | tail -n 4 | grep "/train-data-$DATA_NAME-")
+if [ -n "${GAP_SEVERITIES:-}" ]; then DATA_NAME=$NAME; fi
+mapfile -t lines < <(OUT=$OUT NAME=$DATA_NAME scripts/train_robust.sh --data-only | tail -n 16 | grep "/train-data-$DATA_NAME-")
+datasets=() gaps=()
+for l in "${lines[@]}"; do
+  case $l in *=*) gaps+=("$l") ;; *) datasets+=("$l") ;; esac
+done
 [ "${#datasets[@]}" -ge 2 ] || { echo "train_distilled: scripts/train_robust.sh --data-only gave no datasets" >&2; exit 1; }
 LI_DATA=${datasets[0]}
-train_and_export "$NAME" "$RUN" "$LI_DATA" --data "${datasets[@]}" --drop-buildings-p 0.15 \
+gap_args=()
+if [ "${#gaps[@]}" -gt 0 ]; then gap_args=(--gap-data "${gaps[@]}" --gap-p "${GAP_P:-0.5}"); fi
+train_and_export "$NAME" "$RUN" "$LI_DATA" --data "${datasets[@]}" "${gap_args[@]}" --drop-buildings-p 0.15 \
   --channels "$CHANNELS" --teacher "$TEACHER" --distill-weight "${DISTILL_WEIGHT:-10}"
 PYTHONPATH=.deps/python python3 training/quantize.py --model "models/$NAME.onnx" --data "$LI_DATA" \
   --out "models/$NAME-int8.onnx"

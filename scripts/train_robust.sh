@@ -17,8 +17,10 @@
 # Usage: scripts/train_robust.sh [--data-only]
 # Env: OUT (var/bench), NAME (l2rsi-cnn-v3), EPOCHS (12), LI_DRIVES (3), BAL_DRIVES (2),
 #      ANDORRA_DRIVES (0), HOLD_BACK (0; 1 = Liechtenstein's south is never exported), RANDOMISE_EVERY_M
-#      (100), TRAIN_ARGS (extra train.py arguments), DEVICE (cpu)
-# Prints the dataset folders of the regions, one per line, as its last output with --data-only.
+#      (100), GAP_SEVERITIES (none; e.g. "1 2": the map-side gap augmentation, step 3b),
+#      TRAIN_ARGS (extra train.py arguments), DEVICE (cpu)
+# Prints the dataset folders of the regions, one per line, as its last output with --data-only,
+# then one CLEAN=GAP line per older map of step 3b.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
@@ -29,6 +31,7 @@ LI_DRIVES=${LI_DRIVES:-3}
 BAL_DRIVES=${BAL_DRIVES:-2}
 AND_DRIVES=${ANDORRA_DRIVES:-0}
 HOLD_BACK=${HOLD_BACK:-0}
+GAP_SEVERITIES=${GAP_SEVERITIES:-}
 EVERY=${RANDOMISE_EVERY_M:-100}
 RUN=var/runs/$NAME
 BIN=target/release/l2rsi
@@ -91,10 +94,39 @@ if [ "$AND_DRIVES" -gt 0 ]; then
     --margin-m 100 --out "$AND_DATA"
   datasets+=("$AND_DATA")
 fi
-if [ "${1:-}" = "--data-only" ]; then printf '%s\n' "${datasets[@]}"; exit 0; fi
+
+# 3b. With GAP_SEVERITIES (e.g. "1 2"), the map-side gap augmentation: the Liechtenstein and
+#     Andorra worlds again with the gap on the map (`sim world --gap-on-map --gap-severity S`,
+#     seeds 11, 12, …: the gap table's maps are seed 1 and the benchmark's square), exported from
+#     the same drives with the same exclusions over that raster. training/train.py --gap-data
+#     pairs each with its clean dataset ("CLEAN=GAP" lines, printed after the datasets).
+gaps=()
+k=0
+for sev in $GAP_SEVERITIES; do
+  k=$((k + 1))
+  gw=$OUT/liechtenstein-gap-$sev
+  [ -f "$gw/satellite.tif" ] || "$BIN" sim world --osm "$DATA/liechtenstein-2024-03.osm.pbf" --out-dir "$gw" \
+    --seed $((10 + k)) --gap-on-map --gap-severity "$sev" >/dev/null
+  gd=$OUT/train-data-$NAME-li-gap-$sev
+  [ -f "$gd/queries.json" ] || "$BIN" dataset export --raster "$gw/satellite.tif" "${li_train[@]}" \
+    --val "$DRIVES/li-dev" "${excl[@]}" --exclude-radius-m 200 --margin-m 100 --out "$gd"
+  gaps+=("$LI_DATA=$gd")
+  if [ "$AND_DRIVES" -gt 0 ]; then
+    gw=$OUT/andorra-gap-$sev
+    [ -f "$gw/satellite.tif" ] || "$BIN" sim world --osm "$DATA/andorra-2020.osm.pbf" --out-dir "$gw" \
+      --seed $((10 + k)) --bbox "$ANDORRA_BBOX" --gap-on-map --gap-severity "$sev" >/dev/null
+    gd=$OUT/train-data-$NAME-andorra-gap-$sev
+    [ -f "$gd/queries.json" ] || "$BIN" dataset export --raster "$gw/satellite.tif" "${and_train[@]}" \
+      --margin-m 100 --out "$gd"
+    gaps+=("$AND_DATA=$gd")
+  fi
+done
+if [ "${1:-}" = "--data-only" ]; then printf '%s\n' "${datasets[@]}" "${gaps[@]}"; exit 0; fi
 
 # 4. Train, export, quantise.
-train_and_export "$NAME" "$RUN" "$LI_DATA" --data "${datasets[@]}" --drop-buildings-p 0.15
+gap_args=()
+if [ "${#gaps[@]}" -gt 0 ]; then gap_args=(--gap-data "${gaps[@]}"); fi
+train_and_export "$NAME" "$RUN" "$LI_DATA" --data "${datasets[@]}" "${gap_args[@]}" --drop-buildings-p 0.15
 PYTHONPATH=.deps/python python3 training/quantize.py --model "models/$NAME.onnx" --data "$LI_DATA" \
   --out "models/$NAME-int8.onnx"
 (cd models && sha256sum "$NAME-int8.onnx" > "$NAME-int8.onnx.sha256")

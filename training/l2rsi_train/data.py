@@ -22,6 +22,8 @@ class Dataset:
     splits: np.ndarray  # str [N]
     meta: dict  # map.json without "centres"
     query_meta: list  # queries.json "queries"
+    gap_maps: np.ndarray | None = None  # uint8 [T, P, P]: submaps of older maps (attach_gap_maps)
+    gap_index: np.ndarray | None = None  # int64 [V, M]: row of gap_maps showing submap m on older map v, or −1
 
     @property
     def px(self) -> int:
@@ -86,6 +88,64 @@ def load_many(data_dirs: list) -> Dataset:
         meta=meta,
         query_meta=[q for p in parts for q in p.query_meta],
     )
+
+
+def attach_gap_maps(ds: Dataset, data_dirs: list, gap_specs: list) -> tuple:
+    """The same places drawn from an older map (`sim world --gap-on-map`: buildings, trees and road
+    ways changed), for the map-side gap augmentation.
+
+    `gap_specs` are "CLEAN=GAP" folder pairs: GAP was exported from the same drives as CLEAN (one
+    of `data_dirs`) over a gapped raster of the same region. Submaps are matched by centre (a gapped
+    export may lack a submap the clean one has, or hold one it lacks). Returns (gap_maps, gap_index):
+    gap_maps uint8 [T, P, P], the matched gapped submaps of every pair; gap_index int64 [V, M], for
+    version v (one per pair) the row of gap_maps showing clean submap m, −1 where it has none.
+    Region offsets are those of `load_many` (the clean folder's position in `data_dirs`)."""
+    if not gap_specs:
+        return np.zeros((0,) + ds.maps.shape[1:], np.uint8), np.zeros((0, len(ds.maps)), np.int64)
+    regions = [os.path.normpath(d) for d in data_dirs]
+    key = lambda xy: (int(round(xy[0] * 100)), int(round(xy[1] * 100)))  # noqa: E731 — centres to the cm
+    clean_at = {key(c): i for i, c in enumerate(ds.centres)}
+    rows, index = [], np.full((len(gap_specs), len(ds.maps)), -1, np.int64)
+    total = 0
+    for v, spec in enumerate(gap_specs):
+        clean, sep, gap = spec.partition("=")
+        if not sep or not clean or not gap:
+            raise ValueError(f"--gap-data {spec!r}: expected CLEAN=GAP (two dataset folders)")
+        if os.path.normpath(clean) not in regions:
+            raise ValueError(f"--gap-data {spec!r}: {clean} is not one of --data")
+        k = regions.index(os.path.normpath(clean))
+        g = load(gap)
+        if g.px != ds.px:
+            raise ValueError(f"{gap}: px {g.px} != {ds.px}")
+        with open(os.path.join(clean, "map.json")) as f:
+            clean_epsg = json.load(f).get("epsg")
+        if g.meta.get("epsg") != clean_epsg:
+            raise ValueError(f"{gap}: EPSG {g.meta.get('epsg')} is not {clean}'s ({clean_epsg})")
+        shift = np.asarray([k * REGION_OFFSET_M if len(data_dirs) > 1 else 0.0, 0.0])
+        matched = [(j, clean_at.get(key(c))) for j, c in enumerate(g.centres + shift)]
+        matched = [(j, i) for j, i in matched if i is not None]
+        if not matched:
+            raise ValueError(f"--gap-data {spec!r}: no submap of {gap} lies on a submap centre of {clean}")
+        js = np.asarray([j for j, _ in matched], np.int64)
+        rows.append(np.asarray(g.maps[js]))
+        index[v, [i for _, i in matched]] = total + np.arange(len(js))
+        total += len(js)
+    return np.concatenate(rows), index
+
+
+def pick_gap_rows(rng: np.random.Generator, gap_index: np.ndarray, pidx: np.ndarray, p: float) -> np.ndarray:
+    """For each positive submap, the row of the gap maps it is shown as (−1: the clean map): with
+    probability `p`, one of the older maps that show its place, uniformly."""
+    out = np.full(len(pidx), -1, np.int64)
+    if len(gap_index) == 0 or p <= 0:
+        return out
+    draw = rng.random(len(pidx)) < p
+    for n in np.flatnonzero(draw):
+        rows = gap_index[:, pidx[n]]
+        rows = rows[rows >= 0]
+        if len(rows):
+            out[n] = rows[rng.integers(len(rows))]
+    return out
 
 
 def drop_class(img: torch.Tensor, cls: int, mask: torch.Tensor) -> torch.Tensor:

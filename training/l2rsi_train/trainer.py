@@ -55,6 +55,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--rot-deg", type=float, default=10.0, help="query rotation augmentation, uniform +-deg")
     p.add_argument("--drop-buildings-p", type=float, default=0.0,
                    help="share of pairs whose buildings are removed from both views (road-layout augmentation)")
+    p.add_argument("--gap-data", nargs="+", default=[], metavar="CLEAN=GAP",
+                   help="map-side gap augmentation: GAP is CLEAN (one of --data) exported from the same drives over "
+                        "an older map (sim world --gap-on-map); with probability --gap-p a pair's submap is drawn "
+                        "from one of its gap versions")
+    p.add_argument("--gap-p", type=float, default=0.5,
+                   help="share of pairs whose submap comes from a gap version (with --gap-data)")
     p.add_argument("--no-batch-separation", action="store_true",
                    help="do not keep the queries of a batch >= 60 m apart (allows false negatives)")
     p.add_argument("--blocks", default="1,1,1,1", help="residual blocks per stage")
@@ -209,10 +215,22 @@ def train_step(model, opt, sched, ds, qidx, pidx, rng, args, device, amp: bool =
         ang = torch.from_numpy(rng.uniform(-args.rot_deg, args.rot_deg, len(qidx)) * math.pi / 180.0)
         q = D.rotate_classes(q, ang)
     p = D.gather(ds.maps, pidx)
+    # Map-side gap: the student sees the older map's submap, the teacher the current one, so the
+    # distillation pulls the student's descriptor of an outdated map towards the teacher's
+    # descriptor of the place as it is (the InfoNCE pair is query against the older submap).
+    p_seen, gapped = p, False
+    if ds.gap_index is not None and len(ds.gap_index):
+        rows = D.pick_gap_rows(rng, ds.gap_index, pidx, args.gap_p)
+        gapped = bool((rows >= 0).any())
+        if gapped:
+            p_seen = p.clone()
+            shown = np.flatnonzero(rows >= 0)
+            p_seen[shown] = torch.from_numpy(ds.gap_maps[rows[shown]])
     if args.drop_buildings_p > 0:
         drop = torch.from_numpy(rng.random(len(qidx)) < args.drop_buildings_p)
         q, p = D.drop_class(q, BUILDING, drop), D.drop_class(p, BUILDING, drop)
-    x = one_hot(torch.cat([q, p])).to(device).contiguous(memory_format=memory_format_of(model))
+        p_seen = D.drop_class(p_seen, BUILDING, drop) if gapped else p
+    x = one_hot(torch.cat([q, p_seen])).to(device).contiguous(memory_format=memory_format_of(model))
     with torch.autocast(device, dtype=torch.bfloat16, enabled=amp):
         f = model(x)
     f = f.float()
@@ -220,7 +238,8 @@ def train_step(model, opt, sched, ds, qidx, pidx, rng, args, device, amp: bool =
     loss = symmetric_info_nce(f[:n], f[n:], args.tau)
     cos = None
     if teacher is not None:
-        d = distill_loss(f, teacher(x).to(f.device))
+        x_teacher = one_hot(torch.cat([q, p])).contiguous() if gapped else x
+        d = distill_loss(f, teacher(x_teacher).to(f.device))
         loss = args.contrastive_weight * loss + args.distill_weight * d
         cos = 1.0 - float(d.detach())
     opt.zero_grad(set_to_none=True)
@@ -242,6 +261,14 @@ def main(argv=None) -> int:
     log_path = os.path.join(args.out, "log.jsonl")
 
     ds = D.load_many(args.data)
+    if args.gap_data:
+        try:
+            ds.gap_maps, ds.gap_index = D.attach_gap_maps(ds, args.data, args.gap_data)
+        except (ValueError, OSError) as e:
+            print(f"train: {e}", file=sys.stderr)
+            return 2
+        print(f"train: map-side gap: {len(ds.gap_index)} older map(s) showing "
+              f"{[int((r >= 0).sum()) for r in ds.gap_index]} submaps, p {args.gap_p}", flush=True)
     pos = D.positives(ds.centres, ds.truths)
     train_all = ds.split_indices("train")
     train_idx = np.asarray([i for i in train_all if len(pos[i]) > 0], np.int64)

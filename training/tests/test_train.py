@@ -89,6 +89,118 @@ class Augmentation(unittest.TestCase):
         self.assertTrue(bool(((cols >= 63) & (cols <= 64)).all()))
 
 
+def gapped_copy(src: str, drop_first: int = 5, shift_value: int = 1) -> str:
+    """A copy of the dataset `src` as if exported over an older map: every submap's classes changed
+    (c -> (c + shift_value) % 5), its first `drop_first` submaps missing and one extra submap at a
+    centre off the 20 m grid."""
+    out = tempfile.mkdtemp(prefix="l2rsi-gap-")
+    ds = D.load(src)
+    with open(os.path.join(src, "map.json")) as f:
+        mj = json.load(f)
+    maps = ((np.asarray(ds.maps).astype(np.int64) + shift_value) % 5).astype(np.uint8)[drop_first:]
+    centres = ds.centres[drop_first:].tolist() + [[ds.centres[0][0] + 7.0, ds.centres[0][1] + 3.0]]
+    maps = np.concatenate([maps, np.zeros((1,) + maps.shape[1:], np.uint8)])
+    mj["centres"] = centres
+    with open(os.path.join(out, "map.json"), "w") as f:
+        json.dump(mj, f)
+    maps.tofile(os.path.join(out, "map.u8"))
+    for name in ("queries.json", "queries.u8"):
+        with open(os.path.join(src, name), "rb") as a, open(os.path.join(out, name), "wb") as b:
+            b.write(a.read())
+    return out
+
+
+class GapAugmentation(unittest.TestCase):
+    def test_gap_maps_are_matched_to_the_clean_submaps_by_centre(self):
+        clean = toy_dir()
+        gap = gapped_copy(clean)
+        ds = D.load(clean)
+        gap_maps, index = D.attach_gap_maps(ds, [clean], [f"{clean}={gap}"])
+        self.assertEqual(index.shape, (1, len(ds.maps)))
+        np.testing.assert_array_equal(index[0, :5], -1)  # missing from the older map
+        self.assertTrue((index[0, 5:] >= 0).all())
+        self.assertEqual(len(gap_maps), len(ds.maps) - 5)  # the off-grid extra matched nothing
+        for m in (5, 17, len(ds.maps) - 1):
+            want = ((np.asarray(ds.maps[m]).astype(np.int64) + 1) % 5).astype(np.uint8)
+            np.testing.assert_array_equal(gap_maps[index[0, m]], want)
+
+    def test_gap_maps_follow_their_region_in_a_merged_dataset(self):
+        a = toy_dir()
+        b = gapped_copy(a, drop_first=0, shift_value=0)  # a second region holding the same places
+        gap_b = gapped_copy(b, drop_first=3, shift_value=2)
+        ds = D.load_many([a, b])
+        gap_maps, index = D.attach_gap_maps(ds, [a, b], [f"{b}={gap_b}"])
+        m = len(D.load(a).maps)
+        self.assertTrue((index[0, :m] == -1).all())  # region a has no older map
+        np.testing.assert_array_equal(index[0, m:m + 3], -1)
+        self.assertTrue((index[0, m + 3:] >= 0).all())
+        want = ((np.asarray(ds.maps[m + 4]).astype(np.int64) + 2) % 5).astype(np.uint8)
+        np.testing.assert_array_equal(gap_maps[index[0, m + 4]], want)
+
+    def test_bad_gap_specs_are_refused(self):
+        clean = toy_dir()
+        gap = gapped_copy(clean)
+        ds = D.load(clean)
+        for spec in (gap, f"={gap}", f"{clean}=", f"{gap}={gap}"):
+            with self.assertRaises(ValueError, msg=spec):
+                D.attach_gap_maps(ds, [clean], [spec])
+        other = gapped_copy(clean)
+        with open(os.path.join(other, "map.json")) as f:
+            mj = json.load(f)
+        mj["epsg"] = 32618
+        with open(os.path.join(other, "map.json"), "w") as f:
+            json.dump(mj, f)
+        with self.assertRaisesRegex(ValueError, "EPSG"):
+            D.attach_gap_maps(ds, [clean], [f"{clean}={other}"])
+
+    def test_pick_gap_rows(self):
+        index = np.asarray([[-1, 0, 1, -1], [-1, 2, -1, 3]], np.int64)
+        rng = np.random.default_rng(0)
+        pidx = np.asarray([0, 1, 2, 3] * 500)
+        np.testing.assert_array_equal(D.pick_gap_rows(rng, index, pidx, 0.0), -1)
+        rows = D.pick_gap_rows(rng, index, pidx, 1.0)
+        self.assertTrue((rows[pidx == 0] == -1).all())  # no older map shows it
+        self.assertTrue(set(rows[pidx == 1].tolist()) == {0, 2})  # either older map, both drawn
+        self.assertTrue((rows[pidx == 2] == 1).all() and (rows[pidx == 3] == 3).all())
+        half = D.pick_gap_rows(rng, index, pidx, 0.5)
+        share = float((half[pidx == 2] >= 0).mean())
+        self.assertGreater(share, 0.4)
+        self.assertLess(share, 0.6)
+
+    def test_the_student_sees_the_older_map_and_the_teacher_the_current_one(self):
+        import argparse
+
+        from l2rsi_train import trainer as T
+
+        clean = toy_dir()
+        gap = gapped_copy(clean, drop_first=0)
+        ds = D.load(clean)
+        ds.gap_maps, ds.gap_index = D.attach_gap_maps(ds, [clean], [f"{clean}={gap}"])
+        seen = {}
+
+        def teacher(x):
+            seen["teacher"] = x.detach().clone()
+            return torch.nn.functional.normalize(torch.ones(len(x), SMALL["dim"]), dim=1)
+
+        model = build(SMALL)
+        model.register_forward_pre_hook(lambda m, inp: seen.__setitem__("student", inp[0].detach().clone()))
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 1.0)
+        args = argparse.Namespace(rot_deg=0.0, drop_buildings_p=0.0, gap_p=1.0, tau=0.1, contrastive_weight=1.0,
+                                  distill_weight=10.0)
+        qidx, pidx = np.asarray([0, 1, 2]), np.asarray([4, 9, 30])
+        T.train_step(model, opt, sched, ds, qidx, pidx, np.random.default_rng(0), args, "cpu", False, teacher)
+        clean_p = D.gather(ds.maps, pidx)
+        gap_p = torch.from_numpy(ds.gap_maps[ds.gap_index[0, pidx]])
+        q = D.gather(ds.queries, qidx)
+        torch.testing.assert_close(seen["student"], one_hot(torch.cat([q, gap_p])))
+        torch.testing.assert_close(seen["teacher"], one_hot(torch.cat([q, clean_p])))
+        # Without older maps both see the same images (and the draws of the RNG are unchanged).
+        ds.gap_maps, ds.gap_index = None, None
+        T.train_step(model, opt, sched, ds, qidx, pidx, np.random.default_rng(0), args, "cpu", False, teacher)
+        torch.testing.assert_close(seen["student"], seen["teacher"])
+
+
 class Metrics(unittest.TestCase):
     def test_recall_hand_cases(self):
         centres = np.array([[0.0, 0.0], [100.0, 0.0], [200.0, 0.0], [300.0, 0.0]])
@@ -203,6 +315,21 @@ class EndToEnd(unittest.TestCase):
 
         digest = open(onnx_path + ".sha256").read().split()[0]
         self.assertEqual(digest, hashlib.sha256(open(onnx_path, "rb").read()).hexdigest())
+
+    def test_training_with_an_older_map(self):
+        data = toy_dir()
+        gap = gapped_copy(data)
+        out = tempfile.mkdtemp(prefix="l2rsi-run-")
+        cmd = [sys.executable, os.path.join(TRAINING, "train.py"), "--data", data, "--out", out, "--batch", "8",
+               "--max-steps-per-epoch", "3", "--channels", "4,8,16,32", "--dim", "32", "--threads", "2",
+               "--log-every", "0", "--epochs", "1", "--gap-data", f"{data}={gap}", "--gap-p", "0.5"]
+        r = subprocess.run(cmd, check=True, capture_output=True, text=True)
+        self.assertIn("map-side gap: 1 older map(s)", r.stdout)
+        log = [json.loads(line) for line in open(os.path.join(out, "log.jsonl"))]
+        self.assertTrue(math.isfinite(log[-1]["loss"]))
+        bad = subprocess.run(cmd[:-4] + ["--gap-data", f"{gap}={gap}"], capture_output=True, text=True)
+        self.assertEqual(bad.returncode, 2)
+        self.assertIn("is not one of --data", bad.stderr)
 
     def test_distillation_pulls_the_student_to_the_teacher(self):
         data = toy_dir()
