@@ -3089,6 +3089,15 @@ components:
             `recover_hold_radius_m` from that answer moved on by the track is not trusted (the fix is
             its rival) and is held like an untrusted one. Off: `false`.
           default: true
+        recover_hold_confirmed_m:
+          type: number
+          format: double
+          description: |-
+            `stpe-recover`, on maps with room for a window: once its trusted answers have agreed
+            (each within `recover_hold_radius_m` of the one before, moved on by the track) over this
+            many metres of travel, the hold's fix also outweighs a steady answer and holds wherever
+            the map has a submap at its place (0: never).
+          default: 200.0
         recover_hold_m:
           type: number
           format: double

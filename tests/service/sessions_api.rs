@@ -304,11 +304,16 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"recover_lambda": null}),
         json!({"recover_lambda": "all"}),
         json!({"recover_k": 300, "lambda": 0.1, "window_len": 100}),
-        // The off-map check's distance in metres, and the fix-rival switch a boolean.
+        // The off-map check's and the confirmed fix's distances in metres, the fix-rival switch a
+        // boolean.
         json!({"recover_off_map_m": -1.0}),
         json!({"recover_off_map_m": 1e300}),
         json!({"recover_off_map_m": null}),
         json!({"recover_off_map_m": "far"}),
+        json!({"recover_hold_confirmed_m": -1.0}),
+        json!({"recover_hold_confirmed_m": 1e300}),
+        json!({"recover_hold_confirmed_m": null}),
+        json!({"recover_hold_confirmed_m": "long"}),
         json!({"recover_fix_rival": "yes"}),
         json!({"recover_fix_rival": 1}),
         json!({"recover_fix_rival": null}),

@@ -274,6 +274,11 @@ pub struct RefineParams {
     /// `stpe-recover`: how far (m) an untrusted answer may lie from the dead-reckoned last
     /// trusted answer before that is answered instead.
     pub recover_hold_radius_m: f64,
+    /// `stpe-recover`, on maps with room for a window: once its trusted answers have agreed
+    /// (each within `recover_hold_radius_m` of the one before, moved on by the track) over this
+    /// many metres of travel, the hold's fix also outweighs a steady answer and holds wherever
+    /// the map has a submap at its place (0: never).
+    pub recover_hold_confirmed_m: f64,
 }
 
 impl Default for RefineParams {
@@ -313,6 +318,7 @@ impl Default for RefineParams {
             recover_off_map_m: 2000.0,
             recover_fix_rival: true,
             recover_hold_radius_m: 60.0,
+            recover_hold_confirmed_m: 200.0,
         }
     }
 }
@@ -382,6 +388,7 @@ impl RefineParams {
         real("recover_hold_m", self.recover_hold_m, 0.0, false, 100_000.0)?;
         real("recover_off_map_m", self.recover_off_map_m, 0.0, false, 1e7)?;
         real("recover_hold_radius_m", self.recover_hold_radius_m, 0.0, false, 100_000.0)?;
+        real("recover_hold_confirmed_m", self.recover_hold_confirmed_m, 0.0, false, 1e7)?;
         // A query's STPE cost grows with the mixture components it sums: at most ⌈λ·L⌉ used
         // queries × K components each. Bounding the product bounds every session's CPU per query
         // (defaults: `stpe` 15 × 30 = 450, `stpe-recover` 50 × 7 = 350).

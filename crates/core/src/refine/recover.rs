@@ -163,6 +163,17 @@ pub struct Fix {
     pub pos: [f64; 2],
     /// Travelled distance at that query.
     pub dist: f64,
+    /// Travelled distance at the first of the trusted answers that led up to this one, each
+    /// within `recover_hold_radius_m` of the one before moved on by the track: the fix has been
+    /// confirmed over `dist − agreed_since` metres ([`Fix::confirmed_m`]).
+    pub agreed_since: f64,
+}
+
+impl Fix {
+    /// Metres of travel over which trusted answers agreed with this fix (0 for a fresh one).
+    pub fn confirmed_m(&self) -> f64 {
+        self.dist - self.agreed_since
+    }
 }
 
 /// `k` for a map of `submaps`: the session's `recover_k`, at most a tenth of the map, at least 3.
@@ -379,21 +390,34 @@ fn hold_dead_reckoned(
     if trusted(p, &out) {
         let fix_rival = p.recover_fix_rival && p.room_for_window(map.len(), map.grid_m());
         if !(fix_rival && far_from_fix) {
-            st.fix = Some(Fix { centre: top_centre, pos, dist });
+            // Near the dead-reckoned fix the new fix continues its run of agreeing answers.
+            let agreed_since = match (st.fix, here) {
+                (Some(f), Some(_)) if !far_from_fix => f.agreed_since,
+                _ => dist,
+            };
+            st.fix = Some(Fix { centre: top_centre, pos, dist, agreed_since });
             return out;
         }
         // Away from the dead-reckoned fix within the hold: the fix is a rival it has not
         // outlasted, so it is not trusted, and is held like any untrusted answer.
         out.rival = out.rival.max(top_score);
     }
-    // A steady answer, or the entry rule's (the current query's own ranking), stands.
-    if steady || entered {
+    // A fix confirmed over `recover_hold_confirmed_m` on a map with room for a window outweighs
+    // a steady alternative (a look-alike street moving with the vehicle), and holds wherever
+    // the map has a submap at its place: the window may have crossed ground the map does not
+    // show (a road built since the map), which is not leaving the map.
+    let confirmed = p.recover_hold_confirmed_m > 0.0
+        && p.room_for_window(map.len(), map.grid_m())
+        && st.fix.is_some_and(|f| f.confirmed_m() >= p.recover_hold_confirmed_m);
+    // Otherwise a steady answer, or the entry rule's (the current query's own ranking), stands.
+    if (steady && !confirmed) || entered {
         return out;
     }
     let Some(here) = here.filter(|_| far_from_fix) else { return out };
-    // On a map not much larger than the window the vehicle may have been off it: the fix
-    // holds only where the whole window, were the vehicle there now, was made on the map.
-    if !st.stpe.window.iter().all(|q| on_map_if_at(map, p.r_m, here, pos, q)) {
+    // On a map not much larger than the window the vehicle may have been off it: an
+    // unconfirmed fix holds only where the whole window, were the vehicle there now, was made
+    // on the map.
+    if !confirmed && !st.stpe.window.iter().all(|q| on_map_if_at(map, p.r_m, here, pos, q)) {
         return out;
     }
     let Some(id) = map.at_node(here[0], here[1]) else { return out };
@@ -535,7 +559,7 @@ mod tests {
         assert_eq!(ids(&hold(&mut st, far_outcome(), 0.0, false)), [50, 51, 5]);
         // A trusted answer at submap 0 with the track at the origin becomes the fix, unchanged.
         assert_eq!(ids(&hold(&mut st, outcome(8), 0.0, false)), [0, 1, 2]);
-        assert_eq!(st.fix, Some(Fix { centre: [0.0, 0.0], pos: [0.0, 0.0], dist: 0.0 }));
+        assert_eq!(st.fix, Some(Fix { centre: [0.0, 0.0], pos: [0.0, 0.0], dist: 0.0, agreed_since: 0.0 }));
         // 100 m on, the vehicle is at submap 5 if the fix was right: it answers, with STPE's
         // score for it and STPE's top as its rival, so never trusted.
         let held = hold(&mut st, far_outcome(), 100.0, false);
@@ -592,7 +616,7 @@ mod tests {
             assert!(trusted(&p, &out) && out.mode_on_map, "at {x} m");
         }
         let fix = st.fix;
-        assert_eq!(fix, Some(Fix { centre: [2000.0, 0.0], pos: [2020.0, 0.0], dist: 2020.0 }));
+        assert_eq!(fix.map(|f| (f.centre, f.pos, f.dist)), Some(([2000.0, 0.0], [2020.0, 0.0], 2020.0)));
         // 31 m and more past the last submap by dead reckoning: never trusted, the answer itself
         // STPE's, the fix kept.
         for x in [2051.0, 2200.0, 2420.0] {
@@ -686,6 +710,110 @@ mod tests {
         hold_dead_reckoned(&mut st, &street, &p, answer(&street, 0), false, ([0.0, 0.0], 0.0));
         let out = hold_dead_reckoned(&mut st, &street, &p, answer(&street, 50), false, ([100.0, 0.0], 100.0));
         assert!(trusted(&p, &out) && out.top[0].id == 50);
+    }
+
+    /// A fix whose trusted answers have agreed over `recover_hold_confirmed_m` (200 m) holds
+    /// against a steady answer and where the window crossed ground the map does not show; a
+    /// fresher fix, a smaller map or the rule off leave both to stand as before.
+    #[test]
+    fn a_confirmed_fix_holds_against_a_steady_answer_and_across_ground_the_map_does_not_show() {
+        // 40 × 40 submaps 20 m apart: 1,600, room for a window (625).
+        let centres: Vec<[f64; 2]> =
+            (0..40).flat_map(|j| (0..40).map(move |i| [20.0 * i as f64, 20.0 * j as f64])).collect();
+        let map = MapIndex::new(&centres, 20.0).unwrap();
+        let p = RefineParams::default();
+        assert_eq!(p.recover_hold_confirmed_m, 200.0);
+        let id_at = |map: &MapIndex, e: f64, n: f64| map.at_node(e, n).unwrap();
+        let clear = |map: &MapIndex, id: u32| StpeOutcome {
+            top: vec![
+                Scored { id, centre: map.centre(id).unwrap(), score: 3.0, sim: None },
+                Scored { id: 1, centre: map.centre(1).unwrap(), score: 0.5, sim: None },
+            ],
+            ..outcome(8)
+        };
+        // An untrusted answer 400 m north of the vehicle, steady while it stands still.
+        let steady_far = |map: &MapIndex, x: f64| StpeOutcome {
+            top: vec![Scored { id: id_at(map, x, 400.0), centre: [x, 400.0], score: 3.0, sim: None }],
+            ..outcome(2)
+        };
+        // Trusted answers along the row n = 0 from x = 0 to `to`, the track driving east.
+        let drive = |map: &MapIndex, q: &RefineParams, to: f64| {
+            let mut st = RecoverState::default();
+            for i in 0..=(to / 20.0) as usize {
+                let x = 20.0 * i as f64;
+                assert!(trusted(
+                    q,
+                    &hold_dead_reckoned(
+                        &mut st,
+                        map,
+                        q,
+                        clear(map, id_at(map, x, 0.0)),
+                        false,
+                        ([x, 0.0], x)
+                    )
+                ));
+            }
+            st
+        };
+        // The fix's agreeing answers are counted: 200 m from the first to the last.
+        let st = drive(&map, &p, 200.0);
+        let fix = st.fix.unwrap();
+        assert_eq!((fix.centre, fix.agreed_since, fix.confirmed_m()), ([200.0, 0.0], 0.0, 200.0));
+        // Standing at x = 260, ten steady far answers: all held at the dead-reckoned place, where
+        // an unconfirmed fix (160 m) gives way to the steady answer after eight.
+        let held_ids = |mut st: RecoverState, q: &RefineParams, map: &MapIndex| -> Vec<u32> {
+            (0..10)
+                .map(|_| {
+                    hold_dead_reckoned(&mut st, map, q, steady_far(map, 260.0), false, ([260.0, 0.0], 260.0))
+                        .top[0]
+                        .id
+                })
+                .collect()
+        };
+        let here = id_at(&map, 260.0, 0.0);
+        assert!(held_ids(st.clone(), &p, &map).iter().all(|&id| id == here));
+        let fresh = held_ids(drive(&map, &p, 160.0), &p, &map);
+        assert!(fresh[..8].iter().all(|&id| id == here), "{fresh:?}");
+        assert!(fresh[8..].iter().all(|&id| id == id_at(&map, 260.0, 400.0)), "{fresh:?}");
+        // With the rule off (0) a 200 m chain is not enough either.
+        let off = RefineParams { recover_hold_confirmed_m: 0.0, ..p.clone() };
+        assert_eq!(held_ids(drive(&map, &off, 200.0), &off, &map), fresh);
+        // A window query the track puts off the map (made 2 km west of the vehicle, as if on a
+        // road the map lacks): the confirmed fix still holds there, an unconfirmed one does not.
+        let off_map_query = WindowQuery { seq: 1, pos: [-1800.0, 0.0], dist: 0.0, comps: Vec::new() };
+        let with_query = |mut st: RecoverState| {
+            st.stpe.window.push_back(off_map_query.clone());
+            st.stpe.window.push_back(WindowQuery {
+                seq: 2,
+                pos: [260.0, 0.0],
+                dist: 260.0,
+                comps: Vec::new(),
+            });
+            hold_dead_reckoned(&mut st, &map, &p, steady_far(&map, 260.0), false, ([260.0, 0.0], 260.0)).top
+                [0]
+            .id
+        };
+        assert_eq!(with_query(drive(&map, &p, 200.0)), here);
+        assert_eq!(with_query(drive(&map, &p, 160.0)), id_at(&map, 260.0, 400.0));
+        // A trusted answer past the hold, far from the fix, starts a new run: confirmed over 0 m.
+        let mut st = drive(&map, &p, 200.0);
+        let far = clear(&map, id_at(&map, 700.0, 600.0));
+        assert!(trusted(&p, &hold_dead_reckoned(&mut st, &map, &p, far, false, ([700.0, 0.0], 700.0))));
+        assert_eq!(st.fix.map(|f| (f.centre, f.confirmed_m())), Some(([700.0, 600.0], 0.0)));
+        // On a map without room for a window (a 20-submap street) the steady answer stands
+        // after eight queries however long the fix was confirmed.
+        let street = MapIndex::new(
+            &(0..20)
+                .map(|i| [20.0 * i as f64, 0.0])
+                .chain((0..20).map(|i| [20.0 * i as f64, 400.0]))
+                .collect::<Vec<_>>(),
+            20.0,
+        )
+        .unwrap();
+        let st = drive(&street, &p, 200.0);
+        assert_eq!(st.fix.map(|f| f.confirmed_m()), Some(200.0));
+        let ids = held_ids(st, &p, &street);
+        assert!(ids[8..].iter().all(|&id| id == id_at(&street, 260.0, 400.0)), "{ids:?}");
     }
 
     #[test]

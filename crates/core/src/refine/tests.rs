@@ -1009,6 +1009,9 @@ fn stpe_recover_parameters_are_bounded() {
         RefineParams { recover_disagree_m: -1.0, ..Default::default() },
         RefineParams { recover_keep_m: f64::INFINITY, ..Default::default() },
         RefineParams { recover_keep_m: 1e9, ..Default::default() },
+        RefineParams { recover_hold_confirmed_m: -1.0, ..Default::default() },
+        RefineParams { recover_hold_confirmed_m: f64::NAN, ..Default::default() },
+        RefineParams { recover_hold_confirmed_m: 1e8, ..Default::default() },
     ] {
         assert!(matches!(p.validate(), Err(RefineError::InvalidParam { .. })), "{p:?}");
     }

@@ -1,13 +1,13 @@
 //! How a session's refinement state is stored. Three formats, told apart by their first byte:
 //!
-//! - **Split** (`6`, the SQL stores): the STPE window is not in the state. Each window query
+//! - **Split** (`8`, the SQL stores): the STPE window is not in the state. Each window query
 //!   is written once, in `postcard`, into the row of the query that made it
 //!   (`session_queries.window_entry`), and the state keeps the rest: the track, the filter's
 //!   scalars and the sequence numbers of its window rows. A query then writes its own ~1.2 KB
 //!   entry and a small state instead of rewriting the whole window (61 KB at L = 50); the window
 //!   is read back from at most `L` rows. Window entries are never changed once pushed (STPE
 //!   pushes, trims from the front and cuts; none edits an entry), which is what makes this exact.
-//! - **Whole** (`5`, the Redis store, and a state before its first query): the whole state in
+//! - **Whole** (`7`, the Redis store, and a state before its first query): the whole state in
 //!   `postcard`.
 //! - **JSON** (`{`, written by earlier versions): read as such.
 //!
@@ -17,6 +17,10 @@
 //! unchanged. Bytes `3` (whole) and `4` (split) are the formats before `stpe-recover` kept its
 //! last trusted answer (`RecoverState::fix`): they read without one, so such a session dead
 //! reckons from its next trusted answer on; sessions of the other refiners read unchanged.
+//! Bytes `5` (whole) and `6` (split) are the formats before the fix counted how long trusted
+//! answers had agreed with it (`Fix::agreed_since`): a fix reads as a fresh one (confirmed over
+//! 0 m), so such a session's hold treats it as unconfirmed until its trusted answers have agreed
+//! for `recover_hold_confirmed_m` again.
 //!
 //! Every `f64` is kept bit for bit in all three, so a session continues exactly after a restart
 //! or on another replica. Sessions stored whole or as JSON migrate without a pause: their next
@@ -25,7 +29,7 @@
 
 use super::AppError;
 use l2rsi_core::refine::pf::PfState;
-use l2rsi_core::refine::recover::RecoverState;
+use l2rsi_core::refine::recover::{Fix, RecoverState};
 use l2rsi_core::refine::stpe::{StpeState, WindowQuery};
 use l2rsi_core::refine::{FilterState, RecentAnswer, SessionState, Track};
 use serde::{Deserialize, Serialize};
@@ -39,10 +43,14 @@ const SPLIT_V1: u8 = 2;
 const POSTCARD_V2: u8 = 3;
 /// Format byte of a split state before `RecoverState::fix`.
 const SPLIT_V2: u8 = 4;
-/// Format byte of a whole `postcard` state.
+/// Format byte of a whole `postcard` state before `Fix::agreed_since`.
 const POSTCARD_V3: u8 = 5;
-/// Format byte of a split state.
+/// Format byte of a split state before `Fix::agreed_since`.
 const SPLIT_V3: u8 = 6;
+/// Format byte of a whole `postcard` state.
+const POSTCARD_V4: u8 = 7;
+/// Format byte of a split state.
+const SPLIT_V4: u8 = 8;
 
 /// What is stored for a state: its bytes, and for a split state the first sequence number whose
 /// row may hold a window entry (where the store starts reading them) and the entries to write.
@@ -141,6 +149,74 @@ impl From<FilterStateV2> for FilterState {
     }
 }
 
+/// A state as versions before `Fix::agreed_since` stored it (formats `5` and `6`).
+#[derive(Serialize, Deserialize)]
+struct SessionStateV3 {
+    seed: u64,
+    last_seq: Option<u64>,
+    track: Track,
+    filter: FilterStateV3,
+    recent_answers: VecDeque<RecentAnswer>,
+}
+
+impl From<SessionStateV3> for SessionState {
+    fn from(v: SessionStateV3) -> Self {
+        let SessionStateV3 { seed, last_seq, track, filter, recent_answers } = v;
+        SessionState { seed, last_seq, track, filter: filter.into(), recent_answers }
+    }
+}
+
+/// `FilterState` before `Fix::agreed_since` (the same variants, in the same order).
+#[derive(Serialize, Deserialize)]
+enum FilterStateV3 {
+    None,
+    Stpe(StpeState),
+    Pf(PfState),
+    StpeRecover(RecoverStateV3),
+}
+
+/// `RecoverState` before `Fix::agreed_since`.
+#[derive(Serialize, Deserialize)]
+struct RecoverStateV3 {
+    stpe: StpeState,
+    unsupported_m: f64,
+    last_dist: Option<f64>,
+    cuts: u32,
+    fix: Option<FixV3>,
+    unheld: VecDeque<RecentAnswer>,
+}
+
+/// `Fix` before `agreed_since`.
+#[derive(Clone, Copy, Serialize, Deserialize)]
+struct FixV3 {
+    centre: [f64; 2],
+    pos: [f64; 2],
+    dist: f64,
+}
+
+impl From<FilterStateV3> for FilterState {
+    fn from(v: FilterStateV3) -> Self {
+        match v {
+            FilterStateV3::None => FilterState::None,
+            FilterStateV3::Stpe(s) => FilterState::Stpe(s),
+            FilterStateV3::Pf(s) => FilterState::Pf(s),
+            FilterStateV3::StpeRecover(RecoverStateV3 {
+                stpe,
+                unsupported_m,
+                last_dist,
+                cuts,
+                fix,
+                unheld,
+            }) => {
+                // A fix of that version reads as a fresh one: confirmed over 0 m.
+                let fix =
+                    fix.map(|FixV3 { centre, pos, dist }| Fix { centre, pos, dist, agreed_since: dist });
+                FilterState::StpeRecover(RecoverState { stpe, unsupported_m, last_dist, cuts, fix, unheld })
+            }
+        }
+    }
+}
+
 fn internal(e: impl std::fmt::Display) -> AppError {
     AppError::internal(format!("cannot encode a session state: {e}"))
 }
@@ -151,7 +227,7 @@ fn unreadable(e: &dyn std::fmt::Display) -> AppError {
 
 /// The whole state, for stores that keep no window rows.
 pub fn encode(state: &SessionState) -> Result<Vec<u8>, AppError> {
-    postcard::to_extend(state, vec![POSTCARD_V3]).map_err(internal)
+    postcard::to_extend(state, vec![POSTCARD_V4]).map_err(internal)
 }
 
 /// The split form of `state` after an update that applied the queries `new_seqs` (ascending).
@@ -182,7 +258,7 @@ pub fn encode_split(
         }
     }
     let bytes =
-        postcard::to_extend(&SplitRef { state, rows_from: from, row_offsets: &offsets }, vec![SPLIT_V3]);
+        postcard::to_extend(&SplitRef { state, rows_from: from, row_offsets: &offsets }, vec![SPLIT_V4]);
     // Put the window back whole before reporting any error: the caller's state is unchanged.
     if let Some(st) = state.filter.stpe_window_mut() {
         st.window.extend(rows);
@@ -202,10 +278,12 @@ pub fn decode(bytes: &[u8], rows: &[(u64, Vec<u8>)]) -> Result<SessionState, App
         Ok(Split { state: state.into(), rows_from, row_offsets })
     }
     match bytes.first() {
-        Some(&POSTCARD_V3) => read(bytes),
+        Some(&POSTCARD_V4) => read(bytes),
+        Some(&POSTCARD_V3) => read::<SessionStateV3>(bytes).map(Into::into),
         Some(&POSTCARD_V2) => read::<SessionStateV2>(bytes).map(Into::into),
         Some(&POSTCARD_V1) => read::<SessionStateV1>(bytes).map(Into::into),
-        Some(&SPLIT_V3) => with_window_rows(read(bytes)?, rows),
+        Some(&SPLIT_V4) => with_window_rows(read(bytes)?, rows),
+        Some(&SPLIT_V3) => with_window_rows(older::<SessionStateV3>(bytes)?, rows),
         Some(&SPLIT_V2) => with_window_rows(older::<SessionStateV2>(bytes)?, rows),
         Some(&SPLIT_V1) => with_window_rows(older::<SessionStateV1>(bytes)?, rows),
         Some(b'{') => serde_json::from_slice(bytes).map_err(|e| unreadable(&e)),
@@ -309,6 +387,90 @@ mod tests {
         older_bytes(state, split, v2, (POSTCARD_V2, SPLIT_V2))
     }
 
+    /// `state` as versions before `Fix::agreed_since` stored it: whole (format 5) and split
+    /// (format 6, from `split`, a split state of the current format).
+    fn v3_bytes(state: &SessionState, split: &[u8]) -> (Vec<u8>, Vec<u8>) {
+        let v3 = |s: &SessionState| SessionStateV3 {
+            seed: s.seed,
+            last_seq: s.last_seq,
+            track: s.track.clone(),
+            filter: match s.filter.clone() {
+                FilterState::None => FilterStateV3::None,
+                FilterState::Stpe(w) => FilterStateV3::Stpe(w),
+                FilterState::Pf(c) => FilterStateV3::Pf(c),
+                FilterState::StpeRecover(RecoverState {
+                    stpe,
+                    unsupported_m,
+                    last_dist,
+                    cuts,
+                    fix,
+                    unheld,
+                }) => {
+                    let fix = fix.map(|Fix { centre, pos, dist, .. }| FixV3 { centre, pos, dist });
+                    FilterStateV3::StpeRecover(RecoverStateV3 {
+                        stpe,
+                        unsupported_m,
+                        last_dist,
+                        cuts,
+                        fix,
+                        unheld,
+                    })
+                }
+            },
+            recent_answers: s.recent_answers.clone(),
+        };
+        older_bytes(state, split, v3, (POSTCARD_V3, SPLIT_V3))
+    }
+
+    #[test]
+    fn states_of_the_version_before_agreed_since_read_with_a_fresh_fix() {
+        // A fix confirmed over 300 m of agreeing trusted answers.
+        let busy = busy_state();
+        let FilterState::Stpe(window) = busy.filter.clone() else { unreachable!() };
+        let fix = Fix {
+            centre: [691_020.0, 5_334_040.0],
+            pos: [1.0 / 3.0, 2.5],
+            dist: 512.25,
+            agreed_since: 212.25,
+        };
+        let recover = RecoverState {
+            stpe: window,
+            unsupported_m: 0.1 + 0.2,
+            last_dist: Some(512.25),
+            cuts: 2,
+            fix: Some(fix),
+            unheld: [RecentAnswer { pos: [0.5, 1.0 / 7.0], answer: [691_040.0, 5_334_040.0] }].into(),
+        };
+        let s = SessionState { filter: FilterState::StpeRecover(recover), ..busy };
+        let mut live = s.clone();
+        let enc = encode_split(&mut live, Some(30), &[49]).unwrap();
+        let rows: Vec<(u64, Vec<u8>)> =
+            (30..50u64).map(|j| (j, postcard::to_allocvec(&window_query(j)).unwrap())).collect();
+        assert_eq!(decode(&enc.state, &rows).unwrap(), s, "the current format keeps agreed_since");
+        let (whole, split) = v3_bytes(&s, &enc.state);
+        assert_eq!((whole[0], split[0]), (POSTCARD_V3, SPLIT_V3));
+        // Read back, the fix is where it was but fresh (confirmed over 0 m); all else is kept.
+        let mut fresh = s.clone();
+        if let FilterState::StpeRecover(r) = &mut fresh.filter {
+            r.fix = Some(Fix { agreed_since: 512.25, ..fix });
+        }
+        for (name, got) in
+            [("whole", decode(&whole, &[]).unwrap()), ("split", decode(&split, &rows).unwrap())]
+        {
+            assert_eq!(got, fresh, "{name}");
+            let FilterState::StpeRecover(r) = &got.filter else { unreachable!() };
+            assert_eq!(r.fix.map(|f| f.confirmed_m()), Some(0.0), "{name}");
+        }
+        // The other refiners' states read unchanged, and damaged old bytes are refused.
+        let stpe = busy_state();
+        let mut live = stpe.clone();
+        let enc = encode_split(&mut live, Some(30), &[49]).unwrap();
+        let (whole, split) = v3_bytes(&stpe, &enc.state);
+        assert_eq!(decode(&whole, &[]).unwrap(), stpe);
+        assert_eq!(decode(&split, &rows).unwrap(), stpe);
+        assert!(decode(&whole[..whole.len() / 2], &[]).unwrap_err().to_string().contains("unreadable"));
+    }
+
     /// `state` whole and `split` (a split state of the current format) rewritten as an older
     /// version stored them: each state converted by `old`, under format bytes `whole`/`split`.
     fn older_bytes<S: Serialize>(
@@ -338,6 +500,7 @@ mod tests {
             centre: [691_020.0, 5_334_040.0],
             pos: [1.0 / 3.0, 2.5],
             dist: 0.1,
+            agreed_since: 0.1,
         };
         let recover = RecoverState {
             stpe: window,
@@ -350,7 +513,7 @@ mod tests {
         let s = SessionState { filter: FilterState::StpeRecover(recover), ..busy };
         let mut live = s.clone();
         let enc = encode_split(&mut live, Some(30), &[49]).unwrap();
-        assert_eq!(enc.state[0], SPLIT_V3);
+        assert_eq!(enc.state[0], SPLIT_V4);
         let rows: Vec<(u64, Vec<u8>)> =
             (30..50u64).map(|j| (j, postcard::to_allocvec(&window_query(j)).unwrap())).collect();
         assert_eq!(decode(&enc.state, &rows).unwrap(), s, "the current split format keeps the fix");
@@ -407,7 +570,7 @@ mod tests {
     fn states_round_trip_bit_for_bit_and_smaller_than_json() {
         let s = busy_state();
         let bytes = encode(&s).unwrap();
-        assert_eq!(bytes[0], POSTCARD_V3);
+        assert_eq!(bytes[0], POSTCARD_V4);
         assert_eq!(decode(&bytes, &[]).unwrap(), s);
         let json = serde_json::to_vec(&s).unwrap();
         eprintln!("state at L = 50, 30 components each: postcard {} B, JSON {} B", bytes.len(), json.len());
@@ -427,7 +590,7 @@ mod tests {
     #[test]
     fn damaged_states_are_refused_not_misread() {
         let bytes = encode(&busy_state()).unwrap();
-        for bad in [&b""[..], &b"\x07abc"[..], &bytes[..bytes.len() / 2], &b"{not json"[..]] {
+        for bad in [&b""[..], &b"\x09abc"[..], &bytes[..bytes.len() / 2], &b"{not json"[..]] {
             let e = decode(bad, &[]).unwrap_err();
             assert!(e.to_string().contains("unreadable"), "{e}");
         }
@@ -468,7 +631,7 @@ mod tests {
                 }
             }
             let enc = encode_split(&mut live, from, &news).unwrap();
-            assert_eq!(enc.state[0], SPLIT_V3);
+            assert_eq!(enc.state[0], SPLIT_V4);
             for (s, e) in enc.entries {
                 assert!(news.contains(&s));
                 rows.0.insert(s, e);
@@ -534,7 +697,7 @@ mod tests {
         for refiner in [Refiner::None, Refiner::Pf] {
             let mut s = SessionState::new(refiner, 3);
             let enc = encode_split(&mut s, None, &[0]).unwrap();
-            assert_eq!((enc.state[0], enc.window_from_seq, enc.entries.len()), (POSTCARD_V3, None, 0));
+            assert_eq!((enc.state[0], enc.window_from_seq, enc.entries.len()), (POSTCARD_V4, None, 0));
             assert_eq!(decode(&enc.state, &[]).unwrap(), s);
         }
     }
