@@ -120,7 +120,21 @@
 //! meets a fix it made before leaving (the ±250 m map lost 1.2 points and a quarter of its
 //! trusted answers with it).
 //!
-//! Figures of the last three, every row: `reports/accuracy/robust/README.md`.
+//! **A confirmed fix.** On those maps a fix whose trusted answers have agreed (each within
+//! `recover_hold_radius_m` of the one before, moved on by the track) over
+//! `recover_hold_confirmed_m` (200 m) of travel also holds against a *steady* answer, and
+//! wherever the map has a submap at its place, not only where the whole window would have been
+//! made on the map. Where the map no longer shows the road (a way built since the imagery, gap
+//! severity 1 and 2) the truth is not among a query's 30 best for about 150 m; the window fills
+//! with a look-alike street that moves with the vehicle, steady, 450–500 m away, and crosses
+//! ground without submaps, so before this the hold let go of a fix its trusted answers had
+//! agreed on for hundreds of metres. A fresh fix (Monaco seed 3: trusted twice, wrongly, in the
+//! first 170 m) must not outweigh a steady answer: without the 200 m Monaco lost 2 points (seed
+//! 3 91.5 → 74.8 %). Over eight seeds Porto 94.5 → 97.3 %, gap severity 1 / 2 88.2 → 90.8 /
+//! 84.1 → 87.4 %, no drive below before; 100 m was between (gap severity 1 89.8 %), 400 m the
+//! same as 200 but for Porto's 97.2.
+//!
+//! Figures of the last four, every row: `reports/accuracy/robust/README.md`.
 //!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
