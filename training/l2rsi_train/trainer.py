@@ -261,6 +261,9 @@ def main(argv=None) -> int:
     log_path = os.path.join(args.out, "log.jsonl")
 
     ds = D.load_many(args.data)
+    if not 0.0 <= args.gap_p <= 1.0:
+        print(f"train: --gap-p must be in [0, 1], got {args.gap_p}", file=sys.stderr)
+        return 2
     if args.gap_data:
         try:
             ds.gap_maps, ds.gap_index = D.attach_gap_maps(ds, args.data, args.gap_data)

@@ -330,6 +330,9 @@ class EndToEnd(unittest.TestCase):
         bad = subprocess.run(cmd[:-4] + ["--gap-data", f"{gap}={gap}"], capture_output=True, text=True)
         self.assertEqual(bad.returncode, 2)
         self.assertIn("is not one of --data", bad.stderr)
+        bad = subprocess.run(cmd[:-2] + ["--gap-p", "1.5"], capture_output=True, text=True)
+        self.assertEqual(bad.returncode, 2)
+        self.assertIn("--gap-p must be in [0, 1]", bad.stderr)
 
     def test_distillation_pulls_the_student_to_the_teacher(self):
         data = toy_dir()
