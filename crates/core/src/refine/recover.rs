@@ -401,8 +401,9 @@ fn hold_dead_reckoned(
     }
     let (top_centre, top_score) = (top.centre, top.score);
     let far_from_fix = here.is_some_and(|h| metres_apart(top_centre, h) > p.recover_hold_radius_m);
+    let room_for_window = p.room_for_window(map.len(), map.grid_m());
     if trusted(p, &out) {
-        let fix_rival = p.recover_fix_rival && p.room_for_window(map.len(), map.grid_m());
+        let fix_rival = p.recover_fix_rival && room_for_window;
         if !(fix_rival && far_from_fix) {
             // Near the dead-reckoned fix the new fix continues its run of agreeing answers.
             let agreed_since = match (st.fix, here) {
@@ -421,7 +422,7 @@ fn hold_dead_reckoned(
     // the map has a submap at its place: the window may have crossed ground the map does not
     // show (a road built since the map), which is not leaving the map.
     let confirmed = p.recover_hold_confirmed_m > 0.0
-        && p.room_for_window(map.len(), map.grid_m())
+        && room_for_window
         && st.fix.is_some_and(|f| f.confirmed_m() >= p.recover_hold_confirmed_m);
     // Otherwise a steady answer, or the entry rule's (the current query's own ranking), stands.
     if (steady && !confirmed) || entered {
@@ -556,6 +557,24 @@ mod tests {
         }
     }
 
+    /// 40 × 40 submaps 20 m apart: 1,600, room for a window (625).
+    fn grid() -> MapIndex {
+        let centres: Vec<[f64; 2]> =
+            (0..40).flat_map(|j| (0..40).map(move |i| [20.0 * i as f64, 20.0 * j as f64])).collect();
+        MapIndex::new(&centres, 20.0).unwrap()
+    }
+
+    /// A clear answer at submap `id` of `map`, trusted by the rule on its own.
+    fn clear_answer(map: &MapIndex, id: u32) -> StpeOutcome {
+        StpeOutcome {
+            top: vec![
+                Scored { id, centre: map.centre(id).unwrap(), score: 3.0, sim: None },
+                Scored { id: 1, centre: map.centre(1).unwrap(), score: 0.5, sim: None },
+            ],
+            ..outcome(8)
+        }
+    }
+
     /// A street of submaps every 20 m from x = 0 to 2 km (ids 0..=100).
     fn street() -> MapIndex {
         let centres: Vec<[f64; 2]> = (0..=100).map(|i| [20.0 * i as f64, 0.0]).collect();
@@ -679,24 +698,13 @@ mod tests {
     /// trusted and becomes the fix.
     #[test]
     fn an_answer_away_from_the_dead_reckoned_fix_is_not_trusted_within_the_hold() {
-        // 40 × 40 submaps 20 m apart: 1,600, room for a window (625).
-        let centres: Vec<[f64; 2]> =
-            (0..40).flat_map(|j| (0..40).map(move |i| [20.0 * i as f64, 20.0 * j as f64])).collect();
-        let map = MapIndex::new(&centres, 20.0).unwrap();
+        let map = grid();
         let p = RefineParams::default();
         assert!(p.recover_fix_rival && p.room_for_window(map.len(), map.grid_m()));
         assert!(!p.room_for_window(street().len(), 20.0));
         let id_at = |e: f64, n: f64| map.at_node(e, n).unwrap();
-        // A clear answer at (e, n): trusted by the rule on its own.
-        let answer = |map: &MapIndex, id: u32| StpeOutcome {
-            top: vec![
-                Scored { id, centre: map.centre(id).unwrap(), score: 3.0, sim: None },
-                Scored { id: 1, centre: map.centre(1).unwrap(), score: 0.5, sim: None },
-            ],
-            ..outcome(8)
-        };
         let go = |st: &mut RecoverState, q: &RefineParams, id: u32, x: f64, dist: f64| {
-            hold_dead_reckoned(st, &map, q, answer(&map, id), false, ([x, 0.0], dist))
+            hold_dead_reckoned(st, &map, q, clear_answer(&map, id), false, ([x, 0.0], dist))
         };
         let mut st = RecoverState::default();
         assert!(trusted(&p, &go(&mut st, &p, id_at(0.0, 0.0), 0.0, 0.0)));
@@ -721,8 +729,9 @@ mod tests {
         // On a map without room for a window (the street, 101 submaps) the rule does not apply.
         let street = street();
         let mut st = RecoverState::default();
-        hold_dead_reckoned(&mut st, &street, &p, answer(&street, 0), false, ([0.0, 0.0], 0.0));
-        let out = hold_dead_reckoned(&mut st, &street, &p, answer(&street, 50), false, ([100.0, 0.0], 100.0));
+        hold_dead_reckoned(&mut st, &street, &p, clear_answer(&street, 0), false, ([0.0, 0.0], 0.0));
+        let out =
+            hold_dead_reckoned(&mut st, &street, &p, clear_answer(&street, 50), false, ([100.0, 0.0], 100.0));
         assert!(trusted(&p, &out) && out.top[0].id == 50);
     }
 
@@ -731,20 +740,10 @@ mod tests {
     /// fresher fix, a smaller map or the rule off leave both to stand as before.
     #[test]
     fn a_confirmed_fix_holds_against_a_steady_answer_and_across_ground_the_map_does_not_show() {
-        // 40 × 40 submaps 20 m apart: 1,600, room for a window (625).
-        let centres: Vec<[f64; 2]> =
-            (0..40).flat_map(|j| (0..40).map(move |i| [20.0 * i as f64, 20.0 * j as f64])).collect();
-        let map = MapIndex::new(&centres, 20.0).unwrap();
+        let map = grid();
         let p = RefineParams::default();
         assert_eq!(p.recover_hold_confirmed_m, 200.0);
         let id_at = |map: &MapIndex, e: f64, n: f64| map.at_node(e, n).unwrap();
-        let clear = |map: &MapIndex, id: u32| StpeOutcome {
-            top: vec![
-                Scored { id, centre: map.centre(id).unwrap(), score: 3.0, sim: None },
-                Scored { id: 1, centre: map.centre(1).unwrap(), score: 0.5, sim: None },
-            ],
-            ..outcome(8)
-        };
         // An untrusted answer 400 m north of the vehicle, steady while it stands still.
         let steady_far = |map: &MapIndex, x: f64| StpeOutcome {
             top: vec![Scored { id: id_at(map, x, 400.0), centre: [x, 400.0], score: 3.0, sim: None }],
@@ -761,7 +760,7 @@ mod tests {
                         &mut st,
                         map,
                         q,
-                        clear(map, id_at(map, x, 0.0)),
+                        clear_answer(map, id_at(map, x, 0.0)),
                         false,
                         ([x, 0.0], x)
                     )
@@ -811,7 +810,7 @@ mod tests {
         assert_eq!(with_query(drive(&map, &p, 160.0)), id_at(&map, 260.0, 400.0));
         // A trusted answer past the hold, far from the fix, starts a new run: confirmed over 0 m.
         let mut st = drive(&map, &p, 200.0);
-        let far = clear(&map, id_at(&map, 700.0, 600.0));
+        let far = clear_answer(&map, id_at(&map, 700.0, 600.0));
         assert!(trusted(&p, &hold_dead_reckoned(&mut st, &map, &p, far, false, ([700.0, 0.0], 700.0))));
         assert_eq!(st.fix.map(|f| (f.centre, f.confirmed_m())), Some(([700.0, 600.0], 0.0)));
         // On a map without room for a window (a 20-submap street) the steady answer stands

@@ -94,31 +94,54 @@ impl From<SessionStateV1> for SessionState {
     }
 }
 
-/// A state as versions before `RecoverState::fix` stored it (formats `3` and `4`).
+/// A state as versions since `recent_answers` stored it, with the filter state `F` of its
+/// version: formats `3` and `4` ([`SessionStateV2`]), `5` and `6` ([`SessionStateV3`]).
 #[derive(Serialize, Deserialize)]
-struct SessionStateV2 {
+struct SessionStateOf<F> {
     seed: u64,
     last_seq: Option<u64>,
     track: Track,
-    filter: FilterStateV2,
+    filter: F,
     recent_answers: VecDeque<RecentAnswer>,
 }
 
-impl From<SessionStateV2> for SessionState {
-    fn from(v: SessionStateV2) -> Self {
-        let SessionStateV2 { seed, last_seq, track, filter, recent_answers } = v;
+impl<F: Into<FilterState>> From<SessionStateOf<F>> for SessionState {
+    fn from(v: SessionStateOf<F>) -> Self {
+        let SessionStateOf { seed, last_seq, track, filter, recent_answers } = v;
         SessionState { seed, last_seq, track, filter: filter.into(), recent_answers }
     }
 }
 
-/// `FilterState` before `RecoverState::fix` (the same variants, in the same order).
+/// A state as versions before `RecoverState::fix` stored it (formats `3` and `4`).
+type SessionStateV2 = SessionStateOf<FilterStateV2>;
+/// A state as versions before `Fix::agreed_since` stored it (formats `5` and `6`).
+type SessionStateV3 = SessionStateOf<FilterStateV3>;
+
+/// `FilterState` with the `stpe-recover` state `R` of an earlier version (the same variants, in
+/// the same order).
 #[derive(Serialize, Deserialize)]
-enum FilterStateV2 {
+enum FilterStateOf<R> {
     None,
     Stpe(StpeState),
     Pf(PfState),
-    StpeRecover(RecoverStateV2),
+    StpeRecover(R),
 }
+
+impl<R: Into<RecoverState>> From<FilterStateOf<R>> for FilterState {
+    fn from(v: FilterStateOf<R>) -> Self {
+        match v {
+            FilterStateOf::None => FilterState::None,
+            FilterStateOf::Stpe(s) => FilterState::Stpe(s),
+            FilterStateOf::Pf(s) => FilterState::Pf(s),
+            FilterStateOf::StpeRecover(r) => FilterState::StpeRecover(r.into()),
+        }
+    }
+}
+
+/// `FilterState` before `RecoverState::fix`.
+type FilterStateV2 = FilterStateOf<RecoverStateV2>;
+/// `FilterState` before `Fix::agreed_since`.
+type FilterStateV3 = FilterStateOf<RecoverStateV3>;
 
 /// `RecoverState` before its `fix`.
 #[derive(Serialize, Deserialize)]
@@ -129,50 +152,10 @@ struct RecoverStateV2 {
     cuts: u32,
 }
 
-impl From<FilterStateV2> for FilterState {
-    fn from(v: FilterStateV2) -> Self {
-        match v {
-            FilterStateV2::None => FilterState::None,
-            FilterStateV2::Stpe(s) => FilterState::Stpe(s),
-            FilterStateV2::Pf(s) => FilterState::Pf(s),
-            FilterStateV2::StpeRecover(RecoverStateV2 { stpe, unsupported_m, last_dist, cuts }) => {
-                FilterState::StpeRecover(RecoverState {
-                    stpe,
-                    unsupported_m,
-                    last_dist,
-                    cuts,
-                    fix: None,
-                    unheld: VecDeque::new(),
-                })
-            }
-        }
+impl From<RecoverStateV2> for RecoverState {
+    fn from(RecoverStateV2 { stpe, unsupported_m, last_dist, cuts }: RecoverStateV2) -> Self {
+        RecoverState { stpe, unsupported_m, last_dist, cuts, fix: None, unheld: VecDeque::new() }
     }
-}
-
-/// A state as versions before `Fix::agreed_since` stored it (formats `5` and `6`).
-#[derive(Serialize, Deserialize)]
-struct SessionStateV3 {
-    seed: u64,
-    last_seq: Option<u64>,
-    track: Track,
-    filter: FilterStateV3,
-    recent_answers: VecDeque<RecentAnswer>,
-}
-
-impl From<SessionStateV3> for SessionState {
-    fn from(v: SessionStateV3) -> Self {
-        let SessionStateV3 { seed, last_seq, track, filter, recent_answers } = v;
-        SessionState { seed, last_seq, track, filter: filter.into(), recent_answers }
-    }
-}
-
-/// `FilterState` before `Fix::agreed_since` (the same variants, in the same order).
-#[derive(Serialize, Deserialize)]
-enum FilterStateV3 {
-    None,
-    Stpe(StpeState),
-    Pf(PfState),
-    StpeRecover(RecoverStateV3),
 }
 
 /// `RecoverState` before `Fix::agreed_since`.
@@ -194,26 +177,11 @@ struct FixV3 {
     dist: f64,
 }
 
-impl From<FilterStateV3> for FilterState {
-    fn from(v: FilterStateV3) -> Self {
-        match v {
-            FilterStateV3::None => FilterState::None,
-            FilterStateV3::Stpe(s) => FilterState::Stpe(s),
-            FilterStateV3::Pf(s) => FilterState::Pf(s),
-            FilterStateV3::StpeRecover(RecoverStateV3 {
-                stpe,
-                unsupported_m,
-                last_dist,
-                cuts,
-                fix,
-                unheld,
-            }) => {
-                // A fix of that version reads as a fresh one: confirmed over 0 m.
-                let fix =
-                    fix.map(|FixV3 { centre, pos, dist }| Fix { centre, pos, dist, agreed_since: dist });
-                FilterState::StpeRecover(RecoverState { stpe, unsupported_m, last_dist, cuts, fix, unheld })
-            }
-        }
+impl From<RecoverStateV3> for RecoverState {
+    fn from(RecoverStateV3 { stpe, unsupported_m, last_dist, cuts, fix, unheld }: RecoverStateV3) -> Self {
+        // A fix of that version reads as a fresh one: confirmed over 0 m.
+        let fix = fix.map(|FixV3 { centre, pos, dist }| Fix { centre, pos, dist, agreed_since: dist });
+        RecoverState { stpe, unsupported_m, last_dist, cuts, fix, unheld }
     }
 }
 
@@ -362,64 +330,50 @@ mod tests {
         s
     }
 
-    /// `filter` as versions before `RecoverState::fix` stored it.
-    fn filter_v2(filter: &FilterState) -> FilterStateV2 {
+    /// `filter` as an earlier version stored it, its `stpe-recover` state converted by `recover`.
+    fn filter_of<R>(filter: &FilterState, recover: impl FnOnce(RecoverState) -> R) -> FilterStateOf<R> {
         match filter.clone() {
-            FilterState::None => FilterStateV2::None,
-            FilterState::Stpe(s) => FilterStateV2::Stpe(s),
-            FilterState::Pf(s) => FilterStateV2::Pf(s),
-            FilterState::StpeRecover(RecoverState { stpe, unsupported_m, last_dist, cuts, .. }) => {
-                FilterStateV2::StpeRecover(RecoverStateV2 { stpe, unsupported_m, last_dist, cuts })
-            }
+            FilterState::None => FilterStateOf::None,
+            FilterState::Stpe(s) => FilterStateOf::Stpe(s),
+            FilterState::Pf(s) => FilterStateOf::Pf(s),
+            FilterState::StpeRecover(r) => FilterStateOf::StpeRecover(recover(r)),
         }
+    }
+
+    /// `state` as a version since `recent_answers` stored it, its `stpe-recover` state converted
+    /// by `recover`.
+    fn state_of<R>(
+        s: &SessionState,
+        recover: impl FnOnce(RecoverState) -> R,
+    ) -> SessionStateOf<FilterStateOf<R>> {
+        SessionStateOf {
+            seed: s.seed,
+            last_seq: s.last_seq,
+            track: s.track.clone(),
+            filter: filter_of(&s.filter, recover),
+            recent_answers: s.recent_answers.clone(),
+        }
+    }
+
+    /// `RecoverState` as versions before its `fix` stored it.
+    fn recover_v2(RecoverState { stpe, unsupported_m, last_dist, cuts, .. }: RecoverState) -> RecoverStateV2 {
+        RecoverStateV2 { stpe, unsupported_m, last_dist, cuts }
     }
 
     /// `state` as versions before `RecoverState::fix` stored it: whole (format 3) and split
     /// (format 4, from `split`, a split state of the current format).
     fn v2_bytes(state: &SessionState, split: &[u8]) -> (Vec<u8>, Vec<u8>) {
-        let v2 = |s: &SessionState| SessionStateV2 {
-            seed: s.seed,
-            last_seq: s.last_seq,
-            track: s.track.clone(),
-            filter: filter_v2(&s.filter),
-            recent_answers: s.recent_answers.clone(),
-        };
-        older_bytes(state, split, v2, (POSTCARD_V2, SPLIT_V2))
+        older_bytes(state, split, |s| state_of(s, recover_v2), (POSTCARD_V2, SPLIT_V2))
     }
 
     /// `state` as versions before `Fix::agreed_since` stored it: whole (format 5) and split
     /// (format 6, from `split`, a split state of the current format).
     fn v3_bytes(state: &SessionState, split: &[u8]) -> (Vec<u8>, Vec<u8>) {
-        let v3 = |s: &SessionState| SessionStateV3 {
-            seed: s.seed,
-            last_seq: s.last_seq,
-            track: s.track.clone(),
-            filter: match s.filter.clone() {
-                FilterState::None => FilterStateV3::None,
-                FilterState::Stpe(w) => FilterStateV3::Stpe(w),
-                FilterState::Pf(c) => FilterStateV3::Pf(c),
-                FilterState::StpeRecover(RecoverState {
-                    stpe,
-                    unsupported_m,
-                    last_dist,
-                    cuts,
-                    fix,
-                    unheld,
-                }) => {
-                    let fix = fix.map(|Fix { centre, pos, dist, .. }| FixV3 { centre, pos, dist });
-                    FilterStateV3::StpeRecover(RecoverStateV3 {
-                        stpe,
-                        unsupported_m,
-                        last_dist,
-                        cuts,
-                        fix,
-                        unheld,
-                    })
-                }
-            },
-            recent_answers: s.recent_answers.clone(),
+        let v3 = |RecoverState { stpe, unsupported_m, last_dist, cuts, fix, unheld }: RecoverState| {
+            let fix = fix.map(|Fix { centre, pos, dist, .. }| FixV3 { centre, pos, dist });
+            RecoverStateV3 { stpe, unsupported_m, last_dist, cuts, fix, unheld }
         };
-        older_bytes(state, split, v3, (POSTCARD_V3, SPLIT_V3))
+        older_bytes(state, split, |s| state_of(s, v3), (POSTCARD_V3, SPLIT_V3))
     }
 
     #[test]
@@ -542,7 +496,7 @@ mod tests {
             seed: s.seed,
             last_seq: s.last_seq,
             track: s.track.clone(),
-            filter: filter_v2(&s.filter),
+            filter: filter_of(&s.filter, recover_v2),
         };
         older_bytes(state, split, v1, (POSTCARD_V1, SPLIT_V1))
     }
