@@ -7,7 +7,9 @@ Each DIR holds one sub-folder per seed with a report.json (e.g. var/bench/seeds/
 Recall@1 and the robustness figures are averaged over seeds; trusted precision and recall are
 also pooled over every answer of every seed (the share a fleet would see). "Trusted off the map"
 counts, over all seeds, the trusted answers to queries with no submap within the radius (always
-wrong; maps smaller than the drives).
+wrong; maps smaller than the drives). The longest wrong stretch splits in two: the drive's start
+until its first correct answer ("first correct after": nothing to recover from yet) and the
+longest stretch after it that ended in a correct answer ("longest recovery": a lock-in).
 """
 
 import argparse
@@ -31,8 +33,8 @@ def main():
     parser.add_argument("rows", nargs="+", metavar="LABEL=DIR")
     opts = parser.parse_args()
     seeds = [s for s in opts.seeds.split(",") if s] if opts.seeds else None
-    print("| map | refiner | seeds | R@1 % mean (min–max) | longest wrong stretch m | trusted precision % | trusted recall % | pooled trusted precision / recall % | R@30 % | R@1 reachable % | trusted off the map |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| map | refiner | seeds | R@1 % mean (min–max) | longest wrong stretch m | first correct after m | longest recovery m | trusted precision % | trusted recall % | pooled trusted precision / recall % | R@30 % | R@1 reachable % | trusted off the map |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for arg in opts.rows:
         label, _, folder = arg.partition("=")
         if seeds is None:
@@ -49,6 +51,9 @@ def main():
             r1_reach = [next((a["recall"] for a in row.get("recall_reachable", []) if a["n"] == 1), None) for row in rows]
             rob = [row.get("robustness", {}) for row in rows]
             wrong = [b.get("longest_wrong_m", 0.0) for b in rob]
+            # A drive never correct has no first; one that never recovered has no recovery (0 m).
+            first = [b["first_correct_m"] for b in rob if b.get("first_correct_m") is not None]
+            recovery = [b.get("max_recovery_m") or 0.0 for b in rob]
             prec = [b["trusted_precision"] for b in rob if b.get("trusted_precision") is not None]
             rec = [b["trusted_recall"] for b in rob if b.get("trusted_recall") is not None]
             trusted = sum(b.get("trusted", 0) for b in rob)
@@ -61,7 +66,8 @@ def main():
                 f"{100 * good / trusted:.2f} / {100 * good / correct:.1f}" if trusted and correct else "–"
             )
             print(
-                f"| {label} | {refiner} | {len(rows)} | {fmt(r1)} | {fmt(wrong, 1.0, 0)} | {fmt(prec)} | {fmt(rec)} | {pooled} "
+                f"| {label} | {refiner} | {len(rows)} | {fmt(r1)} | {fmt(wrong, 1.0, 0)} | {fmt(first, 1.0, 0)} "
+                f"| {fmt(recovery, 1.0, 0)} | {fmt(prec)} | {fmt(rec)} | {pooled} "
                 f"| {fmt([v for v in r30 if v is not None])} | {fmt([v for v in r1_reach if v is not None])} | {off_map} |"
             )
 

@@ -73,69 +73,6 @@ async fn hostile_server(db_url: &str, dir: &Path) -> common::Server {
     common::Server::start(&config, dir)
 }
 
-/// How [`raw_request`] sends a body.
-enum RawBody {
-    None,
-    /// These bytes, as they are (the head declares their length).
-    Plain(Vec<u8>),
-    /// This chunk `n` times, then the chunked-encoding terminator.
-    Chunked(Vec<u8>, usize),
-}
-
-/// Writes `head` (and then the body, from another thread, until the server stops reading) on a
-/// raw connection and returns the status and body of the answer. Unlike an HTTP client, it reads
-/// the answer while still writing, so a 413 sent before the body is read is seen, not a reset.
-fn raw_request(base: &str, head: String, body: RawBody) -> (u16, Value) {
-    let addr = base.trim_start_matches("http://");
-    let mut stream = std::net::TcpStream::connect(addr).unwrap();
-    stream.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
-    stream.write_all(head.as_bytes()).unwrap();
-    let mut w = stream.try_clone().unwrap();
-    let writer = std::thread::spawn(move || match body {
-        RawBody::None => {}
-        RawBody::Plain(data) => {
-            let _ = w.write_all(&data);
-        }
-        RawBody::Chunked(chunk, times) => {
-            for _ in 0..times {
-                if w.write_all(&chunk).is_err() {
-                    return;
-                }
-            }
-            let _ = w.write_all(b"0\r\n\r\n");
-        }
-    });
-    let mut got = Vec::new();
-    let mut buf = [0u8; 8192];
-    // Read until the headers and the declared body have arrived (or the server closes).
-    loop {
-        match stream.read(&mut buf) {
-            Ok(0) => break,
-            Ok(n) => got.extend_from_slice(&buf[..n]),
-            Err(e) if got.is_empty() => panic!("no answer: {e}"),
-            Err(_) => break,
-        }
-        let text = String::from_utf8_lossy(&got);
-        if let Some((head, body)) = text.split_once("\r\n\r\n") {
-            let len = head
-                .lines()
-                .find_map(|l| {
-                    l.to_ascii_lowercase().strip_prefix("content-length:").map(|v| v.trim().to_string())
-                })
-                .and_then(|v| v.parse::<usize>().ok());
-            if len.is_some_and(|n| body.len() >= n) {
-                break;
-            }
-        }
-    }
-    let _ = stream.shutdown(std::net::Shutdown::Both);
-    let _ = writer.join();
-    let text = String::from_utf8_lossy(&got).to_string();
-    let (head, body) = text.split_once("\r\n\r\n").unwrap_or_else(|| panic!("no HTTP answer: {text:?}"));
-    let status: u16 = head.split(' ').nth(1).and_then(|s| s.parse().ok()).unwrap();
-    (status, serde_json::from_str(body).unwrap_or_else(|_| panic!("not JSON: {body:?}")))
-}
-
 async fn hostile_inputs(db_url: String, dir: PathBuf) {
     let server = hostile_server(&db_url, &dir).await;
     let client = server.client();
@@ -264,14 +201,14 @@ async fn hostile_inputs(db_url: String, dir: PathBuf) {
     let (base, key, path) =
         (server.base.clone(), server.key.clone(), url.trim_start_matches(&server.base).to_string());
     let parts = tokio::task::spawn_blocking(move || {
-        raw_request(
+        common::raw_request(
             &base,
             format!(
                 "POST {path} HTTP/1.1\r\nhost: x\r\nauthorization: Bearer {key}\r\n\
                  content-type: multipart/form-data; boundary=B\r\ncontent-length: {}\r\n\r\n",
                 body.len()
             ),
-            RawBody::Plain(body.into_bytes()),
+            common::RawBody::Plain(body.into_bytes()),
         )
     })
     .await
@@ -324,13 +261,13 @@ async fn hostile_inputs(db_url: String, dir: PathBuf) {
     let base = server.base.clone();
     let key = server.key.clone();
     let declared = tokio::task::spawn_blocking(move || {
-        raw_request(
+        common::raw_request(
             &base,
             format!(
                 "POST /v1/maps/city/localize HTTP/1.1\r\nhost: x\r\nauthorization: Bearer {key}\r\n\
                  content-type: application/json\r\ncontent-length: 100000000\r\n\r\n"
             ),
-            RawBody::None,
+            common::RawBody::None,
         )
     })
     .await
@@ -339,13 +276,13 @@ async fn hostile_inputs(db_url: String, dir: PathBuf) {
     let (base, key) = (server.base.clone(), server.key.clone());
     let chunked = tokio::task::spawn_blocking(move || {
         let chunk = format!("{:x}\r\n{}\r\n", 1 << 20, "7".repeat(1 << 20)).into_bytes();
-        raw_request(
+        common::raw_request(
             &base,
             format!(
                 "POST /v1/maps/city/localize HTTP/1.1\r\nhost: x\r\nauthorization: Bearer {key}\r\n\
                  content-type: application/json\r\ntransfer-encoding: chunked\r\n\r\n"
             ),
-            RawBody::Chunked(chunk, 100),
+            common::RawBody::Chunked(chunk, 100),
         )
     })
     .await

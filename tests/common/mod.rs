@@ -555,3 +555,67 @@ macro_rules! session_backends {
         }
     };
 }
+
+/// How [`raw_request`] sends a body.
+pub enum RawBody {
+    None,
+    /// These bytes, as they are (the head declares their length).
+    Plain(Vec<u8>),
+    /// This chunk `n` times, then the chunked-encoding terminator.
+    Chunked(Vec<u8>, usize),
+}
+
+/// Writes `head` (and then the body, from another thread, until the server stops reading) on a
+/// raw connection and returns the status and body of the answer. Unlike an HTTP client, it reads
+/// the answer while still writing, so a 413 sent before the body is read is seen, not a reset.
+pub fn raw_request(base: &str, head: String, body: RawBody) -> (u16, serde_json::Value) {
+    let (status, body, _) = raw_exchange(base, head, body);
+    (status, body)
+}
+
+/// [`raw_request`], and whether the whole body was written (false when the server stopped
+/// reading and closed the connection first).
+pub fn raw_exchange(base: &str, head: String, body: RawBody) -> (u16, serde_json::Value, bool) {
+    use std::io::{Read, Write};
+    let addr = base.trim_start_matches("http://");
+    let mut stream = std::net::TcpStream::connect(addr).unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    stream.write_all(head.as_bytes()).unwrap();
+    let mut w = stream.try_clone().unwrap();
+    let writer = std::thread::spawn(move || match body {
+        RawBody::None => true,
+        RawBody::Plain(data) => w.write_all(&data).is_ok(),
+        RawBody::Chunked(chunk, times) => {
+            (0..times).all(|_| w.write_all(&chunk).is_ok()) && w.write_all(b"0\r\n\r\n").is_ok()
+        }
+    });
+    let mut got = Vec::new();
+    let mut buf = [0u8; 8192];
+    // Read until the headers and the declared body have arrived (or the server closes).
+    loop {
+        match stream.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => got.extend_from_slice(&buf[..n]),
+            Err(e) if got.is_empty() => panic!("no answer: {e}"),
+            Err(_) => break,
+        }
+        let text = String::from_utf8_lossy(&got);
+        if let Some((head, body)) = text.split_once("\r\n\r\n") {
+            let len = head
+                .lines()
+                .find_map(|l| {
+                    l.to_ascii_lowercase().strip_prefix("content-length:").map(|v| v.trim().to_string())
+                })
+                .and_then(|v| v.parse::<usize>().ok());
+            if len.is_some_and(|n| body.len() >= n) {
+                break;
+            }
+        }
+    }
+    let _ = stream.shutdown(std::net::Shutdown::Both);
+    let written = writer.join().unwrap_or(false);
+    let text = String::from_utf8_lossy(&got).to_string();
+    let (head, body) = text.split_once("\r\n\r\n").unwrap_or_else(|| panic!("no HTTP answer: {text:?}"));
+    let status: u16 = head.split(' ').nth(1).and_then(|s| s.parse().ok()).unwrap();
+    (status, serde_json::from_str(body).unwrap_or_else(|_| panic!("not JSON: {body:?}")), written)
+}

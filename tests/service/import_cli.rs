@@ -165,7 +165,9 @@ fn ended(j: &serde_json::Value) -> bool {
 
 async fn http_import(db_url: String, dir: std::path::PathBuf) {
     let mut config = common::test_config(&dir, &db_url);
-    config.import.max_upload_bytes = 4 << 20;
+    // Larger than loopback's socket buffers, so that a refusal read before the body ends is
+    // only seen because the server reads the rest (drain_rest), not by luck.
+    config.import.max_upload_bytes = 32 << 20;
     config.import.heartbeat_timeout_s = 2;
     config.import.spool_dir = dir.join("spool");
     let mut server = common::Server::start(&config, &dir);
@@ -259,11 +261,15 @@ async fn http_import(db_url: String, dir: std::path::PathBuf) {
             415,
             "unsupported_raster",
         ),
+        // Over the upload limit and within the route's body limit (1 MiB more): the rest is
+        // read, so a client still writing reads the 413.
         (
-            import_form(serde_json::json!({"name": "x"}), "big.tif", vec![0x49; 5 << 20]),
+            import_form(serde_json::json!({"name": "x"}), "big.tif", vec![0x49; (32 << 20) + (512 << 10)]),
             413,
             "upload_too_large",
         ),
+        // Refused at the first part, 30 MiB of raster still to come.
+        (import_form(serde_json::json!({"nme": "x"}), "big.tif", vec![0x49; 30 << 20]), 422, "invalid_json"),
         (import_form(serde_json::json!({"name": " "}), "city.tif", tif_bytes.clone()), 400, "bad_map_name"),
         (import_form(serde_json::json!({"nme": "x"}), "city.tif", tif_bytes.clone()), 422, "invalid_json"),
         (
@@ -302,6 +308,43 @@ async fn http_import(db_url: String, dir: std::path::PathBuf) {
             assert_eq!(body["error"]["code"], code, "case {i}: {body}");
         }
     }
+    // Raw requests, which read the answer while writing: refused at the first part with 30 MiB
+    // of raster to come, the server reads the rest (drain_rest) and answers, so the whole body
+    // is written; far over the body limit it stops reading, and the 413 still arrives.
+    let raw_import = |request: &'static str, raster_bytes: usize| {
+        let (base, key) = (server.base.clone(), server.key.clone());
+        tokio::task::spawn_blocking(move || {
+            let boundary = "l2rsi-test-boundary";
+            let mut body = format!(
+                "--{boundary}\r\ncontent-disposition: form-data; name=\"import\"\r\n\r\n{request}\r\n\
+                 --{boundary}\r\ncontent-disposition: form-data; name=\"raster\"; filename=\"a.tif\"\r\n\r\n"
+            )
+            .into_bytes();
+            body.resize(body.len() + raster_bytes, 0x49);
+            body.extend_from_slice(format!("\r\n--{boundary}--\r\n").as_bytes());
+            common::raw_exchange(
+                &base,
+                format!(
+                    "POST /v1/maps HTTP/1.1\r\nhost: x\r\nauthorization: Bearer {key}\r\n\
+                     content-type: multipart/form-data; boundary={boundary}\r\ncontent-length: {}\r\n\r\n",
+                    body.len()
+                ),
+                common::RawBody::Plain(body),
+            )
+        })
+    };
+    let (status, body, written) = raw_import(r#"{"nme": "x"}"#, 30 << 20).await.unwrap();
+    assert_eq!(
+        (status, body["error"]["code"].as_str(), written),
+        (422, Some("invalid_json"), true),
+        "{body}"
+    );
+    let (status, body, written) = raw_import(r#"{"name": "x"}"#, 48 << 20).await.unwrap();
+    assert_eq!(
+        (status, body["error"]["code"].as_str(), written),
+        (413, Some("upload_too_large"), false),
+        "{body}"
+    );
     // A raster with a value that is no class: the job fails with the CLI's message, no map.
     let mut bad = raster.clone();
     bad.data[3 * bad.width + 2] = 7;

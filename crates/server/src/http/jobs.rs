@@ -55,6 +55,23 @@ pub async fn import_map(State(s): State<AppState>, req: Request) -> Result<Respo
             format!("malformed multipart body: {}", e.body_text()),
         )
     })?;
+    let (request, upload) = match read_form(&s, &mut mp).await {
+        Ok(form) => form,
+        Err(refusal) => {
+            drain_rest(&mut mp).await;
+            return Err(refusal);
+        }
+    };
+    let job = s.start_import(request, upload).await?;
+    let location = format!("/v1/jobs/{}", job.id);
+    Ok((StatusCode::ACCEPTED, [(header::LOCATION, location)], Json(job)).into_response())
+}
+
+/// The form's parts: the import request and the spooled raster (with its world file).
+async fn read_form(
+    s: &AppState,
+    mp: &mut axum::extract::Multipart,
+) -> Result<(ImportRequest, RasterUpload), ApiError> {
     let (mut request, mut world_file, mut raster) = (None, None, None);
     while let Some(field) = mp.next_field().await.map_err(multer_error)? {
         let name = field.name().unwrap_or("").to_string();
@@ -89,7 +106,7 @@ pub async fn import_map(State(s): State<AppState>, req: Request) -> Result<Respo
                 })?;
                 world_file = Some(text);
             }
-            _ => raster = Some(spool(&s, field).await?),
+            _ => raster = Some(spool(s, field).await?),
         }
     }
     let missing = |part: &str| {
@@ -98,9 +115,23 @@ pub async fn import_map(State(s): State<AppState>, req: Request) -> Result<Respo
     let request = request.ok_or_else(|| missing("import"))?;
     let mut upload = raster.ok_or_else(|| missing("raster"))?;
     upload.world_file = world_file;
-    let job = s.start_import(request, upload).await?;
-    let location = format!("/v1/jobs/{}", job.id);
-    Ok((StatusCode::ACCEPTED, [(header::LOCATION, location)], Json(job)).into_response())
+    Ok((request, upload))
+}
+
+/// How long a refused upload is read on, at most.
+const DRAIN_WINDOW: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Reads and discards what is left of a refused upload, within the route's body limit and
+/// [`DRAIN_WINDOW`], so that an HTTP client still writing it reads the refusal instead of a
+/// connection reset (and may keep the connection). Past either bound the connection closes
+/// unread, as it would without this.
+async fn drain_rest(mp: &mut axum::extract::Multipart) {
+    let _ = tokio::time::timeout(DRAIN_WINDOW, async {
+        while let Ok(Some(mut field)) = mp.next_field().await {
+            while let Ok(Some(_)) = field.chunk().await {}
+        }
+    })
+    .await;
 }
 
 async fn small_part(
