@@ -134,7 +134,16 @@
 //! 84.1 → 87.4 %, no drive below before; 100 m was between (gap severity 1 89.8 %), 400 m the
 //! same as 200 but for Porto's 97.2.
 //!
-//! Figures of the last four, every row: `reports/accuracy/robust/README.md`.
+//! **A hole in the map.** Where the fix moved on by the track falls on a grid node without a
+//! submap (the road the vehicle drives is missing from the map) but a submap lies within `r`,
+//! the hold answers the nearest one instead of giving way to STPE's answer, on maps with room
+//! for a window; on a smaller map a missing node near the place is mostly its edge, which the
+//! vehicle is leaving. On the gap maps the vehicle passes the edges of such holes, where the
+//! truth is still within 30 m of a submap: gap severity 0.5 / 1 / 2 97.5 / 90.8 / 87.4 → 97.7 /
+//! 91.6 / 89.0 %, the longest recovery 120 → 99 m at severity 1, Porto 97.3 → 97.4 %, every
+//! other row unchanged and no drive below before.
+//!
+//! Figures of the last five, every row: `reports/accuracy/robust/README.md`.
 //!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
@@ -370,8 +379,8 @@ fn metres_apart(a: [f64; 2], b: [f64; 2]) -> f64 {
 /// session's fix; an untrusted one whose answer is neither steady nor the entry rule's and lies
 /// more than `recover_hold_radius_m` from the fix moved on by the track since (`c_fix + p̂_t −
 /// p̂_fix`), within `recover_hold_m` of travel after it, answers the submap at that place
-/// instead, when the map has one there and the whole window would have been made on the map.
-/// The held submap goes first with the score STPE gave it (0 if outside STPE's `top_n`), and
+/// instead (or, in a hole of a map with room for a window, the nearest submap within `r`),
+/// when the whole window would have been made on the map or the fix is confirmed. The held submap goes first with the score STPE gave it (0 if outside STPE's `top_n`), and
 /// STPE's top becomes its rival, so it is never trusted; the rest of the ranking, the window
 /// and the estimate stay STPE's.
 fn hold_dead_reckoned(
@@ -435,7 +444,11 @@ fn hold_dead_reckoned(
     if !confirmed && !st.stpe.window.iter().all(|q| on_map_if_at(map, p.r_m, here, pos, q)) {
         return out;
     }
-    let Some(id) = map.at_node(here[0], here[1]) else { return out };
+    // The submap at that place; on a map with room for a window, where the map has a hole there
+    // (a road it does not show), the nearest one within `r`. On a smaller map a missing node
+    // near the place is mostly its edge, which the vehicle is leaving.
+    let nearest_in_hole = || room_for_window.then(|| map.nearest_within(here[0], here[1], p.r_m)).flatten();
+    let Some(id) = map.at_node(here[0], here[1]).or_else(nearest_in_hole) else { return out };
     let Some(centre) = map.centre(id) else { return out };
     let stpe_top = top_score;
     let held = match out.top.iter().position(|t| t.id == id) {
@@ -579,6 +592,46 @@ mod tests {
     fn street() -> MapIndex {
         let centres: Vec<[f64; 2]> = (0..=100).map(|i| [20.0 * i as f64, 0.0]).collect();
         MapIndex::new(&centres, 20.0).unwrap()
+    }
+
+    #[test]
+    fn a_hold_over_a_hole_in_the_map_answers_the_nearest_submap_within_r() {
+        let p = RefineParams::default();
+        // The 40 × 40 grid without the submaps of `hole` (a road the map does not show).
+        let grid_without = |hole: &dyn Fn(usize, usize) -> bool| {
+            let centres: Vec<[f64; 2]> = (0..40)
+                .flat_map(|j| (0..40).map(move |i| (i, j)))
+                .filter(|&(i, j)| !hole(i, j))
+                .map(|(i, j)| [20.0 * i as f64, 20.0 * j as f64])
+                .collect();
+            MapIndex::new(&centres, 20.0).unwrap()
+        };
+        let fix_then_hold_at = |map: &MapIndex, x: f64| {
+            let mut st = RecoverState::default();
+            hold_dead_reckoned(&mut st, map, &p, outcome(8), false, ([0.0, 0.0], 0.0));
+            hold_dead_reckoned(&mut st, map, &p, far_outcome(), false, ([x, 0.0], x))
+        };
+        // No submap at (100, 0): ids 0..=4 are x = 0..80 m of the first row, id 5 is x = 120 m.
+        let map = grid_without(&|i, j| (i, j) == (5, 0));
+        // 100 m on, the dead-reckoned place is the hole: x = 80 and 120 m (and (100, 20)) are
+        // 20 m from it, the lowest id answers, never trusted.
+        let held = fix_then_hold_at(&map, 100.0);
+        assert_eq!(ids(&held)[0], 4);
+        assert!(!trusted(&p, &held));
+        // At 112 m the node is x = 120 m: the submap at that place.
+        assert_eq!(ids(&fix_then_hold_at(&map, 112.0))[0], 5);
+        // A hole wider than r (x = 80 … 120 m of the first two rows): no submap within 30 m of
+        // (100, 0), off the map; STPE's answer stands, not trusted.
+        let map = grid_without(&|i, j| (4..=6).contains(&i) && j <= 1);
+        let off = fix_then_hold_at(&map, 100.0);
+        assert_eq!((ids(&off), off.mode_on_map), (vec![50, 51, 5], false));
+        // On a map without room for a window (the street, 100 submaps) a missing node is its
+        // edge more often than a hole: nothing is held there.
+        let centres: Vec<[f64; 2]> = (0..=100).filter(|&i| i != 5).map(|i| [20.0 * i as f64, 0.0]).collect();
+        let street = MapIndex::new(&centres, 20.0).unwrap();
+        let stands = fix_then_hold_at(&street, 100.0);
+        assert_eq!((ids(&stands), stands.mode_on_map), (vec![50, 51, 5], true));
+        assert_eq!(ids(&fix_then_hold_at(&street, 112.0))[0], 5);
     }
 
     #[test]

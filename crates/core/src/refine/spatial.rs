@@ -209,6 +209,21 @@ impl MapIndex {
         (cols.get(k).copied().map(i64::from) == Some(ix as i64)).then(|| self.ids[base + k])
     }
 
+    /// The submap whose centre is nearest to `(e, n)` within `radius` (inclusive; the lowest id
+    /// of those equally near), if any.
+    pub fn nearest_within(&self, e: f64, n: f64, radius: f64) -> Option<u32> {
+        let mut best: Option<(f64, u32)> = None;
+        self.scan_within(e, n, radius, |id| {
+            let c = self.centre(id).unwrap_or([f64::NAN; 2]);
+            let d = (c[0] - e).hypot(c[1] - n);
+            if best.is_none_or(|(bd, bid)| d < bd || (d == bd && id < bid)) {
+                best = Some((d, id));
+            }
+            true
+        });
+        best.map(|(_, id)| id)
+    }
+
     /// Whether any submap centre is within `radius` (Euclidean, inclusive) of `(e, n)`: the
     /// test of [`Self::within`] without collecting the ids, stopping at the first.
     pub fn any_within(&self, e: f64, n: f64, radius: f64) -> bool {
@@ -367,6 +382,20 @@ mod tests {
         assert_eq!(m.within(100.0, 200.0, 19.999), vec![1, 5]);
         assert_eq!(m.within(110.0, 210.0, 15.0), vec![0, 1, 2, 5]);
         assert!(m.within(1e6, 1e6, 100.0).is_empty());
+    }
+
+    #[test]
+    fn nearest_within_picks_the_closest_centre_of_the_disc() {
+        let m = cross();
+        // (100, 200) holds ids 1 and 5: the lower id.
+        assert_eq!(m.nearest_within(101.0, 201.0, 30.0), Some(1));
+        assert_eq!(m.nearest_within(117.0, 203.0, 30.0), Some(0));
+        // (140, 200): 20 m from id 0 only within 25 m; nothing within 19 m.
+        assert_eq!(m.nearest_within(140.0, 200.0, 25.0), Some(0));
+        assert_eq!(m.nearest_within(140.0, 200.0, 19.0), None);
+        // Between 0 (120, 200) and 2 (100, 220), equally near: the lower id.
+        assert_eq!(m.nearest_within(120.0, 220.0, 30.0), Some(0));
+        assert_eq!(m.nearest_within(f64::NAN, 200.0, 30.0), None);
     }
 
     #[test]
