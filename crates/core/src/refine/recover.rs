@@ -433,8 +433,11 @@ fn hold_dead_reckoned(
     let confirmed = p.recover_hold_confirmed_m > 0.0
         && room_for_window
         && st.fix.is_some_and(|f| f.confirmed_m() >= p.recover_hold_confirmed_m);
-    // Otherwise a steady answer, or the entry rule's (the current query's own ranking), stands.
-    if (steady && !confirmed) || entered {
+    // Otherwise a steady answer, or the entry rule's (the current query's own ranking), stands;
+    // against a confirmed fix the entry rule's stands no more than a steady one: on a map with
+    // room for a window the vehicle that seems to enter it comes out of a hole (a road the map
+    // lacks), and its first queries still match a look-alike.
+    if (steady || entered) && !confirmed {
         return out;
     }
     let Some(here) = here.filter(|_| far_from_fix) else { return out };
@@ -861,6 +864,14 @@ mod tests {
         };
         assert_eq!(with_query(drive(&map, &p, 200.0)), here);
         assert_eq!(with_query(drive(&map, &p, 160.0)), id_at(&map, 260.0, 400.0));
+        // The entry rule's answer (the current query's own ranking, as when the vehicle comes out
+        // of a hole in the map) gives way to a confirmed fix and stands against an unconfirmed one.
+        let entered = |mut st: RecoverState| {
+            hold_dead_reckoned(&mut st, &map, &p, steady_far(&map, 260.0), true, ([260.0, 0.0], 260.0)).top[0]
+                .id
+        };
+        assert_eq!(entered(drive(&map, &p, 200.0)), here);
+        assert_eq!(entered(drive(&map, &p, 160.0)), id_at(&map, 260.0, 400.0));
         // A trusted answer past the hold, far from the fix, starts a new run: confirmed over 0 m.
         let mut st = drive(&map, &p, 200.0);
         let far = clear_answer(&map, id_at(&map, 700.0, 600.0));
