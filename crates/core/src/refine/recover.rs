@@ -134,14 +134,18 @@
 //! 84.1 → 87.4 %, no drive below before; 100 m was between (gap severity 1 89.8 %), 400 m the
 //! same as 200 but for Porto's 97.2.
 //!
-//! **A hole in the map.** Where the fix moved on by the track falls on a grid node without a
-//! submap (the road the vehicle drives is missing from the map) but a submap lies within `r`,
-//! the hold answers the nearest one instead of giving way to STPE's answer, on maps with room
-//! for a window; on a smaller map a missing node near the place is mostly its edge, which the
-//! vehicle is leaving. On the gap maps the vehicle passes the edges of such holes, where the
-//! truth is still within 30 m of a submap: gap severity 0.5 / 1 / 2 97.5 / 90.8 / 87.4 → 97.7 /
-//! 91.6 / 89.0 %, the longest recovery 120 → 99 m at severity 1, Porto 97.3 → 97.4 %, every
-//! other row unchanged and no drive below before.
+//! **A hole in the map.** On maps with room for a window, where the fix moved on by the track
+//! falls on a grid node without a submap (the road the vehicle drives is missing from the map)
+//! but a submap lies within `r`, the hold answers the nearest one instead of giving way to
+//! STPE's answer; on a smaller map a missing node near the place is mostly its edge, which the
+//! vehicle is leaving (the tiny and small maps lost a query each without this condition). And
+//! against a confirmed fix the entry rule's answer stands no more than a steady one: on such a
+//! map a vehicle that seems to drive onto it comes out of a hole, and its first queries there
+//! still match a look-alike (430 m away on gap route 1, Porto's look-alike streets likewise).
+//! Over every row (`reports/accuracy/robust/stpe-recover-holes.md`): gap severity 0.5 / 1 / 2
+//! 97.5 / 90.8 / 87.4 → 97.8 / 91.7 / 89.6 %, the longest recovery at severity 1 120 → 99 m,
+//! Porto 97.3 → 98.1 %, the south 97.6 → 97.8 %, every other row unchanged, no drive below
+//! before, the trusted answers the same.
 //!
 //! Figures of the last five, every row: `reports/accuracy/robust/README.md`.
 //!
