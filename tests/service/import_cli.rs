@@ -339,12 +339,9 @@ async fn http_import(db_url: String, dir: std::path::PathBuf) {
         (422, Some("invalid_json"), true),
         "{body}"
     );
-    let (status, body, written) = raw_import(r#"{"name": "x"}"#, 48 << 20).await.unwrap();
-    assert_eq!(
-        (status, body["error"]["code"].as_str(), written),
-        (413, Some("upload_too_large"), false),
-        "{body}"
-    );
+    // (Whether its writer got the whole body out depends on the machine's socket buffers.)
+    let (status, body, _) = raw_import(r#"{"name": "x"}"#, 48 << 20).await.unwrap();
+    assert_eq!((status, body["error"]["code"].as_str()), (413, Some("upload_too_large")), "{body}");
     // A raster with a value that is no class: the job fails with the CLI's message, no map.
     let mut bad = raster.clone();
     bad.data[3 * bad.width + 2] = 7;

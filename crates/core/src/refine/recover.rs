@@ -145,7 +145,7 @@
 //! Over every row (`reports/accuracy/robust/stpe-recover-holes.md`): gap severity 0.5 / 1 / 2
 //! 97.5 / 90.8 / 87.4 → 97.8 / 91.7 / 89.6 %, the longest recovery at severity 1 120 → 99 m,
 //! Porto 97.3 → 98.1 %, the south 97.6 → 97.8 %, every other row unchanged, no drive below
-//! before, the trusted answers the same.
+//! before, the same wrong trusted answers.
 //!
 //! Figures of the last five, every row: `reports/accuracy/robust/README.md`.
 //!
@@ -380,13 +380,14 @@ fn metres_apart(a: [f64; 2], b: [f64; 2]) -> f64 {
 }
 
 /// Dead reckoning from the last trusted answer (module doc): a trusted outcome becomes the
-/// session's fix; an untrusted one whose answer is neither steady nor the entry rule's and lies
-/// more than `recover_hold_radius_m` from the fix moved on by the track since (`c_fix + p̂_t −
-/// p̂_fix`), within `recover_hold_m` of travel after it, answers the submap at that place
-/// instead (or, in a hole of a map with room for a window, the nearest submap within `r`),
-/// when the whole window would have been made on the map or the fix is confirmed. The held submap goes first with the score STPE gave it (0 if outside STPE's `top_n`), and
-/// STPE's top becomes its rival, so it is never trusted; the rest of the ranking, the window
-/// and the estimate stay STPE's.
+/// session's fix; an untrusted one whose answer is neither steady nor the entry rule's (either
+/// may be, against a confirmed fix) and lies more than `recover_hold_radius_m` from the fix
+/// moved on by the track since (`c_fix + p̂_t − p̂_fix`), within `recover_hold_m` of travel
+/// after it, answers the submap at that place instead (in a hole of a map with room for a
+/// window, the nearest submap within `r`), when the whole window would have been made on the
+/// map or the fix is confirmed. The held submap goes first with the score STPE gave it (0 if
+/// outside STPE's `top_n`), and STPE's top becomes its rival, so it is never trusted; the rest
+/// of the ranking, the window and the estimate stay STPE's.
 fn hold_dead_reckoned(
     st: &mut RecoverState,
     map: &MapIndex,
