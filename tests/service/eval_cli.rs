@@ -282,6 +282,8 @@ async fn eval_reports_recall_timings_and_noise_table() {
         hits += usize::from(ok);
         assert_eq!(ok, pq.first_correct["none"] == Some(1), "query {}", q.seq);
     }
+    scripts_read_the_report(dir.path(), &out_dir, &report);
+
     let none = &report.results[0];
     assert_eq!(none.recall.recall[0].hits, hits);
     // Clean clouds at grid centres look like the map's own submaps.
@@ -316,6 +318,70 @@ async fn eval_reports_recall_timings_and_noise_table() {
         assert_eq!(a.first_correct["none"], b.first_correct["none"]);
     }
     db.cleanup().await;
+}
+
+/// `scripts/summarize_seeds.py` and `scripts/wrong_answers.py` on the report as a one-seed row:
+/// their figures are the report's (what the benchmark tables are made of).
+fn scripts_read_the_report(dir: &Path, out_dir: &Path, report: &Report) {
+    let row = dir.join("row");
+    std::fs::create_dir_all(row.join("seed-1")).unwrap();
+    std::fs::copy(out_dir.join("report.json"), row.join("seed-1/report.json")).unwrap();
+    let run = |script: &str, args: &[&str]| {
+        let out = std::process::Command::new("python3")
+            .arg(common::root().join("scripts").join(script))
+            .args(args)
+            .arg(format!("t={}", row.display()))
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{script}: {}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8(out.stdout).unwrap()
+    };
+    // The table row of `refiner`, its cells trimmed.
+    let cells = |table: &str, refiner: Option<&str>| -> Vec<String> {
+        table
+            .lines()
+            .map(|l| l.trim_matches('|').split('|').map(|c| c.trim().to_string()).collect::<Vec<_>>())
+            .find(|c| c[0] == "t" && refiner.is_none_or(|r| c[1] == r))
+            .unwrap_or_else(|| panic!("no row for {refiner:?} in {table}"))
+    };
+    let n = report.queries as f64;
+    let pct = |k: usize| format!("{:.1}", 100.0 * k as f64 / n);
+    let summary = run("summarize_seeds.py", &[]);
+    for r in &report.results {
+        let name = r.refiner.to_string();
+        let b = &r.robustness;
+        let c = cells(&summary, Some(&name));
+        let one = |v: f64, digits: usize| format!("{v:.digits$} ({v:.digits$}–{v:.digits$})");
+        assert_eq!(c[3], one(100.0 * r.recall.recall[0].recall, 1), "{name}: {c:?}");
+        assert_eq!(c[4], one(b.longest_wrong_m, 0), "{name}: {c:?}");
+        let first = b.first_correct_m.map_or("–".to_string(), |m| one(m, 0));
+        assert_eq!((&c[5], &c[6]), (&first, &one(b.max_recovery_m.unwrap_or(0.0), 0)), "{name}: {c:?}");
+
+        // Each wrong answer in one class: off the map, before the first correct, later.
+        let wrong_table = run("wrong_answers.py", &["--refiner", &name]);
+        let w = cells(&wrong_table, None);
+        let correct: Vec<bool> = report.per_query.iter().map(|q| q.first_correct[&name] == Some(1)).collect();
+        let first = correct.iter().position(|&c| c).unwrap_or(correct.len());
+        let (mut off, mut start, mut later) = (0, 0, 0);
+        for (i, q) in report.per_query.iter().enumerate().filter(|(i, _)| !correct[*i]) {
+            match (q.reachable, i < first) {
+                (false, _) => off += 1,
+                (true, true) => start += 1,
+                (true, false) => later += 1,
+            }
+        }
+        assert_eq!(off + start + later, report.queries - b.correct, "{name}");
+        assert_eq!(off, report.unreachable, "{name}: the far queries are always wrong");
+        let expected = [
+            report.queries.to_string(),
+            pct(off + start + later),
+            pct(off),
+            pct(start),
+            pct(later),
+            pct(report.queries - report.unreachable),
+        ];
+        assert_eq!(w[2..], expected, "{name}: {w:?}");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
