@@ -27,6 +27,19 @@ def fmt(values, scale=100.0, digits=1):
     return f"{statistics.mean(v):.{digits}f} ({min(v):.{digits}f}–{max(v):.{digits}f})"
 
 
+def row_reports(arg, seeds=None):
+    """`LABEL=DIR` → (LABEL, [(path, report)]) of DIR's seed folders (only `seeds`' when given);
+    exits when there is none. Shared with scripts/wrong_answers.py."""
+    label, _, folder = arg.partition("=")
+    if seeds is None:
+        paths = sorted(glob.glob(os.path.join(folder, "*", "report.json")))
+    else:
+        paths = [p for s in seeds if os.path.exists(p := os.path.join(folder, f"seed-{s}", "report.json"))]
+    if not paths:
+        sys.exit(f"no */report.json under {folder}")
+    return label, [(p, json.load(open(p))) for p in paths]
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", help="comma-separated seeds: read only their seed-N sub-folders")
@@ -36,14 +49,8 @@ def main():
     print("| map | refiner | seeds | R@1 % mean (min–max) | longest wrong stretch m | first correct after m | longest recovery m | trusted precision % | trusted recall % | pooled trusted precision / recall % | R@30 % | R@1 reachable % | trusted off the map |")
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for arg in opts.rows:
-        label, _, folder = arg.partition("=")
-        if seeds is None:
-            paths = sorted(glob.glob(os.path.join(folder, "*", "report.json")))
-        else:
-            paths = [p for s in seeds if os.path.exists(p := os.path.join(folder, f"seed-{s}", "report.json"))]
-        reports = [json.load(open(p)) for p in paths]
-        if not reports:
-            sys.exit(f"no */report.json under {folder}")
+        label, loaded = row_reports(arg, seeds)
+        reports = [rep for _, rep in loaded]
         for refiner in [r["refiner"] for r in reports[0]["results"]]:
             rows = [next(x for x in rep["results"] if x["refiner"] == refiner) for rep in reports]
             r1 = [next(a["recall"] for a in row["recall"] if a["n"] == 1) for row in rows]

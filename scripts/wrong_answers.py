@@ -11,10 +11,9 @@ Shares are of all queries of the row, pooled over its seeds.
 """
 
 import argparse
-import glob
-import json
-import os
 import sys
+
+from summarize_seeds import row_reports
 
 
 def main():
@@ -25,13 +24,10 @@ def main():
     print(f"| map ({opts.refiner}) | seeds | queries | wrong % | off the map % | before the first correct % | later % | ceiling % |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for arg in opts.rows:
-        label, _, folder = arg.partition("=")
-        paths = sorted(glob.glob(os.path.join(folder, "*", "report.json")))
-        if not paths:
-            sys.exit(f"no */report.json under {folder}")
+        label, loaded = row_reports(arg)
         n = off = start = later = unreachable = 0
-        for path in paths:
-            queries = json.load(open(path))["per_query"]
+        for path, report in loaded:
+            queries = report["per_query"]
             if not queries or opts.refiner not in queries[0]["first_correct"]:
                 sys.exit(f"{path}: no answers of refiner {opts.refiner!r}")
             correct = [q["first_correct"][opts.refiner] == 1 for q in queries]
@@ -49,7 +45,7 @@ def main():
             n += len(queries)
         pct = lambda k: f"{100 * k / n:.1f}"
         print(
-            f"| {label} | {len(paths)} | {n} | {pct(off + start + later)} | {pct(off)} | {pct(start)} | {pct(later)} "
+            f"| {label} | {len(loaded)} | {n} | {pct(off + start + later)} | {pct(off)} | {pct(start)} | {pct(later)} "
             f"| {pct(n - unreachable)} |"
         )
 

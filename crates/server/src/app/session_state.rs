@@ -376,6 +376,33 @@ mod tests {
         older_bytes(state, split, |s| state_of(s, v3), (POSTCARD_V3, SPLIT_V3))
     }
 
+    /// `busy`'s session as an `stpe-recover` one: its window, `fix`, and every other field set.
+    fn recover_session(
+        busy: SessionState,
+        window: StpeState,
+        fix: Fix,
+        last_dist: f64,
+        cuts: u32,
+    ) -> SessionState {
+        let recover = RecoverState {
+            stpe: window,
+            unsupported_m: 0.1 + 0.2,
+            last_dist: Some(last_dist),
+            cuts,
+            fix: Some(fix),
+            unheld: [RecentAnswer { pos: [0.5, 1.0 / 7.0], answer: [691_040.0, 5_334_040.0] }].into(),
+        };
+        SessionState { filter: FilterState::StpeRecover(recover), ..busy }
+    }
+
+    /// `s` encoded split with queries 30..50 in rows (query 49 new), and those rows.
+    fn split_with_rows(s: &SessionState) -> (EncodedState, Vec<(u64, Vec<u8>)>) {
+        let mut live = s.clone();
+        let enc = encode_split(&mut live, Some(30), &[49]).unwrap();
+        let rows = (30..50u64).map(|j| (j, postcard::to_allocvec(&window_query(j)).unwrap())).collect();
+        (enc, rows)
+    }
+
     #[test]
     fn states_of_the_version_before_agreed_since_read_with_a_fresh_fix() {
         // A fix confirmed over 300 m of agreeing trusted answers.
@@ -387,19 +414,8 @@ mod tests {
             dist: 512.25,
             agreed_since: 212.25,
         };
-        let recover = RecoverState {
-            stpe: window,
-            unsupported_m: 0.1 + 0.2,
-            last_dist: Some(512.25),
-            cuts: 2,
-            fix: Some(fix),
-            unheld: [RecentAnswer { pos: [0.5, 1.0 / 7.0], answer: [691_040.0, 5_334_040.0] }].into(),
-        };
-        let s = SessionState { filter: FilterState::StpeRecover(recover), ..busy };
-        let mut live = s.clone();
-        let enc = encode_split(&mut live, Some(30), &[49]).unwrap();
-        let rows: Vec<(u64, Vec<u8>)> =
-            (30..50u64).map(|j| (j, postcard::to_allocvec(&window_query(j)).unwrap())).collect();
+        let s = recover_session(busy, window, fix, 512.25, 2);
+        let (enc, rows) = split_with_rows(&s);
         assert_eq!(decode(&enc.state, &rows).unwrap(), s, "the current format keeps agreed_since");
         let (whole, split) = v3_bytes(&s, &enc.state);
         assert_eq!((whole[0], split[0]), (POSTCARD_V3, SPLIT_V3));
@@ -417,8 +433,7 @@ mod tests {
         }
         // The other refiners' states read unchanged, and damaged old bytes are refused.
         let stpe = busy_state();
-        let mut live = stpe.clone();
-        let enc = encode_split(&mut live, Some(30), &[49]).unwrap();
+        let (enc, _) = split_with_rows(&stpe);
         let (whole, split) = v3_bytes(&stpe, &enc.state);
         assert_eq!(decode(&whole, &[]).unwrap(), stpe);
         assert_eq!(decode(&split, &rows).unwrap(), stpe);
@@ -450,26 +465,11 @@ mod tests {
         // field set.
         let busy = busy_state();
         let FilterState::Stpe(window) = busy.filter.clone() else { unreachable!() };
-        let fix = l2rsi_core::refine::recover::Fix {
-            centre: [691_020.0, 5_334_040.0],
-            pos: [1.0 / 3.0, 2.5],
-            dist: 0.1,
-            agreed_since: 0.1,
-        };
-        let recover = RecoverState {
-            stpe: window,
-            unsupported_m: 0.1 + 0.2,
-            last_dist: Some(205.1),
-            cuts: 3,
-            fix: Some(fix),
-            unheld: [RecentAnswer { pos: [0.5, 1.0 / 7.0], answer: [691_040.0, 5_334_040.0] }].into(),
-        };
-        let s = SessionState { filter: FilterState::StpeRecover(recover), ..busy };
-        let mut live = s.clone();
-        let enc = encode_split(&mut live, Some(30), &[49]).unwrap();
+        let fix =
+            Fix { centre: [691_020.0, 5_334_040.0], pos: [1.0 / 3.0, 2.5], dist: 0.1, agreed_since: 0.1 };
+        let s = recover_session(busy, window, fix, 205.1, 3);
+        let (enc, rows) = split_with_rows(&s);
         assert_eq!(enc.state[0], SPLIT_V4);
-        let rows: Vec<(u64, Vec<u8>)> =
-            (30..50u64).map(|j| (j, postcard::to_allocvec(&window_query(j)).unwrap())).collect();
         assert_eq!(decode(&enc.state, &rows).unwrap(), s, "the current split format keeps the fix");
         assert_eq!(decode(&encode(&s).unwrap(), &[]).unwrap(), s, "and so does the whole one");
         let (whole, split) = v2_bytes(&s, &enc.state);
@@ -481,8 +481,7 @@ mod tests {
         assert_eq!(decode(&split, &rows).unwrap(), without);
         // The other refiners' states read unchanged.
         let stpe = busy_state();
-        let mut live = stpe.clone();
-        let enc = encode_split(&mut live, Some(30), &[49]).unwrap();
+        let (enc, _) = split_with_rows(&stpe);
         let (whole, split) = v2_bytes(&stpe, &enc.state);
         assert_eq!(decode(&whole, &[]).unwrap(), stpe);
         assert_eq!(decode(&split, &rows).unwrap(), stpe);
