@@ -147,7 +147,23 @@
 //! Porto 97.3 → 98.1 %, the south 97.6 → 97.8 %, every other row unchanged, no drive below
 //! before, the same wrong trusted answers.
 //!
-//! Figures of the last five, every row: `reports/accuracy/robust/README.md`.
+//! **A trusted look-alike.** On maps with room for a window, a trusted answer is second-guessed
+//! by the cut like an untrusted one while its trusted answers have agreed over less than half of
+//! `recover_hold_confirmed_m` (100 m), provided the short window's top is the current query's own
+//! first candidate (within `2r`); a trusted answer so cut takes its fix with it, or the hold would
+//! answer the look-alike the cut has just left. At a drive's start on the gap maps the truth is
+//! not among a query's 30 best for 140 m (a road the map lacks), a look-alike 500 m away collects
+//! the window and is trusted, and it was kept, trusted, until 55 m after single queries had found
+//! the truth (gap route 1, seed 1: 30 wrong trusted answers). Over every row
+//! (`reports/accuracy/robust/stpe-recover-second-guess.md`): gap severity 1 / 2 91.6 / 90.3 →
+//! 92.0 / 90.4 %, the longest wrong stretch of the gap table 275 → 245 m, a quarter fewer wrong
+//! trusted answers (122 → 93), Porto seed 7 −2.0 points (a right answer trusted over 100 m of a
+//! stretch the queries do not see is cut for a look-alike that happens to be a query's first
+//! candidate), every other row unchanged. Against the whole 200 m Munich seed 8 and gap severity
+//! 2 seed 3 lost 6 and 8 queries the same way; without the first-candidate condition Monaco seed
+//! 3 lost 8.
+//!
+//! Figures of the last six, every row: `reports/accuracy/robust/README.md`.
 //!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
@@ -469,6 +485,20 @@ fn hold_dead_reckoned(
     out
 }
 
+/// Whether no fix confirmed over `SECOND_GUESS_SHARE` of `recover_hold_confirmed_m` stands
+/// behind the session's answers, on a map with room for a window (off with
+/// `recover_hold_confirmed_m` = 0): then the cut may second-guess a trusted answer.
+fn unconfirmed_fix(st: &RecoverState, map: &MapIndex, p: &RefineParams) -> bool {
+    let confirmed_m = SECOND_GUESS_SHARE * p.recover_hold_confirmed_m;
+    p.recover_hold_confirmed_m > 0.0
+        && p.room_for_window(map.len(), map.grid_m())
+        && !st.fix.is_some_and(|f| f.confirmed_m() >= confirmed_m)
+}
+
+/// Share of `recover_hold_confirmed_m` over which a fix's trusted answers must have agreed before
+/// the cut stops second-guessing them.
+const SECOND_GUESS_SHARE: f64 = 0.5;
+
 /// The window part of [`step`]: STPE, the off-map pruning, the entry rule and the cut; whether
 /// the entry rule answered.
 fn window_step(
@@ -516,8 +546,13 @@ fn window_step(
         return (out, entered);
     }
     st.unsupported_m += travelled;
-    // A trusted answer (a clear winner over enough queries) is not second-guessed.
-    if st.unsupported_m <= p.recover_disagree_m || trusted(p, &out) {
+    // A trusted answer (a clear winner over enough queries) is not second-guessed, unless on a
+    // map with room for a window its trusted answers have agreed over less than half of
+    // `recover_hold_confirmed_m`: at a drive's start a look-alike can collect a window's worth of
+    // queries that did not see the truth (a road the map lacks) and be trusted before the first
+    // query that does (module doc, "A trusted look-alike").
+    let was_trusted = trusted(p, &out);
+    if st.unsupported_m <= p.recover_disagree_m || (was_trusted && !unconfirmed_fix(st, map, p)) {
         return (out, entered);
     }
     // A trial cut: query t scored on the queries of the last `recover_keep_m` metres only. It
@@ -528,6 +563,21 @@ fn window_step(
     let alt = counted(alt);
     if !supported_by(alt.top.first()) {
         return (out, entered);
+    }
+    // Against a trusted answer the alternative must be the current query's own best match: in a
+    // stretch where the queries do not see the truth, some look-alike is always among the first
+    // `recover_support_k`.
+    let by_first = || {
+        let (Some(t), Some(c1)) = (alt.top.first(), cands.first()) else { return false };
+        metres_apart(t.centre, c1.centre) <= 2.0 * p.r_m
+    };
+    if was_trusted && !by_first() {
+        return (out, entered);
+    }
+    // A trusted answer cut away takes its unconfirmed fix with it: the hold would otherwise
+    // keep answering the look-alike the cut has just left.
+    if was_trusted {
+        st.fix = None;
     }
     st.stpe = trial;
     st.unsupported_m = 0.0;

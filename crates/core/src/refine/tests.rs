@@ -728,6 +728,67 @@ fn stpe_recover_leaves_a_look_alike_sooner_than_stpe() {
     assert_eq!(st.cuts, 1, "one cut, at the switch");
 }
 
+/// A look-alike trusted at a drive's start: on a map with room for a window, for the first
+/// `switch` queries (a query every 5 m) the candidates show only the parallel street 1 km away,
+/// so STPE trusts it after a window's worth of queries; then only the true street. While its
+/// trusted answers have agreed over less than half of `recover_hold_confirmed_m` (100 m), the
+/// trusted look-alike is cut like an untrusted one once it has gone unsupported for 25 m; a
+/// confirmed one is not second-guessed.
+/// Against a trusted answer the cut's alternative must be the query's own first candidate
+/// (`truth_second`: the truth is only second, behind a candidate that jumps). Returns the
+/// queries after the switch until the first right answer, and the cuts.
+fn start_on_a_trusted_look_alike(p: &RefineParams, switch: u64, truth_second: bool) -> (u64, u32) {
+    let streets = two_streets();
+    let map = filled_map(&streets);
+    assert!(p.room_for_window(map.len(), map.grid_m()));
+    let mut s = SessionState::new(Refiner::StpeRecover, 1);
+    let mut first = None;
+    for t in 0..switch + 200 {
+        let x = 5.0 * t as f64;
+        let node = (x / 20.0).round() as u32;
+        let c = if t < switch {
+            vec![cand(&map, 101 + node, 0.9)]
+        } else if truth_second {
+            // Behind a first candidate that jumps between unrelated places.
+            vec![cand(&map, 202 + (t as u32 * 97) % 5000, 0.9), cand(&map, node, 0.89)]
+        } else {
+            vec![cand(&map, node, 0.9)]
+        };
+        let out = step(&mut s, &map, p, &query(t, x, &c)).unwrap();
+        let on_truth = out.ranking.first().is_some_and(|r| r.centre[1] == 0.0);
+        if t < switch {
+            assert!(!on_truth, "query {t}: the look-alike is all there is");
+            assert!(t < 25 || out.trusted, "query {t}: a clear winner over a window's worth of queries");
+        } else if on_truth && first.is_none() {
+            first = Some(t - switch);
+        }
+    }
+    let FilterState::StpeRecover(st) = &s.filter else { panic!() };
+    (first.expect("recovers within 200 queries"), st.cuts)
+}
+
+#[test]
+fn stpe_recover_cuts_a_trusted_look_alike_until_a_fix_is_confirmed() {
+    let p = RefineParams::default();
+    // Trusted after a window's worth of queries, so when the cut may first fire (25 m after the
+    // switch at query 32) its run of agreeing answers is short of 100 m (at 40 it is not).
+    let (unconfirmed, cuts) = start_on_a_trusted_look_alike(&p, 32, false);
+    // The same with the confirmation off: a trusted answer is never second-guessed.
+    let off = RefineParams { recover_hold_confirmed_m: 0.0, ..p.clone() };
+    let (never_cut, cuts_off) = start_on_a_trusted_look_alike(&off, 32, false);
+    // At query 120 the look-alike has agreed with itself over ~480 m: a confirmed fix.
+    let (confirmed, _) = start_on_a_trusted_look_alike(&p, 120, false);
+    let (second, _) = start_on_a_trusted_look_alike(&p, 32, true);
+    eprintln!(
+        "queries after the switch until right: unconfirmed {unconfirmed} ({cuts} cuts), \
+         rule off {never_cut} ({cuts_off} cuts), confirmed {confirmed}, the truth second {second}"
+    );
+    assert!(cuts >= 1 && unconfirmed <= 10, "unconfirmed: {unconfirmed} queries, {cuts} cuts");
+    assert!(never_cut >= unconfirmed + 10, "rule off: {never_cut} queries");
+    assert!(confirmed >= unconfirmed + 10, "confirmed: {confirmed} queries");
+    assert!(second >= unconfirmed + 10, "the truth second: {second} queries");
+}
+
 /// A stretch where the queries see nothing: on the street y = 0 the candidates show the true
 /// submap for 40 queries (200 m; trusted well before its end), then for 60 queries (300 m) one
 /// unrelated submap each, scattered over the parallel street, then the truth again. STPE's
