@@ -8,12 +8,39 @@ first of: *off the map* (no submap within the radius: no answer can be right, so
 all queries is at most the reachable share, the "ceiling"), *before the first correct answer*
 (the drive's start, before any fix), *later* (a wrong stretch after the first correct answer).
 Shares are of all queries of the row, pooled over its seeds.
+
+Two figures bound the longest wrong stretch from below: *unseen* is the longest run of queries
+whose own candidates (the `none` ranking) hold nothing within the radius, measured as the
+longest wrong stretch is (from the run's first query to the next one after it, along the truth's
+path); *unseen at the start* the longest such run that begins before the refiner's first correct
+answer, where no fix can carry the vehicle through it. Both in metres, the longest over the
+row's seeds; "–" when the reports hold no `none` answers.
 """
 
 import argparse
+import math
 import sys
 
 from summarize_seeds import row_reports
+
+
+def unseen_runs(queries):
+    """(length m, first index) of each run of queries whose `none` ranking holds nothing within
+    the radius, measured along the truth's path like the eval's wrong stretches."""
+    dist = [0.0]
+    for a, b in zip(queries, queries[1:]):
+        dist.append(dist[-1] + math.dist(a["truth"], b["truth"]))
+    runs, i = [], 0
+    while i < len(queries):
+        if queries[i]["first_correct"]["none"] is not None:
+            i += 1
+            continue
+        start = i
+        while i < len(queries) and queries[i]["first_correct"]["none"] is None:
+            i += 1
+        end = dist[i] if i < len(queries) else dist[-1]
+        runs.append((end - dist[start], start))
+    return runs
 
 
 def main():
@@ -21,11 +48,15 @@ def main():
     parser.add_argument("--refiner", default="stpe-recover")
     parser.add_argument("rows", nargs="+", metavar="LABEL=DIR")
     opts = parser.parse_args()
-    print(f"| map ({opts.refiner}) | seeds | queries | wrong % | off the map % | before the first correct % | later % | ceiling % |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print(
+        f"| map ({opts.refiner}) | seeds | queries | wrong % | off the map % | before the first correct % | later % "
+        "| ceiling % | unseen m | unseen at the start m |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for arg in opts.rows:
         label, loaded = row_reports(arg)
         n = off = start = later = unreachable = 0
+        unseen = unseen_start = None
         for path, report in loaded:
             queries = report["per_query"]
             if not queries or opts.refiner not in queries[0]["first_correct"]:
@@ -43,10 +74,15 @@ def main():
                 else:
                     later += 1
             n += len(queries)
+            if "none" in queries[0]["first_correct"]:
+                runs = unseen_runs(queries)
+                unseen = max([unseen or 0.0] + [m for m, _ in runs])
+                unseen_start = max([unseen_start or 0.0] + [m for m, i in runs if i < first])
         pct = lambda k: f"{100 * k / n:.1f}"
+        metres = lambda m: "–" if m is None else f"{m:.0f}"
         print(
             f"| {label} | {len(loaded)} | {n} | {pct(off + start + later)} | {pct(off)} | {pct(start)} | {pct(later)} "
-            f"| {pct(n - unreachable)} |"
+            f"| {pct(n - unreachable)} | {metres(unseen)} | {metres(unseen_start)} |"
         )
 
 

@@ -372,6 +372,10 @@ fn scripts_read_the_report(dir: &Path, out_dir: &Path, report: &Report) {
         }
         assert_eq!(off + start + later, report.queries - b.correct, "{name}");
         assert_eq!(off, report.unreachable, "{name}: the far queries are always wrong");
+        // Unseen: runs of queries whose own candidates hold nothing within the radius, along the
+        // truth's path; at the start: those beginning before the refiner's first correct answer.
+        let (unseen, unseen_at_start) = unseen_stretches(report, first);
+        assert!(unseen > 0.0, "the two far queries are unseen");
         let expected = [
             report.queries.to_string(),
             pct(off + start + later),
@@ -379,9 +383,42 @@ fn scripts_read_the_report(dir: &Path, out_dir: &Path, report: &Report) {
             pct(start),
             pct(later),
             pct(report.queries - report.unreachable),
+            format!("{unseen:.0}"),
+            format!("{unseen_at_start:.0}"),
         ];
         assert_eq!(w[2..], expected, "{name}: {w:?}");
     }
+}
+
+/// The longest run of queries whose `none` ranking holds no result within the radius, and the
+/// longest such run that begins before query `first` (m along the truth's path, to the query
+/// after the run, or to the last one).
+fn unseen_stretches(report: &Report, first: usize) -> (f64, f64) {
+    let q = &report.per_query;
+    let mut dist = vec![0.0];
+    for w in q.windows(2) {
+        dist.push(
+            dist[dist.len() - 1] + (w[1].truth[0] - w[0].truth[0]).hypot(w[1].truth[1] - w[0].truth[1]),
+        );
+    }
+    let unseen = |i: usize| q[i].first_correct["none"].is_none();
+    let (mut longest, mut at_start, mut i) = (0.0f64, 0.0f64, 0);
+    while i < q.len() {
+        if !unseen(i) {
+            i += 1;
+            continue;
+        }
+        let run_start = i;
+        while i < q.len() && unseen(i) {
+            i += 1;
+        }
+        let len = dist[i.min(q.len() - 1)] - dist[run_start];
+        longest = longest.max(len);
+        if run_start < first {
+            at_start = at_start.max(len);
+        }
+    }
+    (longest, at_start)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
