@@ -277,7 +277,8 @@ pub struct RefineParams {
     /// `stpe-recover`, on maps with room for a window: once its trusted answers have agreed
     /// (each within `recover_hold_radius_m` of the one before, moved on by the track) over this
     /// many metres of travel, the hold's fix also outweighs a steady answer and holds wherever
-    /// the map has a submap at its place (0: never).
+    /// the map has a submap at its place; until they have agreed over half of it, the cut may
+    /// second-guess a trusted answer (0: never, and never).
     pub recover_hold_confirmed_m: f64,
 }
 

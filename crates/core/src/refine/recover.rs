@@ -156,12 +156,12 @@
 //! the window and is trusted, and it was kept, trusted, until 55 m after single queries had found
 //! the truth (gap route 1, seed 1: 30 wrong trusted answers). Over every row
 //! (`reports/accuracy/robust/stpe-recover-second-guess.md`): gap severity 1 / 2 91.6 / 90.3 →
-//! 92.0 / 90.4 %, the longest wrong stretch of the gap table 275 → 245 m, a quarter fewer wrong
-//! trusted answers (122 → 93), Porto seed 7 −2.0 points (a right answer trusted over 100 m of a
-//! stretch the queries do not see is cut for a look-alike that happens to be a query's first
-//! candidate), every other row unchanged. Against the whole 200 m Munich seed 8 and gap severity
-//! 2 seed 3 lost 6 and 8 queries the same way; without the first-candidate condition Monaco seed
-//! 3 lost 8.
+//! 92.0 / 90.4 %, the longest wrong stretch of the gap table 275 → 245 m, 186 → 157 wrong trusted
+//! answers over the 96 drives, and Porto seed 7 −2.0 points (a right answer trusted over less
+//! than 100 m meets a stretch the queries do not see and is cut for a look-alike that happens to
+//! be a query's first candidate); every other drive identical. With the whole 200 m as the bound
+//! Munich seed 8 and gap severity 2 seed 3 lost 6 and 8 queries the same way; with it and without
+//! the first-candidate condition Monaco seed 3 lost 8.
 //!
 //! Figures of the last six, every row: `reports/accuracy/robust/README.md`.
 //!
