@@ -9,12 +9,13 @@ all queries is at most the reachable share, the "ceiling"), *before the first co
 (the drive's start, before any fix), *later* (a wrong stretch after the first correct answer).
 Shares are of all queries of the row, pooled over its seeds.
 
-Two figures bound the longest wrong stretch from below: *unseen* is the longest run of queries
-whose own candidates (the `none` ranking) hold nothing within the radius, measured as the
-longest wrong stretch is (from the run's first query to the next one after it, along the truth's
-path); *unseen at the start* the longest such run that begins before the refiner's first correct
-answer, where no fix can carry the vehicle through it. Both in metres, the longest over the
-row's seeds; "–" when the reports hold no `none` answers.
+Two figures say how much of a long wrong stretch the queries themselves did not see: *unseen* is
+the longest run of queries whose own candidates (the `none` ranking) hold nothing within the
+radius, measured as the longest wrong stretch is (from the run's first query to the next one
+after it, along the truth's path); *unseen at the start* the longest such run that begins before
+the refiner's first correct answer, where no fix exists yet to carry the vehicle through it (only
+the window's older queries could). Both in metres, the longest over the row's seeds; "–" when
+the reports hold no `none` answers.
 """
 
 import argparse

@@ -278,7 +278,7 @@ pub struct RefineParams {
     /// (each within `recover_hold_radius_m` of the one before, moved on by the track) over this
     /// many metres of travel, the hold's fix also outweighs a steady answer and holds wherever
     /// the map has a submap at its place; until they have agreed over half of it, the cut may
-    /// second-guess a trusted answer (0: never, and never).
+    /// second-guess a trusted answer (0: neither).
     pub recover_hold_confirmed_m: f64,
 }
 

@@ -734,6 +734,7 @@ fn stpe_recover_leaves_a_look_alike_sooner_than_stpe() {
 /// trusted answers have agreed over less than half of `recover_hold_confirmed_m` (100 m), the
 /// trusted look-alike is cut like an untrusted one once it has gone unsupported for 25 m; a
 /// confirmed one is not second-guessed.
+///
 /// Against a trusted answer the cut's alternative must be the query's own first candidate
 /// (`truth_second`: the truth is only second, behind a candidate that jumps). Returns the
 /// queries after the switch until the first right answer, and the cuts.
