@@ -485,6 +485,10 @@ fn hold_dead_reckoned(
     out
 }
 
+/// Share of `recover_hold_confirmed_m` over which a fix's trusted answers must have agreed before
+/// the cut stops second-guessing them.
+const SECOND_GUESS_SHARE: f64 = 0.5;
+
 /// Whether no fix confirmed over `SECOND_GUESS_SHARE` of `recover_hold_confirmed_m` stands
 /// behind the session's answers, on a map with room for a window (off with
 /// `recover_hold_confirmed_m` = 0): then the cut may second-guess a trusted answer.
@@ -494,10 +498,6 @@ fn unconfirmed_fix(st: &RecoverState, map: &MapIndex, p: &RefineParams) -> bool 
         && p.room_for_window(map.len(), map.grid_m())
         && !st.fix.is_some_and(|f| f.confirmed_m() >= confirmed_m)
 }
-
-/// Share of `recover_hold_confirmed_m` over which a fix's trusted answers must have agreed before
-/// the cut stops second-guessing them.
-const SECOND_GUESS_SHARE: f64 = 0.5;
 
 /// The window part of [`step`]: STPE, the off-map pruning, the entry rule and the cut; whether
 /// the entry rule answered.
@@ -535,12 +535,11 @@ fn window_step(
     }
     let travelled = st.last_dist.map_or(0.0, |d| (dist - d).max(0.0));
     st.last_dist = Some(dist);
-    let supported_by = |top: Option<&Scored>| {
-        top.is_none_or(|t| {
-            let reach = 2.0 * p.r_m;
-            cands.iter().take(p.recover_support_k).any(|c| metres_apart(c.centre, t.centre) <= reach)
-        })
+    // Whether `top` lies within 2r of one of the current query's first `k` candidates.
+    let within_first = |top: &Scored, k: usize| {
+        cands.iter().take(k).any(|c| metres_apart(c.centre, top.centre) <= 2.0 * p.r_m)
     };
+    let supported_by = |top: Option<&Scored>| top.is_none_or(|t| within_first(t, p.recover_support_k));
     if supported_by(out.top.first()) {
         st.unsupported_m = 0.0;
         return (out, entered);
@@ -567,11 +566,7 @@ fn window_step(
     // Against a trusted answer the alternative must be the current query's own best match: in a
     // stretch where the queries do not see the truth, some look-alike is always among the first
     // `recover_support_k`.
-    let by_first = || {
-        let (Some(t), Some(c1)) = (alt.top.first(), cands.first()) else { return false };
-        metres_apart(t.centre, c1.centre) <= 2.0 * p.r_m
-    };
-    if was_trusted && !by_first() {
+    if was_trusted && !alt.top.first().is_some_and(|t| within_first(t, 1)) {
         return (out, entered);
     }
     // A trusted answer cut away takes its unconfirmed fix with it: the hold would otherwise
