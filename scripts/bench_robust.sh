@@ -108,11 +108,15 @@ TABLE=$SEEDREPORT/robust.md
   echo
   # Only this run's seeds: bench_seeds.sh may have added others to the same folders.
   python3 scripts/summarize_seeds.py --seeds "${SEEDS// /,}" "${rows[@]}"
+  echo
+  echo "## Where stpe-recover's wrong answers are (scripts/wrong_answers.py)"
+  echo
+  python3 scripts/wrong_answers.py --seeds "${SEEDS// /,}" "${rows[@]}"
 } | tee "$TABLE"
 # The committed report is replaced only by a table that holds every row it had: a run of some
 # STEPS on a fresh var/ measures only those rows, and must not drop the others from reports/.
 COMMITTED=reports/accuracy/robust/$MODEL_NAME.md
-map_rows() { awk -F' [|] ' '/^[|] / && $1 != "| map" && $1 !~ /^[|]---/ { print $1 }' "$1" | sort -u; }
+map_rows() { awk -F' [|] ' '/^[|] / && $1 !~ /^[|] map( |$)/ && $1 !~ /^[|]---/ { print $1 }' "$1" | sort -u; }
 missing=""
 [ -f "$COMMITTED" ] && missing=$(comm -23 <(map_rows "$COMMITTED") <(map_rows "$TABLE") | sed 's/^| //' | paste -sd, -)
 if [ -n "$missing" ]; then

@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Where a refiner's wrong answers are, over drive seeds of `l2rsi eval` reports (report.json).
 
-Usage: scripts/wrong_answers.py [--refiner stpe-recover] LABEL=DIR [LABEL=DIR ...] > table.md
-Each DIR holds one sub-folder per seed with a report.json (as for scripts/summarize_seeds.py).
+Usage: scripts/wrong_answers.py [--refiner stpe-recover] [--seeds 1,2,3,4] LABEL=DIR [LABEL=DIR ...] > table.md
+Each DIR holds one sub-folder per seed with a report.json (as for scripts/summarize_seeds.py, and
+--seeds likewise reads only those seeds' sub-folders).
 A wrong answer (rank 1 farther than the recall radius from the truth) is counted once, in the
 first of: *off the map* (no submap within the radius: no answer can be right, so Recall@1 of
 all queries is at most the reachable share, the "ceiling"), *before the first correct answer*
@@ -47,15 +48,17 @@ def unseen_runs(queries):
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--refiner", default="stpe-recover")
+    parser.add_argument("--seeds", help="comma-separated seeds: read only their seed-N sub-folders")
     parser.add_argument("rows", nargs="+", metavar="LABEL=DIR")
     opts = parser.parse_args()
+    seeds = [s for s in opts.seeds.split(",") if s] if opts.seeds else None
     print(
         f"| map ({opts.refiner}) | seeds | queries | wrong % | off the map % | before the first correct % | later % "
         "| ceiling % | unseen m | unseen at the start m |"
     )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for arg in opts.rows:
-        label, loaded = row_reports(arg)
+        label, loaded = row_reports(arg, seeds)
         n = off = start = later = unreachable = 0
         unseen = unseen_start = None
         for path, report in loaded:

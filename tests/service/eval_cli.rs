@@ -358,7 +358,8 @@ fn scripts_read_the_report(dir: &Path, out_dir: &Path, report: &Report) {
         assert_eq!((&c[5], &c[6]), (&first, &one(b.max_recovery_m.unwrap_or(0.0), 0)), "{name}: {c:?}");
 
         // Each wrong answer in one class: off the map, before the first correct, later.
-        let wrong_table = run("wrong_answers.py", &["--refiner", &name]);
+        // `--seeds 1` reads the one seed folder there is (as scripts/bench_robust.sh calls it).
+        let wrong_table = run("wrong_answers.py", &["--refiner", &name, "--seeds", "1"]);
         let w = cells(&wrong_table, None);
         let correct: Vec<bool> = report.per_query.iter().map(|q| q.first_correct[&name] == Some(1)).collect();
         let first = correct.iter().position(|&c| c).unwrap_or(correct.len());
