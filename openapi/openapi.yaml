@@ -3097,7 +3097,8 @@ components:
             (each within `recover_hold_radius_m` of the one before, moved on by the track) over this
             many metres of travel, the hold's fix also outweighs a steady answer and holds wherever
             the map has a submap at its place; until they have agreed over half of it, the cut may
-            second-guess a trusted answer (0: neither).
+            second-guess a trusted answer and the fix gives way to an answer at the current query's
+            own best match (0: none of these).
           default: 200.0
         recover_hold_m:
           type: number

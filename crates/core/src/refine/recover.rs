@@ -16,7 +16,7 @@
 //! short window's top is supported, it replaces the window (a *cut*), which then grows back as
 //! usual; if not, nothing better is on offer and the full window stays. A correct estimate is
 //! rarely unsupported for long (the truth is among a query's top 10 most of the time), a trusted
-//! answer is never second-guessed, and a cut needs a supported alternative, so a hard stretch
+//! answer is not second-guessed (but see "A trusted look-alike"), and a cut needs a supported alternative, so a hard stretch
 //! where nothing is supported does not throw the window away.
 //!
 //! **Parameters** (`recover_support_k` 10, `recover_disagree_m` 25 m, `recover_keep_m` 60 m)
@@ -163,7 +163,21 @@
 //! Munich seed 8 and gap severity 2 seed 3 lost 6 and 8 queries the same way; with it and without
 //! the first-candidate condition Monaco seed 3 lost 8.
 //!
-//! Figures of the last six, every row: `reports/accuracy/robust/README.md`.
+//! **A fresh fix.** On maps with room for a window, a fix whose trusted answers have agreed over
+//! less than half of `recover_hold_confirmed_m` (100 m, the same bound) does not hold an answer
+//! that lies within `2r` of the current query's own first candidate when that answer is the top
+//! of a window of at least `trust_min_used` queries: the window and the query agree against the
+//! fix, and it is dropped (kept, it would hold the next query whose first candidate is
+//! elsewhere). At the start of Monaco route 3 the queries do not see the truth for most of the
+//! first 100 m, a look-alike 1.8 km away that moves with the vehicle is trusted twice (queries 23
+//! and 24), and from query 25 the window ranks the truth first, yet the hold answered the
+//! look-alike until the window's answer was steady, at query 34: now from query 26 (91.5 →
+//! 93.5 %, its wrong stretch from the start 170 → 130 m). The window's length matters: a window
+//! just cut to its last 60 m is chosen for agreeing with the current candidates, and on Monaco
+//! route 7, where a right fix carried the vehicle through a stretch the queries do not see, such a
+//! window's look-alike 2.5 km away took over for three queries (95.5 → 94.8 %) without it.
+//!
+//! Figures of the last seven, every row: `reports/accuracy/robust/README.md`.
 //!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
@@ -366,7 +380,7 @@ pub(crate) fn step(
 ) -> StpeOutcome {
     let (out, entered) = window_step(st, map, p, seq, cands, track);
     let out = snap_to_query(p, out, cands);
-    hold_dead_reckoned(st, map, p, out, entered, track)
+    hold_dead_reckoned(st, map, p, out, (entered, cands.first()), track)
 }
 
 /// Off the map by dead reckoning: within `recover_off_map_m` of travel after the last fix, the
@@ -409,7 +423,7 @@ fn hold_dead_reckoned(
     map: &MapIndex,
     p: &RefineParams,
     mut out: StpeOutcome,
-    entered: bool,
+    (entered, first): (bool, Option<&Candidate>),
     (pos, dist): ([f64; 2], f64),
 ) -> StpeOutcome {
     if p.recover_hold_m <= 0.0 {
@@ -462,6 +476,16 @@ fn hold_dead_reckoned(
         return out;
     }
     let Some(here) = here.filter(|_| far_from_fix) else { return out };
+    // A fresh fix gives way to a window of as many queries as trust needs whose top is the
+    // current query's own best match: at a drive's start a look-alike can be trusted for a query
+    // or two before the queries see the truth, and the hold kept answering it until the window's
+    // answer was steady (module doc, "A fresh fix"). A window just cut to its last metres is
+    // not enough: the cut chose it for agreeing with the current candidates.
+    let query_agrees = first.is_some_and(|c| metres_apart(c.centre, top_centre) <= 2.0 * p.r_m);
+    if unconfirmed_fix(st, map, p) && query_agrees && out.evidence >= p.trust_min_used {
+        st.fix = None;
+        return out;
+    }
     // On a map not much larger than the window the vehicle may have been off it: an
     // unconfirmed fix holds only where the whole window, were the vehicle there now, was made
     // on the map.
@@ -486,12 +510,13 @@ fn hold_dead_reckoned(
 }
 
 /// Share of `recover_hold_confirmed_m` over which a fix's trusted answers must have agreed before
-/// the cut stops second-guessing them.
+/// the cut stops second-guessing them and the fix stops giving way to the query's best match.
 const SECOND_GUESS_SHARE: f64 = 0.5;
 
 /// Whether no fix confirmed over `SECOND_GUESS_SHARE` of `recover_hold_confirmed_m` stands
 /// behind the session's answers, on a map with room for a window (off with
-/// `recover_hold_confirmed_m` = 0): then the cut may second-guess a trusted answer.
+/// `recover_hold_confirmed_m` = 0): then the cut may second-guess a trusted answer, and a fix
+/// gives way to an answer at the current query's best match.
 fn unconfirmed_fix(st: &RecoverState, map: &MapIndex, p: &RefineParams) -> bool {
     let confirmed_m = SECOND_GUESS_SHARE * p.recover_hold_confirmed_m;
     p.recover_hold_confirmed_m > 0.0
@@ -661,8 +686,8 @@ mod tests {
         };
         let fix_then_hold_at = |map: &MapIndex, x: f64| {
             let mut st = RecoverState::default();
-            hold_dead_reckoned(&mut st, map, &p, outcome(8), false, ([0.0, 0.0], 0.0));
-            hold_dead_reckoned(&mut st, map, &p, far_outcome(), false, ([x, 0.0], x))
+            hold_dead_reckoned(&mut st, map, &p, outcome(8), (false, None), ([0.0, 0.0], 0.0));
+            hold_dead_reckoned(&mut st, map, &p, far_outcome(), (false, None), ([x, 0.0], x))
         };
         // No submap at (100, 0): ids 0..=4 are x = 0..80 m of the first row, id 5 is x = 120 m.
         let map = grid_without(&|i, j| (i, j) == (5, 0));
@@ -691,7 +716,7 @@ mod tests {
     fn an_untrusted_answer_far_from_the_dead_reckoned_fix_gives_way_to_it() {
         let (map, p) = (street(), RefineParams::default());
         let hold = |st: &mut RecoverState, out: StpeOutcome, x: f64, entered: bool| {
-            hold_dead_reckoned(st, &map, &p, out, entered, ([x, 0.0], x))
+            hold_dead_reckoned(st, &map, &p, out, (entered, None), ([x, 0.0], x))
         };
         let mut st = RecoverState::default();
         // Nothing trusted yet: nothing to hold.
@@ -714,7 +739,8 @@ mod tests {
         assert_eq!(ids(&hold(&mut st, far_outcome(), 100.0, true)), [50, 51, 5]);
         // Beyond 400 m of travel after the fix, or off the map, nothing is held; the fix stays.
         assert_eq!(ids(&hold(&mut st, far_outcome(), 401.0, false)), [50, 51, 5]);
-        let off_map = hold_dead_reckoned(&mut st, &map, &p, far_outcome(), false, ([0.0, 300.0], 300.0));
+        let off_map =
+            hold_dead_reckoned(&mut st, &map, &p, far_outcome(), (false, None), ([0.0, 300.0], 300.0));
         assert_eq!(ids(&off_map), [50, 51, 5]);
         assert!(st.fix.is_some());
         // A steady answer stands: one that has moved with the track over the last eight queries
@@ -727,9 +753,10 @@ mod tests {
         // With the hold off, nothing is held and no fix is kept.
         let off = RefineParams { recover_hold_m: 0.0, ..RefineParams::default() };
         let mut st = RecoverState::default();
-        hold_dead_reckoned(&mut st, &map, &off, outcome(8), false, ([0.0, 0.0], 0.0));
+        hold_dead_reckoned(&mut st, &map, &off, outcome(8), (false, None), ([0.0, 0.0], 0.0));
         assert_eq!(st.fix, None);
-        let out = hold_dead_reckoned(&mut st, &map, &off, far_outcome(), false, ([100.0, 0.0], 100.0));
+        let out =
+            hold_dead_reckoned(&mut st, &map, &off, far_outcome(), (false, None), ([100.0, 0.0], 100.0));
         assert_eq!(ids(&out), [50, 51, 5]);
     }
 
@@ -745,7 +772,7 @@ mod tests {
             StpeOutcome { top: vec![scored((e / 20.0) as u32, e, 3.0), scored(1, 20.0, 1.0)], ..outcome(8) }
         };
         let step = |st: &mut RecoverState, q: &RefineParams, x: f64| {
-            hold_dead_reckoned(st, &map, q, answer_at(x), false, ([x, 0.0], x))
+            hold_dead_reckoned(st, &map, q, answer_at(x), (false, None), ([x, 0.0], x))
         };
         let mut st = RecoverState::default();
         // Trusted 100 m and 40 m before the street's end, and 20 m past it (the last submap
@@ -810,7 +837,7 @@ mod tests {
         assert!(!p.room_for_window(street().len(), 20.0));
         let id_at = |e: f64, n: f64| map.at_node(e, n).unwrap();
         let go = |st: &mut RecoverState, q: &RefineParams, id: u32, x: f64, dist: f64| {
-            hold_dead_reckoned(st, &map, q, clear_answer(&map, id), false, ([x, 0.0], dist))
+            hold_dead_reckoned(st, &map, q, clear_answer(&map, id), (false, None), ([x, 0.0], dist))
         };
         let mut st = RecoverState::default();
         assert!(trusted(&p, &go(&mut st, &p, id_at(0.0, 0.0), 0.0, 0.0)));
@@ -835,9 +862,15 @@ mod tests {
         // On a map without room for a window (the street, 101 submaps) the rule does not apply.
         let street = street();
         let mut st = RecoverState::default();
-        hold_dead_reckoned(&mut st, &street, &p, clear_answer(&street, 0), false, ([0.0, 0.0], 0.0));
-        let out =
-            hold_dead_reckoned(&mut st, &street, &p, clear_answer(&street, 50), false, ([100.0, 0.0], 100.0));
+        hold_dead_reckoned(&mut st, &street, &p, clear_answer(&street, 0), (false, None), ([0.0, 0.0], 0.0));
+        let out = hold_dead_reckoned(
+            &mut st,
+            &street,
+            &p,
+            clear_answer(&street, 50),
+            (false, None),
+            ([100.0, 0.0], 100.0),
+        );
         assert!(trusted(&p, &out) && out.top[0].id == 50);
     }
 
@@ -867,7 +900,7 @@ mod tests {
                         map,
                         q,
                         clear_answer(map, id_at(map, x, 0.0)),
-                        false,
+                        (false, None),
                         ([x, 0.0], x)
                     )
                 ));
@@ -883,8 +916,15 @@ mod tests {
         let held_ids = |mut st: RecoverState, q: &RefineParams, map: &MapIndex| -> Vec<u32> {
             (0..10)
                 .map(|_| {
-                    hold_dead_reckoned(&mut st, map, q, steady_far(map, 260.0), false, ([260.0, 0.0], 260.0))
-                        .top[0]
+                    hold_dead_reckoned(
+                        &mut st,
+                        map,
+                        q,
+                        steady_far(map, 260.0),
+                        (false, None),
+                        ([260.0, 0.0], 260.0),
+                    )
+                    .top[0]
                         .id
                 })
                 .collect()
@@ -908,16 +948,31 @@ mod tests {
                 dist: 260.0,
                 comps: Vec::new(),
             });
-            hold_dead_reckoned(&mut st, &map, &p, steady_far(&map, 260.0), false, ([260.0, 0.0], 260.0)).top
-                [0]
-            .id
+            hold_dead_reckoned(
+                &mut st,
+                &map,
+                &p,
+                steady_far(&map, 260.0),
+                (false, None),
+                ([260.0, 0.0], 260.0),
+            )
+            .top[0]
+                .id
         };
         assert_eq!(with_query(drive(&map, &p, 200.0)), here);
         assert_eq!(with_query(drive(&map, &p, 160.0)), id_at(&map, 260.0, 400.0));
         // The entry rule's answer (the current query's own ranking, as when the vehicle comes out
         // of a hole in the map) gives way to a confirmed fix and stands against an unconfirmed one.
         let entered = |mut st: RecoverState| {
-            hold_dead_reckoned(&mut st, &map, &p, steady_far(&map, 260.0), true, ([260.0, 0.0], 260.0)).top[0]
+            hold_dead_reckoned(
+                &mut st,
+                &map,
+                &p,
+                steady_far(&map, 260.0),
+                (true, None),
+                ([260.0, 0.0], 260.0),
+            )
+            .top[0]
                 .id
         };
         assert_eq!(entered(drive(&map, &p, 200.0)), here);
@@ -925,7 +980,10 @@ mod tests {
         // A trusted answer past the hold, far from the fix, starts a new run: confirmed over 0 m.
         let mut st = drive(&map, &p, 200.0);
         let far = clear_answer(&map, id_at(&map, 700.0, 600.0));
-        assert!(trusted(&p, &hold_dead_reckoned(&mut st, &map, &p, far, false, ([700.0, 0.0], 700.0))));
+        assert!(trusted(
+            &p,
+            &hold_dead_reckoned(&mut st, &map, &p, far, (false, None), ([700.0, 0.0], 700.0))
+        ));
         assert_eq!(st.fix.map(|f| (f.centre, f.confirmed_m())), Some(([700.0, 600.0], 0.0)));
         // On a map without room for a window (a 20-submap street) the steady answer stands
         // after eight queries however long the fix was confirmed.
@@ -941,6 +999,89 @@ mod tests {
         assert_eq!(st.fix.map(|f| f.confirmed_m()), Some(200.0));
         let ids = held_ids(st, &p, &street);
         assert!(ids[8..].iter().all(|&id| id == id_at(&street, 260.0, 400.0)), "{ids:?}");
+    }
+
+    /// On a map with room for a window, a fix whose trusted answers have agreed over less than
+    /// 100 m (half of `recover_hold_confirmed_m`) gives way to an answer far from it that is the
+    /// current query's own first candidate (within `2r`) and the top of a window of as many
+    /// queries as trust needs, and is dropped; a fix confirmed over 100 m, a first candidate
+    /// elsewhere, a window just cut, a smaller map or the confirmation off keep the hold.
+    #[test]
+    fn a_fresh_fix_gives_way_to_the_query_s_own_best_match() {
+        let map = grid();
+        let p = RefineParams::default();
+        let id_at = |map: &MapIndex, e: f64, n: f64| map.at_node(e, n).unwrap();
+        // Trusted answers along the row n = 0 from x = 0 to `to`, the track driving east.
+        let drive = |map: &MapIndex, q: &RefineParams, to: f64| {
+            let mut st = RecoverState::default();
+            for i in 0..=(to / 20.0) as usize {
+                let x = 20.0 * i as f64;
+                let out = hold_dead_reckoned(
+                    &mut st,
+                    map,
+                    q,
+                    clear_answer(map, id_at(map, x, 0.0)),
+                    (false, None),
+                    ([x, 0.0], x),
+                );
+                assert!(trusted(q, &out));
+            }
+            st
+        };
+        // 100 m past the fix's last answer, an answer 400 m north of the vehicle (not steady:
+        // the first one there) from a window of `used` queries, untrusted (no clear margin); the
+        // query's first candidate at `first` (or none). The answer given.
+        let answer_of = |st: &mut RecoverState,
+                         q: &RefineParams,
+                         map: &MapIndex,
+                         x: f64,
+                         first: Option<[f64; 2]>,
+                         used| {
+            let top = vec![Scored { id: id_at(map, x, 400.0), centre: [x, 400.0], score: 3.0, sim: None }];
+            let out = StpeOutcome { top, rival: 2.5, ..outcome(used) };
+            assert!(!trusted(q, &out));
+            let c1 = first.map(|centre| Candidate { submap: 0, centre, similarity: 0.9 });
+            hold_dead_reckoned(st, map, q, out, (false, c1.as_ref()), ([x, 0.0], x)).top[0].centre
+        };
+        let full = p.trust_min_used;
+        let (north, here) = (|x: f64| [x, 400.0], |x: f64| [x, 0.0]);
+        // A fix agreed over 40 m: the far answer that the query's first candidate (20 m from it)
+        // agrees with stands, and the fix goes: the next far answer stands whatever the query.
+        let mut st = drive(&map, &p, 40.0);
+        assert_eq!(answer_of(&mut st, &p, &map, 140.0, Some([160.0, 400.0]), full), north(140.0));
+        assert_eq!(st.fix, None);
+        assert_eq!(answer_of(&mut st, &p, &map, 145.0, None, full), north(145.0));
+        // The query's first candidate elsewhere (at the dead-reckoned place, or 80 m from the
+        // answer), or none; or a window just cut (fewer queries than trust needs: the cut chose
+        // its top for agreeing with the current candidates): held, the fix kept.
+        for (first, used) in [
+            (Some(here(140.0)), full),
+            (Some([220.0, 400.0]), full),
+            (None, full),
+            (Some(north(140.0)), full - 1),
+        ] {
+            let mut st = drive(&map, &p, 40.0);
+            assert_eq!(answer_of(&mut st, &p, &map, 140.0, first, used), here(140.0), "{first:?}, {used}");
+            assert!(st.fix.is_some());
+        }
+        // A fix agreed over 100 m, or any fix with the confirmation off: held.
+        let off = RefineParams { recover_hold_confirmed_m: 0.0, ..p.clone() };
+        for (q, to) in [(&p, 100.0), (&off, 40.0)] {
+            let mut st = drive(&map, q, to);
+            let x = to + 100.0;
+            assert_eq!(answer_of(&mut st, q, &map, x, Some(north(x)), full), here(x), "{to}");
+        }
+        // On a map without room for a window (two 20-submap streets 400 m apart): held.
+        let streets = MapIndex::new(
+            &(0..20)
+                .map(|i| [20.0 * i as f64, 0.0])
+                .chain((0..20).map(|i| [20.0 * i as f64, 400.0]))
+                .collect::<Vec<_>>(),
+            20.0,
+        )
+        .unwrap();
+        let mut st = drive(&streets, &p, 40.0);
+        assert_eq!(answer_of(&mut st, &p, &streets, 140.0, Some(north(140.0)), full), here(140.0));
     }
 
     #[test]
