@@ -170,12 +170,14 @@
 //! fix, and it is dropped (kept, it would hold the next query whose first candidate is
 //! elsewhere). At the start of Monaco route 3 the queries do not see the truth for most of the
 //! first 100 m, a look-alike 1.8 km away that moves with the vehicle is trusted twice (queries 23
-//! and 24), and from query 25 the window ranks the truth first, yet the hold answered the
+//! and 24), and from query 26 the window ranks the truth first, yet the hold answered the
 //! look-alike until the window's answer was steady, at query 34: now from query 26 (91.5 →
 //! 93.5 %, its wrong stretch from the start 170 → 130 m). The window's length matters: a window
 //! just cut to its last 60 m is chosen for agreeing with the current candidates, and on Monaco
 //! route 7, where a right fix carried the vehicle through a stretch the queries do not see, such a
 //! window's look-alike 2.5 km away took over for three queries (95.5 → 94.8 %) without it.
+//! Over every row (`reports/accuracy/robust/stpe-recover-fresh-fix.md`): Monaco 94.9 → 95.2 %
+//! over eight seeds, every other drive identical, the same wrong trusted answers.
 //!
 //! Figures of the last seven, every row: `reports/accuracy/robust/README.md`.
 //!
