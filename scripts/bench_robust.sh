@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Issue 17's benchmark for one encoder, every row over SEEDS (four) drive seeds, means with min
-# and max (scripts/summarize_seeds.py), written to var/bench/seeds/<model>/robust.md and to
+# and max (scripts/summarize_seeds.py) and where stpe-recover's wrong answers are
+# (scripts/wrong_answers.py), written to var/bench/seeds/<model>/robust.md and to
 # reports/accuracy/robust/<model>.md (unless that holds rows this run's table lacks):
 #   - the test routes around Vaduz on S, M, L and G (OS1-64, the training sensor), and the same
 #     routes driven with the HDL-64E, VLP-32C and OS1-128 presets on S and G;

@@ -16,8 +16,8 @@
 //! short window's top is supported, it replaces the window (a *cut*), which then grows back as
 //! usual; if not, nothing better is on offer and the full window stays. A correct estimate is
 //! rarely unsupported for long (the truth is among a query's top 10 most of the time), a trusted
-//! answer is not second-guessed (but see "A trusted look-alike"), and a cut needs a supported alternative, so a hard stretch
-//! where nothing is supported does not throw the window away.
+//! answer is not second-guessed (but see "A trusted look-alike"), and a cut needs a supported
+//! alternative, so a hard stretch where nothing is supported does not throw the window away.
 //!
 //! **Parameters** (`recover_support_k` 10, `recover_disagree_m` 25 m, `recover_keep_m` 60 m)
 //! were chosen over four 5 km route drives around Vaduz on the S and G maps (int8 v2 encoder):
