@@ -382,7 +382,7 @@ pub(crate) fn step(
 ) -> StpeOutcome {
     let (out, entered) = window_step(st, map, p, seq, cands, track);
     let out = snap_to_query(p, out, cands);
-    hold_dead_reckoned(st, map, p, out, (entered, cands.first()), track)
+    hold_dead_reckoned(st, map, p, out, (entered, cands), track)
 }
 
 /// Off the map by dead reckoning: within `recover_off_map_m` of travel after the last fix, the
@@ -406,6 +406,13 @@ fn fix_moved_on(st: &RecoverState, within_m: f64, (pos, dist): ([f64; 2], f64)) 
     st.fix.filter(|f| dist - f.dist <= within_m).map(|f| super::moved_on(f.centre, f.pos, pos))
 }
 
+/// Whether `centre` lies within `2r` of one of the first `k` of a query's candidates: the cut's
+/// support test, and the agreement with the query's own best match (`k` = 1) that lets the cut
+/// second-guess a trusted answer and a fresh fix give way.
+fn within_first(cands: &[Candidate], k: usize, centre: [f64; 2], r_m: f64) -> bool {
+    cands.iter().take(k).any(|c| metres_apart(c.centre, centre) <= 2.0 * r_m)
+}
+
 /// Straight-line distance (m) between two map points.
 fn metres_apart(a: [f64; 2], b: [f64; 2]) -> f64 {
     (a[0] - b[0]).hypot(a[1] - b[1])
@@ -425,7 +432,7 @@ fn hold_dead_reckoned(
     map: &MapIndex,
     p: &RefineParams,
     mut out: StpeOutcome,
-    (entered, first): (bool, Option<&Candidate>),
+    (entered, cands): (bool, &[Candidate]),
     (pos, dist): ([f64; 2], f64),
 ) -> StpeOutcome {
     if p.recover_hold_m <= 0.0 {
@@ -483,8 +490,10 @@ fn hold_dead_reckoned(
     // or two before the queries see the truth, and the hold kept answering it until the window's
     // answer was steady (module doc, "A fresh fix"). A window just cut to its last metres is
     // not enough: the cut chose it for agreeing with the current candidates.
-    let query_agrees = first.is_some_and(|c| metres_apart(c.centre, top_centre) <= 2.0 * p.r_m);
-    if unconfirmed_fix(st, map, p) && query_agrees && out.evidence >= p.trust_min_used {
+    if unconfirmed_fix(st, map, p)
+        && within_first(cands, 1, top_centre, p.r_m)
+        && out.evidence >= p.trust_min_used
+    {
         st.fix = None;
         return out;
     }
@@ -562,11 +571,8 @@ fn window_step(
     }
     let travelled = st.last_dist.map_or(0.0, |d| (dist - d).max(0.0));
     st.last_dist = Some(dist);
-    // Whether `top` lies within 2r of one of the current query's first `k` candidates.
-    let within_first = |top: &Scored, k: usize| {
-        cands.iter().take(k).any(|c| metres_apart(c.centre, top.centre) <= 2.0 * p.r_m)
-    };
-    let supported_by = |top: Option<&Scored>| top.is_none_or(|t| within_first(t, p.recover_support_k));
+    let supported_by =
+        |top: Option<&Scored>| top.is_none_or(|t| within_first(cands, p.recover_support_k, t.centre, p.r_m));
     if supported_by(out.top.first()) {
         st.unsupported_m = 0.0;
         return (out, entered);
@@ -593,7 +599,7 @@ fn window_step(
     // Against a trusted answer the alternative must be the current query's own best match: in a
     // stretch where the queries do not see the truth, some look-alike is always among the first
     // `recover_support_k`.
-    if was_trusted && !alt.top.first().is_some_and(|t| within_first(t, 1)) {
+    if was_trusted && !alt.top.first().is_some_and(|t| within_first(cands, 1, t.centre, p.r_m)) {
         return (out, entered);
     }
     // A trusted answer cut away takes its unconfirmed fix with it: the hold would otherwise
@@ -688,8 +694,8 @@ mod tests {
         };
         let fix_then_hold_at = |map: &MapIndex, x: f64| {
             let mut st = RecoverState::default();
-            hold_dead_reckoned(&mut st, map, &p, outcome(8), (false, None), ([0.0, 0.0], 0.0));
-            hold_dead_reckoned(&mut st, map, &p, far_outcome(), (false, None), ([x, 0.0], x))
+            hold_dead_reckoned(&mut st, map, &p, outcome(8), (false, &[]), ([0.0, 0.0], 0.0));
+            hold_dead_reckoned(&mut st, map, &p, far_outcome(), (false, &[]), ([x, 0.0], x))
         };
         // No submap at (100, 0): ids 0..=4 are x = 0..80 m of the first row, id 5 is x = 120 m.
         let map = grid_without(&|i, j| (i, j) == (5, 0));
@@ -718,7 +724,7 @@ mod tests {
     fn an_untrusted_answer_far_from_the_dead_reckoned_fix_gives_way_to_it() {
         let (map, p) = (street(), RefineParams::default());
         let hold = |st: &mut RecoverState, out: StpeOutcome, x: f64, entered: bool| {
-            hold_dead_reckoned(st, &map, &p, out, (entered, None), ([x, 0.0], x))
+            hold_dead_reckoned(st, &map, &p, out, (entered, &[]), ([x, 0.0], x))
         };
         let mut st = RecoverState::default();
         // Nothing trusted yet: nothing to hold.
@@ -742,7 +748,7 @@ mod tests {
         // Beyond 400 m of travel after the fix, or off the map, nothing is held; the fix stays.
         assert_eq!(ids(&hold(&mut st, far_outcome(), 401.0, false)), [50, 51, 5]);
         let off_map =
-            hold_dead_reckoned(&mut st, &map, &p, far_outcome(), (false, None), ([0.0, 300.0], 300.0));
+            hold_dead_reckoned(&mut st, &map, &p, far_outcome(), (false, &[]), ([0.0, 300.0], 300.0));
         assert_eq!(ids(&off_map), [50, 51, 5]);
         assert!(st.fix.is_some());
         // A steady answer stands: one that has moved with the track over the last eight queries
@@ -755,10 +761,9 @@ mod tests {
         // With the hold off, nothing is held and no fix is kept.
         let off = RefineParams { recover_hold_m: 0.0, ..RefineParams::default() };
         let mut st = RecoverState::default();
-        hold_dead_reckoned(&mut st, &map, &off, outcome(8), (false, None), ([0.0, 0.0], 0.0));
+        hold_dead_reckoned(&mut st, &map, &off, outcome(8), (false, &[]), ([0.0, 0.0], 0.0));
         assert_eq!(st.fix, None);
-        let out =
-            hold_dead_reckoned(&mut st, &map, &off, far_outcome(), (false, None), ([100.0, 0.0], 100.0));
+        let out = hold_dead_reckoned(&mut st, &map, &off, far_outcome(), (false, &[]), ([100.0, 0.0], 100.0));
         assert_eq!(ids(&out), [50, 51, 5]);
     }
 
@@ -774,7 +779,7 @@ mod tests {
             StpeOutcome { top: vec![scored((e / 20.0) as u32, e, 3.0), scored(1, 20.0, 1.0)], ..outcome(8) }
         };
         let step = |st: &mut RecoverState, q: &RefineParams, x: f64| {
-            hold_dead_reckoned(st, &map, q, answer_at(x), (false, None), ([x, 0.0], x))
+            hold_dead_reckoned(st, &map, q, answer_at(x), (false, &[]), ([x, 0.0], x))
         };
         let mut st = RecoverState::default();
         // Trusted 100 m and 40 m before the street's end, and 20 m past it (the last submap
@@ -839,7 +844,7 @@ mod tests {
         assert!(!p.room_for_window(street().len(), 20.0));
         let id_at = |e: f64, n: f64| map.at_node(e, n).unwrap();
         let go = |st: &mut RecoverState, q: &RefineParams, id: u32, x: f64, dist: f64| {
-            hold_dead_reckoned(st, &map, q, clear_answer(&map, id), (false, None), ([x, 0.0], dist))
+            hold_dead_reckoned(st, &map, q, clear_answer(&map, id), (false, &[]), ([x, 0.0], dist))
         };
         let mut st = RecoverState::default();
         assert!(trusted(&p, &go(&mut st, &p, id_at(0.0, 0.0), 0.0, 0.0)));
@@ -864,16 +869,49 @@ mod tests {
         // On a map without room for a window (the street, 101 submaps) the rule does not apply.
         let street = street();
         let mut st = RecoverState::default();
-        hold_dead_reckoned(&mut st, &street, &p, clear_answer(&street, 0), (false, None), ([0.0, 0.0], 0.0));
+        hold_dead_reckoned(&mut st, &street, &p, clear_answer(&street, 0), (false, &[]), ([0.0, 0.0], 0.0));
         let out = hold_dead_reckoned(
             &mut st,
             &street,
             &p,
             clear_answer(&street, 50),
-            (false, None),
+            (false, &[]),
             ([100.0, 0.0], 100.0),
         );
         assert!(trusted(&p, &out) && out.top[0].id == 50);
+    }
+
+    /// The submap at grid node (e, n) of `map`.
+    fn id_at(map: &MapIndex, e: f64, n: f64) -> u32 {
+        map.at_node(e, n).unwrap()
+    }
+
+    /// Trusted answers along the row n = 0 of `map` from x = 0 to `to`, the track driving east:
+    /// the state after them (its fix's answers agreed over `to` metres).
+    fn drive_trusted(map: &MapIndex, q: &RefineParams, to: f64) -> RecoverState {
+        let mut st = RecoverState::default();
+        for i in 0..=(to / 20.0) as usize {
+            let x = 20.0 * i as f64;
+            let out = hold_dead_reckoned(
+                &mut st,
+                map,
+                q,
+                clear_answer(map, id_at(map, x, 0.0)),
+                (false, &[]),
+                ([x, 0.0], x),
+            );
+            assert!(trusted(q, &out));
+        }
+        st
+    }
+
+    /// Two 20-submap streets 400 m apart (40 submaps: no room for a window).
+    fn two_short_streets() -> MapIndex {
+        let centres: Vec<[f64; 2]> = (0..20)
+            .map(|i| [20.0 * i as f64, 0.0])
+            .chain((0..20).map(|i| [20.0 * i as f64, 400.0]))
+            .collect();
+        MapIndex::new(&centres, 20.0).unwrap()
     }
 
     /// A fix whose trusted answers have agreed over `recover_hold_confirmed_m` (200 m) holds
@@ -884,61 +922,31 @@ mod tests {
         let map = grid();
         let p = RefineParams::default();
         assert_eq!(p.recover_hold_confirmed_m, 200.0);
-        let id_at = |map: &MapIndex, e: f64, n: f64| map.at_node(e, n).unwrap();
-        // An untrusted answer 400 m north of the vehicle, steady while it stands still.
-        let steady_far = |map: &MapIndex, x: f64| StpeOutcome {
-            top: vec![Scored { id: id_at(map, x, 400.0), centre: [x, 400.0], score: 3.0, sim: None }],
-            ..outcome(2)
-        };
-        // Trusted answers along the row n = 0 from x = 0 to `to`, the track driving east.
-        let drive = |map: &MapIndex, q: &RefineParams, to: f64| {
-            let mut st = RecoverState::default();
-            for i in 0..=(to / 20.0) as usize {
-                let x = 20.0 * i as f64;
-                assert!(trusted(
-                    q,
-                    &hold_dead_reckoned(
-                        &mut st,
-                        map,
-                        q,
-                        clear_answer(map, id_at(map, x, 0.0)),
-                        (false, None),
-                        ([x, 0.0], x)
-                    )
-                ));
-            }
-            st
+        // Standing at x = 260, an untrusted answer 400 m north of the vehicle (steady while it
+        // stands still), the entry rule's or not: the answer given.
+        let hold_steady_far = |st: &mut RecoverState, q: &RefineParams, map: &MapIndex, entered: bool| {
+            let top =
+                vec![Scored { id: id_at(map, 260.0, 400.0), centre: [260.0, 400.0], score: 3.0, sim: None }];
+            let out = StpeOutcome { top, ..outcome(2) };
+            hold_dead_reckoned(st, map, q, out, (entered, &[]), ([260.0, 0.0], 260.0)).top[0].id
         };
         // The fix's agreeing answers are counted: 200 m from the first to the last.
-        let st = drive(&map, &p, 200.0);
+        let st = drive_trusted(&map, &p, 200.0);
         let fix = st.fix.unwrap();
         assert_eq!((fix.centre, fix.agreed_since, fix.confirmed_m()), ([200.0, 0.0], 0.0, 200.0));
         // Standing at x = 260, ten steady far answers: all held at the dead-reckoned place, where
         // an unconfirmed fix (160 m) gives way to the steady answer after eight.
         let held_ids = |mut st: RecoverState, q: &RefineParams, map: &MapIndex| -> Vec<u32> {
-            (0..10)
-                .map(|_| {
-                    hold_dead_reckoned(
-                        &mut st,
-                        map,
-                        q,
-                        steady_far(map, 260.0),
-                        (false, None),
-                        ([260.0, 0.0], 260.0),
-                    )
-                    .top[0]
-                        .id
-                })
-                .collect()
+            (0..10).map(|_| hold_steady_far(&mut st, q, map, false)).collect()
         };
         let here = id_at(&map, 260.0, 0.0);
         assert!(held_ids(st.clone(), &p, &map).iter().all(|&id| id == here));
-        let fresh = held_ids(drive(&map, &p, 160.0), &p, &map);
+        let fresh = held_ids(drive_trusted(&map, &p, 160.0), &p, &map);
         assert!(fresh[..8].iter().all(|&id| id == here), "{fresh:?}");
         assert!(fresh[8..].iter().all(|&id| id == id_at(&map, 260.0, 400.0)), "{fresh:?}");
         // With the rule off (0) a 200 m chain is not enough either.
         let off = RefineParams { recover_hold_confirmed_m: 0.0, ..p.clone() };
-        assert_eq!(held_ids(drive(&map, &off, 200.0), &off, &map), fresh);
+        assert_eq!(held_ids(drive_trusted(&map, &off, 200.0), &off, &map), fresh);
         // A window query the track puts off the map (made 2 km west of the vehicle, as if on a
         // road the map lacks): the confirmed fix still holds there, an unconfirmed one does not.
         let off_map_query = WindowQuery { seq: 1, pos: [-1800.0, 0.0], dist: 0.0, comps: Vec::new() };
@@ -950,54 +958,27 @@ mod tests {
                 dist: 260.0,
                 comps: Vec::new(),
             });
-            hold_dead_reckoned(
-                &mut st,
-                &map,
-                &p,
-                steady_far(&map, 260.0),
-                (false, None),
-                ([260.0, 0.0], 260.0),
-            )
-            .top[0]
-                .id
+            hold_steady_far(&mut st, &p, &map, false)
         };
-        assert_eq!(with_query(drive(&map, &p, 200.0)), here);
-        assert_eq!(with_query(drive(&map, &p, 160.0)), id_at(&map, 260.0, 400.0));
+        assert_eq!(with_query(drive_trusted(&map, &p, 200.0)), here);
+        assert_eq!(with_query(drive_trusted(&map, &p, 160.0)), id_at(&map, 260.0, 400.0));
         // The entry rule's answer (the current query's own ranking, as when the vehicle comes out
         // of a hole in the map) gives way to a confirmed fix and stands against an unconfirmed one.
-        let entered = |mut st: RecoverState| {
-            hold_dead_reckoned(
-                &mut st,
-                &map,
-                &p,
-                steady_far(&map, 260.0),
-                (true, None),
-                ([260.0, 0.0], 260.0),
-            )
-            .top[0]
-                .id
-        };
-        assert_eq!(entered(drive(&map, &p, 200.0)), here);
-        assert_eq!(entered(drive(&map, &p, 160.0)), id_at(&map, 260.0, 400.0));
+        let entered = |mut st: RecoverState| hold_steady_far(&mut st, &p, &map, true);
+        assert_eq!(entered(drive_trusted(&map, &p, 200.0)), here);
+        assert_eq!(entered(drive_trusted(&map, &p, 160.0)), id_at(&map, 260.0, 400.0));
         // A trusted answer past the hold, far from the fix, starts a new run: confirmed over 0 m.
-        let mut st = drive(&map, &p, 200.0);
+        let mut st = drive_trusted(&map, &p, 200.0);
         let far = clear_answer(&map, id_at(&map, 700.0, 600.0));
         assert!(trusted(
             &p,
-            &hold_dead_reckoned(&mut st, &map, &p, far, (false, None), ([700.0, 0.0], 700.0))
+            &hold_dead_reckoned(&mut st, &map, &p, far, (false, &[]), ([700.0, 0.0], 700.0))
         ));
         assert_eq!(st.fix.map(|f| (f.centre, f.confirmed_m())), Some(([700.0, 600.0], 0.0)));
-        // On a map without room for a window (a 20-submap street) the steady answer stands
+        // On a map without room for a window (two 20-submap streets) the steady answer stands
         // after eight queries however long the fix was confirmed.
-        let street = MapIndex::new(
-            &(0..20)
-                .map(|i| [20.0 * i as f64, 0.0])
-                .chain((0..20).map(|i| [20.0 * i as f64, 400.0]))
-                .collect::<Vec<_>>(),
-            20.0,
-        )
-        .unwrap();
-        let st = drive(&street, &p, 200.0);
+        let street = two_short_streets();
+        let st = drive_trusted(&street, &p, 200.0);
         assert_eq!(st.fix.map(|f| f.confirmed_m()), Some(200.0));
         let ids = held_ids(st, &p, &street);
         assert!(ids[8..].iter().all(|&id| id == id_at(&street, 260.0, 400.0)), "{ids:?}");
@@ -1012,24 +993,6 @@ mod tests {
     fn a_fresh_fix_gives_way_to_the_query_s_own_best_match() {
         let map = grid();
         let p = RefineParams::default();
-        let id_at = |map: &MapIndex, e: f64, n: f64| map.at_node(e, n).unwrap();
-        // Trusted answers along the row n = 0 from x = 0 to `to`, the track driving east.
-        let drive = |map: &MapIndex, q: &RefineParams, to: f64| {
-            let mut st = RecoverState::default();
-            for i in 0..=(to / 20.0) as usize {
-                let x = 20.0 * i as f64;
-                let out = hold_dead_reckoned(
-                    &mut st,
-                    map,
-                    q,
-                    clear_answer(map, id_at(map, x, 0.0)),
-                    (false, None),
-                    ([x, 0.0], x),
-                );
-                assert!(trusted(q, &out));
-            }
-            st
-        };
         // 100 m past the fix's last answer, an answer 400 m north of the vehicle (not steady:
         // the first one there) from a window of `used` queries, untrusted (no clear margin); the
         // query's first candidate at `first` (or none). The answer given.
@@ -1043,13 +1006,13 @@ mod tests {
             let out = StpeOutcome { top, rival: 2.5, ..outcome(used) };
             assert!(!trusted(q, &out));
             let c1 = first.map(|centre| Candidate { submap: 0, centre, similarity: 0.9 });
-            hold_dead_reckoned(st, map, q, out, (false, c1.as_ref()), ([x, 0.0], x)).top[0].centre
+            hold_dead_reckoned(st, map, q, out, (false, c1.as_slice()), ([x, 0.0], x)).top[0].centre
         };
         let full = p.trust_min_used;
         let (north, here) = (|x: f64| [x, 400.0], |x: f64| [x, 0.0]);
         // A fix agreed over 40 m: the far answer that the query's first candidate (20 m from it)
         // agrees with stands, and the fix goes: the next far answer stands whatever the query.
-        let mut st = drive(&map, &p, 40.0);
+        let mut st = drive_trusted(&map, &p, 40.0);
         assert_eq!(answer_of(&mut st, &p, &map, 140.0, Some([160.0, 400.0]), full), north(140.0));
         assert_eq!(st.fix, None);
         assert_eq!(answer_of(&mut st, &p, &map, 145.0, None, full), north(145.0));
@@ -1062,27 +1025,20 @@ mod tests {
             (None, full),
             (Some(north(140.0)), full - 1),
         ] {
-            let mut st = drive(&map, &p, 40.0);
+            let mut st = drive_trusted(&map, &p, 40.0);
             assert_eq!(answer_of(&mut st, &p, &map, 140.0, first, used), here(140.0), "{first:?}, {used}");
             assert!(st.fix.is_some());
         }
         // A fix agreed over 100 m, or any fix with the confirmation off: held.
         let off = RefineParams { recover_hold_confirmed_m: 0.0, ..p.clone() };
         for (q, to) in [(&p, 100.0), (&off, 40.0)] {
-            let mut st = drive(&map, q, to);
+            let mut st = drive_trusted(&map, q, to);
             let x = to + 100.0;
             assert_eq!(answer_of(&mut st, q, &map, x, Some(north(x)), full), here(x), "{to}");
         }
         // On a map without room for a window (two 20-submap streets 400 m apart): held.
-        let streets = MapIndex::new(
-            &(0..20)
-                .map(|i| [20.0 * i as f64, 0.0])
-                .chain((0..20).map(|i| [20.0 * i as f64, 400.0]))
-                .collect::<Vec<_>>(),
-            20.0,
-        )
-        .unwrap();
-        let mut st = drive(&streets, &p, 40.0);
+        let streets = two_short_streets();
+        let mut st = drive_trusted(&streets, &p, 40.0);
         assert_eq!(answer_of(&mut st, &p, &streets, 140.0, Some(north(140.0)), full), here(140.0));
     }
 
