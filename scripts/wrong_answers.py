@@ -10,39 +10,19 @@ all queries is at most the reachable share, the "ceiling"), *before the first co
 (the drive's start, before any fix), *later* (a wrong stretch after the first correct answer).
 Shares are of all queries of the row, pooled over its seeds.
 
-Two figures say how much of a long wrong stretch the queries themselves did not see: *unseen* is
-the longest run of queries whose own candidates (the `none` ranking) hold nothing within the
-radius, measured as the longest wrong stretch is (from the run's first query to the next one
-after it, along the truth's path); *unseen at the start* the longest such run that begins before
-the refiner's first correct answer, where no fix exists yet to carry the vehicle through it (only
-the window's older queries could). Both in metres, the longest over the row's seeds; "–" when
-the reports hold no `none` answers.
+Two figures say how much of a long wrong stretch the queries themselves did not see, as
+`l2rsi eval` reports them: *unseen* is the longest run of queries whose own first 30 candidates
+(what `none` ranks) hold nothing within the radius (`unseen.longest_m`), measured as the longest
+wrong stretch is; *unseen at the start* the longest such run that begins before the refiner's
+first correct answer, where no fix exists yet to carry the vehicle through it (only the
+window's older queries could; `robustness.unseen_at_start_m`). Both in metres, the longest over
+the row's seeds; "–" for reports made before `l2rsi eval` gave them.
 """
 
 import argparse
-import math
 import sys
 
 from summarize_seeds import row_reports
-
-
-def unseen_runs(queries):
-    """(length m, first index) of each run of queries whose `none` ranking holds nothing within
-    the radius, measured along the truth's path like the eval's wrong stretches."""
-    dist = [0.0]
-    for a, b in zip(queries, queries[1:]):
-        dist.append(dist[-1] + math.dist(a["truth"], b["truth"]))
-    runs, i = [], 0
-    while i < len(queries):
-        if queries[i]["first_correct"]["none"] is not None:
-            i += 1
-            continue
-        start = i
-        while i < len(queries) and queries[i]["first_correct"]["none"] is None:
-            i += 1
-        end = dist[i] if i < len(queries) else dist[-1]
-        runs.append((end - dist[start], start))
-    return runs
 
 
 def main():
@@ -78,10 +58,10 @@ def main():
                 else:
                     later += 1
             n += len(queries)
-            if "none" in queries[0]["first_correct"]:
-                runs = unseen_runs(queries)
-                unseen = max([unseen or 0.0] + [m for m, _ in runs])
-                unseen_start = max([unseen_start or 0.0] + [m for m, i in runs if i < first])
+            robustness = next(r["robustness"] for r in report["results"] if r["refiner"] == opts.refiner)
+            if "unseen" in report:
+                unseen = max(unseen or 0.0, report["unseen"]["longest_m"])
+                unseen_start = max(unseen_start or 0.0, robustness["unseen_at_start_m"])
         pct = lambda k: f"{100 * k / n:.1f}"
         metres = lambda m: "–" if m is None else f"{m:.0f}"
         print(

@@ -281,6 +281,9 @@ async fn eval_reports_recall_timings_and_noise_table() {
         let ok = (c.e - q.truth.x).hypot(c.n - q.truth.y) <= 30.0;
         hits += usize::from(ok);
         assert_eq!(ok, pq.first_correct["none"] == Some(1), "query {}", q.seq);
+        // `none` ranks the first 30 candidates: a query sees its truth when one of them is right.
+        assert_eq!(pq.seen, pq.first_correct["none"].is_some(), "query {}", q.seq);
+        assert_eq!(pq.distance_m, q.distance_m, "query {}", q.seq);
     }
     scripts_read_the_report(dir.path(), &out_dir, &report);
 
@@ -374,9 +377,12 @@ fn scripts_read_the_report(dir: &Path, out_dir: &Path, report: &Report) {
         assert_eq!(off + start + later, report.queries - b.correct, "{name}");
         assert_eq!(off, report.unreachable, "{name}: the far queries are always wrong");
         // Unseen: runs of queries whose own candidates hold nothing within the radius, along the
-        // truth's path; at the start: those beginning before the refiner's first correct answer.
+        // driven path; at the start: those beginning before the refiner's first correct answer.
+        // Recomputed here from the `none` rankings, against the report's and the script's.
         let (unseen, unseen_at_start) = unseen_stretches(report, first);
         assert!(unseen > 0.0, "the two far queries are unseen");
+        assert_eq!(report.unseen.longest_m, unseen);
+        assert_eq!(b.unseen_at_start_m, unseen_at_start, "{name}");
         let expected = [
             report.queries.to_string(),
             pct(off + start + later),
@@ -392,16 +398,10 @@ fn scripts_read_the_report(dir: &Path, out_dir: &Path, report: &Report) {
 }
 
 /// The longest run of queries whose `none` ranking holds no result within the radius, and the
-/// longest such run that begins before query `first` (m along the truth's path, to the query
+/// longest such run that begins before query `first` (m along the driven path, to the query
 /// after the run, or to the last one).
 fn unseen_stretches(report: &Report, first: usize) -> (f64, f64) {
     let q = &report.per_query;
-    let mut dist = vec![0.0];
-    for w in q.windows(2) {
-        dist.push(
-            dist[dist.len() - 1] + (w[1].truth[0] - w[0].truth[0]).hypot(w[1].truth[1] - w[0].truth[1]),
-        );
-    }
     let unseen = |i: usize| q[i].first_correct["none"].is_none();
     let (mut longest, mut at_start, mut i) = (0.0f64, 0.0f64, 0);
     while i < q.len() {
@@ -413,7 +413,7 @@ fn unseen_stretches(report: &Report, first: usize) -> (f64, f64) {
         while i < q.len() && unseen(i) {
             i += 1;
         }
-        let len = dist[i.min(q.len() - 1)] - dist[run_start];
+        let len = q[i.min(q.len() - 1)].distance_m - q[run_start].distance_m;
         longest = longest.max(len);
         if run_start < first {
             at_start = at_start.max(len);

@@ -32,7 +32,10 @@ use l2rsi_core::map::LoadedMap;
 use l2rsi_core::refine::{
     self, Candidate, MapIndex, OdomPose, QueryInput, RefineParams, Refiner, SessionState,
 };
-use metrics::{first_correct_rank, RecallSet, Robustness, TimeSummary, RECALL_NS, RECALL_RADIUS_M};
+use metrics::{
+    first_correct_rank, RecallSet, Robustness, TimeSummary, Unseen, RECALL_NS, RECALL_RADIUS_M,
+    UNSEEN_CANDIDATES,
+};
 use noise::MotionNoise;
 use report::{
     DriveInfo, MapInfo, NoiseCell, NoiseTable, PerQuery, RefinerResult, Report, SearchInfo, StageTimes,
@@ -408,6 +411,13 @@ pub fn evaluate(
     let odom: Vec<OdomPose> = queries.iter().map(|q| q.odom).collect();
     let reachable: Vec<bool> = queries.iter().map(|q| q.reachable).collect();
     let distance_m: Vec<f64> = queries.iter().map(|q| q.distance_m).collect();
+    let seen: Vec<bool> = queries
+        .iter()
+        .map(|q| {
+            let own = q.candidates.iter().take(UNSEEN_CANDIDATES).map(|c| c.centre);
+            first_correct_rank(own, q.truth, RECALL_RADIUS_M).is_some()
+        })
+        .collect();
     let mut runs = Vec::new();
     for (i, &r) in opts.refiners.iter().enumerate() {
         runs.push((r, refine_drive(&queries, &odom, index, &params, r, opts.seed)?));
@@ -436,7 +446,9 @@ pub fn evaluate(
         .map(|(i, q)| PerQuery {
             seq: q.seq,
             truth: q.truth,
+            distance_m: q.distance_m,
             reachable: q.reachable,
+            seen: seen[i],
             nearest_submap_m: q.nearest_m,
             points: q.points,
             occupied_cells: q.occupied_cells,
@@ -461,6 +473,7 @@ pub fn evaluate(
         queries: queries.len(),
         unreachable: reachable.iter().filter(|&&r| !r).count(),
         unreachable_seqs: queries.iter().filter(|q| !q.reachable).map(|q| q.seq).collect(),
+        unseen: Unseen::compute(&seen, &distance_m),
         drive: DriveInfo {
             name: manifest.name.clone(),
             epsg: manifest.epsg,
@@ -489,7 +502,7 @@ pub fn evaluate(
                 RefinerResult {
                     refiner: *r,
                     recall: RecallSet::compute(&run.ranks, &reachable),
-                    robustness: Robustness::compute(&correct, &run.trusted, &distance_m),
+                    robustness: Robustness::compute(&correct, &run.trusted, &seen, &distance_m),
                 }
             })
             .collect(),

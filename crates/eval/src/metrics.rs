@@ -85,6 +85,42 @@ impl RecallSet {
     }
 }
 
+/// A run of consecutive queries that share a property (wrong answers, or a truth the queries'
+/// own candidates do not see), measured along the driven path like every stretch of a report:
+/// from the run's first query to the next query after it, or to the last query when the run
+/// lasts to the end of the drive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stretch {
+    /// Index of the run's first query.
+    pub first: usize,
+    /// Length (m).
+    pub len_m: f64,
+    /// Whether the run lasts to the end of the drive.
+    pub to_end: bool,
+}
+
+/// The runs of queries `i` with `flag[i]`, in drive order; `distance_m[i]` is the path length at
+/// query `i` (the shorter slice bounds both).
+pub fn stretches(flag: &[bool], distance_m: &[f64]) -> Vec<Stretch> {
+    let n = flag.len().min(distance_m.len());
+    let d = &distance_m[..n];
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < n {
+        if !flag[i] {
+            i += 1;
+            continue;
+        }
+        let first = i;
+        while i < n && flag[i] {
+            i += 1;
+        }
+        let to_end = i == n;
+        out.push(Stretch { first, len_m: d[i.min(n - 1)] - d[first], to_end });
+    }
+    out
+}
+
 /// How a drive went over time, for one refiner: an answer is correct when its rank-1 centre is
 /// within [`RECALL_RADIUS_M`] of the truth. Stretches are measured along the driven path.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -101,6 +137,11 @@ pub struct Robustness {
     pub max_recovery_m: Option<f64>,
     /// Whether the drive ended on a wrong stretch (it did not recover before the end).
     pub ends_wrong: bool,
+    /// The longest run of unseen queries ([`Unseen`]) that begins before this refiner's first
+    /// correct answer (m): at a drive's start no fix exists yet to carry the vehicle through
+    /// it, so that much of a wrong start only the window's older queries could have avoided.
+    #[serde(default)]
+    pub unseen_at_start_m: f64,
     pub correct: usize,
     pub trusted: usize,
     pub trusted_correct: usize,
@@ -111,28 +152,20 @@ pub struct Robustness {
 }
 
 impl Robustness {
-    /// `correct[i]`, `trusted[i]`: query `i`'s answer; `distance_m[i]`: path length at query `i`.
-    pub fn compute(correct: &[bool], trusted: &[bool], distance_m: &[f64]) -> Self {
-        let n = correct.len().min(trusted.len()).min(distance_m.len());
+    /// `correct[i]`, `trusted[i]`: query `i`'s answer; `seen[i]`: whether query `i`'s own
+    /// candidates see its truth ([`Unseen`]); `distance_m[i]`: path length at query `i`.
+    pub fn compute(correct: &[bool], trusted: &[bool], seen: &[bool], distance_m: &[f64]) -> Self {
+        let n = correct.len().min(trusted.len()).min(seen.len()).min(distance_m.len());
         let (correct, trusted, d) = (&correct[..n], &trusted[..n], &distance_m[..n]);
         let first = correct.iter().position(|&c| c);
         let mut r = Self { first_correct_m: first.map(|i| d[i] - d[0]), ..Self::default() };
+        let wrong: Vec<bool> = correct.iter().map(|&c| !c).collect();
         let mut recoveries = Vec::new();
-        let mut i = 0;
-        while i < n {
-            if correct[i] {
-                i += 1;
-                continue;
-            }
-            let start = i;
-            while i < n && !correct[i] {
-                i += 1;
-            }
-            let (len, recovered) = if i < n { (d[i] - d[start], true) } else { (d[n - 1] - d[start], false) };
-            r.longest_wrong_m = r.longest_wrong_m.max(len);
-            r.ends_wrong |= !recovered;
-            if recovered && first.is_some_and(|f| start > f) {
-                recoveries.push(len);
+        for s in stretches(&wrong, d) {
+            r.longest_wrong_m = r.longest_wrong_m.max(s.len_m);
+            r.ends_wrong |= s.to_end;
+            if !s.to_end && first.is_some_and(|f| s.first > f) {
+                recoveries.push(s.len_m);
             }
         }
         r.recoveries = recoveries.len();
@@ -140,12 +173,46 @@ impl Robustness {
             r.mean_recovery_m = Some(recoveries.iter().sum::<f64>() / recoveries.len() as f64);
             r.max_recovery_m = recoveries.iter().copied().reduce(f64::max);
         }
+        let unseen: Vec<bool> = seen[..n].iter().map(|&s| !s).collect();
+        r.unseen_at_start_m = stretches(&unseen, d)
+            .iter()
+            .filter(|s| first.is_none_or(|f| s.first < f))
+            .map(|s| s.len_m)
+            .fold(0.0, f64::max);
         r.correct = correct.iter().filter(|&&c| c).count();
         r.trusted = trusted.iter().filter(|&&t| t).count();
         r.trusted_correct = correct.iter().zip(trusted).filter(|(&c, &t)| c && t).count();
         r.trusted_precision = (r.trusted > 0).then(|| r.trusted_correct as f64 / r.trusted as f64);
         r.trusted_recall = (r.correct > 0).then(|| r.trusted_correct as f64 / r.correct as f64);
         r
+    }
+}
+
+/// The queries whose own candidates do not see their truth: none of their first
+/// [`UNSEEN_CANDIDATES`] (what `none` ranks) lies within the radius. No refiner answers such a
+/// query right but from the window's older queries or by dead reckoning from a fix, so this
+/// says how much of a long wrong stretch no query could have caught.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Unseen {
+    /// How many (the unreachable ones among them).
+    pub queries: usize,
+    /// The longest run of them (m, measured as wrong stretches are).
+    pub longest_m: f64,
+}
+
+/// Candidates of a query that are looked at for [`Unseen`]: the longest ranking a report scores
+/// (Recall@30).
+pub const UNSEEN_CANDIDATES: usize = RECALL_NS[RECALL_NS.len() - 1];
+
+impl Unseen {
+    /// `seen[i]`: whether query `i`'s own candidates see its truth; `distance_m` as for
+    /// [`Robustness::compute`].
+    pub fn compute(seen: &[bool], distance_m: &[f64]) -> Self {
+        let unseen: Vec<bool> = seen.iter().map(|&s| !s).collect();
+        Self {
+            queries: unseen.iter().filter(|&&u| u).count(),
+            longest_m: stretches(&unseen, distance_m).iter().map(|s| s.len_m).fold(0.0, f64::max),
+        }
     }
 }
 
@@ -233,7 +300,9 @@ mod tests {
         let correct = [false, false, true, true, false, true, false, false, false];
         let trusted = [true, false, true, false, false, true, false, false, false];
         let d: Vec<f64> = (0..9).map(|i| 100.0 + 5.0 * i as f64).collect();
-        let r = Robustness::compute(&correct, &trusted, &d);
+        // Unseen: queries 0, 1 (before the first correct), 4 and 6..8.
+        let seen = [false, false, true, true, false, true, false, false, true];
+        let r = Robustness::compute(&correct, &trusted, &seen, &d);
         assert_eq!(r.first_correct_m, Some(10.0));
         // Runs: 0..2 → 10 m (before the first correct: not a recovery), 4 → 5 m (a recovery),
         // 6..9 → 10 m to the last query, never recovered.
@@ -243,15 +312,28 @@ mod tests {
         assert_eq!((r.correct, r.trusted, r.trusted_correct), (3, 3, 2));
         assert_eq!(r.trusted_precision, Some(2.0 / 3.0));
         assert_eq!(r.trusted_recall, Some(2.0 / 3.0));
+        // Only the run that begins before the first correct answer counts at the start.
+        assert_eq!(r.unseen_at_start_m, 10.0);
+        assert_eq!(Unseen::compute(&seen, &d), Unseen { queries: 5, longest_m: 10.0 });
+        let late = Robustness::compute(
+            &correct,
+            &trusted,
+            &[true, true, false, false, false, true, true, true, true],
+            &d,
+        );
+        assert_eq!((late.unseen_at_start_m, late.longest_wrong_m), (0.0, 10.0));
 
-        let all_right = Robustness::compute(&[true; 4], &[false; 4], &[0.0, 5.0, 10.0, 15.0]);
+        let all_right = Robustness::compute(&[true; 4], &[false; 4], &[true; 4], &[0.0, 5.0, 10.0, 15.0]);
         assert_eq!((all_right.longest_wrong_m, all_right.first_correct_m), (0.0, Some(0.0)));
         assert_eq!((all_right.trusted_precision, all_right.trusted_recall), (None, Some(0.0)));
         assert!(!all_right.ends_wrong);
-        let never = Robustness::compute(&[false; 3], &[true; 3], &[0.0, 5.0, 10.0]);
+        // Never right: every unseen run is at the start; one to the drive's end reaches its last query.
+        let never = Robustness::compute(&[false; 3], &[true; 3], &[true, false, false], &[0.0, 5.0, 10.0]);
         assert_eq!((never.first_correct_m, never.longest_wrong_m), (None, 10.0));
         assert_eq!((never.trusted_precision, never.trusted_recall), (Some(0.0), None));
-        assert_eq!(Robustness::compute(&[], &[], &[]), Robustness::default());
+        assert_eq!(never.unseen_at_start_m, 5.0);
+        assert_eq!(Robustness::compute(&[], &[], &[], &[]), Robustness::default());
+        assert_eq!(Unseen::compute(&[], &[]), Unseen::default());
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! `report.json` (every figure and the parameters used) and `report.md` (the human tables).
 
-use super::metrics::{RecallSet, Robustness, TimeSummary};
+use super::metrics::{RecallSet, Robustness, TimeSummary, Unseen, UNSEEN_CANDIDATES};
 use l2rsi_core::index::SearchKind;
 use l2rsi_core::lidar::BevParams;
 use l2rsi_core::refine::{RefineParams, Refiner};
@@ -18,6 +18,9 @@ pub struct Report {
     /// Queries with no map submap centre within the recall radius of their truth.
     pub unreachable: usize,
     pub unreachable_seqs: Vec<u64>,
+    /// Queries whose own candidates do not see their truth (absent in reports made before).
+    #[serde(default)]
+    pub unseen: Unseen,
     pub drive: DriveInfo,
     pub map: MapInfo,
     /// The encoder that embedded the queries (the map's model, checked on load).
@@ -110,7 +113,14 @@ pub struct NoiseCell {
 pub struct PerQuery {
     pub seq: u64,
     pub truth: [f64; 2],
+    /// Path length driven up to this query (m), along which the report's stretches are measured.
+    #[serde(default)]
+    pub distance_m: f64,
     pub reachable: bool,
+    /// Whether one of the query's own first 30 candidates (what `none` ranks) lies within the
+    /// radius of its truth ([`Unseen`]; `false` in reports made before).
+    #[serde(default)]
+    pub seen: bool,
     pub nearest_submap_m: Option<f64>,
     pub points: usize,
     pub occupied_cells: usize,
@@ -213,8 +223,13 @@ impl Report {
         );
         let _ = writeln!(
             s,
-            "- unreachable (no submap centre within {} m of the truth): {} of {} queries\n",
+            "- unreachable (no submap centre within {} m of the truth): {} of {} queries",
             self.recall_radius_m, self.unreachable, self.queries
+        );
+        let _ = writeln!(
+            s,
+            "- unseen (none of the query's own first {UNSEEN_CANDIDATES} candidates within {} m of the truth): {} of {} queries, the longest run {:.0} m\n",
+            self.recall_radius_m, self.unseen.queries, self.queries, self.unseen.longest_m
         );
         let _ = writeln!(s, "## Recall (%) at {} m\n", self.recall_radius_m);
         let _ = writeln!(s, "| refiner | R@1 | R@5 | R@10 | R@30 | R@1 reachable | R@10 reachable |");
@@ -238,18 +253,19 @@ impl Report {
         );
         let _ = writeln!(
             s,
-            "| refiner | longest wrong stretch (m) | first correct after (m) | recoveries | mean / longest recovery (m) | ends wrong | trusted | trusted precision | trusted recall |"
+            "| refiner | longest wrong stretch (m) | unseen at the start (m) | first correct after (m) | recoveries | mean / longest recovery (m) | ends wrong | trusted | trusted precision | trusted recall |"
         );
-        let _ = writeln!(s, "|---|---:|---:|---:|---:|---|---:|---:|---:|");
+        let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---|---:|---:|---:|");
         let opt_m = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |m| format!("{m:.0}"));
         let opt_pct = |v: Option<f64>| v.map_or_else(|| "–".to_string(), pct);
         for r in &self.results {
             let b = &r.robustness;
             let _ = writeln!(
                 s,
-                "| {} | {:.0} | {} | {} | {} / {} | {} | {} | {} | {} |",
+                "| {} | {:.0} | {:.0} | {} | {} | {} / {} | {} | {} | {} | {} |",
                 r.refiner,
                 b.longest_wrong_m,
+                b.unseen_at_start_m,
                 opt_m(b.first_correct_m),
                 b.recoveries,
                 opt_m(b.mean_recovery_m),
