@@ -3154,6 +3154,15 @@ components:
             the tiny and small maps (`reports/accuracy/robust/`): the hold's 400 m left most of their
             wrong trusted answers, given off the map.
           default: 2000.0
+        recover_rank_weights:
+          type: boolean
+          description: |-
+            `stpe-recover`, on maps with room for a window (see `recover_lambda`): a cluster of a
+            query's candidates weighs the sum of `1/rank` over its members (the query's first
+            candidate 1, its second ½, …) instead of their count (eq. 5, which `stpe` and smaller maps
+            keep), so a street of look-alike submaps that fills a query's ranks 2–7 no longer
+            outweighs the place the query ranks first (`reports/accuracy/robust/`). Off: `false`.
+          default: true
         recover_snap_m:
           type: number
           format: double

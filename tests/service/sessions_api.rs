@@ -304,8 +304,8 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"recover_lambda": null}),
         json!({"recover_lambda": "all"}),
         json!({"recover_k": 300, "lambda": 0.1, "window_len": 100}),
-        // The off-map check's and the confirmed fix's distances in metres, the fix-rival switch a
-        // boolean.
+        // The off-map check's and the confirmed fix's distances in metres, the fix-rival and the
+        // rank-weights switches booleans.
         json!({"recover_off_map_m": -1.0}),
         json!({"recover_off_map_m": 1e300}),
         json!({"recover_off_map_m": null}),
@@ -317,6 +317,9 @@ async fn drive_session(url: String, session_store: String, dir: PathBuf) {
         json!({"recover_fix_rival": "yes"}),
         json!({"recover_fix_rival": 1}),
         json!({"recover_fix_rival": null}),
+        json!({"recover_rank_weights": "yes"}),
+        json!({"recover_rank_weights": 0}),
+        json!({"recover_rank_weights": null}),
         // The entry rule's query count: beyond its bound, negative, fractional, overflow, a string.
         json!({"recover_entry_queries": 1_001}),
         json!({"recover_entry_queries": -1}),

@@ -31,10 +31,32 @@ impl From<Component> for [f64; 5] {
     }
 }
 
+/// How the members of a cluster add up to its component's weight `A_m`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MemberWeights {
+    /// Each member counts 1: `A_m = N_m / Σ N_i` (eq. 5; `stpe`).
+    Count,
+    /// The member of rank `i` (1-based, in the query's similarity order) counts `1/i`, and the
+    /// weights are normalised to sum to 1 (`stpe-recover`, `recover_rank_weights`).
+    Rank,
+}
+
 /// Clusters the candidate centres (top-K of one query) with DBSCAN (`eps`, min_samples 1) and
 /// turns each cluster into a [`Component`]. `Σ N_i` is the number of points, so the weights sum
 /// to 1 even when fewer than K candidates were returned.
 pub fn components(points: &[[f64; 2]], eps: f64, sigma_min: f64) -> Vec<Component> {
+    components_weighted(points, eps, sigma_min, MemberWeights::Count)
+}
+
+/// [`components`] with the members weighted as `weights` says; `points` in rank order (best
+/// first) for [`MemberWeights::Rank`]. Means and deviations are the members' plain ones (eqs. 6
+/// and 7) either way: only how much each cluster weighs changes.
+pub fn components_weighted(
+    points: &[[f64; 2]],
+    eps: f64,
+    sigma_min: f64,
+    weights: MemberWeights,
+) -> Vec<Component> {
     let (labels, m) = dbscan_min1(points, eps);
     let mut count = vec![0usize; m];
     let mut sum = vec![[0.0f64; 2]; m];
@@ -52,12 +74,19 @@ pub fn components(points: &[[f64; 2]], eps: f64, sigma_min: f64) -> Vec<Componen
         ss[l as usize][0] += (p[0] - c[0]).powi(2);
         ss[l as usize][1] += (p[1] - c[1]).powi(2);
     }
-    let total = points.len() as f64;
+    let mut weight = vec![0.0f64; m];
+    for (rank, &l) in labels.iter().enumerate() {
+        weight[l as usize] += match weights {
+            MemberWeights::Count => 1.0,
+            MemberWeights::Rank => 1.0 / (rank + 1) as f64,
+        };
+    }
+    let total: f64 = weight.iter().sum();
     (0..m)
         .map(|i| {
             let n = count[i] as f64;
             Component {
-                a: n / total,
+                a: weight[i] / total,
                 mu: mu[i],
                 sigma: [(ss[i][0] / n).sqrt().max(sigma_min), (ss[i][1] / n).sqrt().max(sigma_min)],
             }
@@ -252,6 +281,16 @@ mod tests {
         let total: f64 = c.iter().map(|c| c.a).sum();
         assert!((total - 1.0).abs() < 1e-15);
         assert!(components(&[], 30.0, 10.0).is_empty());
+        // Weighted by rank (1, ½, ⅓, … in the points' order), the clusters keep their means and
+        // deviations: A = {1, 2, 4} = 1 + ½ + ¼, B = {3, 5} = ⅓ + ⅕, C = {6} = ⅙.
+        let w = components_weighted(&pts, 30.0, 1.0, MemberWeights::Rank);
+        let h = 1.0 + 1.0 / 2.0 + 1.0 / 3.0 + 1.0 / 4.0 + 1.0 / 5.0 + 1.0 / 6.0;
+        let expected = [1.75 / h, (1.0 / 3.0 + 0.2) / h, (1.0 / 6.0) / h];
+        for (wi, (ci, e)) in w.iter().zip(c.iter().zip(expected)) {
+            assert!((wi.a - e).abs() < 1e-15, "{} vs {e}", wi.a);
+            assert_eq!((wi.mu, wi.sigma), (ci.mu, ci.sigma));
+        }
+        assert!(components_weighted(&[], 30.0, 10.0, MemberWeights::Rank).is_empty());
         let j = serde_json::to_string(&c[1]).unwrap();
         assert_eq!(j, "[0.3333333333333333,1005.0,0.0,5.0,1.0]");
         assert_eq!(serde_json::from_str::<Component>(&j).unwrap(), c[1]);

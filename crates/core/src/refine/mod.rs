@@ -281,6 +281,12 @@ pub struct RefineParams {
     /// second-guess a trusted answer and the fix gives way to an answer at the current query's
     /// own best match (0: none of these).
     pub recover_hold_confirmed_m: f64,
+    /// `stpe-recover`, on maps with room for a window (see `recover_lambda`): a cluster of a
+    /// query's candidates weighs the sum of `1/rank` over its members (the query's first
+    /// candidate 1, its second ½, …) instead of their count (eq. 5, which `stpe` and smaller maps
+    /// keep), so a street of look-alike submaps that fills a query's ranks 2–7 no longer
+    /// outweighs the place the query ranks first (`reports/accuracy/robust/`). Off: `false`.
+    pub recover_rank_weights: bool,
 }
 
 impl Default for RefineParams {
@@ -321,6 +327,7 @@ impl Default for RefineParams {
             recover_fix_rival: true,
             recover_hold_radius_m: 60.0,
             recover_hold_confirmed_m: 200.0,
+            recover_rank_weights: true,
         }
     }
 }
@@ -798,7 +805,8 @@ pub fn step(
             out.scored = c.len();
         }
         FilterState::Stpe(st) => {
-            let s = stpe::step(st, map, params, input.seq, cands, (state.track.pos, state.track.dist));
+            let query = (input.seq, cands, mixture::MemberWeights::Count);
+            let s = stpe::step(st, map, params, query, (state.track.pos, state.track.dist));
             stpe_output(&mut out, params, s);
         }
         FilterState::StpeRecover(st) => {

@@ -179,7 +179,23 @@
 //! Over every row (`reports/accuracy/robust/stpe-recover-fresh-fix.md`): Monaco 94.9 → 95.2 %
 //! over eight seeds, every other drive identical, the same wrong trusted answers.
 //!
-//! Figures of the last seven, every row: `reports/accuracy/robust/README.md`.
+//! **Clusters weighed by rank.** On maps with room for a window, a cluster of a query's
+//! `recover_k` candidates weighs the sum of `1/i` over its members of rank `i` (normalised to
+//! sum to 1) instead of their count (eq. 5, which `stpe` keeps; [`member_weights`]). A street of
+//! look-alike submaps 20 m apart fills several of a query's ranks and forms one cluster, so by
+//! count it outweighs the single submap the query ranks first: at the start of Monaco route 8
+//! query 3 ranks the truth first and places 3.6–3.8 km away at four of its other six ranks,
+//! and from there the window answered a look-alike for 160 m; by rank (the first candidate
+//! weighs as much as the next two together) queries 3–6 are right, and the wrong stretch after
+//! them is 140 m. Over every row
+//! (`reports/accuracy/robust/stpe-recover-rank-weights.md`, 108 drives): Monaco 95.2 → 95.9 %,
+//! Porto 97.8 → 98.7 %, the cities' longest wrong stretch 160 → 140 m, the whole country
+//! roads-only 98.8 → 99.0 %, gap severity 0.5 / 2 +0.4 / +0.9 points, severity 1 −0.2, 127 more
+//! right answers in all (42 drives better, 15 worse by 1–7 queries), 159 → 152 wrong trusted
+//! answers. Not on smaller maps, where `recover_k` is capped (4 on the ±90 m map) and one seed
+//! of that map lost 5.6 points of its reachable queries.
+//!
+//! Figures of the last eight, every row: `reports/accuracy/robust/README.md`.
 //!
 //! **Small maps.** With `k` a large share of the map, every query's candidates cover most of it
 //! and DBSCAN chains them into a few wide clusters that say little. Here `k` is capped at a tenth
@@ -189,6 +205,7 @@ use serde::{Deserialize, Serialize};
 
 use std::collections::VecDeque;
 
+use super::mixture::MemberWeights;
 use super::rank::Scored;
 use super::stpe::{self, StpeOutcome, StpeState, WindowQuery};
 use super::{Candidate, MapIndex, RecentAnswer, RefineParams};
@@ -240,6 +257,18 @@ pub fn effective_k(k: usize, submaps: usize) -> usize {
     k.min((submaps / 10).max(3))
 }
 
+/// How the members of a query's clusters weigh in its window: by rank with
+/// `recover_rank_weights` on a map with room for a window, else by count (eq. 5). On the ±90 m
+/// map, where `recover_k` is capped at 4, ranks cost one route seed 5.6 points of its reachable
+/// queries (module doc, "Clusters weighed by rank").
+fn member_weights(p: &RefineParams, map: &MapIndex) -> MemberWeights {
+    if p.recover_rank_weights && p.room_for_window(map.len(), map.grid_m()) {
+        MemberWeights::Rank
+    } else {
+        MemberWeights::Count
+    }
+}
+
 /// Query `t` scored again on the window queries before it that `keep` keeps (the trimming of
 /// the first step dropped only older queries, so taking `t` out leaves the window as it was;
 /// the rescoring step pushes `t` back). The trial window and its outcome.
@@ -254,7 +283,7 @@ fn rescore_keeping(
     let before_t = st.stpe.window.len().saturating_sub(1);
     let window = st.stpe.window.iter().take(before_t).filter(|q| keep(q)).cloned().collect();
     let mut trial = StpeState { window };
-    let alt = stpe::step(&mut trial, map, p, seq, cands, (pos, dist));
+    let alt = stpe::step(&mut trial, map, p, (seq, cands, member_weights(p, map)), (pos, dist));
     (trial, alt)
 }
 
@@ -556,7 +585,8 @@ fn window_step(
         out.mode_on_map &= !off_map;
         out
     };
-    let mut out = counted(stpe::step(&mut st.stpe, map, &params, seq, cands, (pos, dist)));
+    let mut out =
+        counted(stpe::step(&mut st.stpe, map, &params, (seq, cands, member_weights(p, map)), (pos, dist)));
     if let Some((trial, alt)) = prune_off_map(st, map, &params, (seq, cands), (pos, dist), &out) {
         st.stpe = trial;
         out = counted(alt);

@@ -38,7 +38,9 @@ use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
-use super::mixture::{axis_moments, components, grid_axis_integrals, Bound, Component};
+use super::mixture::{
+    axis_moments, components_weighted, grid_axis_integrals, Bound, Component, MemberWeights,
+};
 use super::rank::{rival, Scored, TopN};
 use super::{Candidate, Estimate, MapIndex, RefineParams, Scope};
 
@@ -170,17 +172,18 @@ pub(crate) fn shifted(window: &VecDeque<WindowQuery>, used: &[usize]) -> Vec<Com
 }
 
 /// Adds query `t` to the window and scores. `cands` are query `t`'s candidates (validated, sorted
-/// by similarity); `pos`/`dist` its track position and travelled distance.
+/// by similarity); `pos`/`dist` its track position and travelled distance; `weights` how its
+/// clusters' members weigh ([`MemberWeights::Count`], eq. 5, for `stpe`).
 pub(crate) fn step(
     st: &mut StpeState,
     map: &MapIndex,
     p: &RefineParams,
-    seq: u64,
-    cands: &[Candidate],
+    (seq, cands, weights): (u64, &[Candidate], MemberWeights),
     (pos, dist): ([f64; 2], f64),
 ) -> StpeOutcome {
     let pts: Vec<[f64; 2]> = cands.iter().take(p.k).map(|c| c.centre).collect();
-    st.window.push_back(WindowQuery { seq, pos, dist, comps: components(&pts, p.eps_m, p.sigma_min_m) });
+    let comps = components_weighted(&pts, p.eps_m, p.sigma_min_m, weights);
+    st.window.push_back(WindowQuery { seq, pos, dist, comps });
     trim_window(&mut st.window, seq, dist, p.window_len, p.window_m);
     let used = subsample(st.window.len(), p.lambda);
     // (1/|used|) of eq. 9 and 1/S = 1/(4r²) of eq. 10.

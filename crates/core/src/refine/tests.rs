@@ -657,9 +657,9 @@ fn filled_map(road_map: &MapIndex) -> MapIndex {
 }
 
 /// `stpe-recover` is STPE while its estimate stays supported and the track on the map: with the
-/// cut out of reach, the snap and the hold off and the road map's holes and margins filled with
-/// submaps (so no window query is ever put off the map), every ranking equals `stpe`'s bit for
-/// bit.
+/// cut out of reach, the snap, the hold and the rank weights off and the road map's holes and
+/// margins filled with submaps (so no window query is ever put off the map), every ranking
+/// equals `stpe`'s bit for bit.
 #[test]
 fn stpe_recover_without_a_cut_is_stpe() {
     let model = CandidateModel { c: 120, k: 30, p_hit: 0.6, p_top1: 0.4, neighbours: 2 };
@@ -672,6 +672,7 @@ fn stpe_recover_without_a_cut_is_stpe() {
         recover_disagree_m: 100_000.0,
         recover_snap_m: 0.0,
         recover_hold_m: 0.0,
+        recover_rank_weights: false,
         ..Default::default()
     };
     let (stpe, _) = run(Refiner::Stpe, &p, &full, &d.route, &d.sens, &d.cands, 1);
@@ -686,7 +687,8 @@ fn stpe_recover_without_a_cut_is_stpe() {
 }
 
 /// A look-alike lock-in: for 300 m (a query every 5 m) the candidates show only two places on
-/// the parallel street (so the wrong estimate is never trusted), then only the true one. STPE
+/// the parallel street, first by turns (so the wrong estimate is never trusted, by member counts
+/// or by rank), then only the true one. STPE
 /// needs about half of its 250 m window to turn over; `stpe-recover` cuts its window once its
 /// estimate has gone unsupported for more than 25 m.
 #[test]
@@ -702,7 +704,8 @@ fn stpe_recover_leaves_a_look_alike_sooner_than_stpe() {
             let node = (x / 20.0).round() as u32;
             let alias = 101 + (node + 30) % 101;
             let c = if t < switch {
-                vec![cand(&map, 101 + node, 0.9), cand(&map, alias, 0.89)]
+                let (a, b) = if t % 2 == 0 { (101 + node, alias) } else { (alias, 101 + node) };
+                vec![cand(&map, a, 0.9), cand(&map, b, 0.89)]
             } else {
                 vec![cand(&map, node, 0.9)]
             };
@@ -1295,5 +1298,38 @@ fn an_answer_that_jumps_is_not_trusted_until_it_has_moved_with_the_vehicle() {
         RefineParams { trust_stable_m: f64::INFINITY, ..Default::default() },
     ] {
         assert!(bad.validate().is_err(), "{bad:?}");
+    }
+}
+
+/// On a map with room for a window `stpe-recover` weighs a cluster by its members' ranks
+/// (`recover_rank_weights`): a query that ranks the truth first and two adjacent look-alike
+/// submaps second and third answers the truth, where counting members (eq. 5, as `stpe` does,
+/// as the rule off does, and as `stpe-recover` does on a smaller map) answers the pair.
+#[test]
+fn stpe_recover_weighs_a_query_s_clusters_by_rank() {
+    // 41 × 41 submaps 20 m apart (1,681: room for a window), id = 41·row + column.
+    let grid: Vec<[f64; 2]> =
+        (0..41).flat_map(|j| (0..41).map(move |i| [20.0 * i as f64, 20.0 * j as f64])).collect();
+    let large = MapIndex::new(&grid, 20.0).unwrap();
+    let id = |i: u32, j: u32| 41 * j + i;
+    // The truth, the look-alike pair (one cluster), then four singletons far from everything.
+    let on_large = [id(10, 10), id(30, 30), id(31, 30), id(0, 40), id(40, 0), id(0, 0), id(40, 40)];
+    // The same on the two streets (202 submaps): truth 50, pair 160 and 161.
+    let on_small = [50, 160, 161, 10, 90, 120, 195];
+    let small = two_streets();
+    let first = |map: &MapIndex, ids: &[u32], refiner: Refiner, p: &RefineParams| {
+        let c = ranked(map, ids, 7);
+        let mut s = SessionState::new(refiner, 1);
+        step(&mut s, map, p, &query(0, 0.0, &c)).unwrap().ranking[0].submap
+    };
+    let p = RefineParams::default();
+    let off = RefineParams { recover_rank_weights: false, ..p.clone() };
+    assert!(p.recover_rank_weights);
+    assert_eq!(first(&large, &on_large, Refiner::StpeRecover, &p), on_large[0]);
+    assert!(on_large[1..3].contains(&first(&large, &on_large, Refiner::StpeRecover, &off)));
+    assert!(on_small[1..3].contains(&first(&small, &on_small, Refiner::StpeRecover, &p)));
+    for q in [&p, &off] {
+        let stpe = first(&large, &on_large, Refiner::Stpe, q);
+        assert!(on_large[1..3].contains(&stpe), "stpe counts members (eq. 5)");
     }
 }
