@@ -418,6 +418,7 @@ pub fn evaluate(
             first_correct_rank(own, q.truth, RECALL_RADIUS_M).is_some()
         })
         .collect();
+    let unseen_runs = Unseen::runs(&seen, &distance_m);
     let mut runs = Vec::new();
     for (i, &r) in opts.refiners.iter().enumerate() {
         runs.push((r, refine_drive(&queries, &odom, index, &params, r, opts.seed)?));
@@ -473,7 +474,7 @@ pub fn evaluate(
         queries: queries.len(),
         unreachable: reachable.iter().filter(|&&r| !r).count(),
         unreachable_seqs: queries.iter().filter(|q| !q.reachable).map(|q| q.seq).collect(),
-        unseen: Unseen::compute(&seen, &distance_m),
+        unseen: Unseen::of(&seen, &unseen_runs),
         drive: DriveInfo {
             name: manifest.name.clone(),
             epsg: manifest.epsg,
@@ -502,7 +503,7 @@ pub fn evaluate(
                 RefinerResult {
                     refiner: *r,
                     recall: RecallSet::compute(&run.ranks, &reachable),
-                    robustness: Robustness::compute(&correct, &run.trusted, &seen, &distance_m),
+                    robustness: Robustness::compute(&correct, &run.trusted, &unseen_runs, &distance_m),
                 }
             })
             .collect(),

@@ -99,20 +99,19 @@ pub struct Stretch {
     pub to_end: bool,
 }
 
-/// The runs of queries `i` with `flag[i]`, in drive order; `distance_m[i]` is the path length at
-/// query `i` (the shorter slice bounds both).
-pub fn stretches(flag: &[bool], distance_m: &[f64]) -> Vec<Stretch> {
-    let n = flag.len().min(distance_m.len());
-    let d = &distance_m[..n];
+/// The runs of queries `i` with `in_run(i)`, in drive order; `distance_m[i]` is the path length
+/// at query `i`, and its length the number of queries.
+pub fn stretches(distance_m: &[f64], in_run: impl Fn(usize) -> bool) -> Vec<Stretch> {
+    let (n, d) = (distance_m.len(), distance_m);
     let mut out = Vec::new();
     let mut i = 0;
     while i < n {
-        if !flag[i] {
+        if !in_run(i) {
             i += 1;
             continue;
         }
         let first = i;
-        while i < n && flag[i] {
+        while i < n && in_run(i) {
             i += 1;
         }
         let to_end = i == n;
@@ -152,16 +151,16 @@ pub struct Robustness {
 }
 
 impl Robustness {
-    /// `correct[i]`, `trusted[i]`: query `i`'s answer; `seen[i]`: whether query `i`'s own
-    /// candidates see its truth ([`Unseen`]); `distance_m[i]`: path length at query `i`.
-    pub fn compute(correct: &[bool], trusted: &[bool], seen: &[bool], distance_m: &[f64]) -> Self {
-        let n = correct.len().min(trusted.len()).min(seen.len()).min(distance_m.len());
+    /// `correct[i]`, `trusted[i]`: query `i`'s answer; `unseen`: the drive's runs of unseen
+    /// queries ([`Unseen::runs`], the same for every refiner); `distance_m[i]`: path length at
+    /// query `i`.
+    pub fn compute(correct: &[bool], trusted: &[bool], unseen: &[Stretch], distance_m: &[f64]) -> Self {
+        let n = correct.len().min(trusted.len()).min(distance_m.len());
         let (correct, trusted, d) = (&correct[..n], &trusted[..n], &distance_m[..n]);
         let first = correct.iter().position(|&c| c);
         let mut r = Self { first_correct_m: first.map(|i| d[i] - d[0]), ..Self::default() };
-        let wrong: Vec<bool> = correct.iter().map(|&c| !c).collect();
         let mut recoveries = Vec::new();
-        for s in stretches(&wrong, d) {
+        for s in stretches(d, |i| !correct[i]) {
             r.longest_wrong_m = r.longest_wrong_m.max(s.len_m);
             r.ends_wrong |= s.to_end;
             if !s.to_end && first.is_some_and(|f| s.first > f) {
@@ -173,10 +172,9 @@ impl Robustness {
             r.mean_recovery_m = Some(recoveries.iter().sum::<f64>() / recoveries.len() as f64);
             r.max_recovery_m = recoveries.iter().copied().reduce(f64::max);
         }
-        let unseen: Vec<bool> = seen[..n].iter().map(|&s| !s).collect();
-        r.unseen_at_start_m = stretches(&unseen, d)
+        r.unseen_at_start_m = unseen
             .iter()
-            .filter(|s| first.is_none_or(|f| s.first < f))
+            .filter(|s| s.first < n && first.is_none_or(|f| s.first < f))
             .map(|s| s.len_m)
             .fold(0.0, f64::max);
         r.correct = correct.iter().filter(|&&c| c).count();
@@ -205,13 +203,18 @@ pub struct Unseen {
 pub const UNSEEN_CANDIDATES: usize = RECALL_NS[RECALL_NS.len() - 1];
 
 impl Unseen {
-    /// `seen[i]`: whether query `i`'s own candidates see its truth; `distance_m` as for
-    /// [`Robustness::compute`].
-    pub fn compute(seen: &[bool], distance_m: &[f64]) -> Self {
-        let unseen: Vec<bool> = seen.iter().map(|&s| !s).collect();
+    /// The runs of unseen queries: `seen[i]` whether query `i`'s own candidates see its truth,
+    /// `distance_m` as for [`Robustness::compute`] (the shorter slice bounds both).
+    pub fn runs(seen: &[bool], distance_m: &[f64]) -> Vec<Stretch> {
+        let n = seen.len().min(distance_m.len());
+        stretches(&distance_m[..n], |i| !seen[i])
+    }
+
+    /// The figures of `seen` and its runs ([`Unseen::runs`]).
+    pub fn of(seen: &[bool], runs: &[Stretch]) -> Self {
         Self {
-            queries: unseen.iter().filter(|&&u| u).count(),
-            longest_m: stretches(&unseen, distance_m).iter().map(|s| s.len_m).fold(0.0, f64::max),
+            queries: seen.iter().filter(|&&s| !s).count(),
+            longest_m: runs.iter().map(|s| s.len_m).fold(0.0, f64::max),
         }
     }
 }
@@ -302,7 +305,7 @@ mod tests {
         let d: Vec<f64> = (0..9).map(|i| 100.0 + 5.0 * i as f64).collect();
         // Unseen: queries 0, 1 (before the first correct), 4 and 6..8.
         let seen = [false, false, true, true, false, true, false, false, true];
-        let r = Robustness::compute(&correct, &trusted, &seen, &d);
+        let r = Robustness::compute(&correct, &trusted, &Unseen::runs(&seen, &d), &d);
         assert_eq!(r.first_correct_m, Some(10.0));
         // Runs: 0..2 → 10 m (before the first correct: not a recovery), 4 → 5 m (a recovery),
         // 6..9 → 10 m to the last query, never recovered.
@@ -314,26 +317,24 @@ mod tests {
         assert_eq!(r.trusted_recall, Some(2.0 / 3.0));
         // Only the run that begins before the first correct answer counts at the start.
         assert_eq!(r.unseen_at_start_m, 10.0);
-        assert_eq!(Unseen::compute(&seen, &d), Unseen { queries: 5, longest_m: 10.0 });
-        let late = Robustness::compute(
-            &correct,
-            &trusted,
-            &[true, true, false, false, false, true, true, true, true],
-            &d,
-        );
+        assert_eq!(Unseen::of(&seen, &Unseen::runs(&seen, &d)), Unseen { queries: 5, longest_m: 10.0 });
+        let late_seen = [true, true, false, false, false, true, true, true, true];
+        let late = Robustness::compute(&correct, &trusted, &Unseen::runs(&late_seen, &d), &d);
         assert_eq!((late.unseen_at_start_m, late.longest_wrong_m), (0.0, 10.0));
 
-        let all_right = Robustness::compute(&[true; 4], &[false; 4], &[true; 4], &[0.0, 5.0, 10.0, 15.0]);
+        let all_right = Robustness::compute(&[true; 4], &[false; 4], &[], &[0.0, 5.0, 10.0, 15.0]);
         assert_eq!((all_right.longest_wrong_m, all_right.first_correct_m), (0.0, Some(0.0)));
         assert_eq!((all_right.trusted_precision, all_right.trusted_recall), (None, Some(0.0)));
         assert!(!all_right.ends_wrong);
         // Never right: every unseen run is at the start; one to the drive's end reaches its last query.
-        let never = Robustness::compute(&[false; 3], &[true; 3], &[true, false, false], &[0.0, 5.0, 10.0]);
+        let d3 = [0.0, 5.0, 10.0];
+        let never =
+            Robustness::compute(&[false; 3], &[true; 3], &Unseen::runs(&[true, false, false], &d3), &d3);
         assert_eq!((never.first_correct_m, never.longest_wrong_m), (None, 10.0));
         assert_eq!((never.trusted_precision, never.trusted_recall), (Some(0.0), None));
         assert_eq!(never.unseen_at_start_m, 5.0);
         assert_eq!(Robustness::compute(&[], &[], &[], &[]), Robustness::default());
-        assert_eq!(Unseen::compute(&[], &[]), Unseen::default());
+        assert_eq!(Unseen::of(&[], &Unseen::runs(&[], &[])), Unseen::default());
     }
 
     #[test]
