@@ -7,7 +7,12 @@
 # years apart (5 % of buildings and 15 % of road ways differ), 0 is none. Each map is the
 # benchmark's S square (2 × 2 km, 3,273 submaps); SEEDS route drives of 5 km each
 # (`--route shortest-paths`, as scripts/bench_seeds.sh) are evaluated on every map.
-# Env: SEVERITIES ("0 0.5 1 2"), SEEDS ("1 2 3 4"), OUT (var/bench), REPORT, plus L2RSI_*.
+# Which ways and buildings change is itself a draw: one route that starts on a way the map
+# lacks moves a row by points. So every severity above 0 is drawn GAP_SEEDS times
+# (`sim world --gap-seed G`, the world itself the same), and each row is the mean over the
+# drive seeds times the gap seeds (reports gap-S/seed-N for gap seed 1, gap-S/gN-seed-N else).
+# Env: SEVERITIES ("0 0.5 1 2"), SEEDS ("1 2 3 4"), GAP_SEEDS ("1 2 3 4"), OUT (var/bench),
+# REPORT, plus L2RSI_*.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/shared_dir.sh
@@ -18,27 +23,39 @@ OUT=${OUT:-var/bench}
 G=$OUT/gap
 SEVERITIES=${SEVERITIES:-0 0.5 1 2}
 SEEDS=${SEEDS:-1 2 3 4}
+GAP_SEEDS=${GAP_SEEDS:-1 2 3 4}
 MODEL_NAME=$(model_name)
 REPORT=${REPORT:-$G/report-$MODEL_NAME}
 export L2RSI_DATABASE__URL=${L2RSI_DATABASE__URL:-sqlite://$G/$MODEL_NAME.db}
 export L2RSI_INDEX__CACHE_DIR=${L2RSI_INDEX__CACHE_DIR:-$G/index-$MODEL_NAME}
 export L2RSI_LOG__LEVEL=${L2RSI_LOG__LEVEL:-warn}
 mkdir -p "$G" "$REPORT"
-for sev in $SEVERITIES; do
-  w=$G/severity-$sev
+# The realisations: "SEVERITY GAP_SEED" lines; gap seed 1 is the only one at severity 0 (no gap
+# to draw). Gap seed 1 keeps the names it had before there were others.
+realisations() {
+  for sev in $SEVERITIES; do
+    for g in $GAP_SEEDS; do
+      if [ "$g" = 1 ] || awk "BEGIN{exit !($sev > 0)}"; then echo "$sev $g"; fi
+    done
+  done
+}
+suffix() { [ "$1" = 1 ] || echo "-g$1"; }
+while read -r sev g; do
+  w=$G/severity-$sev$(suffix "$g")
   [ -f "$w/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/liechtenstein-2024-03.osm.pbf" \
-    --out-dir "$w" --seed 1 --bbox-utm "$(box 3000)" --epsg 32632 --gap-on-map --gap-severity "$sev" >/dev/null
-  has_map "gap-$sev" \
-    || "$BIN" map import "$w/satellite.tif" --name "gap-$sev" --replace --crop-utm "$(box 1000)" >/dev/null
-done
+    --out-dir "$w" --seed 1 --gap-seed "$g" --bbox-utm "$(box 3000)" --epsg 32632 --gap-on-map --gap-severity "$sev" </dev/null >/dev/null
+  has_map "gap-$sev$(suffix "$g")" \
+    || "$BIN" map import "$w/satellite.tif" --name "gap-$sev$(suffix "$g")" --replace --crop-utm "$(box 1000)" </dev/null >/dev/null
+done < <(realisations)
 first=$(echo "$SEVERITIES" | awk '{print $1}')
 for s in $SEEDS; do
   d=$G/drives/route-$s
   [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$G/severity-$first/world_drive.json" --out-dir "$d" \
     --length-m 5000 --seed $((s * 100 + 1)) --bbox-utm "$(box 800)" --route shortest-paths >/dev/null
-  for sev in $SEVERITIES; do
-    "$BIN" eval --drive "$d" --map "gap-$sev" --out-dir "$REPORT/gap-$sev/seed-$s" --seed "$s" >/dev/null
-  done
+  while read -r sev g; do
+    sfx=$(suffix "$g")
+    "$BIN" eval --drive "$d" --map "gap-$sev$sfx" --out-dir "$REPORT/gap-$sev/${sfx:+g$g-}seed-$s" --seed "$s" </dev/null >/dev/null
+  done < <(realisations)
 done
 args=()
 for sev in $SEVERITIES; do args+=("gap-$sev=$REPORT/gap-$sev"); done

@@ -47,6 +47,11 @@ pub struct WorldArgs {
     /// Seed of every random choice (heights, street trees, flaws, gap).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Seed of the temporal gap alone (which buildings, trees and road ways change), default
+    /// `--seed`: several gaps of one severity over one world, whose drives then serve them all
+    /// (the gap table's realisations).
+    #[arg(long)]
+    pub gap_seed: Option<u64>,
     /// Crop in WGS84: `min_lon,min_lat,max_lon,max_lat`.
     #[arg(long, conflicts_with = "bbox_utm", allow_hyphen_values = true)]
     pub bbox: Option<String>,
@@ -419,12 +424,13 @@ fn run_world(a: &WorldArgs) -> anyhow::Result<()> {
         );
     }
     let gap = a.gap.gap()?;
+    let gap_seed = a.gap_seed.unwrap_or(a.seed);
     // The map is painted from the map-time roads; the drive keeps the roads it is routed on.
     let (world, drive) = if a.gap.gap_on_map {
-        (gap.apply(&gap.map_roads(world.clone(), a.seed), a.seed), world)
+        (gap.apply(&gap.map_roads(world.clone(), gap_seed), gap_seed), world)
     } else {
-        let drive = gap.apply(&world, a.seed);
-        (gap.map_roads(world, a.seed), drive)
+        let drive = gap.apply(&world, gap_seed);
+        (gap.map_roads(world, gap_seed), drive)
     };
     write_worlds(&world, &drive, &a.out_dir)?;
     let scfg = SatelliteConfig { pixel_m: a.pixel_m, seed: a.seed, flaws: FlawConfig::from(&a.flaws) };
@@ -468,6 +474,7 @@ fn run_world(a: &WorldArgs) -> anyhow::Result<()> {
         "world_config": wcfg,
         "satellite": scfg,
         "gap": gap,
+        "gap_seed": gap_seed,
         "seconds": t_all.elapsed().as_secs_f64(),
     });
     std::fs::write(a.out_dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
@@ -875,6 +882,40 @@ mod tests {
             serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
         assert_eq!(summary["epsg"], 32632);
         assert!(summary["world"]["roads"].as_u64().unwrap() > 10, "{}", summary["world"]);
+    }
+
+    /// `--gap-seed` draws another gap of one severity over the same world: with `--gap-on-map`
+    /// the drive-time world is the same whatever the gap seed (so one set of drives serves every
+    /// realisation), the map-time world differs, and no `--gap-seed` means `--seed`'s.
+    #[test]
+    fn the_gap_seed_changes_the_gap_alone() {
+        let pbf = &shared_osm("monaco-2016.osm.pbf");
+        if !Path::new(pbf).exists() {
+            assert!(
+                std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
+                "L2RSI_TEST_DATA=require but {pbf} is missing"
+            );
+            eprintln!("SKIPPED the_gap_seed_changes_the_gap_alone: {pbf} is missing");
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let world = |name: &str, extra: &[&str]| {
+            let out = dir.path().join(name);
+            let mut args = vec!["--osm", pbf, "--out-dir", out.to_str().unwrap(), "--seed", "5"];
+            args.extend(["--bbox", "7.420,43.728,7.428,43.734", "--pixel-m", "2", "--preview-px", "64"]);
+            args.extend(["--gap-on-map", "--gap-severity", "2"]);
+            args.extend(extra);
+            sim_world(&args).unwrap();
+            let read = |f: &str| std::fs::read(out.join(f)).unwrap();
+            let summary: serde_json::Value = serde_json::from_slice(&read("summary.json")).unwrap();
+            (read("world.json"), read("world_drive.json"), read("satellite.tif"), summary["gap_seed"].clone())
+        };
+        let unset = world("unset", &[]);
+        let (five, six) = (world("five", &["--gap-seed", "5"]), world("six", &["--gap-seed", "6"]));
+        assert!(unset.0 == five.0 && unset.2 == five.2, "no --gap-seed is --seed's gap");
+        assert_eq!((unset.3.as_u64(), six.3.as_u64()), (Some(5), Some(6)));
+        assert!(five.1 == six.1, "the drive-time world does not depend on the gap seed");
+        assert!(five.0 != six.0 && five.2 != six.2, "another gap seed, another map");
     }
 
     /// Monaco without its header box, contaminated with ways of the Andorra extract (500 km
