@@ -10,7 +10,8 @@
 # Which ways and buildings change is itself a draw: one route that starts on a way the map
 # lacks moves a row by points. So every severity above 0 is drawn GAP_SEEDS times
 # (`sim world --gap-seed G`, the world itself the same), and each row is the mean over the
-# drive seeds times the gap seeds (reports gap-S/seed-N for gap seed 1, gap-S/gN-seed-N else).
+# drive seeds times the gap seeds (reports gap-S/seed-N for gap seed 1, gap-S/gN-seed-N else;
+# REPORT/draws.md has a row per draw).
 # Env: SEVERITIES ("0 0.5 1 2"), SEEDS ("1 2 3 4"), GAP_SEEDS ("1 2 3 4"), OUT (var/bench),
 # REPORT, plus L2RSI_*.
 set -euo pipefail
@@ -60,3 +61,12 @@ done
 args=()
 for sev in $SEVERITIES; do args+=("gap-$sev=$REPORT/gap-$sev"); done
 python3 scripts/summarize_seeds.py "${args[@]}" | tee "$REPORT/summary.md"
+# The same per draw of the gap, to show how far one draw moves a row.
+draws=()
+for sev in $SEVERITIES; do
+  for g in $GAP_SEEDS; do
+    pat=$REPORT/gap-$sev/$([ "$g" = 1 ] || echo "g$g-")seed-*
+    if compgen -G "$pat/report.json" >/dev/null; then draws+=("gap-$sev-g$g=$pat"); fi
+  done
+done
+python3 scripts/summarize_seeds.py "${draws[@]}" > "$REPORT/draws.md"

@@ -2,8 +2,9 @@
 """Mean, min and max over drive seeds of `l2rsi eval` reports (report.json), per map and refiner.
 
 Usage: scripts/summarize_seeds.py [--seeds 1,2,3,4] LABEL=DIR [LABEL=DIR ...] > summary.md
-Each DIR holds one sub-folder per seed with a report.json (e.g. var/bench/seeds/li-S/seed-3/);
---seeds reads only those seeds' sub-folders (a folder may hold more seeds than a table is of).
+Each DIR holds one sub-folder per seed with a report.json (e.g. var/bench/seeds/li-S/seed-3/,
+or gK-seed-N for draw K of a gap map); --seeds reads only those seeds' sub-folders, of every
+draw (a folder may hold more seeds than a table is of). DIR may be a glob of seed folders.
 Recall@1 and the robustness figures are averaged over seeds; trusted precision and recall are
 also pooled over every answer of every seed (the share a fleet would see). "Trusted off the map"
 counts, over all seeds, the trusted answers to queries with no submap within the radius (always
@@ -29,14 +30,25 @@ def fmt(values, scale=100.0, digits=1):
 
 def row_reports(arg, seeds=None):
     """`LABEL=DIR` → (LABEL, [(path, report)]) of DIR's seed folders (only `seeds`' when given);
-    exits when there is none. Shared with scripts/wrong_answers.py."""
+    exits when there is none. Shared with scripts/wrong_answers.py.
+
+    A drive seed's folder is `seed-N`, or `gK-seed-N` for the same drive on draw K of the map
+    (the gap table's realisations, scripts/bench_gap.sh): `seeds` keeps every draw of those
+    drives. DIR may also be a glob of seed folders (`…/gap-1/g2-seed-*`: one draw alone)."""
     label, _, folder = arg.partition("=")
-    if seeds is None:
+    if glob.has_magic(folder):
+        paths = sorted(glob.glob(os.path.join(folder, "report.json")))
+    elif seeds is None:
         paths = sorted(glob.glob(os.path.join(folder, "*", "report.json")))
     else:
-        paths = [p for s in seeds if os.path.exists(p := os.path.join(folder, f"seed-{s}", "report.json"))]
+        paths = [
+            p
+            for s in seeds
+            for pattern in (f"seed-{s}", f"g*-seed-{s}")
+            for p in sorted(glob.glob(os.path.join(folder, pattern, "report.json")))
+        ]
     if not paths:
-        sys.exit(f"no */report.json under {folder}")
+        sys.exit(f"no report.json under {folder}")
     return label, [(p, json.load(open(p))) for p in paths]
 
 
