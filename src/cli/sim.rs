@@ -798,6 +798,21 @@ mod tests {
         format!("{dir}/data/osm/{name}")
     }
 
+    /// The shared extracts `names`, or `None` where one is missing: the test is then skipped,
+    /// loudly, unless `L2RSI_TEST_DATA=require`.
+    fn shared_extracts<const N: usize>(test: &str, names: [&str; N]) -> Option<[String; N]> {
+        let paths = names.map(shared_osm);
+        if let Some(missing) = paths.iter().find(|p| !Path::new(p).exists()) {
+            assert!(
+                std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
+                "L2RSI_TEST_DATA=require but {missing} is missing"
+            );
+            eprintln!("SKIPPED {test}: {missing} is missing");
+            return None;
+        }
+        Some(paths)
+    }
+
     fn sim_world(args: &[&str]) -> anyhow::Result<()> {
         use clap::Parser;
         #[derive(Parser)]
@@ -819,15 +834,12 @@ mod tests {
         let e = format!("{:#}", e.unwrap_err());
         assert!(e.contains(".osm.pbf") && e.contains(".osm.gz"), "{e}");
 
-        let pbf = &shared_osm("monaco-2016.osm.pbf");
-        if !Path::new(pbf).exists() {
-            assert!(
-                std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
-                "L2RSI_TEST_DATA=require but the shared data is missing"
-            );
-            eprintln!("SKIPPED cli_world_from_pbf_and_from_xml_gz_is_identical: {pbf} is missing");
+        let Some([pbf]) =
+            shared_extracts("cli_world_from_pbf_and_from_xml_gz_is_identical", ["monaco-2016.osm.pbf"])
+        else {
             return;
-        }
+        };
+        let pbf = &pbf;
         let gz = dir.path().join("monaco.osm.gz");
         std::fs::write(&gz, gzip(&to_xml(&OsmData::read_pbf(Path::new(pbf), |_| {}).unwrap()))).unwrap();
         let (a, b) = (dir.path().join("a"), dir.path().join("b"));
@@ -847,15 +859,13 @@ mod tests {
     /// empty world; `--bbox-utm` without `--epsg` crops in the zone of the data.
     #[test]
     fn an_empty_crop_is_refused_and_bbox_utm_uses_the_data_zone() {
-        let pbf = &shared_osm("monaco-2016.osm.pbf");
-        if !Path::new(pbf).exists() {
-            assert!(
-                std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
-                "L2RSI_TEST_DATA=require but {pbf} is missing"
-            );
-            eprintln!("SKIPPED an_empty_crop_is_refused_and_bbox_utm_uses_the_data_zone: {pbf} is missing");
+        let Some([pbf]) = shared_extracts(
+            "an_empty_crop_is_refused_and_bbox_utm_uses_the_data_zone",
+            ["monaco-2016.osm.pbf"],
+        ) else {
             return;
-        }
+        };
+        let pbf = &pbf;
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("w");
         let far = ["--bbox-utm", "300000,4000000,301000,4001000", "--epsg", "32632"];
@@ -889,15 +899,11 @@ mod tests {
     /// realisation), the map-time world differs, and no `--gap-seed` means `--seed`'s.
     #[test]
     fn the_gap_seed_changes_the_gap_alone() {
-        let pbf = &shared_osm("monaco-2016.osm.pbf");
-        if !Path::new(pbf).exists() {
-            assert!(
-                std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
-                "L2RSI_TEST_DATA=require but {pbf} is missing"
-            );
-            eprintln!("SKIPPED the_gap_seed_changes_the_gap_alone: {pbf} is missing");
+        let Some([pbf]) = shared_extracts("the_gap_seed_changes_the_gap_alone", ["monaco-2016.osm.pbf"])
+        else {
             return;
-        }
+        };
+        let pbf = &pbf;
         let dir = tempfile::tempdir().unwrap();
         let world = |name: &str, extra: &[&str]| {
             let out = dir.path().join(name);
@@ -923,15 +929,11 @@ mod tests {
     /// counted, the world is Monaco's, in its zone, at its size.
     #[test]
     fn a_contaminated_extract_builds_the_world_of_its_data() {
-        let (monaco, andorra) = (shared_osm("monaco-2016.osm.pbf"), shared_osm("andorra-2020.osm.pbf"));
-        if !Path::new(&monaco).exists() || !Path::new(&andorra).exists() {
-            assert!(
-                std::env::var("L2RSI_TEST_DATA").as_deref() != Ok("require"),
-                "L2RSI_TEST_DATA=require but the shared data is missing"
-            );
-            eprintln!("SKIPPED a_contaminated_extract_builds_the_world_of_its_data: shared extracts missing");
+        let test = "a_contaminated_extract_builds_the_world_of_its_data";
+        let Some([monaco, andorra]) = shared_extracts(test, ["monaco-2016.osm.pbf", "andorra-2020.osm.pbf"])
+        else {
             return;
-        }
+        };
         let mut data = OsmData::read_pbf(Path::new(&monaco), |_| {}).unwrap();
         data.header_bbox = None;
         let clean_nodes = data.nodes.len();
