@@ -41,6 +41,8 @@ realisations() {
   done
 }
 suffix() { [ "$1" = 1 ] || echo "-g$1"; }
+# The reports of severity $1, draw $2, less the drive seed: PREFIX-N is drive seed N's folder.
+reports_of() { echo "$REPORT/gap-$1/$([ "$2" = 1 ] || echo "g$2-")seed"; }
 while read -r sev g; do
   w=$G/severity-$sev$(suffix "$g")
   [ -f "$w/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/liechtenstein-2024-03.osm.pbf" \
@@ -54,8 +56,8 @@ for s in $SEEDS; do
   [ -f "$d/drive.json" ] || "$BIN" sim drive --world "$G/severity-$first/world_drive.json" --out-dir "$d" \
     --length-m 5000 --seed $((s * 100 + 1)) --bbox-utm "$(box 800)" --route shortest-paths >/dev/null
   while read -r sev g; do
-    sfx=$(suffix "$g")
-    "$BIN" eval --drive "$d" --map "gap-$sev$sfx" --out-dir "$REPORT/gap-$sev/${sfx:+g$g-}seed-$s" --seed "$s" </dev/null >/dev/null
+    "$BIN" eval --drive "$d" --map "gap-$sev$(suffix "$g")" --out-dir "$(reports_of "$sev" "$g")-$s" --seed "$s" \
+      </dev/null >/dev/null
   done < <(realisations)
 done
 args=()
@@ -63,10 +65,5 @@ for sev in $SEVERITIES; do args+=("gap-$sev=$REPORT/gap-$sev"); done
 python3 scripts/summarize_seeds.py "${args[@]}" | tee "$REPORT/summary.md"
 # The same per draw of the gap, to show how far one draw moves a row.
 draws=()
-for sev in $SEVERITIES; do
-  for g in $GAP_SEEDS; do
-    pat=$REPORT/gap-$sev/$([ "$g" = 1 ] || echo "g$g-")seed-*
-    if compgen -G "$pat/report.json" >/dev/null; then draws+=("gap-$sev-g$g=$pat"); fi
-  done
-done
+while read -r sev g; do draws+=("gap-$sev-g$g=$(reports_of "$sev" "$g")-*"); done < <(realisations)
 python3 scripts/summarize_seeds.py "${draws[@]}" > "$REPORT/draws.md"
