@@ -32,7 +32,7 @@ export L2RSI_INDEX__CACHE_DIR=${L2RSI_INDEX__CACHE_DIR:-$G/index-$MODEL_NAME}
 export L2RSI_LOG__LEVEL=${L2RSI_LOG__LEVEL:-warn}
 mkdir -p "$G" "$REPORT"
 # The realisations: "SEVERITY GAP_SEED" lines; gap seed 1 is the only one at severity 0 (no gap
-# to draw). Gap seed 1 keeps the names it had before there were others.
+# to draw).
 realisations() {
   for sev in $SEVERITIES; do
     for g in $GAP_SEEDS; do
@@ -40,9 +40,12 @@ realisations() {
     done
   done
 }
-suffix() { [ "$1" = 1 ] || echo "-g$1"; }
+# A draw's name in its world, map and report folders: none for draw 1 (the names it had before
+# there were others), gK for draw K.
+draw_name() { [ "$1" = 1 ] || echo "g$1"; }
+suffix() { local d; d=$(draw_name "$1"); echo "${d:+-$d}"; }
 # The reports of severity $1, draw $2, less the drive seed: PREFIX-N is drive seed N's folder.
-reports_of() { echo "$REPORT/gap-$1/$([ "$2" = 1 ] || echo "g$2-")seed"; }
+reports_of() { local d; d=$(draw_name "$2"); echo "$REPORT/gap-$1/${d:+$d-}seed"; }
 while read -r sev g; do
   w=$G/severity-$sev$(suffix "$g")
   [ -f "$w/satellite.tif" ] || "$BIN" sim world --osm "${L2RSI_SHARED_DIR:-../shared}/data/osm/liechtenstein-2024-03.osm.pbf" \
